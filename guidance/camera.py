@@ -1,0 +1,272 @@
+"""Calibrated pinhole camera over a flat water plane: the project's one camera model.
+
+Frames and conventions (the only place they are defined; everything else refers here)
+--------------------------------------------------------------------------------------
+Vehicle frame
+    x forward, y right, z down (metres). The origin is the vehicle's control point,
+    projected onto the water plane, which is ``z = 0``.
+Camera frame
+    OpenCV's: x right, y down (in the image), z along the optical axis.
+Camera pose
+    The camera sits at ``(forward_offset_m, lateral_offset_m, -height_m)``.
+    ``pitch_deg`` is the depression of the optical axis **below the horizontal**
+    (0 = looking at the horizon, 90 = straight down). A mounting angle measured from the
+    vertical (as some papers and brackets state it) converts with
+    :func:`pitch_from_vertical`. ``yaw_deg`` turns the camera to the right of the bow,
+    ``roll_deg`` turns it about its optical axis, positive = right side down.
+Guidance errors (see ``guidance.errors``)
+    Positive heading error and positive cross-track error both mean "the lane is to the
+    right: steer right"; positive yaw rate is a right (clockwise seen from above) turn, as
+    in MAVLink's NED frames.
+
+The model is a frozen dataclass; its rotation is derived once in ``__post_init__``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Rays whose downward component is below this (per unit length) are treated as
+#: hitting the water "at the horizon" and rejected: beyond ~1000 camera heights away.
+MIN_RAY_DOWN = 1e-3
+
+
+def pitch_from_vertical(tilt_from_vertical_deg: float) -> float:
+    """Convert a tilt measured from the vertical (nadir) to depression below horizontal."""
+    return 90.0 - tilt_from_vertical_deg
+
+
+def _rot_x(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def _rot_y(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+# Columns: the camera's x (right), y (down) and z (forward) axes in the vehicle frame
+# for a level, forward-looking camera.
+_LEVEL_CAMERA_AXES = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Pinhole camera with OpenCV distortion, mounted on the vehicle above the water.
+
+    Parameters
+    ----------
+    width_px, height_px : int
+        Image size.
+    fx_px, fy_px, cx_px, cy_px : float
+        Intrinsics in pixels (OpenCV's camera matrix).
+    height_m : float
+        Optical centre above the water surface.
+    pitch_deg : float
+        Depression of the optical axis below the horizontal, in (0, 90].
+    roll_deg, yaw_deg : float
+        Mounting roll about the optical axis and yaw to the right of the bow.
+    forward_offset_m, lateral_offset_m : float
+        Camera position relative to the control point (forward, right).
+    dist_coeffs : tuple of float
+        OpenCV's ``(k1, k2, p1, p2, k3)``; all zero for an ideal lens.
+    """
+
+    width_px: int
+    height_px: int
+    fx_px: float
+    fy_px: float
+    cx_px: float
+    cy_px: float
+    height_m: float
+    pitch_deg: float
+    roll_deg: float = 0.0
+    yaw_deg: float = 0.0
+    forward_offset_m: float = 0.0
+    lateral_offset_m: float = 0.0
+    dist_coeffs: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    _r_vc: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.width_px < 1 or self.height_px < 1:
+            raise ValueError(f"image size must be positive, got {self.width_px}x{self.height_px}")
+        if self.fx_px <= 0 or self.fy_px <= 0:
+            raise ValueError("focal lengths fx_px, fy_px must be > 0")
+        if self.height_m <= 0:
+            raise ValueError(f"height_m must be > 0 (camera above the water), got {self.height_m}")
+        if not 0.0 < self.pitch_deg <= 90.0:
+            raise ValueError(
+                f"pitch_deg is the depression below horizontal and must be in (0, 90], got "
+                f"{self.pitch_deg}; a tilt measured from the vertical converts as 90 - tilt"
+            )
+        if len(self.dist_coeffs) not in (4, 5, 8):
+            raise ValueError("dist_coeffs takes OpenCV's 4, 5 or 8 coefficients")
+        r_vc = (
+            _rot_z(math.radians(self.yaw_deg))
+            @ _rot_y(-math.radians(self.pitch_deg))
+            @ _LEVEL_CAMERA_AXES
+            @ _rot_z(math.radians(self.roll_deg))
+        )
+        object.__setattr__(self, "_r_vc", r_vc)
+
+    # -- construction -------------------------------------------------------------------
+    @classmethod
+    def from_hfov(
+        cls, width_px: int, height_px: int, hfov_deg: float, **pose: float
+    ) -> CameraModel:
+        """Square-pixel camera with the principal point at the image centre."""
+        if not 1.0 < hfov_deg < 179.0:
+            raise ValueError(f"hfov_deg must be in (1, 179), got {hfov_deg}")
+        f = (width_px / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+        return cls(
+            width_px=width_px,
+            height_px=height_px,
+            fx_px=f,
+            fy_px=f,
+            cx_px=(width_px - 1) / 2.0,
+            cy_px=(height_px - 1) / 2.0,
+            **pose,
+        )
+
+    # -- derived quantities -------------------------------------------------------------
+    @property
+    def camera_matrix(self) -> np.ndarray:
+        """OpenCV's 3x3 intrinsic matrix K."""
+        return np.array(
+            [[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]]
+        )
+
+    @property
+    def rotation_vehicle_from_camera(self) -> np.ndarray:
+        """3x3 rotation whose columns are the camera axes in the vehicle frame."""
+        return self._r_vc.copy()
+
+    @property
+    def position_m(self) -> np.ndarray:
+        """Optical centre in the vehicle frame, shape (3,)."""
+        return np.array([self.forward_offset_m, self.lateral_offset_m, -self.height_m])
+
+    @property
+    def has_distortion(self) -> bool:
+        return any(c != 0.0 for c in self.dist_coeffs)
+
+    def with_size(self, width_px: int, height_px: int) -> CameraModel:
+        """The same camera with its intrinsics scaled to another image size."""
+        sx, sy = width_px / self.width_px, height_px / self.height_px
+        return CameraModel(
+            width_px=width_px,
+            height_px=height_px,
+            fx_px=self.fx_px * sx,
+            fy_px=self.fy_px * sy,
+            cx_px=(self.cx_px + 0.5) * sx - 0.5,
+            cy_px=(self.cy_px + 0.5) * sy - 0.5,
+            height_m=self.height_m,
+            pitch_deg=self.pitch_deg,
+            roll_deg=self.roll_deg,
+            yaw_deg=self.yaw_deg,
+            forward_offset_m=self.forward_offset_m,
+            lateral_offset_m=self.lateral_offset_m,
+            dist_coeffs=self.dist_coeffs,
+        )
+
+    # -- projection -----------------------------------------------------------------------
+    def pixels_to_rays(self, uv: np.ndarray) -> np.ndarray:
+        """Unit ray directions in the vehicle frame for pixels ``uv``, shape (N, 2) -> (N, 3)."""
+        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        if self.has_distortion:
+            import cv2
+
+            # Iterate to convergence: the default is a fixed 5 iterations (~0.01 px off).
+            criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-10)
+            src, k, d = uv.reshape(-1, 1, 2), self.camera_matrix, np.asarray(self.dist_coeffs)
+            if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4 spells it so
+                xy = cv2.undistortPointsIter(src, k, d, None, None, criteria)
+            else:
+                xy = cv2.undistortPoints(src, k, d, R=None, P=None, criteria=criteria)
+            xy = xy.reshape(-1, 2)
+        else:
+            xy = np.column_stack(
+                ((uv[:, 0] - self.cx_px) / self.fx_px, (uv[:, 1] - self.cy_px) / self.fy_px)
+            )
+        rays_c = np.column_stack((xy, np.ones(len(xy))))
+        rays_v = rays_c @ self._r_vc.T
+        return rays_v / np.linalg.norm(rays_v, axis=1, keepdims=True)
+
+    def pixels_to_ground(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Inverse perspective mapping of pixels onto the water plane.
+
+        Parameters
+        ----------
+        uv : (N, 2) array_like
+            Pixel coordinates (column, row).
+
+        Returns
+        -------
+        xy_m : (N, 2) ndarray
+            Ground points in the vehicle frame (forward, right), metres. Rows for pixels
+            that do not see the water (at or above the horizon) are set to 0.
+        valid : (N,) bool ndarray
+            False where the pixel's ray never meets the water in front of the camera.
+        """
+        rays = self.pixels_to_rays(uv)
+        valid = rays[:, 2] > MIN_RAY_DOWN
+        t = np.where(valid, self.height_m / np.where(valid, rays[:, 2], 1.0), 0.0)
+        pts = self.position_m[None, :2] + rays[:, :2] * t[:, None]
+        pts[~valid] = 0.0
+        return pts, valid
+
+    def ground_to_pixels(self, xyz_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Project vehicle-frame points (N, 3) (or ground points (N, 2), z = 0) to pixels.
+
+        Returns ``(uv, in_front)``: (N, 2) pixel coordinates and a mask of the points that
+        lie in front of the camera (positive depth); ``uv`` is meaningless elsewhere.
+        """
+        pts = np.asarray(xyz_m, dtype=np.float64)
+        pts = pts.reshape(-1, pts.shape[-1])
+        if pts.shape[1] == 2:
+            pts = np.column_stack((pts, np.zeros(len(pts))))
+        p_c = (pts - self.position_m) @ self._r_vc
+        depth = p_c[:, 2]
+        in_front = depth > 1e-6
+        safe = np.where(in_front, depth, 1.0)
+        xn, yn = p_c[:, 0] / safe, p_c[:, 1] / safe
+        if self.has_distortion:
+            import cv2
+
+            obj = np.column_stack((xn, yn, np.ones_like(xn)))
+            uv, _ = cv2.projectPoints(
+                obj, np.zeros(3), np.zeros(3), self.camera_matrix, np.asarray(self.dist_coeffs)
+            )
+            uv = uv.reshape(-1, 2)
+        else:
+            uv = np.column_stack((self.fx_px * xn + self.cx_px, self.fy_px * yn + self.cy_px))
+        return uv, in_front
+
+    def ground_homography(self) -> np.ndarray:
+        """3x3 homography from ground points ``(x, y, 1)`` (vehicle frame, metres) to
+        undistorted pixels ``(u, v, 1)``: ``K [r1 r2 t]`` of the plane z = 0."""
+        r_cv = self._r_vc.T
+        t = -r_cv @ self.position_m
+        return self.camera_matrix @ np.column_stack((r_cv[:, 0], r_cv[:, 1], t))
+
+    def horizon_row_px(self, u_px: float | None = None) -> float:
+        """Image row of the horizon at column ``u_px`` (centre by default), undistorted.
+
+        Rows above (smaller than) it see the sky; it may be negative (off-image)."""
+        u = self.cx_px if u_px is None else u_px
+        # A pixel is on the horizon when its ray has zero downward component.
+        r = self._r_vc[2]  # z (down) component of each camera axis
+        xn = (u - self.cx_px) / self.fx_px
+        if abs(r[1]) < 1e-12:
+            return -math.inf
+        yn = -(r[0] * xn + r[2]) / r[1]
+        return self.fy_px * yn + self.cy_px

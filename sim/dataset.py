@@ -1,0 +1,160 @@
+"""Labelled synthetic datasets: ``paddypilot synth OUTDIR --n 100 --level strong``.
+
+Every frame is a fresh field (row and hill spacing, plant height and layout drawn from
+the ranges below) seen from a random pose near a lane centre, so that a set covers the
+geometry a detector meets, not one field. Deterministic for a seed.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from guidance.camera import CameraModel
+from sim.field import FieldLayout, generate_field
+from sim.labels import ImageLine, Label, write_label
+from sim.levels import appearance_for
+from sim.render import FieldPose, frame_truth, render_frame
+
+TRUTH_ROW_BGR = (0, 0, 255)
+TRUTH_PARTIAL_BGR = (0, 200, 255)
+TRUTH_GUIDANCE_BGR = (255, 64, 0)
+
+
+@dataclass(frozen=True)
+class SynthCamera:
+    """The synthetic camera: the paper's mounting (1.5 m, 60 deg below horizontal)."""
+
+    hfov_deg: float = 60.0
+    height_m: float = 1.5
+    pitch_deg: float = 60.0
+
+    def model(self, width_px: int, height_px: int) -> CameraModel:
+        return CameraModel.from_hfov(width_px, height_px, self.hfov_deg,
+                                     height_m=self.height_m, pitch_deg=self.pitch_deg)
+
+
+@dataclass(frozen=True)
+class PoseRanges:
+    """Per-frame randomisation of the set."""
+
+    row_spacing_m: tuple[float, float] = (0.25, 0.33)
+    hill_spacing_m: tuple[float, float] = (0.12, 0.20)
+    plant_height_m: tuple[float, float] = (0.12, 0.24)
+    lateral_offset_frac: float = 0.3  # of the row spacing, either side of a lane centre
+    yaw_deg: float = 8.0  # either side of the row direction
+
+
+def camera_dict(cam: CameraModel) -> dict[str, object]:
+    """The camera's parameters as stored in a label (init fields only)."""
+    return {f.name: getattr(cam, f.name) for f in fields(cam) if f.init}
+
+
+def camera_from_dict(d: dict[str, object]) -> CameraModel:
+    kw = dict(d)
+    if "dist_coeffs" in kw:
+        kw["dist_coeffs"] = tuple(kw["dist_coeffs"])  # type: ignore[arg-type]
+    return CameraModel(**kw)  # type: ignore[arg-type]
+
+
+def draw_truth(img: np.ndarray, label: Label) -> np.ndarray:
+    """A copy of ``img`` with the label's rows (red), partial rows (orange) and guidance
+    line (blue) drawn over it."""
+    out = img.copy()
+    h = img.shape[0]
+
+    def line(ln: ImageLine, colour: tuple[int, int, int], thick: int) -> None:
+        y0 = ln.y_top
+        p0 = (round(float(ln.x_at(y0)) * 16), round(y0 * 16))
+        p1 = (round(float(ln.x_at(h - 1)) * 16), (h - 1) * 16)
+        cv2.line(out, p0, p1, colour, thick, cv2.LINE_AA, 4)
+
+    for r in label.rows_partial:
+        line(r, TRUTH_PARTIAL_BGR, 1)
+    for r in label.rows:
+        line(r, TRUTH_ROW_BGR, 2)
+    if label.guidance:
+        line(label.guidance, TRUTH_GUIDANCE_BGR, 2)
+    return out
+
+
+def synth_frames(n: int, level: str, seed: int, width_px: int = 640, height_px: int = 480,
+                 camera: SynthCamera | None = None, ranges: PoseRanges | None = None,
+                 ) -> Iterator[tuple[np.ndarray, Label]]:
+    """Yield ``n`` rendered frames (BGR, before JPEG) with their labels."""
+    camera = camera or SynthCamera()
+    ranges = ranges or PoseRanges()
+    appearance = appearance_for(level)
+    cam = camera.model(width_px, height_px)
+    master = np.random.default_rng(seed)
+    for i in range(n):
+        rng = np.random.default_rng(master.integers(2**63))
+        layout = FieldLayout(
+            row_spacing_m=rng.uniform(*ranges.row_spacing_m),
+            hill_spacing_m=rng.uniform(*ranges.hill_spacing_m),
+            plant_height_m=rng.uniform(*ranges.plant_height_m),
+            n_rows=13, row_length_m=6.0, headland_m=1.0,
+        )
+        fld = generate_field(layout, appearance, int(rng.integers(2**31)))
+        lane = int(rng.integers(4, layout.n_rows - 5))
+        pose = FieldPose(
+            x_m=rng.uniform(0.3, 2.5),
+            y_m=layout.lane_centre_y_m(lane)
+            + rng.uniform(-1, 1) * ranges.lateral_offset_frac * layout.row_spacing_m,
+            yaw_deg=rng.uniform(-1, 1) * ranges.yaw_deg,
+        )
+        img = render_frame(fld, cam, pose, rng)
+        truth = frame_truth(fld, cam, pose)
+        label = Label(
+            image=f"{i:04d}.jpg", width=width_px, height=height_px, condition=level,
+            rows=truth.rows, rows_partial=truth.rows_partial, guidance=truth.guidance,
+            truth={"heading_err_deg": round(truth.heading_err_deg, 4),
+                   "xte_m": None if truth.xte_m is None else round(truth.xte_m, 5),
+                   "row_spacing_m": round(layout.row_spacing_m, 4),
+                   "hill_spacing_m": round(layout.hill_spacing_m, 4)},
+            camera=camera_dict(cam),
+        )
+        yield img, label
+
+
+def write_dataset(outdir: str | Path, frames: Iterator[tuple[np.ndarray, Label]],
+                  jpeg_quality: int, overlay: bool = False,
+                  meta: dict[str, object] | None = None) -> Iterator[Path]:
+    """Write frames as JPEG + label JSON (and overlays), then ``index.json``.
+
+    Yields each image path as it is written, so a caller can show progress."""
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    if overlay:
+        (out / "overlay").mkdir(exist_ok=True)
+    names = []
+    for img, label in frames:
+        path = out / label.image
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+        if not ok:
+            raise OSError(f"JPEG encoding failed for {path}")
+        path.write_bytes(buf.tobytes())
+        write_label(path.with_suffix(".json"), label)
+        if overlay:
+            decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+            cv2.imwrite(str(out / "overlay" / (path.stem + ".png")), draw_truth(decoded, label))
+        names.append(label.image)
+        yield path
+    index = {"format": "paddypilot-labels-v1", "images": names, **(meta or {})}
+    (out / "index.json").write_text(json.dumps(index, indent=1, default=str))
+
+
+def synth_dataset(outdir: str | Path, n: int, level: str, seed: int, width_px: int = 640,
+                  height_px: int = 480, overlay: bool = False,
+                  camera: SynthCamera | None = None) -> Iterator[Path]:
+    """Render and write a labelled set; yields each image path as it is written."""
+    camera = camera or SynthCamera()
+    meta = {"level": level, "seed": seed, "n": n, "size": [width_px, height_px],
+            "camera": asdict(camera), "generator": "paddypilot synth"}
+    frames = synth_frames(n, level, seed, width_px, height_px, camera)
+    yield from write_dataset(outdir, frames, appearance_for(level).jpeg_quality, overlay, meta)

@@ -1,0 +1,100 @@
+import math
+
+import numpy as np
+import pytest
+
+from guidance.camera import CameraModel, pitch_from_vertical
+
+
+def cam(**kw):
+    base = dict(height_m=1.5, pitch_deg=60.0)
+    base.update(kw)
+    return CameraModel.from_hfov(640, 480, 60.0, **base)
+
+
+def test_straight_row_is_vertical_through_principal_point():
+    c = cam()
+    pts = np.array([[0.5, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    uv, ok = c.ground_to_pixels(pts)
+    assert ok.all()
+    np.testing.assert_allclose(uv[:, 0], c.cx_px, atol=1e-9)
+    assert uv[0, 1] > uv[1, 1] > uv[2, 1]  # farther is higher in the image
+
+
+def test_optical_axis_hits_ground_at_h_over_tan_pitch():
+    c = cam()
+    xy, ok = c.pixels_to_ground(np.array([[c.cx_px, c.cy_px]]))
+    assert ok[0]
+    assert xy[0, 0] == pytest.approx(1.5 / math.tan(math.radians(60)))
+    assert xy[0, 1] == pytest.approx(0.0)
+
+
+def test_hand_computed_point():
+    # Pitch 90 (looking down), f = 320 px: a ground point 0.3 m right and 0.15 m ahead
+    # of the camera is 320*0.3/1.5 = 64 px right and 32 px up of the centre.
+    c = CameraModel(640, 480, 320.0, 320.0, 320.0, 240.0, height_m=1.5, pitch_deg=90.0)
+    uv, _ = c.ground_to_pixels(np.array([[0.15, 0.3]]))
+    np.testing.assert_allclose(uv[0], [320 + 64, 240 - 32], atol=1e-9)
+
+
+def test_camera_yawed_right_sees_rows_tilt_left():
+    # Camera turned right: the row straight ahead of the vehicle now points to the left
+    # of the camera axis, so its far end is left of its near end in the image.
+    c = cam(yaw_deg=5.0)
+    uv, _ = c.ground_to_pixels(np.array([[0.5, 0.0], [3.0, 0.0]]))
+    assert uv[1, 0] < uv[0, 0]
+    c = cam(yaw_deg=-5.0)
+    uv, _ = c.ground_to_pixels(np.array([[0.5, 0.0], [3.0, 0.0]]))
+    assert uv[1, 0] > uv[0, 0]
+
+
+def test_lateral_row_appears_on_its_side():
+    c = cam()
+    uv, _ = c.ground_to_pixels(np.array([[1.0, 0.3], [1.0, -0.3]]))
+    assert uv[0, 0] > c.cx_px > uv[1, 0]
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(roll_deg=3.0, yaw_deg=-4.0),
+                                dict(forward_offset_m=0.4, lateral_offset_m=-0.1),
+                                dict(dist_coeffs=(-0.2, 0.05, 0.001, -0.001, 0.0))])
+def test_round_trip_pixels_ground_pixels(kw):
+    c = cam(**kw)
+    uv = np.array([[10.0, 470.0], [320.0, 240.0], [600.0, 100.0], [100.0, 5.0]])
+    xy, ok = c.pixels_to_ground(uv)
+    assert ok.all()
+    back, in_front = c.ground_to_pixels(xy)
+    assert in_front.all()
+    np.testing.assert_allclose(back, uv, atol=1e-3)
+
+
+def test_pixels_above_horizon_rejected_not_nan():
+    c = cam(pitch_deg=10.0)  # the horizon is in the image
+    horizon = c.horizon_row_px()
+    assert 0 < horizon < 480
+    xy, ok = c.pixels_to_ground(np.array([[320.0, horizon - 20], [320.0, horizon + 20]]))
+    assert not ok[0] and ok[1]
+    assert np.isfinite(xy).all()
+
+
+def test_homography_matches_projection():
+    c = cam(roll_deg=2.0, yaw_deg=3.0, lateral_offset_m=0.1)
+    g = np.array([[1.0, 0.2], [2.0, -0.4]])
+    h = c.ground_homography()
+    p = np.column_stack((g, np.ones(2))) @ h.T
+    np.testing.assert_allclose(p[:, :2] / p[:, 2:], c.ground_to_pixels(g)[0], atol=1e-9)
+
+
+def test_with_size_scales_consistently():
+    c = cam()
+    small = c.with_size(320, 240)
+    g = np.array([[1.2, 0.1]])
+    np.testing.assert_allclose(small.ground_to_pixels(g)[0] + 0.5,
+                               (c.ground_to_pixels(g)[0] + 0.5) / 2, atol=1e-9)
+
+
+def test_bad_values_raise_clear_errors():
+    with pytest.raises(ValueError, match="pitch_deg"):
+        cam(pitch_deg=120.0)
+    with pytest.raises(ValueError, match="height_m"):
+        cam(height_m=0.0)
+    assert pitch_from_vertical(30.0) == 60.0
