@@ -1,0 +1,141 @@
+"""``paddypilot evaluate``: the paper's Tables 2-4 on a labelled dataset, and more.
+
+Per interference condition and method: mean theta (Eq. 28, deg) and mean d-bar
+(Eq. 29-31, px) over matched rows, as the paper reports them; and what the paper leaves
+out: row recall, row precision, and the share of frames whose guidance line is within
+tolerance (d-bar below 0.3 x the local row spacing, as for rows).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from sim.labels import Label, dataset_items
+from vision import CropRowDetector, DetectorConfig, central_line
+from vision.metrics import d_bar, match_rows
+
+
+@dataclass
+class Tally:
+    """Running totals for one (condition, method)."""
+
+    frames: int = 0
+    theta: list[float] = field(default_factory=list)
+    dbar: list[float] = field(default_factory=list)
+    n_true: int = 0
+    n_detected: int = 0
+    n_false_positive: int = 0
+    guidance_frames: int = 0
+    guidance_ok: int = 0
+    ms: list[float] = field(default_factory=list)
+    unreadable: int = 0
+
+    def summary(self) -> dict[str, float | int | None]:
+        def mean(v: list[float]) -> float | None:
+            return float(np.mean(v)) if v else None
+
+        matched = len(self.theta)
+        return {
+            "frames": self.frames,
+            "theta_deg": mean(self.theta),
+            "d_bar_px": mean(self.dbar),
+            "recall": matched / self.n_true if self.n_true else None,
+            "precision": ((self.n_detected - self.n_false_positive) / self.n_detected
+                          if self.n_detected else None),
+            "guidance_ok": (self.guidance_ok / self.guidance_frames
+                            if self.guidance_frames else None),
+            "true_rows": self.n_true,
+            "detected_rows": self.n_detected,
+            "false_positives": self.n_false_positive,
+            "ms_median": float(np.median(self.ms)) if self.ms else None,
+            "unreadable": self.unreadable,
+        }
+
+
+def true_guidance(label: Label) -> tuple[float, float] | None:
+    """(x_top, x_bottom) of the label's guidance line, derived from its rows if absent."""
+    h = label.height
+    if label.guidance is not None:
+        g = label.guidance
+        return float(g.x_at(0.0)), float(g.x_at(h - 1.0))
+    xt = np.array([r.x_at(0.0) for r in label.rows])
+    xb = np.array([r.x_at(h - 1.0) for r in label.rows])
+    line = central_line(xt, xb, label.width, h, max_gap_ratio=math.inf)
+    return None if line is None else (line.x_top, line.x_bottom)
+
+
+def score_frame(tally: Tally, det, label: Label) -> None:  # type: ignore[no-untyped-def]
+    """Add one frame's detection to the tally."""
+    h, w = label.height, label.width
+
+    def ends(lines) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+        return (np.array([float(r.x_at(0.0)) for r in lines]),
+                np.array([float(r.x_at(h - 1.0)) for r in lines]))
+
+    txt, txb = ends(label.rows)
+    pxt, pxb = ends(label.rows_partial)
+    dxt, dxb = ends(det.rows)
+    m = match_rows(dxt, dxb, txt, txb, h, w, pxt, pxb)
+    tally.frames += 1
+    tally.theta += m.theta_deg
+    tally.dbar += m.d_bar_px
+    tally.n_true += m.n_true
+    tally.n_detected += len(det.rows)
+    tally.n_false_positive += m.n_false_positive
+    tally.ms.append(det.total_ms)
+    truth = true_guidance(label)
+    if truth is not None:
+        tally.guidance_frames += 1
+        if det.guidance is not None:
+            err = d_bar(det.guidance.x_top, det.guidance.x_bottom, truth[0], truth[1], h)
+            tally.guidance_ok += err < m.tolerance_px
+
+
+def evaluate(root: str | Path, methods: list[str], base: DetectorConfig | None = None
+             ) -> Iterator[tuple[int, int, dict[tuple[str, str], Tally]]]:
+    """Evaluate every method on every frame of a labelled folder.
+
+    Yields ``(done, total, tallies)`` after each frame, keyed by (condition, method),
+    so that a caller can show progress; the last yield holds the final numbers."""
+    from dataclasses import replace
+
+    items = dataset_items(root)
+    base = base or DetectorConfig()
+    detectors = {m: CropRowDetector(replace(base, method=m)) for m in methods}
+    tallies: dict[tuple[str, str], Tally] = defaultdict(Tally)
+    for n, (path, label) in enumerate(items, 1):
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        for m, det in detectors.items():
+            t = tallies[(label.condition, m)]
+            if img is None:
+                t.unreadable += 1
+                continue
+            score_frame(t, det.detect(img), label)
+        yield n, len(items), tallies
+
+
+def format_table(tallies: dict[tuple[str, str], Tally]) -> str:
+    """A text table, one line per (condition, method)."""
+    head = (f"{'condition':<14} {'method':<6} {'frames':>6} {'theta':>7} {'d-bar':>7} "
+            f"{'recall':>7} {'prec':>7} {'guide':>7} {'ms':>6}")
+    lines = [head, "-" * len(head)]
+
+    def f(v: float | int | None, fmt: str) -> str:
+        return format(v, fmt) if v is not None else "-"
+
+    for (cond, method), t in sorted(tallies.items()):
+        s = t.summary()
+        lines.append(
+            f"{cond:<14} {method:<6} {s['frames']:>6} {f(s['theta_deg'], '7.3f')} "
+            f"{f(s['d_bar_px'], '7.2f')} {f(s['recall'], '7.3f')} {f(s['precision'], '7.3f')} "
+            f"{f(s['guidance_ok'], '7.3f')} {f(s['ms_median'], '6.2f')}")
+    lines.append("theta: mean angle to the true row (deg, Eq. 28); d-bar: mean distance "
+                 "(px, Eq. 29-31); guide: share of frames with the guidance line in tolerance")
+    return "\n".join(lines)

@@ -1,0 +1,19 @@
+"""Small-island filter (paper 2.1.3): drop 8-connected white components below an area."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+def remove_small_islands(mask: np.ndarray, min_area_px: int) -> np.ndarray:
+    """Binary mask (H, W) uint8 {0, 1} without the 8-connected components smaller than
+    ``min_area_px`` pixels (paper: 30 px at 640x480)."""
+    if min_area_px <= 1 or not mask.any():
+        return mask
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    keep = (stats[:, cv2.CC_STAT_AREA] >= min_area_px).astype(np.uint8)
+    keep[0] = 0  # background
+    if keep[1:].all():
+        return mask
+    return np.take(keep, labels)

@@ -1,0 +1,114 @@
+"""Row lines by least squares and the central guidance line (paper 2.3, last step).
+
+Rows are fitted as x = a*y + b (least squares of x on y): the paper writes y = kx + b,
+which cannot represent a vertical row, the most common row of all for a camera looking
+along them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vision.clustering import RowCluster
+
+
+@dataclass(frozen=True)
+class RowLine:
+    """A detected row: x = slope * y + x_top, pixels.
+
+    ``x_top`` / ``x_bottom`` are the x of the line at the top (y = 0) and bottom
+    (y = H - 1) image borders; ``points`` the number of supporting (merged) feature
+    points; ``residual_px`` their RMS horizontal distance from the line; ``y_min_px`` /
+    ``y_max_px`` the vertical extent of the support."""
+
+    x_top: float
+    x_bottom: float
+    height_px: int
+    points: int
+    residual_px: float
+    y_min_px: float
+    y_max_px: float
+
+    @property
+    def slope(self) -> float:
+        """dx/dy."""
+        return (self.x_bottom - self.x_top) / max(self.height_px - 1, 1)
+
+    def x_at(self, y: float | np.ndarray) -> float | np.ndarray:
+        return self.x_top + self.slope * np.asarray(y, float)
+
+    def as_dict(self) -> dict[str, float | int]:
+        return {"x_top": round(self.x_top, 2), "x_bottom": round(self.x_bottom, 2),
+                "points": self.points}
+
+
+@dataclass(frozen=True)
+class GuidanceLine:
+    """The central guidance line: the midline of the two rows enclosing the bottom-centre
+    pixel, and the indices of those rows in the sorted row list."""
+
+    x_top: float
+    x_bottom: float
+    height_px: int
+    left: int
+    right: int
+
+    def x_at(self, y: float | np.ndarray) -> float | np.ndarray:
+        return self.x_top + (self.x_bottom - self.x_top) / max(self.height_px - 1, 1) * \
+            np.asarray(y, float)
+
+    def as_dict(self) -> dict[str, float]:
+        return {"x_top": round(self.x_top, 2), "x_bottom": round(self.x_bottom, 2)}
+
+
+def fit_row(cluster: RowCluster, height_px: int) -> RowLine:
+    """Least-squares line x = a*y + b through a cluster's points."""
+    y, x = cluster.y, cluster.x
+    a, b = cluster.line
+    resid = x - (a * y + b)
+    return RowLine(x_top=float(b), x_bottom=float(a * (height_px - 1) + b),
+                   height_px=height_px, points=len(x),
+                   residual_px=float(np.sqrt(np.mean(resid**2))),
+                   y_min_px=float(y.min()), y_max_px=float(y.max()))
+
+
+def central_line(x_top: np.ndarray, x_bottom: np.ndarray, width_px: int, height_px: int,
+                 max_gap_ratio: float = 1.6) -> GuidanceLine | None:
+    """The midline of the two adjacent rows that enclose the bottom-centre pixel.
+
+    Parameters
+    ----------
+    x_top, x_bottom : (N,) array_like
+        Rows as their x at y = 0 and y = H - 1, sorted by ``x_bottom``.
+    max_gap_ratio : float
+        With three or more rows, a pair whose gap at the bottom exceeds this multiple
+        of the median gap of the others is taken as a missed row between them: no line.
+
+    Returns
+    -------
+    GuidanceLine or None
+        None when no pair of rows encloses x = (W - 1) / 2 at y = H - 1.
+
+    Notes
+    -----
+    The midpoint (not the angle bisector) of the two lines at every image row: for a
+    camera without roll an image row sees the water at one depth, so midpoints in the
+    image are midpoints on the water and the midline is the image of the lane centre.
+    """
+    xt, xb = np.asarray(x_top, float), np.asarray(x_bottom, float)
+    if len(xb) < 2:
+        return None
+    centre = (width_px - 1) / 2.0
+    right = int(np.searchsorted(xb, centre, side="left"))
+    if right == 0 or right == len(xb):
+        return None
+    left = right - 1
+    gaps = np.diff(xb)
+    if len(gaps) >= 2:
+        others = np.delete(gaps, left)
+        if gaps[left] > max_gap_ratio * np.median(others):
+            return None
+    return GuidanceLine((xt[left] + xt[right]) / 2, (xb[left] + xb[right]) / 2, height_px,
+                        left, right)
