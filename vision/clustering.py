@@ -8,6 +8,9 @@ Where the paper is silent or ambiguous
 * Second horizontal pass: the paper splits a cluster again when ``d_avg * (n - 1)``,
   its width, is at least ``H/10``; a width is horizontal, so ``W/10`` is meant and used
   (``split_width_frac``).
+* "Distance to the last point" is taken after moving the last point along the
+  cluster's own slope to the current strip: a row at 45 deg near the image side moves
+  one strip height sideways per strip, which would otherwise read as a jump.
 * T_p and T_l, the vertical thresholds, are not given. Both are fractions of the
   *local row spacing* in the image, ``s(y)``, estimated from the horizontal clusters of
   the frame itself (:func:`row_spacing_model`): a row may move by well under half a
@@ -98,35 +101,57 @@ class SpacingModel:
         return np.maximum(self.c0 + self.c1 * np.asarray(y, float), self.floor_px)
 
 
-def row_spacing_model(clusters: StripClusters, image_width_px: int,
-                      default_frac: float = 0.15) -> SpacingModel:
-    """Fit s(y) from the gaps between neighbouring clusters of each strip.
-
-    On a flat field seen without roll, the spacing of parallel rows along an image row
-    grows linearly with the row's distance below the vanishing point, so s(y) is a
-    line. Each strip with two or more clusters gives its median gap; gaps from
-    distractors (too small) or missed rows (too large) are outvoted by the median and
-    by discarding strips far from the frame's overall median. With too little evidence
-    s(y) is the constant ``default_frac * W``.
-    """
-    floor = 0.03 * image_width_px
+def _strip_median_gaps(clusters: StripClusters) -> tuple[np.ndarray, np.ndarray]:
+    """(y, median gap between neighbouring clusters) of every strip with two or more."""
     strip = clusters.strip
     same = strip[1:] == strip[:-1]
     gaps, gap_strip = np.diff(clusters.x)[same], strip[1:][same]
     if len(gaps) == 0:
-        return SpacingModel(default_frac * image_width_px, 0.0, floor)
+        return np.zeros(0), np.zeros(0)
     order = np.lexsort((gaps, gap_strip))
     gaps, gap_strip = gaps[order], gap_strip[order]
     ks, first, count = np.unique(gap_strip, return_index=True, return_counts=True)
     medians = (gaps[first + (count - 1) // 2] + gaps[first + count // 2]) / 2.0
-    ys = clusters.y[np.searchsorted(strip, ks)]
-    med = np.median(medians)
-    ok = (medians > 0.5 * med) & (medians < 2.0 * med)
-    if ok.sum() >= 4 and np.ptp(ys[ok]) > 0:
-        c1, c0 = np.polyfit(ys[ok], medians[ok], 1)
-        if c1 >= 0:  # wider toward the bottom, as perspective requires
-            return SpacingModel(float(c0), float(c1), floor)
-    return SpacingModel(float(med), 0.0, floor)
+    return clusters.y[np.searchsorted(strip, ks)], medians
+
+
+def row_spacing_model(clusters: StripClusters, image_width_px: int,
+                      default_frac: float = 0.15,
+                      vanishing_point: np.ndarray | None = None) -> SpacingModel:
+    """Fit s(y), the local row spacing, from the gaps between neighbouring clusters.
+
+    On a flat field seen without roll, the spacing of parallel rows along an image row
+    is proportional to the row's distance below the vanishing point: s(y) = c (y - y_vp).
+    With a known ``vanishing_point`` (homogeneous, 3) only c is fitted, as the median of
+    gap / (y - y_vp) over the strips. Without one, s(y) = c0 + c1 y is fitted to each
+    strip's median gap, twice, dropping strips more than 1.5x off the first fit (gaps
+    from distractors are too small, from missed rows too large). With too little
+    evidence s(y) is the constant ``default_frac * W``.
+    """
+    floor = 0.03 * image_width_px
+    ys, gaps = _strip_median_gaps(clusters)
+    if len(gaps) == 0:
+        return SpacingModel(default_frac * image_width_px, 0.0, floor)
+    if vanishing_point is not None and abs(vanishing_point[2]) > 1e-12:
+        y_vp = vanishing_point[1] / vanishing_point[2]
+        below = ys > y_vp + 1.0
+        if below.sum() >= 2:
+            c = float(np.median(gaps[below] / (ys[below] - y_vp)))
+            return SpacingModel(-c * y_vp, c, floor)
+    if vanishing_point is not None:  # parallel rows: constant spacing
+        return SpacingModel(float(np.median(gaps)), 0.0, floor)
+    keep = np.ones(len(gaps), bool)
+    model = SpacingModel(float(np.median(gaps)), 0.0, floor)
+    for _ in range(2):
+        if keep.sum() < 4 or np.ptp(ys[keep]) == 0:
+            break
+        c1, c0 = np.polyfit(ys[keep], gaps[keep], 1)
+        if c1 < 0:  # narrower toward the bottom contradicts perspective
+            break
+        model = SpacingModel(float(c0), float(c1), floor)
+        ratio = gaps / np.maximum(model.at(ys), 1e-6)
+        keep = (ratio > 1 / 1.5) & (ratio < 1.5)
+    return model
 
 
 def fit_line(y: np.ndarray, x: np.ndarray) -> tuple[float, float]:
@@ -162,6 +187,7 @@ class _Chains:
         self.sx = np.zeros(0)
         self.sxy = np.zeros(0)
         self.last_x = np.zeros(0)
+        self.last_y = np.zeros(0)
         self.last_strip = np.zeros(0, int)
 
     def __len__(self) -> int:
@@ -175,6 +201,7 @@ class _Chains:
         self.sx[chain] += x
         self.sxy[chain] += x * y
         self.last_x[chain] = x
+        self.last_y[chain] = y
         self.last_strip[chain] = strip
         for c, p in zip(chain, point, strict=True):
             self.members[c].append(int(p))
@@ -188,20 +215,37 @@ class _Chains:
         self.sx = np.concatenate((self.sx, x))
         self.sxy = np.concatenate((self.sxy, x * y))
         self.last_x = np.concatenate((self.last_x, x))
+        self.last_y = np.concatenate((self.last_y, np.full(m, y)))
         self.last_strip = np.concatenate((self.last_strip, np.full(m, strip)))
 
-    def predict(self, y: float) -> tuple[np.ndarray, np.ndarray]:
-        """x of each cluster's fitted line at ``y``, and where a line exists."""
+    def predict(self, y: float, min_line_points: int, vanishing_point: np.ndarray | None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For each cluster at row ``y``: x of its fitted line, x continued from its last
+        point along the line's slope, and where a line exists.
+
+        Clusters of fewer than ``min_line_points`` have no line of their own (two points
+        give too noisy a slope): they are continued toward the vanishing point when one
+        is known, which then also serves as their line, else straight up."""
         var = self.n * self.syy - self.sy**2
-        ok = var > 1e-9
-        a = (self.n * self.sxy - self.sy * self.sx) / np.where(ok, var, 1.0)
+        ok = (var > 1e-9) & (self.n >= min_line_points)
+        a = np.where(ok, (self.n * self.sxy - self.sy * self.sx) / np.where(ok, var, 1.0), 0.0)
         b = (self.sx - a * self.sy) / np.maximum(self.n, 1)
-        return a * y + b, ok
+        on_line = a * y + b
+        if vanishing_point is not None:
+            vx, vy, vw = vanishing_point
+            dx, dy = vx - vw * self.last_x, vy - vw * self.last_y
+            usable = ~ok & (np.abs(dy) > 1e-9 * (np.abs(dx) + 1))
+            a_vp = np.where(usable, dx / np.where(usable, dy, 1.0), 0.0)
+            a = np.where(usable, a_vp, a)
+            on_line = np.where(usable, self.last_x + a_vp * (y - self.last_y), on_line)
+            ok = ok | usable
+        return on_line, self.last_x + a * (y - self.last_y), ok
 
 
 def vertical_clusters(clusters: StripClusters, spacing: SpacingModel,
                       tp_frac: float = 0.35, tl_frac: float = 0.25, min_points: int = 6,
-                      min_line_points: int = 3) -> list[RowCluster]:
+                      min_line_points: int = 3, vanishing_point: np.ndarray | None = None
+                      ) -> list[RowCluster]:
     """Vertical clustering (Algorithm 1), strips from the bottom up.
 
     A point joins the nearest existing cluster that accepts it: with no gap (the
@@ -209,7 +253,8 @@ def vertical_clusters(clusters: StripClusters, spacing: SpacingModel,
     s(y) of that point; after a gap, within T_l = tl_frac * s(y) of the cluster's
     fitted line (of the last point while the cluster has fewer than
     ``min_line_points``). A cluster takes at most one point per strip. Clusters with
-    fewer than ``min_points`` points are dropped.
+    fewer than ``min_points`` points are dropped. With a homogeneous ``vanishing_point``
+    (3,), young clusters are continued along the line through it (see ``_Chains``).
     """
     chains = _Chains()
     strips = clusters.strip
@@ -220,9 +265,9 @@ def vertical_clusters(clusters: StripClusters, spacing: SpacingModel,
         unmatched = np.ones(len(idx), bool)
         if len(chains):
             s = float(spacing.at(y))
-            pred, has_line = chains.predict(y)
-            by_line = (chains.last_strip - k > 1) & has_line & (chains.n >= min_line_points)
-            ref = np.where(by_line, pred, chains.last_x)
+            on_line, from_last, has_line = chains.predict(y, min_line_points, vanishing_point)
+            by_line = (chains.last_strip - k > 1) & has_line
+            ref = np.where(by_line, on_line, from_last)
             limit = np.where(by_line, tl_frac * s, tp_frac * s)
             dist = np.abs(xs[:, None] - ref[None, :])
             pi, ci = np.nonzero(dist < limit[None, :])

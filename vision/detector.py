@@ -22,6 +22,9 @@ from typing import Literal
 import numpy as np
 
 from vision.clustering import (
+    RowCluster,
+    SpacingModel,
+    StripClusters,
     horizontal_clusters,
     merge_duplicate_rows,
     row_spacing_model,
@@ -32,6 +35,7 @@ from vision.indices import INDICES, grey_index
 from vision.islands import remove_small_islands
 from vision.rows import GuidanceLine, RowLine, central_line, fit_row
 from vision.threshold import OtsuResult, histogram, otsu2, otsu3
+from vision.vanishing import consistent_rows
 
 Method = Literal["auto", "otsu3", "otsu2"]
 METHODS = ("auto", "otsu3", "otsu2")
@@ -78,6 +82,16 @@ class DetectorConfig:
         T_p and T_l as fractions of the local row spacing (``vision.clustering``).
     min_row_points : int
         Clusters with fewer points are dropped (paper: 6).
+    outlier_frac : float
+        Row refit without points farther than this fraction of the local row spacing
+        from the first fit (:func:`vision.rows.fit_row`).
+    vanishing_tolerance_deg : float
+        Drop rows that miss the vanishing point most rows share by more than this
+        (``vision.vanishing``, beyond the paper); 0 turns the check off.
+    vanishing_refine : bool
+        Cluster a second time with the vanishing point of the first pass as a prior
+        for the direction of young clusters (``vision.clustering``), which lets sparse,
+        steep rows chain up.
     guidance_max_gap_ratio : float
         See :func:`vision.rows.central_line`.
     keep_debug : bool
@@ -86,11 +100,11 @@ class DetectorConfig:
 
     method: Method = "auto"
     index: str = "exg"
-    crop_min_exg: float = 0.10
+    crop_min_exg: float = 0.05
     min_eta: float = 0.5
-    auto_min_middle_exg: float = 0.16
+    auto_min_middle_exg: float = 0.14
     auto_min_middle_prob: float = 0.05
-    auto_min_top_exg: float = 0.35
+    auto_min_top_exg: float = 0.25
     island_min_area_px: int = 30
     strip_height_px: int = 20
     strip_mu: float = 0.3
@@ -99,6 +113,9 @@ class DetectorConfig:
     tp_frac: float = 0.35
     tl_frac: float = 0.25
     min_row_points: int = 6
+    outlier_frac: float = 0.15
+    vanishing_tolerance_deg: float = 3.0
+    vanishing_refine: bool = True
     guidance_max_gap_ratio: float = 1.6
     reference_height_px: int = 480
     keep_debug: bool = False
@@ -221,11 +238,11 @@ class CropRowDetector:
         lap("features")
         hc = horizontal_clusters(points, w_img, cfg.cluster_alpha, cfg.split_width_frac)
         spacing = row_spacing_model(hc, w_img)
-        chains = vertical_clusters(hc, spacing, cfg.tp_frac,
-                                   cfg.tl_frac, cfg.min_row_points)
-        chains = merge_duplicate_rows(chains, spacing, cfg.tl_frac)
+        chains, rows, vp = self._rows(hc, spacing, h_img, None)
+        if cfg.vanishing_refine and vp is not None:
+            spacing = row_spacing_model(hc, w_img, vanishing_point=vp)
+            chains, rows, vp = self._rows(hc, spacing, h_img, vp)
         lap("clustering")
-        rows = sorted((fit_row(c, h_img) for c in chains), key=lambda r: r.x_bottom)
         guidance = central_line(np.array([r.x_top for r in rows]),
                                 np.array([r.x_bottom for r in rows]), w_img, h_img,
                                 cfg.guidance_max_gap_ratio)
@@ -235,3 +252,27 @@ class CropRowDetector:
             debug = {"grey": grey, "mask": mask, "points": points, "strip_clusters": hc,
                      "row_clusters": chains, "spacing": spacing, "otsu": otsu}
         return Detection(w_img, h_img, rows, guidance, method, int(k), t, debug)
+
+    def _rows(self, hc: StripClusters, spacing: SpacingModel, h_img: int,
+              vp: np.ndarray | None) -> tuple[list[RowCluster], list[RowLine], np.ndarray | None]:
+        """Vertical clustering, merging, fitting and the vanishing-point check.
+
+        Returns the kept clusters, their rows sorted by ``x_bottom``, and the vanishing
+        point they share (None with fewer than two rows)."""
+        cfg = self.config
+        chains = vertical_clusters(hc, spacing, cfg.tp_frac, cfg.tl_frac, cfg.min_row_points,
+                                   vanishing_point=vp)
+        chains = merge_duplicate_rows(chains, spacing, cfg.tl_frac)
+        fitted = [(fit_row(c, h_img, cfg.outlier_frac * float(spacing.at(float(c.y.mean())))),
+                   c) for c in chains]
+        fitted.sort(key=lambda rc: rc[0].x_bottom)
+        rows = [r for r, _ in fitted]
+        vp_new = None
+        if cfg.vanishing_tolerance_deg > 0 and len(rows) >= 2:
+            keep, vp_new = consistent_rows(
+                np.array([r.x_top for r in rows]), np.array([r.x_bottom for r in rows]),
+                np.array([(r.y_min_px + r.y_max_px) / 2 for r in rows]),
+                np.array([r.points for r in rows], float), h_img,
+                cfg.vanishing_tolerance_deg)
+            fitted = [rc for rc, k in zip(fitted, keep, strict=True) if k]
+        return [c for _, c in fitted], [r for r, _ in fitted], vp_new

@@ -57,6 +57,10 @@ def extract_feature_points(mask: np.ndarray, strip_height_px: int, mu: float = 0
     jumps = np.diff(padded, axis=1)
     ks, starts = np.nonzero(jumps == 1)
     _, ends = np.nonzero(jumps == -1)  # same row-major order as the starts
+    # A run cut by the image's side is a plant partly out of view: its midpoint is not
+    # the row's centre but pulled inward, so it gives no feature point.
+    inside = (starts > 0) & (ends < w_img)
+    ks, starts, ends = ks[inside], starts[inside], ends[inside]
     strip_y = top + np.arange(n) * h + (h - 1) / 2.0
     x = (starts + ends - 1) / 2.0
     return FeaturePoints(x=x, y=strip_y[ks], strip=ks, width=(ends - starts).astype(float),

@@ -63,10 +63,19 @@ class GuidanceLine:
         return {"x_top": round(self.x_top, 2), "x_bottom": round(self.x_bottom, 2)}
 
 
-def fit_row(cluster: RowCluster, height_px: int) -> RowLine:
-    """Least-squares line x = a*y + b through a cluster's points."""
+def fit_row(cluster: RowCluster, height_px: int, outlier_px: float | None = None) -> RowLine:
+    """Least-squares line x = a*y + b through a cluster's points.
+
+    With ``outlier_px``, the line is fitted once more without the points farther than
+    that from the first fit (a weed beside the row pulls a least-squares line less
+    than it pulls the mean), keeping at least half of the points."""
     y, x = cluster.y, cluster.x
     a, b = cluster.line
+    if outlier_px is not None and len(x) > 3:
+        inl = np.abs(x - (a * y + b)) <= outlier_px
+        if 2 * inl.sum() >= len(x) and not inl.all():
+            y, x = y[inl], x[inl]
+            a, b = RowCluster(x, y).line
     resid = x - (a * y + b)
     return RowLine(x_top=float(b), x_bottom=float(a * (height_px - 1) + b),
                    height_px=height_px, points=len(x),
