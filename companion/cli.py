@@ -64,6 +64,177 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- detect --------------------------------------------------------------------------------
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+
+
+def image_paths(inputs: Sequence[Path]) -> list[Path]:
+    """Files as given, and the images inside folders (sorted); missing paths kept so
+    that they are reported as unreadable, not silently dropped."""
+    out: list[Path] = []
+    for p in inputs:
+        if p.is_dir():
+            out += sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
+        else:
+            out.append(p)
+    return out
+
+
+def _add_detector_options(p: argparse.ArgumentParser, many_methods: bool = False) -> None:
+    from vision import METHODS
+    from vision.indices import INDICES
+
+    if many_methods:
+        p.add_argument("--method", action="append", choices=METHODS, dest="methods",
+                       help="threshold method; repeat to compare (default: otsu3 and otsu2)")
+    else:
+        p.add_argument("--method", choices=METHODS, default=None,
+                       help="auto (default): 3 classes when green distractors are present, "
+                       "else 2; otsu3: the paper's treble-classification Otsu; otsu2: "
+                       "the paper's 'traditional' typical Otsu")
+    p.add_argument("--index", choices=INDICES, default=None,
+                   help="grey-level index (default exg, as in the paper)")
+    p.add_argument("--config", type=Path, default=None,
+                   help="TOML file whose [detector] section sets any DetectorConfig field")
+
+
+def detector_config(args: argparse.Namespace, method: str | None = None):  # type: ignore[no-untyped-def]
+    """DetectorConfig from --config, then --method / --index on top."""
+    from dataclasses import replace
+
+    from companion.config import load_config
+
+    cfg = load_config(args.config).detector if args.config else None
+    from vision import DetectorConfig
+
+    cfg = cfg or DetectorConfig()
+    overrides = {}
+    m = method or getattr(args, "method", None)
+    if m:
+        overrides["method"] = m
+    if args.index:
+        overrides["index"] = args.index
+    return replace(cfg, **overrides)
+
+
+def _add_detect(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "detect", help="detect crop rows in images",
+        description="Run the crop-row detector on images or folders of images. Prints a "
+        "summary line per image, or with --json one JSON object per image per line: "
+        '{"image", "width", "height", "ms", "rows": [{"x_top", "x_bottom", "points"}], '
+        '"guidance": {"x_top", "x_bottom"} or null}; x_top is x at y = 0, x_bottom at '
+        "y = H - 1. Unreadable files are reported and skipped; the exit code is 1 if any.",
+        epilog="example: paddypilot detect field/*.jpg --json --overlay out/overlay")
+    p.add_argument("inputs", nargs="+", type=Path, metavar="IMAGE_OR_DIR")
+    _add_detector_options(p)
+    p.add_argument("--json", action="store_true", help="JSON Lines on stdout")
+    p.add_argument("--overlay", type=Path, metavar="OUTDIR",
+                   help="write NAME.png per image with points, clusters, rows and guidance")
+    p.set_defaults(func=_cmd_detect)
+
+
+def _cmd_detect(args: argparse.Namespace) -> int:
+    import json
+
+    import cv2
+
+    from vision import CropRowDetector
+    from vision.overlay import draw_detection
+
+    cfg = detector_config(args)
+    if args.overlay:
+        from dataclasses import replace
+
+        cfg = replace(cfg, keep_debug=True)
+        args.overlay.mkdir(parents=True, exist_ok=True)
+    det = CropRowDetector(cfg)
+    failed = 0
+    for path in image_paths(args.inputs):
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            failed += 1
+            print(f"detect: cannot read {path} (missing, not an image, or corrupt); skipped",
+                  file=sys.stderr)
+            continue
+        r = det.detect(img)
+        if args.json:
+            print(json.dumps({
+                "image": str(path), "width": r.width_px, "height": r.height_px,
+                "ms": round(r.total_ms, 3), "rows": [row.as_dict() for row in r.rows],
+                "guidance": r.guidance.as_dict() if r.guidance else None}), flush=True)
+        else:
+            g = (f"guidance x {r.guidance.x_bottom:.1f} px at the bottom" if r.guidance
+                 else "no guidance line")
+            print(f"{path}: {len(r.rows)} rows, {g}, {r.method}, {r.total_ms:.1f} ms")
+        if args.overlay:
+            cv2.imwrite(str(args.overlay / (path.stem + ".png")), draw_detection(img, r, True))
+    return 1 if failed else 0
+
+
+# -- evaluate ------------------------------------------------------------------------------
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evaluate", help="accuracy on a labelled dataset (the paper's Tables 2-4)",
+        description="Per condition and method: mean theta (Eq. 28, deg) and d-bar (Eq. "
+        "29-31, px) over matched rows, row recall and precision (a detection matches a "
+        "true row when its d-bar is under 0.3 x the local row spacing), and the share of "
+        "frames whose guidance line is within that tolerance.",
+        epilog="example: paddypilot evaluate out/strong --method otsu3 --method otsu2")
+    p.add_argument("dataset", type=Path, help="folder of images + label JSONs")
+    _add_detector_options(p, many_methods=True)
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_evaluate)
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    import json
+
+    from companion.evaluate import evaluate, format_table
+
+    methods = args.methods or ["otsu3", "otsu2"]
+    try:
+        run = evaluate(args.dataset, methods, detector_config(args, methods[0]))
+        first = next(run)
+    except ValueError as e:
+        raise SystemExit(f"evaluate: {e}") from None
+    tallies = first[2]  # updated in place by every later step of the run
+    for _ in _progress(run, first[1] - 1, "evaluate", args.quiet or args.json):
+        pass
+    if args.json:
+        print(json.dumps({f"{c}/{m}": t.summary() for (c, m), t in sorted(tallies.items())},
+                         indent=1))
+    else:
+        print(format_table(tallies))
+    unreadable = sum(t.unreadable for t in tallies.values())
+    return 1 if unreadable else 0
+
+
+# -- bench ---------------------------------------------------------------------------------
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "bench", help="detector speed per stage, with same-run baselines",
+        description="Single-threaded per-stage median and p95 times of the detector on "
+        "rendered frames, and the 3-class threshold search against OpenCV's Otsu and "
+        "scikit-image's threshold_multiotsu on the same images, as ratios.")
+    p.add_argument("--size", type=parse_size, default=(640, 480), help="WxH (default 640x480)")
+    p.add_argument("--frames", type=int, default=30, help="frames (default 30)")
+    p.add_argument("--level", choices=LEVELS, default="moderate")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_bench)
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    import json
+
+    from companion.bench import format_bench, run_bench
+
+    r = run_bench(args.size[0], args.size[1], args.frames, args.level)
+    print(json.dumps(r, indent=1) if args.json else format_bench(r))
+    return 0
+
+
 # -- demo ----------------------------------------------------------------------------------
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the first thing to run: a synthetic dataset per level",
@@ -95,15 +266,20 @@ def build_parser() -> argparse.ArgumentParser:
         "MAVLink.",
         epilog="Run 'paddypilot COMMAND --help' for the options of a command.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in (_add_synth, _add_demo):
+    for add in (_add_synth, _add_detect, _add_evaluate, _add_bench, _add_demo):
         add(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from companion.config import ConfigError
+
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
+    except ConfigError as e:
+        print(f"paddypilot: configuration error: {e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -10,7 +10,8 @@ Ground truth (:class:`FrameTruth`) follows the project's label format (``sim.lab
 each row is the image of its centreline on the water, where the hills are planted (a
 definition that does not depend on any detector). Plants rise toward the camera, so near
 the image corners the foliage a detector sees lies a few pixels outward of that line
-(about 5 px at 640x480 with the default camera), as it does in a real camera; the guidance line is the centre of the lane whose rows enclose the bottom-centre
+(about 5 px at 640x480 with the default camera), as it does in a real camera; the
+guidance line is the centre of the lane whose rows enclose the bottom-centre
 pixel; heading and cross-track errors follow the sign convention of ``guidance.camera``.
 """
 

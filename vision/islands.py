@@ -11,7 +11,7 @@ def remove_small_islands(mask: np.ndarray, min_area_px: int) -> np.ndarray:
     ``min_area_px`` pixels (paper: 30 px at 640x480)."""
     if min_area_px <= 1 or not mask.any():
         return mask
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    _n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     keep = (stats[:, cv2.CC_STAT_AREA] >= min_area_px).astype(np.uint8)
     keep[0] = 0  # background
     if keep[1:].all():

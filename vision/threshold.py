@@ -11,6 +11,7 @@ partition of the pixels as the first maximum that scikit-image returns.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -69,7 +70,7 @@ def _result(hist: np.ndarray, thresholds: tuple[int, ...], sigma_b: float,
     levels = np.arange(len(p))
     edges = (-1, *thresholds, len(p) - 1)
     probs, means = [], []
-    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+    for lo, hi in itertools.pairwise(edges):
         pc = p[lo + 1 : hi + 1].sum()
         probs.append(float(pc))
         means.append(float(np.dot(levels[lo + 1 : hi + 1], p[lo + 1 : hi + 1]) / pc)

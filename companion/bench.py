@@ -1,0 +1,116 @@
+"""``paddypilot bench``: per-stage detector timings with same-run baselines.
+
+Speed goals are judged here, not in unit tests. Everything runs single-threaded
+(``cv2.setNumThreads(1)``) on frames rendered in the same run, and the threshold search
+is compared, on the same grey images, with OpenCV's two-class Otsu and with
+scikit-image's ``threshold_multiotsu``: the ratios are what to compare across machines.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from sim.dataset import synth_frames
+from vision import CropRowDetector, DetectorConfig
+from vision.indices import exg
+from vision.threshold import histogram, otsu3
+
+
+@dataclass(frozen=True)
+class Timing:
+    median_ms: float
+    p95_ms: float
+
+    @classmethod
+    def of(cls, samples_ms: list[float]) -> Timing:
+        a = np.asarray(samples_ms)
+        return cls(float(np.median(a)), float(np.percentile(a, 95)))
+
+
+def _time(fn: Callable[[], object], repeats: int) -> list[float]:
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out.append((time.perf_counter() - t0) * 1e3)
+    return out
+
+
+def run_bench(width_px: int = 640, height_px: int = 480, n_frames: int = 30,
+              level: str = "moderate", repeats: int = 5,
+              config: DetectorConfig | None = None) -> dict[str, object]:
+    """Time the detector and the baselines; returns a JSON-ready dict."""
+    cv2.setNumThreads(1)
+    frames = [img for img, _ in synth_frames(n_frames, level, seed=2024, width_px=width_px,
+                                             height_px=height_px)]
+    det = CropRowDetector(config or DetectorConfig())
+    stages: dict[str, list[float]] = {}
+    totals: list[float] = []
+    for img in frames:
+        det.detect(img)  # warm-up of this frame's buffers
+        for _ in range(repeats):
+            r = det.detect(img)
+            totals.append(r.total_ms)
+            for k, v in r.timings_ms.items():
+                stages.setdefault(k, []).append(v)
+    greys = [exg(img) for img in frames]
+    ours, hist_ms, cv_otsu, sk = [], [], [], []
+    try:
+        from skimage.filters import threshold_multiotsu
+    except ImportError:  # scikit-image is a dev extra
+        threshold_multiotsu = None
+    for g in greys:
+        hist = histogram(g)
+        ours += _time(lambda h=hist: otsu3(h), repeats)
+        hist_ms += _time(lambda g=g: histogram(g), repeats)
+        cv_otsu += _time(lambda g=g: cv2.threshold(g, 0, 255, cv2.THRESH_BINARY
+                                                   + cv2.THRESH_OTSU), repeats)
+        if threshold_multiotsu is not None:
+            sk += _time(lambda g=g: threshold_multiotsu(g, classes=3), repeats)
+    search = Timing.of(ours)
+    with_hist = Timing.of([a + b for a, b in zip(ours, hist_ms, strict=True)])
+    out: dict[str, object] = {
+        "size": [width_px, height_px], "frames": n_frames, "level": level,
+        "threads": cv2.getNumThreads(),
+        "detect_ms": Timing.of(totals).__dict__,
+        "stages_ms": {k: Timing.of(v).__dict__ for k, v in stages.items()},
+        "otsu3_search_ms": search.__dict__,
+        "otsu3_with_histogram_ms": with_hist.__dict__,
+        "cv2_otsu2_ms": Timing.of(cv_otsu).__dict__,
+        "detect_fps": 1e3 / Timing.of(totals).median_ms,
+    }
+    if sk:
+        out["skimage_multiotsu_ms"] = Timing.of(sk).__dict__
+        out["ratio_skimage_over_otsu3_search"] = Timing.of(sk).median_ms / search.median_ms
+        out["ratio_skimage_over_otsu3_with_histogram"] = (Timing.of(sk).median_ms
+                                                         / with_hist.median_ms)
+    out["ratio_otsu3_with_histogram_over_cv2_otsu2"] = (with_hist.median_ms
+                                                       / Timing.of(cv_otsu).median_ms)
+    return out
+
+
+def format_bench(r: dict[str, object]) -> str:
+    lines = [f"detector on {r['frames']} {r['level']} frames of {r['size'][0]}x{r['size'][1]}"  # type: ignore[index]
+             f", {r['threads']} thread(s); median / p95 ms"]
+    for k, v in r["stages_ms"].items():  # type: ignore[union-attr]
+        lines.append(f"  {k:<12} {v['median_ms']:7.3f} / {v['p95_ms']:7.3f}")
+    d = r["detect_ms"]
+    lines.append(f"  {'detect':<12} {d['median_ms']:7.3f} / {d['p95_ms']:7.3f}"  # type: ignore[index]
+                 f"   ({r['detect_fps']:.0f} fps)")
+    lines.append("threshold search on the same grey frames:")
+    for key, name in (("otsu3_search_ms", "3-class Otsu search (ours)"),
+                      ("otsu3_with_histogram_ms", "  + its histogram"),
+                      ("cv2_otsu2_ms", "cv2 2-class Otsu (baseline)"),
+                      ("skimage_multiotsu_ms", "skimage threshold_multiotsu (baseline)")):
+        if key in r:
+            lines.append(f"  {name:<40} {r[key]['median_ms']:7.3f} ms")  # type: ignore[index]
+    for key in ("ratio_skimage_over_otsu3_search", "ratio_skimage_over_otsu3_with_histogram",
+                "ratio_otsu3_with_histogram_over_cv2_otsu2"):
+        if key in r:
+            lines.append(f"  {key:<40} {r[key]:7.2f}x")
+    return "\n".join(lines)

@@ -1,0 +1,154 @@
+"""One TOML file for everything: ``paddypilot.toml``.
+
+Each section is one frozen dataclass of the package that owns it::
+
+    [detector]   vision.DetectorConfig
+    [camera]     guidance.CameraConfig     (mounting height and pitch are required)
+    [guidance]   guidance.GuidanceConfig
+    [run]        companion.run.RunConfig
+
+Keys are the dataclass fields, with their units in their names. Unknown keys, wrong
+types and impossible values are rejected at start with the section, key, value and what
+is allowed (:class:`ConfigError`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin
+
+
+class ConfigError(ValueError):
+    """A configuration value that cannot be used; the message names key and value."""
+
+
+def _check_type(section: str, key: str, value: Any, hint: Any) -> Any:
+    """Return ``value`` converted to ``hint`` where that is lossless, else raise."""
+    where = f"[{section}] {key} = {value!r}"
+    origin = get_origin(hint)
+    if origin is Literal:
+        if value not in get_args(hint):
+            raise ConfigError(f"{where}: must be one of {list(get_args(hint))}")
+        return value
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in get_args(hint) if a is not type(None)]
+        if value is None:
+            return None
+        for a in args:
+            try:
+                return _check_type(section, key, value, a)
+            except ConfigError:
+                continue
+        raise ConfigError(f"{where}: expected {hint}")
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where}: expected a list")
+        args = get_args(hint)
+        item = args[0] if args else Any
+        return tuple(_check_type(section, key, v, item) for v in value)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected a whole number")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}: expected a number")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string")
+        return value
+    return value
+
+
+def build_section(cls: type, section: str, values: dict[str, Any]) -> Any:
+    """Construct dataclass ``cls`` from a TOML table, validating every key."""
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(values) - set(fields))
+    if unknown:
+        raise ConfigError(f"[{section}]: unknown key(s) {unknown}; known keys: "
+                          f"{sorted(fields)}")
+    kwargs = {k: _check_type(section, k, v, hints[k]) for k, v in values.items()}
+    missing = [n for n, f in fields.items() if n not in kwargs
+               and f.default is dataclasses.MISSING
+               and f.default_factory is dataclasses.MISSING]
+    if missing:
+        raise ConfigError(f"[{section}]: required key(s) missing: {missing}")
+    try:
+        return cls(**kwargs)
+    except ValueError as e:
+        raise ConfigError(f"[{section}]: {e}") from None
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole configuration; sections not in the file keep their defaults (the
+    camera has none: it is None until configured)."""
+
+    detector: Any
+    camera: Any = None
+    guidance: Any = None
+    run: Any = None
+    source: Path | None = None
+
+
+def _section_types() -> dict[str, type]:
+    from vision import DetectorConfig
+
+    types_: dict[str, type] = {"detector": DetectorConfig}
+    try:
+        from guidance.config import CameraConfig, GuidanceConfig
+
+        types_ |= {"camera": CameraConfig, "guidance": GuidanceConfig}
+    except ImportError:  # pragma: no cover - during bootstrap of the package
+        pass
+    try:
+        from companion.run import RunConfig
+
+        types_["run"] = RunConfig
+    except ImportError:  # pragma: no cover
+        pass
+    return types_
+
+
+def parse_config(data: dict[str, Any], source: Path | None = None) -> Config:
+    """Config from a parsed TOML document."""
+    sections = _section_types()
+    unknown = sorted(set(data) - set(sections))
+    if unknown:
+        raise ConfigError(f"unknown section(s) {unknown}; known sections: {sorted(sections)}")
+    built: dict[str, Any] = {}
+    for name, cls in sections.items():
+        table = data.get(name)
+        if table is None:
+            built[name] = None if name == "camera" else cls()
+            continue
+        if not isinstance(table, dict):
+            raise ConfigError(f"[{name}] must be a table")
+        built[name] = build_section(cls, name, table)
+    return Config(source=source, **built)
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a TOML configuration file."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read ({e.strerror})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    try:
+        return parse_config(data, path)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None

@@ -1,0 +1,88 @@
+"""The detect / evaluate / synth commands, through the real CLI entry point."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from companion.cli import main
+from sim.dataset import synth_dataset
+
+
+@pytest.fixture(scope="module")
+def small_set(tmp_path_factory):
+    root = tmp_path_factory.mktemp("set")
+    list(synth_dataset(root, 3, "moderate", seed=5))
+    return root
+
+
+def test_detect_json_lines_exact_shape(small_set, capsys):
+    assert main(["detect", str(small_set / "0000.jpg"), str(small_set / "0001.jpg"),
+                 "--json"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 2
+    rec = json.loads(lines[0])
+    assert set(rec) == {"image", "width", "height", "ms", "rows", "guidance"}
+    assert (rec["width"], rec["height"]) == (640, 480)
+    assert rec["rows"] and set(rec["rows"][0]) == {"x_top", "x_bottom", "points"}
+    xb = [r["x_bottom"] for r in rec["rows"]]
+    assert xb == sorted(xb)
+    assert rec["guidance"] is None or set(rec["guidance"]) == {"x_top", "x_bottom"}
+
+
+def test_detect_skips_unreadable_and_reports_it(small_set, tmp_path, capsys):
+    bad = tmp_path / "broken.jpg"
+    bad.write_bytes(b"\xff\xd8 not really a jpeg")
+    code = main(["detect", str(bad), str(small_set / "0000.jpg"), "--json",
+                 "--overlay", str(tmp_path / "ov")])
+    out = capsys.readouterr()
+    assert code == 1
+    assert "broken.jpg" in out.err and len(out.out.strip().splitlines()) == 1
+    overlay = cv2.imread(str(tmp_path / "ov" / "0000.png"))
+    assert overlay is not None and overlay.shape == (480, 640, 3)
+
+
+def test_detect_folder(small_set, capsys):
+    assert main(["detect", str(small_set)]) == 0
+    assert len(capsys.readouterr().out.strip().splitlines()) == 3
+
+
+def test_evaluate_table_and_json(small_set, capsys):
+    assert main(["evaluate", str(small_set), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "otsu3" in out and "otsu2" in out and "moderate" in out
+    assert main(["evaluate", str(small_set), "--method", "auto", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    s = res["moderate/auto"]
+    assert s["frames"] == 3 and 0.0 <= s["recall"] <= 1.0
+
+
+def test_evaluate_bad_folder_is_a_clear_error(tmp_path):
+    with pytest.raises(SystemExit, match="no label files"):
+        main(["evaluate", str(tmp_path)])
+
+
+def test_config_file_sets_detector(small_set, tmp_path, capsys):
+    cfg = tmp_path / "p.toml"
+    cfg.write_text('[detector]\nmethod = "otsu2"\nstrip_height_px = 24\n')
+    assert main(["detect", str(small_set / "0000.jpg"), "--config", str(cfg)]) == 0
+    assert "otsu2" in capsys.readouterr().out
+    cfg.write_text('[detector]\nstrip_heigth_px = 24\n')
+    assert main(["detect", str(small_set / "0000.jpg"), "--config", str(cfg)]) == 2
+    err = capsys.readouterr().err
+    assert "strip_heigth_px" in err and "unknown" in err
+    cfg.write_text('[detector]\nstrip_height_px = "tall"\n')
+    assert main(["detect", str(small_set / "0000.jpg"), "--config", str(cfg)]) == 2
+    assert "whole number" in capsys.readouterr().err
+
+
+def test_synth_cli_deterministic(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d in (a, b):
+        assert main(["synth", str(d), "--n", "2", "--level", "strong", "--seed", "3",
+                     "--size", "160x120", "--quiet"]) == 0
+    ia = cv2.imread(str(a / "0001.jpg"))
+    ib = cv2.imread(str(b / "0001.jpg"))
+    assert ia.shape == (120, 160, 3) and np.array_equal(ia, ib)
+    assert json.loads((a / "0001.json").read_text()) == json.loads((b / "0001.json").read_text())

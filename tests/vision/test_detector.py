@@ -1,0 +1,91 @@
+"""The detector end to end: accuracy bars on rendered frames, robustness, empty frames."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from companion.evaluate import Tally, score_frame
+from guidance.camera import CameraModel
+from sim.dataset import synth_frames
+from sim.field import FieldLayout, generate_field
+from sim.levels import appearance_for
+from sim.render import FieldPose, render_frame
+from vision import CropRowDetector, DetectorConfig
+
+
+def tally_for(level: str, method: str, n: int = 16) -> dict:
+    det = CropRowDetector(DetectorConfig(method=method))
+    t = Tally()
+    for img, label in synth_frames(n, level, seed=77):
+        score_frame(t, det.detect(img), label)
+    return t.summary()
+
+
+# Bars a little below what the detector measures on these 16 frames per level (measured
+# recall 0.95 / 0.95 / 0.84, precision 0.99 / 1.0 / 0.98, d-bar 6.2 / 5.6 / 6.5 px):
+# a regression in any stage pushes a level below them.
+@pytest.mark.parametrize(("level", "min_recall"), [("weak", 0.9), ("moderate", 0.9),
+                                                   ("strong", 0.8)])
+def test_accuracy_bars(level, min_recall):
+    s = tally_for(level, "auto")
+    assert s["recall"] >= min_recall
+    assert s["precision"] >= 0.95
+    assert s["theta_deg"] <= 1.3
+    assert s["d_bar_px"] <= 7.5
+    assert s["guidance_ok"] >= 0.8
+
+
+def test_otsu3_beats_otsu2_under_strong_interference():
+    three, two = tally_for("strong", "otsu3"), tally_for("strong", "otsu2")
+    assert three["recall"] > two["recall"] and three["precision"] > two["precision"]
+    assert three["d_bar_px"] < two["d_bar_px"]
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(1, 64), st.integers(1, 64), st.data())
+def test_any_uint8_image_gives_a_result(h, w, data):
+    img = data.draw(arrays(np.uint8, (h, w, 3)))
+    r = CropRowDetector().detect(img)
+    assert isinstance(r.rows, list)
+    assert r.guidance is None or np.isfinite(r.guidance.x_bottom)
+
+
+@pytest.mark.parametrize("img", [np.zeros((480, 640, 3), np.uint8),
+                                 np.full((480, 640, 3), 255, np.uint8),
+                                 np.dstack([np.zeros((480, 640)), np.full((480, 640), 255),
+                                            np.zeros((480, 640))]).astype(np.uint8)])
+def test_uniform_frames_give_no_rows(img):
+    assert CropRowDetector().detect(img).rows == []
+
+
+def test_rejects_non_bgr_input_clearly():
+    with pytest.raises(ValueError, match="BGR"):
+        CropRowDetector().detect(np.zeros((10, 10), np.uint8))
+
+
+def test_bare_water_and_headland_give_no_rows():
+    cam = CameraModel.from_hfov(640, 480, 60.0, height_m=1.5, pitch_deg=60.0)
+    lay = FieldLayout(row_length_m=4.0, headland_m=5.0)
+    fld = generate_field(lay, appearance_for("weak"), 3)
+    det = CropRowDetector()
+    for i in range(4):
+        # Past the end of the rows: only water in view.
+        img = render_frame(fld, cam, FieldPose(4.4 + 0.2 * i, 0.1, 2.0), np.random.default_rng(i))
+        assert det.detect(img).rows == []
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="method"):
+        DetectorConfig(method="otsu4")
+    with pytest.raises(ValueError, match="strip_height_px"):
+        DetectorConfig(strip_height_px=0)
+
+
+def test_parameters_scale_with_image_size():
+    # The same scene at half resolution keeps its rows (parameters are per 480 rows).
+    det = CropRowDetector()
+    for img, label in synth_frames(3, "moderate", seed=9, width_px=320, height_px=240):
+        r = det.detect(img)
+        assert len(r.rows) >= len(label.rows) - 2
