@@ -36,6 +36,9 @@ class Tally:
     guidance_ok: int = 0
     ms: list[float] = field(default_factory=list)
     unreadable: int = 0
+    pose_frames: int = 0
+    heading_abs_err: list[float] = field(default_factory=list)
+    xte_abs_err: list[float] = field(default_factory=list)
 
     def summary(self) -> dict[str, float | int | None]:
         def mean(v: list[float]) -> float | None:
@@ -56,7 +59,24 @@ class Tally:
             "false_positives": self.n_false_positive,
             "ms_median": float(np.median(self.ms)) if self.ms else None,
             "unreadable": self.unreadable,
-        }
+        } | self.pose_summary()
+
+    def pose_summary(self) -> dict[str, float | int | None]:
+        """Guidance accuracy against the true pose (labels with truth and camera only):
+        frames with no lane count as misses."""
+        if not self.pose_frames:
+            return {}
+        h, x = np.asarray(self.heading_abs_err), np.asarray(self.xte_abs_err)
+        ok = int(np.sum((h <= POSE_HEADING_TOL_DEG) & (x <= POSE_XTE_TOL_M)))
+        pct = (lambda a, q: float(np.percentile(a, q)) if len(a) else None)
+        return {"pose_frames": self.pose_frames, "pose_within_tol": ok / self.pose_frames,
+                "heading_err_deg_p50": pct(h, 50), "heading_err_deg_p95": pct(h, 95),
+                "xte_err_m_p50": pct(x, 50), "xte_err_m_p95": pct(x, 95)}
+
+
+#: A frame's guidance is "within tolerance" of the true pose at these errors (issue 4).
+POSE_HEADING_TOL_DEG = 1.0
+POSE_XTE_TOL_M = 0.03
 
 
 def true_guidance(label: Label) -> tuple[float, float] | None:
@@ -90,12 +110,33 @@ def score_frame(tally: Tally, det, label: Label) -> None:  # type: ignore[no-unt
     tally.n_detected += len(det.rows)
     tally.n_false_positive += m.n_false_positive
     tally.ms.append(det.total_ms)
+    score_pose(tally, det, label)
     truth = true_guidance(label)
     if truth is not None:
         tally.guidance_frames += 1
         if det.guidance is not None:
             err = d_bar(det.guidance.x_top, det.guidance.x_bottom, truth[0], truth[1], h)
             tally.guidance_ok += err < m.tolerance_px
+
+
+def score_pose(tally: Tally, det, label: Label) -> None:  # type: ignore[no-untyped-def]
+    """Heading and cross-track error of the frame's measurement against the true pose,
+    for labels that carry both (synthetic sets)."""
+    truth, cam = label.truth, label.camera
+    if truth.get("xte_m") is None or not cam:
+        return
+    from guidance import measure
+    from sim.dataset import camera_from_dict
+
+    tally.pose_frames += 1
+    if det.guidance is None:
+        return
+    g = det.guidance
+    m = measure(det.rows[g.left], det.rows[g.right], camera_from_dict(cam),
+                row_spacing_m=float(truth.get("row_spacing_m", 0.3)))
+    if m is not None:
+        tally.heading_abs_err.append(abs(m.heading_err_deg - truth["heading_err_deg"]))
+        tally.xte_abs_err.append(abs(m.xte_m - truth["xte_m"]))
 
 
 def evaluate(root: str | Path, methods: list[str], base: DetectorConfig | None = None
@@ -138,4 +179,20 @@ def format_table(tallies: dict[tuple[str, str], Tally]) -> str:
             f"{f(s['guidance_ok'], '7.3f')} {f(s['ms_median'], '6.2f')}")
     lines.append("theta: mean angle to the true row (deg, Eq. 28); d-bar: mean distance "
                  "(px, Eq. 29-31); guide: share of frames with the guidance line in tolerance")
+    pose = [(k, t.pose_summary()) for k, t in sorted(tallies.items()) if t.pose_frames]
+    if pose:
+        lines.append("")
+        lines.append(f"{'condition':<14} {'method':<6} {'pose ok':>8} {'hdg p50':>8} "
+                     f"{'hdg p95':>8} {'xte p50':>8} {'xte p95':>8}")
+        for (cond, method), p in pose:
+            def g(key: str, scale: float = 1.0) -> str:
+                v = p[key]
+                return f"{v * scale:8.2f}" if v is not None else f"{'-':>8}"
+
+            lines.append(f"{cond:<14} {method:<6} {p['pose_within_tol']:8.3f} "
+                         f"{g('heading_err_deg_p50')} {g('heading_err_deg_p95')} "
+                         f"{g('xte_err_m_p50', 100)} {g('xte_err_m_p95', 100)}")
+        lines.append(f"pose ok: share of frames with heading within {POSE_HEADING_TOL_DEG} deg "
+                     f"and cross-track within {100 * POSE_XTE_TOL_M:.0f} cm of the truth "
+                     "(single frames, unfiltered); hdg in deg, xte in cm")
     return "\n".join(lines)

@@ -201,13 +201,17 @@ class CameraModel:
         rays_v = rays_c @ self._r_vc.T
         return rays_v / np.linalg.norm(rays_v, axis=1, keepdims=True)
 
-    def pixels_to_ground(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def pixels_to_ground(self, uv: np.ndarray, plane_height_m: float = 0.0
+                         ) -> tuple[np.ndarray, np.ndarray]:
         """Inverse perspective mapping of pixels onto the water plane.
 
         Parameters
         ----------
         uv : (N, 2) array_like
             Pixel coordinates (column, row).
+        plane_height_m : float
+            Intersect with the horizontal plane this far above the water instead (the
+            height of what is seen, e.g. the centre of the crop's foliage).
 
         Returns
         -------
@@ -219,7 +223,8 @@ class CameraModel:
         """
         rays = self.pixels_to_rays(uv)
         valid = rays[:, 2] > MIN_RAY_DOWN
-        t = np.where(valid, self.height_m / np.where(valid, rays[:, 2], 1.0), 0.0)
+        drop = self.height_m - plane_height_m
+        t = np.where(valid, drop / np.where(valid, rays[:, 2], 1.0), 0.0)
         pts = self.position_m[None, :2] + rays[:, :2] * t[:, None]
         pts[~valid] = 0.0
         return pts, valid

@@ -1,0 +1,180 @@
+"""Configuration of the camera and of guidance: the ``[camera]`` and ``[guidance]`` sections.
+
+On a real vehicle ``height_m`` and ``pitch_deg`` of the camera are required: a wrong tilt
+or height biases every cross-track figure (a peer project shipped placeholder values and
+steered off-line), so there is no default to fall back on silently.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from guidance.camera import CameraModel, pitch_from_vertical
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The ``[camera]`` section: intrinsics from a calibration (or a field of view) and the
+    mounting measured on the vehicle.
+
+    Attributes
+    ----------
+    height_m : float
+        Optical centre above the water surface (required).
+    pitch_deg : float
+        Tilt of the optical axis (required); see ``pitch_reference``.
+    pitch_reference : {"below_horizontal", "from_vertical"}
+        How ``pitch_deg`` is measured: depression below the horizon (the paper's 60 deg)
+        or angle from straight down.
+    width_px, height_px : int
+        Image size the intrinsics belong to; frames of another size are scaled to it.
+    fx_px, fy_px, cx_px, cy_px : float or None
+        Calibrated intrinsics (``paddypilot calibrate`` writes them). When absent,
+        ``hfov_deg`` gives square pixels and a centred principal point.
+    dist_coeffs : tuple of float
+        OpenCV distortion (k1, k2, p1, p2, k3).
+    roll_deg, yaw_deg : float
+        Mounting roll (right side down) and yaw (right of the bow).
+    forward_offset_m, lateral_offset_m : float
+        Camera position relative to the vehicle's control point (forward, right).
+    """
+
+    height_m: float
+    pitch_deg: float
+    pitch_reference: Literal["below_horizontal", "from_vertical"] = "below_horizontal"
+    width_px: int = 640
+    height_px: int = 480
+    hfov_deg: float | None = None
+    fx_px: float | None = None
+    fy_px: float | None = None
+    cx_px: float | None = None
+    cy_px: float | None = None
+    dist_coeffs: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    roll_deg: float = 0.0
+    yaw_deg: float = 0.0
+    forward_offset_m: float = 0.0
+    lateral_offset_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.fx_px is None and self.hfov_deg is None:
+            raise ValueError("give the intrinsics fx_px, fy_px, cx_px, cy_px (from "
+                             "'paddypilot calibrate') or at least hfov_deg")
+        self.model()  # validates every value through CameraModel
+
+    def model(self) -> CameraModel:
+        pitch = (pitch_from_vertical(self.pitch_deg)
+                 if self.pitch_reference == "from_vertical" else self.pitch_deg)
+        pose = dict(height_m=self.height_m, pitch_deg=pitch, roll_deg=self.roll_deg,
+                    yaw_deg=self.yaw_deg, forward_offset_m=self.forward_offset_m,
+                    lateral_offset_m=self.lateral_offset_m)
+        if self.fx_px is not None:
+            fy = self.fy_px if self.fy_px is not None else self.fx_px
+            cx = self.cx_px if self.cx_px is not None else (self.width_px - 1) / 2
+            cy = self.cy_px if self.cy_px is not None else (self.height_px - 1) / 2
+            return CameraModel(self.width_px, self.height_px, self.fx_px, fy, cx, cy,
+                               dist_coeffs=self.dist_coeffs, **pose)
+        assert self.hfov_deg is not None
+        cam = CameraModel.from_hfov(self.width_px, self.height_px, self.hfov_deg, **pose)
+        if any(self.dist_coeffs):
+            from dataclasses import replace
+
+            cam = replace(cam, dist_coeffs=self.dist_coeffs)
+        return cam
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    """The ``[guidance]`` section: field, estimation and the control law.
+
+    Attributes
+    ----------
+    row_spacing_m : float
+        Configured distance between crop rows; measured spacing is checked against it.
+    row_spacing_tolerance : float
+        Relative disagreement of measured and configured spacing at which the spacing
+        factor of the confidence has fallen to exp(-1).
+    feature_height_m : float
+        Height above the water of what the detector sees of a row; image lines are
+        projected onto that plane (0 = the water).
+    min_confidence : float
+        Measurements below this confidence are not used.
+    lost_after_s : float
+        Rows are declared lost after this long without a usable measurement (the filter
+        coasts until then).
+    gate_sigma : float
+        Innovation gate of the filter: a measurement this many standard deviations off
+        the prediction is rejected as an outlier.
+    reset_after_outliers : int
+        This many consecutive outliers re-initialise the filter on the measurement.
+    xte_noise_m, heading_noise_deg : float
+        Measurement noise at confidence 1.
+    xte_accel_m_s2, heading_accel_deg_s2 : float
+        Process noise (random acceleration) of the constant-velocity filter.
+    control_law : {"stanley", "pure_pursuit"}
+    stanley_gain : float
+        k of the Stanley law, 1/s.
+    stanley_softening_m_s : float
+        v0 of the Stanley law, keeps the cross-track term finite at low speed.
+    pursuit_lookahead_s, pursuit_min_lookahead_m : float
+        Pure pursuit lookahead = max(min, speed x time).
+    heading_time_constant_s : float
+        A heading change delta is asked for as the yaw rate delta / this.
+    max_heading_change_deg : float
+        Saturation of the heading change.
+    max_yaw_rate_deg_s, max_yaw_accel_deg_s2 : float
+        Saturation and rate limit of the yaw-rate command.
+    cruise_speed_m_s : float
+        Speed with full confidence and small errors.
+    min_speed_fraction : float
+        Least fraction of cruise speed while the rows are tracked.
+    slow_xte_m, slow_heading_deg : float
+        Errors at which the speed has fallen to ``min_speed_fraction``.
+    """
+
+    row_spacing_m: float = 0.30
+    row_spacing_tolerance: float = 0.2
+    feature_height_m: float = 0.0
+    min_confidence: float = 0.25
+    lost_after_s: float = 1.0
+    gate_sigma: float = 4.0
+    reset_after_outliers: int = 5
+    xte_noise_m: float = 0.02
+    heading_noise_deg: float = 1.0
+    xte_accel_m_s2: float = 0.3
+    heading_accel_deg_s2: float = 30.0
+    control_law: Literal["stanley", "pure_pursuit"] = "stanley"
+    stanley_gain: float = 1.5
+    stanley_softening_m_s: float = 0.3
+    pursuit_lookahead_s: float = 1.5
+    pursuit_min_lookahead_m: float = 0.8
+    heading_time_constant_s: float = 1.0
+    max_heading_change_deg: float = 30.0
+    max_yaw_rate_deg_s: float = 30.0
+    max_yaw_accel_deg_s2: float = 90.0
+    cruise_speed_m_s: float = 0.8
+    min_speed_fraction: float = 0.3
+    slow_xte_m: float = 0.10
+    slow_heading_deg: float = 10.0
+
+    def __post_init__(self) -> None:
+        positive = ("row_spacing_m", "row_spacing_tolerance", "lost_after_s", "gate_sigma",
+                    "xte_noise_m", "heading_noise_deg", "xte_accel_m_s2",
+                    "heading_accel_deg_s2", "stanley_gain", "stanley_softening_m_s",
+                    "pursuit_lookahead_s", "pursuit_min_lookahead_m",
+                    "heading_time_constant_s", "max_heading_change_deg",
+                    "max_yaw_rate_deg_s", "max_yaw_accel_deg_s2", "slow_xte_m",
+                    "slow_heading_deg")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("min_confidence", "min_speed_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.cruise_speed_m_s < 0:
+            raise ValueError(f"cruise_speed_m_s must be >= 0, got {self.cruise_speed_m_s}")
+        if self.control_law not in ("stanley", "pure_pursuit"):
+            raise ValueError(f"control_law must be stanley or pure_pursuit, got "
+                             f"{self.control_law!r}")
+        if self.reset_after_outliers < 1:
+            raise ValueError("reset_after_outliers must be >= 1")

@@ -1,0 +1,112 @@
+"""Steering laws: from heading and cross-track error to a heading change and a yaw rate.
+
+Both laws return a desired heading change delta (deg, positive = turn right) and the
+yaw rate that asks for it, saturated and rate limited by :class:`SteeringLimiter`.
+
+References: G. M. Hoffmann et al., "Autonomous Automobile Trajectory Tracking for
+Off-Road Driving", ACC 2007 (Stanley); R. C. Coulter, "Implementation of the Pure
+Pursuit Path Tracking Algorithm", CMU-RI-TR-92-01, 1992.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from guidance.config import GuidanceConfig
+
+
+def stanley(heading_err_deg: float, xte_m: float, speed_m_s: float, gain: float,
+            softening_m_s: float) -> float:
+    """Stanley law: delta = psi_e + atan(k e / (v + v0)), degrees.
+
+    psi_e is the heading error and e the cross-track error, both positive when the lane
+    is to the right; k (1/s) the gain and v0 a softening speed (m/s)."""
+    return heading_err_deg + math.degrees(math.atan2(gain * xte_m, speed_m_s + softening_m_s))
+
+
+def pure_pursuit(heading_err_deg: float, xte_m: float, lookahead_m: float) -> float:
+    """Pure pursuit: aim at the lane centre ``lookahead_m`` ahead; returns the angle
+    alpha (deg) of that point off the bow.
+
+    The lane centre passes xte_m to the right of the control point at angle psi_e, so
+    the point at distance L_d along it is at (L cos psi_e - e sin psi_e, e cos psi_e + L
+    sin psi_e) with L = sqrt(L_d^2 - e^2) (the closest point plus the run along the
+    line); alpha = atan2(y, x). The yaw rate is v * 2 sin(alpha) / L_d."""
+    psi = math.radians(heading_err_deg)
+    run = math.sqrt(max(lookahead_m**2 - xte_m**2, 0.0))
+    x = run * math.cos(psi) - xte_m * math.sin(psi)
+    y = run * math.sin(psi) + xte_m * math.cos(psi)
+    return math.degrees(math.atan2(y, x))
+
+
+@dataclass(frozen=True)
+class SteeringCommand:
+    heading_change_deg: float
+    yaw_rate_deg_s: float
+    speed_m_s: float
+
+
+class SteeringLimiter:
+    """Saturation of the heading change and yaw rate, and a rate limit on the yaw rate."""
+
+    def __init__(self, config: GuidanceConfig) -> None:
+        self.config = config
+        self._last_rate: float | None = None
+        self._last_t: float | None = None
+
+    def reset(self) -> None:
+        self._last_rate = self._last_t = None
+
+    def __call__(self, t_s: float, delta_deg: float, yaw_rate_deg_s: float) -> tuple[float, float]:
+        c = self.config
+        delta = max(-c.max_heading_change_deg, min(c.max_heading_change_deg, delta_deg))
+        rate = max(-c.max_yaw_rate_deg_s, min(c.max_yaw_rate_deg_s, yaw_rate_deg_s))
+        if self._last_rate is not None and self._last_t is not None:
+            step = c.max_yaw_accel_deg_s2 * max(t_s - self._last_t, 0.0)
+            rate = max(self._last_rate - step, min(self._last_rate + step, rate))
+        self._last_rate, self._last_t = rate, t_s
+        return delta, rate
+
+
+def desired_speed(heading_err_deg: float, xte_m: float, confidence: float,
+                  config: GuidanceConfig) -> float:
+    """Cruise speed, reduced with low confidence or large errors (m/s).
+
+    v = v_cruise * max(f_min, min(conf', 1 - |e| / e_slow, 1 - |psi| / psi_slow)), with
+    conf' the confidence rescaled so that ``min_confidence`` maps to f_min."""
+    c = config
+    span = max(1.0 - c.min_confidence, 1e-6)
+    conf = (confidence - c.min_confidence) / span
+    f = min(conf, 1.0 - abs(xte_m) / c.slow_xte_m, 1.0 - abs(heading_err_deg) / c.slow_heading_deg)
+    return c.cruise_speed_m_s * max(c.min_speed_fraction, min(1.0, f))
+
+
+class Controller:
+    """The configured law with its limits: ``command(t, estimate_values, speed)``."""
+
+    def __init__(self, config: GuidanceConfig | None = None) -> None:
+        self.config = config or GuidanceConfig()
+        self.limiter = SteeringLimiter(self.config)
+
+    def reset(self) -> None:
+        self.limiter.reset()
+
+    def command(self, t_s: float, heading_err_deg: float, xte_m: float,
+                confidence: float) -> SteeringCommand:
+        c = self.config
+        speed = desired_speed(heading_err_deg, xte_m, confidence, c)
+        if c.control_law == "stanley":
+            delta = stanley(heading_err_deg, xte_m, speed, c.stanley_gain,
+                            c.stanley_softening_m_s)
+            rate = delta / c.heading_time_constant_s
+        else:
+            lookahead = max(c.pursuit_min_lookahead_m, speed * c.pursuit_lookahead_s)
+            delta = pure_pursuit(heading_err_deg, xte_m, lookahead)
+            rate = math.degrees(speed * 2.0 * math.sin(math.radians(delta)) / lookahead)
+        delta, rate = self.limiter(t_s, delta, rate)
+        return SteeringCommand(delta, rate, speed)
+
+    @staticmethod
+    def stop() -> SteeringCommand:
+        return SteeringCommand(0.0, 0.0, 0.0)

@@ -1,0 +1,160 @@
+"""From detected image rows to heading error, cross-track error and a confidence.
+
+The two rows that enclose the lane are projected onto the water (inverse perspective
+mapping through :class:`guidance.camera.CameraModel`); the lane centre is their midline
+on the ground, which does not depend on the camera having no roll.
+
+Sign convention (defined in ``guidance.camera``): ``heading_err_deg > 0`` when the rows
+point to the right of the bow, ``xte_m > 0`` when the lane centre lies to the right of
+the control point. Both positive mean "steer right".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from guidance.camera import CameraModel
+
+
+class RowLike(Protocol):
+    """What guidance needs of a detected row (``vision.RowLine`` has all of it)."""
+
+    x_top: float
+    x_bottom: float
+    y_min_px: float
+    y_max_px: float
+    points: int
+    residual_px: float
+
+
+@dataclass(frozen=True)
+class ImageRow:
+    """A row as the detector reports it: x at y = 0 and y = H - 1 of an image H tall,
+    the image rows it is supported over, its support and residual."""
+
+    x_top: float
+    x_bottom: float
+    y_min_px: float
+    y_max_px: float
+    points: int = 6
+    residual_px: float = 0.0
+
+
+@dataclass(frozen=True)
+class GroundLine:
+    """A line on the water in the vehicle frame: a point on it and its unit direction
+    (pointing forward), metres."""
+
+    point_m: np.ndarray
+    direction: np.ndarray
+
+    @property
+    def heading_deg(self) -> float:
+        """Angle of the line to the bow, positive to the right."""
+        return math.degrees(math.atan2(self.direction[1], self.direction[0]))
+
+    def lateral_offset_m(self) -> float:
+        """Signed distance of the control point (origin) from the line, positive when
+        the line lies to the right."""
+        right = np.array([-self.direction[1], self.direction[0]])
+        return float(self.point_m @ right)
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One frame's guidance measurement."""
+
+    heading_err_deg: float
+    xte_m: float
+    row_spacing_m: float
+    confidence: float
+    factors: dict[str, float]
+
+
+def project_row(row: RowLike, cam: CameraModel, image_height_px: int,
+                plane_height_m: float = 0.0) -> GroundLine | None:
+    """Project a detected image row onto the water; None when its support does not see
+    the water (above the horizon). The image must have the camera's size."""
+    h = image_height_px - 1.0
+    y0, y1 = max(row.y_min_px, 0.0), min(row.y_max_px, h)
+    if y1 - y0 < 1.0:
+        y0, y1 = 0.5 * h, h
+    ys = np.array([y0, y1])
+    xs = row.x_top + (row.x_bottom - row.x_top) * ys / h
+    pts, ok = cam.pixels_to_ground(np.column_stack((xs, ys)), plane_height_m)
+    if not ok.all():
+        return None
+    d = pts[0] - pts[1]  # far minus near: pointing forward
+    n = float(np.hypot(*d))
+    if n < 1e-9:
+        return None
+    d = d / n
+    if d[0] < 0:
+        d = -d
+    return GroundLine(pts[1], d)
+
+
+def _gauss(x: float, width: float) -> float:
+    return math.exp(-((x / width) ** 2))
+
+
+def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: float,
+            spacing_tolerance: float = 0.2, plane_height_m: float = 0.0,
+            full_support_points: int = 8) -> Measurement | None:
+    """Heading error, cross-track error and confidence from the two lane rows.
+
+    Parameters
+    ----------
+    left, right : ImageRow
+        The rows left and right of the lane, in an image of the camera's size.
+    row_spacing_m : float
+        Configured row spacing, for the spacing check.
+    spacing_tolerance : float
+        Relative spacing error at which that factor is exp(-1).
+    full_support_points : int
+        Points per row at which the support factor reaches 1 - 1/e.
+
+    Returns
+    -------
+    Measurement or None
+        None when a row does not project onto the water.
+
+    Notes
+    -----
+    The confidence is the product of four factors in [0, 1]:
+
+    * support: ``1 - exp(-n / full_support_points)`` for the weaker row's points n;
+    * residual: ``exp(-(r / 0.15 s)^2)`` for the rows' mean RMS residual r against the
+      lane's width s in pixels at the bottom (a rice hill is about a third of a lane
+      wide, so its points scatter by a few percent of s about the row line);
+    * parallelism: ``exp(-(a / 3 deg)^2)`` for the angle a between the two rows on the
+      ground (rows are parallel: in the image, they must share a vanishing point);
+    * spacing: ``exp(-((m / c - 1) / tolerance)^2)`` for measured m and configured c.
+    """
+    h = cam.height_px
+    gl = project_row(left, cam, h, plane_height_m)
+    gr = project_row(right, cam, h, plane_height_m)
+    if gl is None or gr is None:
+        return None
+    # Lane centre: the midline of the two ground lines.
+    d = gl.direction + gr.direction
+    d /= np.linalg.norm(d)
+    normal = np.array([-d[1], d[0]])  # to the right of the lane direction
+    off_l, off_r = float(gl.point_m @ normal), float(gr.point_m @ normal)
+    centre = GroundLine(normal * (off_l + off_r) / 2.0, d)
+    spacing = abs(off_r - off_l)
+    parallel_deg = math.degrees(math.acos(float(np.clip(gl.direction @ gr.direction, -1, 1))))
+    lane_px = max(abs(right.x_bottom - left.x_bottom), 1.0)
+    factors = {
+        "support": 1.0 - math.exp(-min(left.points, right.points) / full_support_points),
+        "residual": _gauss((left.residual_px + right.residual_px) / 2.0, 0.15 * lane_px),
+        "parallel": _gauss(parallel_deg, 3.0),
+        "spacing": _gauss(spacing / row_spacing_m - 1.0, spacing_tolerance),
+    }
+    confidence = float(np.prod(list(factors.values())))
+    return Measurement(centre.heading_deg, centre.lateral_offset_m(), spacing, confidence,
+                       factors)

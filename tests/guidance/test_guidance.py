@@ -1,0 +1,209 @@
+import math
+
+import numpy as np
+import pytest
+
+from guidance import (
+    CameraConfig,
+    Controller,
+    Guidance,
+    GuidanceConfig,
+    GuidanceFilter,
+    ImageRow,
+    RowState,
+    measure,
+    pure_pursuit,
+    stanley,
+)
+from sim.dataset import SynthCamera
+from sim.field import FieldLayout, generate_field
+from sim.levels import appearance_for
+from sim.render import FieldPose, frame_truth, render_frame
+from vision import CropRowDetector
+
+# -- control law signs ------------------------------------------------------------------------
+# (xte, heading): lane to the right / left of the vehicle, vehicle pointing toward / away.
+QUADRANTS = [
+    (+0.1, +5.0, +1),  # lane right, rows point right: turn right
+    (+0.1, -3.0, +1),  # lane right, pointing a little toward it... (xte term wins)
+    (-0.1, -5.0, -1),  # lane left, rows point left: turn left
+    (-0.1, +3.0, -1),  # lane left, pointing a little away: turn left
+]
+
+
+@pytest.mark.parametrize(("xte", "hdg", "sign"), QUADRANTS)
+def test_stanley_sign_in_all_quadrants(xte, hdg, sign):
+    assert math.copysign(1, stanley(hdg, xte, 0.8, 1.5, 0.3)) == sign
+
+
+@pytest.mark.parametrize(("xte", "hdg", "sign"), QUADRANTS)
+def test_pure_pursuit_sign_in_all_quadrants(xte, hdg, sign):
+    assert math.copysign(1, pure_pursuit(hdg, xte, 1.2)) == sign
+
+
+def test_on_the_line_no_correction_and_heading_term_alone():
+    assert stanley(0.0, 0.0, 1.0, 1.5, 0.3) == 0.0
+    assert stanley(7.0, 0.0, 1.0, 1.5, 0.3) == pytest.approx(7.0)
+    assert pure_pursuit(0.0, 0.0, 1.0) == pytest.approx(0.0)
+    # Pure pursuit, lane 0.5 m right with lookahead 1 m: target at 30 deg.
+    assert pure_pursuit(0.0, 0.5, 1.0) == pytest.approx(30.0)
+
+
+def test_controller_saturates_and_rate_limits():
+    cfg = GuidanceConfig(max_heading_change_deg=20.0, max_yaw_rate_deg_s=10.0,
+                         max_yaw_accel_deg_s2=20.0)
+    ctl = Controller(cfg)
+    c0 = ctl.command(0.0, 0.0, 0.0, 1.0)
+    c1 = ctl.command(0.1, 40.0, 0.5, 1.0)
+    assert c1.heading_change_deg == 20.0
+    assert c1.yaw_rate_deg_s == pytest.approx(c0.yaw_rate_deg_s + 2.0)  # 20 deg/s^2 x 0.1 s
+    for k in range(2, 20):
+        c = ctl.command(0.1 * k, 40.0, 0.5, 1.0)
+    assert c.yaw_rate_deg_s == 10.0
+
+
+def test_speed_falls_with_confidence_and_error():
+    ctl = Controller(GuidanceConfig(cruise_speed_m_s=1.0))
+    full = ctl.command(0.0, 0.0, 0.0, 1.0).speed_m_s
+    low = Controller(GuidanceConfig(cruise_speed_m_s=1.0)).command(0.0, 0.0, 0.0, 0.4).speed_m_s
+    off = Controller(GuidanceConfig(cruise_speed_m_s=1.0)).command(0.0, 0.0, 0.08, 1.0).speed_m_s
+    assert full == pytest.approx(1.0)
+    assert 0.3 <= low < full and 0.3 <= off < full
+
+
+# -- projection agrees with the renderer ---------------------------------------------------------
+def truth_rows(truth, lane):
+    left, right = truth.rows[lane], truth.rows[lane + 1]
+    return [ImageRow(r.x_at(0.0), r.x_bottom, r.y_top, r.y_bottom, 20, 0.0)
+            for r in (left, right)]
+
+
+@pytest.mark.parametrize("pose", [FieldPose(1.0, -0.05, 0.0), FieldPose(1.0, 0.08, 6.0),
+                                  FieldPose(2.0, -0.1, -8.0)])
+def test_true_rows_project_to_the_true_pose(pose):
+    lay = FieldLayout(n_rows=9)
+    fld = generate_field(lay, appearance_for("weak"), 2)
+    cam = SynthCamera().model(640, 480)
+    t = frame_truth(fld, cam, pose)
+    lane = next(i for i in range(len(t.rows) - 1)
+                if t.rows[i].x_bottom <= 319.5 <= t.rows[i + 1].x_bottom)
+    left, right = truth_rows(t, lane)
+    m = measure(left, right, cam, row_spacing_m=lay.row_spacing_m)
+    assert m.heading_err_deg == pytest.approx(t.heading_err_deg, abs=1e-6)
+    assert m.xte_m == pytest.approx(t.xte_m, abs=1e-6)
+    assert m.row_spacing_m == pytest.approx(lay.row_spacing_m, rel=1e-6)
+    assert m.factors["parallel"] == pytest.approx(1.0) and m.factors["spacing"] == pytest.approx(1.0)
+
+
+def test_detected_rows_recover_the_pose_when_confident():
+    # Render at known poses, detect, project: every measurement the confidence lets
+    # through is within 1 deg and 3 cm; the confidence lets most frames through.
+    cam = SynthCamera().model(640, 480)
+    min_conf = GuidanceConfig().min_confidence
+    confident = 0
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        lay = FieldLayout(n_rows=11)
+        fld = generate_field(lay, appearance_for("weak"), seed)
+        pose = FieldPose(1.5, lay.lane_centre_y_m(5) + rng.uniform(-0.08, 0.08),
+                         rng.uniform(-6, 6))
+        t = frame_truth(fld, cam, pose)
+        det = CropRowDetector().detect(render_frame(fld, cam, pose, rng))
+        if det.guidance is None:
+            continue
+        m = measure(det.rows[det.guidance.left], det.rows[det.guidance.right], cam,
+                    row_spacing_m=lay.row_spacing_m)
+        if m.confidence < min_conf:
+            continue
+        confident += 1
+        assert abs(m.heading_err_deg - t.heading_err_deg) < 1.0, seed
+        assert abs(m.xte_m - t.xte_m) < 0.03, seed
+    assert confident >= 6
+
+
+# -- filter -------------------------------------------------------------------------------------
+def meas(xte=0.0, hdg=0.0, conf=0.9):
+    from guidance import Measurement
+
+    return Measurement(hdg, xte, 0.3, conf, {})
+
+
+def test_filter_coasts_then_declares_loss_at_configured_time():
+    f = GuidanceFilter(GuidanceConfig(lost_after_s=0.5))
+    for k in range(10):
+        assert f.step(0.1 * k, meas(0.05)).state is RowState.TRACKING
+    t0 = 0.9
+    states = [f.step(t0 + 0.1 * k, None).state for k in range(1, 8)]
+    # 0.1 .. 0.4 s without rows: coasting; at 0.5 s: lost.
+    assert states[:4] == [RowState.COASTING] * 4
+    assert states[4] is RowState.LOST
+    est = f.step(t0 + 0.8, None)
+    assert est.state is RowState.LOST and est.xte_m is None
+
+
+def test_filter_rejects_an_outlier_and_follows_a_real_change():
+    f = GuidanceFilter(GuidanceConfig(reset_after_outliers=3))
+    for k in range(20):
+        f.step(0.1 * k, meas(0.02, 1.0))
+    e = f.step(2.0, meas(0.25, 1.0))  # one wild frame
+    assert e.outlier and not e.accepted and abs(e.xte_m - 0.02) < 0.01
+    for k in range(1, 4):
+        e = f.step(2.0 + 0.1 * k, meas(0.25, 1.0))  # it persists: believe it
+    assert e.accepted and abs(e.xte_m - 0.25) < 1e-9
+
+
+def test_filter_time_never_runs_backwards():
+    f = GuidanceFilter()
+    f.step(1.0, meas())
+    e = f.step(0.5, meas())
+    assert f.out_of_order == 1 and e.t_s == 1.0
+
+
+def test_low_confidence_is_not_used():
+    f = GuidanceFilter(GuidanceConfig(min_confidence=0.5))
+    assert f.step(0.0, meas(conf=0.2)).state is RowState.SEARCHING
+
+
+def test_pipeline_stops_when_rows_are_lost():
+    cam = SynthCamera().model(640, 480)
+    g = Guidance(cam, GuidanceConfig(lost_after_s=0.3))
+    lay = FieldLayout(n_rows=9)
+    t = frame_truth(generate_field(lay, appearance_for("weak"), 2), cam,
+                    FieldPose(1.0, lay.lane_centre_y_m(4) + 0.05, 2.0))
+    lane = next(i for i in range(len(t.rows) - 1)
+                if t.rows[i].x_bottom <= 319.5 <= t.rows[i + 1].x_bottom)
+    rows = truth_rows(t, lane)
+    out = g.update(0.0, rows, (0, 1), 640, 480)
+    assert out.command.speed_m_s > 0 and out.command.heading_change_deg < 0
+    out = g.update(0.4, [], None, 640, 480)
+    assert out.estimate.state is RowState.LOST and out.command.speed_m_s == 0.0
+
+
+def test_camera_config_needs_intrinsics_and_validates():
+    with pytest.raises(ValueError, match="intrinsics"):
+        CameraConfig(height_m=1.5, pitch_deg=60.0)
+    with pytest.raises(ValueError, match="pitch_deg"):
+        CameraConfig(height_m=1.5, pitch_deg=95.0, hfov_deg=60.0)
+    c = CameraConfig(height_m=1.5, pitch_deg=30.0, pitch_reference="from_vertical", hfov_deg=60)
+    assert c.model().pitch_deg == 60.0
+
+
+@pytest.mark.parametrize("level", ["weak", "strong"])
+def test_no_crop_frames_never_give_usable_guidance(level):
+    # Duckweed-only water and the headland past the last plant can give the detector
+    # phantom "rows"; on the ground they are neither parallel nor a row spacing apart,
+    # so guidance never uses them.
+    cam = SynthCamera().model(640, 480)
+    det = CropRowDetector()
+    cases = [(FieldLayout(n_rows=1, row_length_m=0.01, headland_m=4.0),
+              appearance_for(level, duckweed_cover=0.4, weeds_per_m2=0.0), FieldPose(-1, 0, 0)),
+             (FieldLayout(row_length_m=4.0, headland_m=5.0), appearance_for(level),
+              FieldPose(4.5, 0.1, 3.0))]
+    g = Guidance(cam, GuidanceConfig(row_spacing_m=0.3))
+    for lay, app, pose in cases:
+        for seed in range(3):
+            fld = generate_field(lay, app, seed)
+            d = det.detect(render_frame(fld, cam, pose, np.random.default_rng(seed)))
+            pair = (d.guidance.left, d.guidance.right) if d.guidance else None
+            m = g.measure(d.rows, pair, 640, 480)
+            assert m is None or m.confidence < g.config.min_confidence
