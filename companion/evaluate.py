@@ -68,7 +68,10 @@ class Tally:
             return {}
         h, x = np.asarray(self.heading_abs_err), np.asarray(self.xte_abs_err)
         ok = int(np.sum((h <= POSE_HEADING_TOL_DEG) & (x <= POSE_XTE_TOL_M)))
-        pct = (lambda a, q: float(np.percentile(a, q)) if len(a) else None)
+
+        def pct(a: np.ndarray, q: float) -> float | None:
+            return float(np.percentile(a, q)) if len(a) else None
+
         return {"pose_frames": self.pose_frames, "pose_within_tol": ok / self.pose_frames,
                 "heading_err_deg_p50": pct(h, 50), "heading_err_deg_p95": pct(h, 95),
                 "xte_err_m_p50": pct(x, 50), "xte_err_m_p95": pct(x, 95)}
@@ -184,14 +187,14 @@ def format_table(tallies: dict[tuple[str, str], Tally]) -> str:
         lines.append("")
         lines.append(f"{'condition':<14} {'method':<6} {'pose ok':>8} {'hdg p50':>8} "
                      f"{'hdg p95':>8} {'xte p50':>8} {'xte p95':>8}")
-        for (cond, method), p in pose:
-            def g(key: str, scale: float = 1.0) -> str:
-                v = p[key]
-                return f"{v * scale:8.2f}" if v is not None else f"{'-':>8}"
+        def g(p: dict[str, float | int | None], key: str, scale: float = 1.0) -> str:
+            v = p[key]
+            return f"{v * scale:8.2f}" if v is not None else f"{'-':>8}"
 
+        for (cond, method), p in pose:
             lines.append(f"{cond:<14} {method:<6} {p['pose_within_tol']:8.3f} "
-                         f"{g('heading_err_deg_p50')} {g('heading_err_deg_p95')} "
-                         f"{g('xte_err_m_p50', 100)} {g('xte_err_m_p95', 100)}")
+                         f"{g(p, 'heading_err_deg_p50')} {g(p, 'heading_err_deg_p95')} "
+                         f"{g(p, 'xte_err_m_p50', 100)} {g(p, 'xte_err_m_p95', 100)}")
         lines.append(f"pose ok: share of frames with heading within {POSE_HEADING_TOL_DEG} deg "
                      f"and cross-track within {100 * POSE_XTE_TOL_M:.0f} cm of the truth "
                      "(single frames, unfiltered); hdg in deg, xte in cm")

@@ -92,7 +92,8 @@ def test_true_rows_project_to_the_true_pose(pose):
     assert m.heading_err_deg == pytest.approx(t.heading_err_deg, abs=1e-6)
     assert m.xte_m == pytest.approx(t.xte_m, abs=1e-6)
     assert m.row_spacing_m == pytest.approx(lay.row_spacing_m, rel=1e-6)
-    assert m.factors["parallel"] == pytest.approx(1.0) and m.factors["spacing"] == pytest.approx(1.0)
+    assert m.factors["parallel"] == pytest.approx(1.0)
+    assert m.factors["spacing"] == pytest.approx(1.0)
 
 
 def test_detected_rows_recover_the_pose_when_confident():
