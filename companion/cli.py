@@ -16,8 +16,8 @@ def parse_size(text: str) -> tuple[int, int]:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"size must look like 640x480, got {text!r}") from None
-    if w < 16 or h < 16:
-        raise argparse.ArgumentTypeError(f"size must be at least 16x16, got {text!r}")
+    if w < 2 or h < 2:
+        raise argparse.ArgumentTypeError(f"size must be at least 2x2, got {text!r}")
     return w, h
 
 
@@ -235,6 +235,45 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- calibrate -----------------------------------------------------------------------------
+def _add_calibrate(sub: argparse._SubParsersAction) -> None:
+    from companion import calibrate
+
+    p = sub.add_parser(
+        "calibrate", help="camera intrinsics from chessboard photos -> [camera] TOML",
+        description="Calibrate the camera from photos of a printed chessboard and write a "
+        "[camera] section for paddypilot.toml. " + (calibrate.__doc__ or "").split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="example: paddypilot calibrate shots/*.jpg --board 9x6 --square-mm 25 "
+        "--out camera.toml")
+    p.add_argument("images", nargs="+", type=Path, metavar="IMAGE_OR_DIR")
+    p.add_argument("--board", type=parse_size, default=(9, 6), metavar="COLSxROWS",
+                   help="inner corners of the chessboard (default 9x6)")
+    p.add_argument("--square-mm", type=float, default=25.0, help="square size (default 25)")
+    p.add_argument("--out", type=Path, help="write the section here (default: print it)")
+    p.set_defaults(func=_cmd_calibrate)
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from companion.calibrate import calibrate, camera_section
+
+    try:
+        c = calibrate(image_paths(args.images), args.board[0], args.board[1],
+                      args.square_mm / 1000.0)
+    except ValueError as e:
+        raise SystemExit(f"calibrate: {e}") from None
+    for r in c.images_rejected:
+        print(f"calibrate: skipped {r}", file=sys.stderr)
+    text = camera_section(c)
+    if args.out:
+        args.out.write_text(text)
+        print(f"wrote {args.out} (RMS {c.rms_px:.3f} px from {c.images_used} images); "
+              "now measure and fill in height_m and pitch_deg")
+    else:
+        print(text, end="")
+    return 0
+
+
 # -- demo ----------------------------------------------------------------------------------
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the first thing to run: a synthetic dataset per level",
@@ -266,7 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
         "MAVLink.",
         epilog="Run 'paddypilot COMMAND --help' for the options of a command.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in (_add_synth, _add_detect, _add_evaluate, _add_bench, _add_demo):
+    for add in (_add_synth, _add_detect, _add_evaluate, _add_bench, _add_calibrate, _add_demo):
         add(sub)
     return parser
 
