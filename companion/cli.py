@@ -274,6 +274,108 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- run ------------------------------------------------------------------------------------
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "run", help="the companion: camera in, MAVLink guidance out",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Detect crop rows in the camera's frames and steer the autopilot along "
+        "the lane between them.\n\nGuidance messages are sent only while the autopilot is "
+        "armed and in GUIDED (PX4: OFFBOARD); otherwise, and always with --dry-run, the "
+        "companion runs in advisory mode (detects, logs, telemeters, sends no setpoint). "
+        "When the rows are lost it commands zero speed; when the autopilot's heartbeat is "
+        "lost it stops commanding. The mode is never changed unless --allow-mode-change "
+        "(simulation only).\n\nSet on the autopilot (ArduPilot Rover/boat): the companion's "
+        "TELEM port SERIALn_PROTOCOL = 2 (MAVLink 2) and SERIALn_BAUD to match; a rover stops "
+        "(a boat station-keeps) 3 s after the last setpoint, which is the only autopilot-side "
+        "guard when no ground station is connected: the GCS failsafe ignores companion "
+        "heartbeats unless MAV_GCS_SYSID (SYSID_MYGCS on older firmware) names the "
+        "companion's system.",
+        epilog="examples:\n"
+        "  paddypilot run --source 0 --mavlink /dev/ttyAMA0,921600 --config paddypilot.toml\n"
+        "  paddypilot run --source field.mp4 --mavlink udpin:0.0.0.0:14550 --dry-run\n"
+        "  paddypilot run --source synthetic:field.toml --mavlink udpout:127.0.0.1:14551")
+    p.add_argument("--source", help="camera index, /dev/videoN, stream URL, video file, image "
+                   "folder or glob, or synthetic:FIELD.toml (default 0)")
+    p.add_argument("--mavlink", help="pymavlink connection string: udpin:HOST:PORT, "
+                   "udpout:HOST:PORT, tcp:HOST:PORT or /dev/ttyX,BAUD")
+    p.add_argument("--config", type=Path, help="paddypilot.toml ([run], [camera], "
+                   "[detector], [guidance]); options given here override it")
+    p.add_argument("--output", choices=("attitude", "turn-rate", "velocity", "px4"))
+    p.add_argument("--rate", type=float, dest="command_rate_hz", help="command rate, Hz")
+    p.add_argument("--dry-run", action="store_true", default=None,
+                   help="never send a guidance message")
+    p.add_argument("--allow-mode-change", action="store_true", default=None,
+                   help="set GUIDED and arm (simulation only)")
+    p.add_argument("--fps", type=float, dest="source_fps", help="replay rate of files/folders")
+    p.add_argument("--loop", action="store_true", default=None, dest="loop_source",
+                   help="loop a file or folder (soak runs)")
+    p.add_argument("--log-dir", help="folder of the telemetry logs (default runs/)")
+    p.add_argument("--tlog", action="store_true", default=None, help="also write a .tlog")
+    p.add_argument("--record", action="store_true", default=None,
+                   help="keep raw and annotated video beside the log")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.set_defaults(func=_cmd_run)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from companion.config import Config, ConfigError, load_config
+    from companion.link import MavLink
+    from companion.run import (
+        Companion,
+        RunConfig,
+        header,
+        install_signal_handlers,
+        link_config,
+        new_log_path,
+    )
+    from companion.sources import open_source
+    from companion.telemetry_log import TelemetryLog
+    from guidance import GuidanceConfig
+    from vision import DetectorConfig
+
+    cfg = load_config(args.config) if args.config else Config(DetectorConfig(), None,
+                                                              GuidanceConfig(), RunConfig())
+    keys = ("source", "mavlink", "output", "command_rate_hz", "dry_run", "allow_mode_change",
+            "source_fps", "loop_source", "log_dir", "tlog")
+    overrides = {k: getattr(args, k) for k in keys if getattr(args, k) is not None}
+    try:
+        run = replace(cfg.run, **overrides)
+    except ValueError as e:
+        raise ConfigError(f"[run]: {e}") from None
+    log_path = new_log_path(run.log_dir)
+    link = MavLink(link_config(run, log_path))
+    try:
+        source = open_source(run.source, fps=run.source_fps, loop=run.loop_source,
+                             pose_provider=link.vehicle.pose)
+    except ValueError as e:
+        link.close()
+        raise SystemExit(f"run: {e}") from None
+    camera = source.camera
+    if camera is None:
+        if cfg.camera is None:
+            link.close()
+            raise SystemExit("run: the camera is not configured: add a [camera] section with "
+                             "its intrinsics ('paddypilot calibrate') and the measured "
+                             "height_m and pitch_deg to the --config file")
+        camera = cfg.camera.model()
+    log = TelemetryLog(log_path, header(run, camera, cfg.detector, cfg.guidance),
+                       max_bytes=int(run.log_max_mb * (1 << 20)))
+    comp = Companion(run, source, link, camera, cfg.detector, cfg.guidance, log=log,
+                     status_stream=None if args.quiet else sys.stderr)
+    if args.record or run.record:
+        from companion.record import VideoRecorder
+
+        comp.recorder = VideoRecorder(log_path, fps=run.source_fps or 10.0)
+    install_signal_handlers(comp)
+    print(f"paddypilot run: source {run.source}, autopilot {run.mavlink}, output "
+          f"{run.output}{' (dry run)' if run.dry_run else ''}; log {log_path}", file=sys.stderr)
+    return comp.run(args.duration)
+
+
 # -- demo ----------------------------------------------------------------------------------
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the first thing to run: a synthetic dataset per level",
@@ -305,7 +407,8 @@ def build_parser() -> argparse.ArgumentParser:
         "MAVLink.",
         epilog="Run 'paddypilot COMMAND --help' for the options of a command.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in (_add_synth, _add_detect, _add_evaluate, _add_bench, _add_calibrate, _add_demo):
+    for add in (_add_run, _add_synth, _add_detect, _add_evaluate, _add_bench, _add_calibrate,
+                _add_demo):
         add(sub)
     return parser
 

@@ -128,14 +128,13 @@ def score_pose(tally: Tally, det, label: Label) -> None:  # type: ignore[no-unty
     truth, cam = label.truth, label.camera
     if truth.get("xte_m") is None or not cam:
         return
-    from guidance import measure
-    from sim.dataset import camera_from_dict
+    from guidance import CameraModel, measure
 
     tally.pose_frames += 1
     if det.guidance is None:
         return
     g = det.guidance
-    m = measure(det.rows[g.left], det.rows[g.right], camera_from_dict(cam),
+    m = measure(det.rows[g.left], det.rows[g.right], CameraModel.from_dict(cam),
                 row_spacing_m=float(truth.get("row_spacing_m", 0.3)))
     if m is not None:
         tally.heading_abs_err.append(abs(m.heading_err_deg - truth["heading_err_deg"]))

@@ -137,6 +137,21 @@ class CameraModel:
             **pose,
         )
 
+    def to_dict(self) -> dict[str, object]:
+        """The constructor's arguments (what a label or a log stores)."""
+        from dataclasses import fields
+
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.init}
+        d["dist_coeffs"] = list(self.dist_coeffs)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, object]) -> CameraModel:
+        kw = dict(d)
+        if "dist_coeffs" in kw:
+            kw["dist_coeffs"] = tuple(kw["dist_coeffs"])  # type: ignore[arg-type]
+        return cls(**kw)  # type: ignore[arg-type]
+
     # -- derived quantities -------------------------------------------------------------
     @property
     def camera_matrix(self) -> np.ndarray:

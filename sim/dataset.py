@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import cv2
@@ -48,18 +48,6 @@ class PoseRanges:
     plant_height_m: tuple[float, float] = (0.12, 0.24)
     lateral_offset_frac: float = 0.3  # of the row spacing, either side of a lane centre
     yaw_deg: float = 8.0  # either side of the row direction
-
-
-def camera_dict(cam: CameraModel) -> dict[str, object]:
-    """The camera's parameters as stored in a label (init fields only)."""
-    return {f.name: getattr(cam, f.name) for f in fields(cam) if f.init}
-
-
-def camera_from_dict(d: dict[str, object]) -> CameraModel:
-    kw = dict(d)
-    if "dist_coeffs" in kw:
-        kw["dist_coeffs"] = tuple(kw["dist_coeffs"])  # type: ignore[arg-type]
-    return CameraModel(**kw)  # type: ignore[arg-type]
 
 
 def draw_truth(img: np.ndarray, label: Label) -> np.ndarray:
@@ -117,7 +105,7 @@ def synth_frames(n: int, level: str, seed: int, width_px: int = 640, height_px: 
                    "xte_m": None if truth.xte_m is None else round(truth.xte_m, 5),
                    "row_spacing_m": round(layout.row_spacing_m, 4),
                    "hill_spacing_m": round(layout.hill_spacing_m, 4)},
-            camera=camera_dict(cam),
+            camera=cam.to_dict(),
         )
         yield img, label
 

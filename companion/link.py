@@ -1,0 +1,428 @@
+"""The MAVLink link to the autopilot: the one module of the companion that imports pymavlink.
+
+Connection strings are pymavlink's: ``udpin:0.0.0.0:14550``, ``udpout:127.0.0.1:14550``,
+``tcp:127.0.0.1:5760``, ``/dev/ttyAMA0,921600`` (serial through pyserial). MAVLink 2 is
+forced. The companion identifies as component 191 (``MAV_COMP_ID_ONBOARD_COMPUTER``) of
+the vehicle's system (its id learned from the autopilot's heartbeat unless configured),
+heartbeating as ``MAV_TYPE_ONBOARD_CONTROLLER`` / ``MAV_AUTOPILOT_INVALID`` so that no
+ground station mistakes it for a vehicle.
+
+Guidance outputs (see ``../shared/mavlink-conventions.md``, "Verified against a real
+ArduPilot Rover SITL"):
+
+``attitude`` (default)
+    SET_ATTITUDE_TARGET, type_mask 0x07 (body rates ignored): absolute heading as a yaw
+    quaternion + thrust = speed / WP_SPEED (ArduPilot: speed = thrust x WP_SPEED).
+``turn-rate``
+    SET_ATTITUDE_TARGET, type_mask 0x83 (attitude, roll and pitch rate ignored): body
+    yaw rate + thrust.
+``velocity``
+    SET_POSITION_TARGET_LOCAL_NED in LOCAL_NED, type_mask 0x09C7: velocity along the
+    target heading + absolute yaw (needs the EKF origin). Never BODY_NED with relative
+    yaw, which the firmware re-applies on every message: a runaway turn.
+``px4``
+    SET_POSITION_TARGET_LOCAL_NED in BODY_NED, type_mask 0x05C7: forward velocity + yaw
+    rate, for PX4 OFFBOARD (which needs a stream above 2 Hz).
+
+Setpoints are never acknowledged; their effect is seen in ATTITUDE / VFR_HUD.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from companion.clock import Clock, RealClock
+
+os.environ["MAVLINK20"] = "1"  # before pymavlink is imported anywhere through us
+
+from pymavlink import mavutil
+
+mavutil.set_dialect("ardupilotmega")  # re-read MAVLINK20: MAVLink 2 even if imported before
+mav = mavutil.mavlink
+
+COMPANION_COMPONENT_ID = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+ARDUPILOT_ROVER_GUIDED = 15
+ARDUPILOT_ROVER_HOLD = 4
+PX4_MAIN_MODE_OFFBOARD = 6
+OUTPUTS = ("attitude", "turn-rate", "velocity", "px4")
+
+#: type_mask values, MAVLink ATTITUDE_TARGET_TYPEMASK / POSITION_TARGET_TYPEMASK.
+MASK_ATTITUDE_THRUST = 0x07  # ignore body roll, pitch, yaw rates
+MASK_YAW_RATE_THRUST = 0x83  # ignore attitude, body roll and pitch rates
+MASK_LOCAL_VEL_YAW = 0x09C7  # use vx, vy, vz (vz ignored by Rover) and yaw
+MASK_BODY_VEL_YAW_RATE = 0x05C7  # use vx, vy, vz and yaw rate
+
+#: Heartbeats from these vehicle types are not the autopilot (pymavlink's rule too).
+NOT_AUTOPILOT_TYPES = frozenset({mav.MAV_TYPE_GCS, mav.MAV_TYPE_GIMBAL, mav.MAV_TYPE_ADSB,
+                                 mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_TYPE_CAMERA})
+
+#: Telemetry the loop needs, with the rate asked of the autopilot (Hz).
+STREAMS_HZ = {
+    mav.MAVLINK_MSG_ID_ATTITUDE: 20.0,
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 20.0,
+    mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+    mav.MAVLINK_MSG_ID_VFR_HUD: 5.0,
+    mav.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+}
+
+
+def yaw_quaternion(yaw_deg: float) -> list[float]:
+    """(w, x, y, z) of a pure yaw rotation, as SET_ATTITUDE_TARGET.q wants it."""
+    h = math.radians(yaw_deg) / 2.0
+    return [math.cos(h), 0.0, 0.0, math.sin(h)]
+
+
+def mode_name(autopilot: int, vehicle_type: int, custom_mode: int) -> str:
+    """Human name of a flight mode (pymavlink's tables), or its number."""
+    if autopilot == mav.MAV_AUTOPILOT_PX4:
+        main = (custom_mode >> 16) & 0xFF
+        return "OFFBOARD" if main == PX4_MAIN_MODE_OFFBOARD else f"PX4:{main}"
+    table = mavutil.mode_mapping_bynumber(vehicle_type) or {}
+    return table.get(custom_mode, str(custom_mode))
+
+
+@dataclass
+class VehicleState:
+    """What the companion knows of the vehicle, from its messages."""
+
+    system_id: int | None = None
+    component_id: int | None = None
+    autopilot: int | None = None
+    vehicle_type: int | None = None
+    custom_mode: int | None = None
+    armed: bool = False
+    last_heartbeat_s: float | None = None
+    heartbeats: int = 0
+    yaw_deg: float | None = None
+    yaw_rate_deg_s: float | None = None
+    attitude_t_s: float | None = None
+    north_m: float | None = None
+    east_m: float | None = None
+    position_t_s: float | None = None
+    groundspeed_m_s: float | None = None
+    wp_speed_m_s: float | None = None
+    boot_ms: int | None = None
+    params: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def mode(self) -> str:
+        if self.custom_mode is None or self.autopilot is None or self.vehicle_type is None:
+            return "unknown"
+        return mode_name(self.autopilot, self.vehicle_type, self.custom_mode)
+
+    @property
+    def in_guidance_mode(self) -> bool:
+        """GUIDED on ArduPilot, OFFBOARD on PX4."""
+        if self.custom_mode is None:
+            return False
+        if self.autopilot == mav.MAV_AUTOPILOT_PX4:
+            return (self.custom_mode >> 16) & 0xFF == PX4_MAIN_MODE_OFFBOARD
+        return self.custom_mode == ARDUPILOT_ROVER_GUIDED
+
+    def pose(self) -> tuple[float, float, float] | None:
+        """(north_m, east_m, yaw_deg) once position and attitude are known."""
+        if self.north_m is None or self.east_m is None or self.yaw_deg is None:
+            return None
+        return self.north_m, self.east_m, self.yaw_deg
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """How to reach the autopilot."""
+
+    connection: str = "udpin:127.0.0.1:14550"
+    baud: int = 57600
+    system_id: int | None = None  # None: the vehicle's, from its heartbeat
+    autopilot_component_id: int | None = None  # None: whichever component heartbeats as one
+    heartbeat_timeout_s: float = 3.0
+    tlog_path: str | None = None
+    signing_key_hex: str | None = None
+
+
+class MavLink:
+    """A connection to one autopilot: non-blocking :meth:`poll`, named senders.
+
+    ``clock`` is the run's clock (monotonic seconds, or the simulation's)."""
+
+    def __init__(self, config: LinkConfig, clock: Clock | None = None) -> None:
+        self.config = config
+        self._clock: Clock = clock or RealClock()
+        self.vehicle = VehicleState()
+        self.stats: Counter[str] = Counter()
+        self.statustexts: list[str] = []
+        self.acks: list[tuple[int, int]] = []
+        self._conn: mavutil.mavfile | None = None
+        self._next_connect_s = 0.0
+        self._backoff_s = 0.0
+        self._streams_requested_for: int | None = None
+        self._t0 = self.clock()
+        self.connect()
+
+    def clock(self) -> float:
+        return self._clock.now()
+
+    # -- connection ------------------------------------------------------------------------
+    def connect(self) -> bool:
+        """(Re)open the connection; False (and a later retry) when it fails."""
+        if self.clock() < self._next_connect_s:
+            return False
+        self.close()
+        c = self.config
+        try:
+            conn = mavutil.mavlink_connection(
+                c.connection, baud=c.baud, source_system=c.system_id or 1,
+                source_component=COMPANION_COMPONENT_ID, autoreconnect=True,
+                robust_parsing=True, dialect="ardupilotmega")
+        except (OSError, ValueError) as e:  # serial port absent, TCP refused, ...
+            self.stats["connect_failed"] += 1
+            self._backoff_s = min(max(self._backoff_s * 2, 0.5), 8.0)
+            self._next_connect_s = self.clock() + self._backoff_s
+            self.last_error = str(e)
+            return False
+        conn.mav.WIRE_PROTOCOL_VERSION = "2.0"
+        if c.tlog_path:
+            conn.setup_logfile(c.tlog_path, mode="ab")
+        if c.signing_key_hex:
+            conn.setup_signing(bytes.fromhex(c.signing_key_hex), sign_outgoing=True,
+                               allow_unsigned_callback=lambda _m, _id: False)
+        self._conn = conn
+        self._backoff_s = 0.0
+        self.stats["connected"] += 1
+        return True
+
+    def close(self) -> None:
+        if self._conn is not None:
+            try:
+                self._conn.close()
+            except OSError:
+                pass
+            self._conn = None
+
+    @property
+    def connected(self) -> bool:
+        return self._conn is not None
+
+    def heartbeat_fresh(self) -> bool:
+        """An autopilot heartbeat arrived within ``heartbeat_timeout_s``."""
+        t = self.vehicle.last_heartbeat_s
+        return t is not None and self.clock() - t <= self.config.heartbeat_timeout_s
+
+    # -- receiving -----------------------------------------------------------------------
+    def poll(self, max_messages: int = 500) -> int:
+        """Handle every message waiting (up to ``max_messages``, so that a flood cannot
+        stall the loop); returns how many were read."""
+        if self._conn is None and not self.connect():
+            return 0
+        assert self._conn is not None
+        n = 0
+        while n < max_messages:
+            try:
+                msg = self._conn.recv_msg()
+            except (OSError, ConnectionError) as e:
+                self.stats["receive_failed"] += 1
+                self.last_error = str(e)
+                self.close()
+                self._next_connect_s = self.clock() + 0.5
+                break
+            except Exception:  # a parser fault must never take the loop down
+                self.stats["parse_exceptions"] += 1
+                continue
+            if msg is None:
+                break
+            n += 1
+            self._handle(msg)
+        self.stats["bad_data"] = getattr(self._conn.mav, "total_receive_errors", 0) \
+            if self._conn is not None else self.stats["bad_data"]
+        return n
+
+    def _is_autopilot(self, msg) -> bool:  # type: ignore[no-untyped-def]
+        c = self.config
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if c.system_id is not None and src != c.system_id:
+            return False
+        if c.autopilot_component_id is not None and comp != c.autopilot_component_id:
+            return False
+        if self.vehicle.system_id is not None and (src, comp) != (
+                self.vehicle.system_id, self.vehicle.component_id):
+            return False
+        return True
+
+    def _handle(self, msg) -> None:  # type: ignore[no-untyped-def]
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            self.stats["bad_data_msgs"] += 1
+            return
+        self.stats["rx_" + kind] += 1
+        now = self.clock()
+        v = self.vehicle
+        if kind == "HEARTBEAT":
+            if msg.type in NOT_AUTOPILOT_TYPES or msg.autopilot == mav.MAV_AUTOPILOT_INVALID:
+                self.stats["other_heartbeats"] += 1
+                return
+            src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+            c = self.config
+            if (c.system_id is not None and src != c.system_id) or (
+                    c.autopilot_component_id is not None and comp != c.autopilot_component_id):
+                self.stats["foreign_heartbeats"] += 1
+                return
+            if v.system_id is not None and (src, comp) != (v.system_id, v.component_id):
+                stale = v.last_heartbeat_s is None or now - v.last_heartbeat_s > \
+                    c.heartbeat_timeout_s
+                if not stale:
+                    self.stats["foreign_heartbeats"] += 1
+                    return
+                self.stats["autopilot_changed"] += 1  # re-learn after a silent spell
+            if v.system_id != src:
+                self._streams_requested_for = None
+            v.system_id, v.component_id = src, comp
+            if self._conn is not None and self.config.system_id is None:
+                self._conn.mav.srcSystem = src  # speak as part of the vehicle's system
+            v.autopilot, v.vehicle_type = msg.autopilot, msg.type
+            v.custom_mode = msg.custom_mode
+            v.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            v.last_heartbeat_s = now
+            v.heartbeats += 1
+            return
+        if not self._is_autopilot(msg):
+            self.stats["ignored_foreign"] += 1
+            return
+        if kind == "ATTITUDE":
+            v.yaw_deg = math.degrees(msg.yaw) % 360.0
+            v.yaw_rate_deg_s = math.degrees(msg.yawspeed)
+            v.attitude_t_s = now
+            v.boot_ms = msg.time_boot_ms
+        elif kind == "LOCAL_POSITION_NED":
+            v.north_m, v.east_m = float(msg.x), float(msg.y)
+            v.position_t_s = now
+        elif kind == "VFR_HUD":
+            v.groundspeed_m_s = float(msg.groundspeed)
+        elif kind == "PARAM_VALUE":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            name = name.rstrip("\x00")
+            v.params[name] = float(msg.param_value)
+            if name == "WP_SPEED":
+                v.wp_speed_m_s = float(msg.param_value)
+        elif kind == "STATUSTEXT":
+            self.statustexts.append(str(msg.text))
+            del self.statustexts[:-50]
+        elif kind == "COMMAND_ACK":
+            self.acks.append((int(msg.command), int(msg.result)))
+            del self.acks[:-50]
+
+    # -- sending -------------------------------------------------------------------------
+    def _send(self, fn: str, *args: object) -> bool:
+        if self._conn is None:
+            return False
+        try:
+            getattr(self._conn.mav, fn)(*args)
+        except (OSError, ConnectionError) as e:
+            self.stats["send_failed"] += 1
+            self.last_error = str(e)
+            self.close()
+            return False
+        self.stats["tx_" + fn.removesuffix("_send")] += 1
+        return True
+
+    def _target(self) -> tuple[int, int]:
+        v = self.vehicle
+        return (v.system_id or self.config.system_id or 1), (v.component_id or 1)
+
+    def _time_boot_ms(self) -> int:
+        return int((self.clock() - self._t0) * 1000) & 0xFFFFFFFF
+
+    def send_heartbeat(self, active: bool = True) -> bool:
+        state = mav.MAV_STATE_ACTIVE if active else mav.MAV_STATE_STANDBY
+        return self._send("heartbeat_send", mav.MAV_TYPE_ONBOARD_CONTROLLER,
+                          mav.MAV_AUTOPILOT_INVALID, 0, 0, state)
+
+    def request_streams(self) -> None:
+        """Ask for the telemetry the loop needs (once per learned autopilot) and for
+        WP_SPEED (ArduPilot scales thrust by it)."""
+        if self.vehicle.system_id is None or self._streams_requested_for == \
+                self.vehicle.system_id:
+            return
+        ts, tc = self._target()
+        for msg_id, hz in STREAMS_HZ.items():
+            self._send("command_long_send", ts, tc, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                       msg_id, 1e6 / hz, 0, 0, 0, 0, 0)
+        self._send("param_request_read_send", ts, tc, b"WP_SPEED", -1)
+        self._streams_requested_for = self.vehicle.system_id
+
+    def command_long(self, command: int, *params: float) -> bool:
+        ts, tc = self._target()
+        p = [*params, 0, 0, 0, 0, 0, 0, 0][:7]
+        return self._send("command_long_send", ts, tc, command, 0, *p)
+
+    def set_mode(self, custom_mode: int) -> bool:
+        """MAV_CMD_DO_SET_MODE (only ever used with --allow-mode-change, in simulation)."""
+        return self.command_long(mav.MAV_CMD_DO_SET_MODE,
+                                 mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
+
+    def arm(self, armed: bool = True) -> bool:
+        return self.command_long(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if armed else 0.0)
+
+    def send_guidance(self, output: str, *, heading_change_deg: float, yaw_rate_deg_s: float,
+                      speed_m_s: float) -> bool:
+        """One guidance setpoint of the chosen ``output`` kind (see the module docstring).
+
+        The absolute target heading is the current yaw (ATTITUDE) plus the heading
+        change, recomputed on every call."""
+        ts, tc = self._target()
+        v = self.vehicle
+        t_ms = self._time_boot_ms()
+        wp_speed = v.wp_speed_m_s if v.wp_speed_m_s and v.wp_speed_m_s > 0 else None
+        if output in ("attitude", "velocity") and v.yaw_deg is None:
+            self.stats["no_attitude_for_setpoint"] += 1
+            return False
+        if output == "attitude":
+            thrust = max(-1.0, min(1.0, speed_m_s / wp_speed)) if wp_speed else 0.0
+            q = yaw_quaternion((v.yaw_deg or 0.0) + heading_change_deg)
+            return self._send("set_attitude_target_send", t_ms, ts, tc, MASK_ATTITUDE_THRUST,
+                              q, 0.0, 0.0, 0.0, thrust)
+        if output == "turn-rate":
+            thrust = max(-1.0, min(1.0, speed_m_s / wp_speed)) if wp_speed else 0.0
+            return self._send("set_attitude_target_send", t_ms, ts, tc, MASK_YAW_RATE_THRUST,
+                              [1.0, 0.0, 0.0, 0.0], 0.0, 0.0,
+                              math.radians(yaw_rate_deg_s), thrust)
+        if output == "velocity":
+            yaw = math.radians((v.yaw_deg or 0.0) + heading_change_deg)
+            return self._send("set_position_target_local_ned_send", t_ms, ts, tc,
+                              mav.MAV_FRAME_LOCAL_NED, MASK_LOCAL_VEL_YAW, 0.0, 0.0, 0.0,
+                              speed_m_s * math.cos(yaw), speed_m_s * math.sin(yaw), 0.0,
+                              0.0, 0.0, 0.0, yaw, 0.0)
+        if output == "px4":
+            return self._send("set_position_target_local_ned_send", t_ms, ts, tc,
+                              mav.MAV_FRAME_BODY_NED, MASK_BODY_VEL_YAW_RATE, 0.0, 0.0, 0.0,
+                              speed_m_s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                              math.radians(yaw_rate_deg_s))
+        raise ValueError(f"unknown output {output!r}; choose one of {OUTPUTS}")
+
+    def send_stop(self, output: str) -> bool:
+        """Zero speed, holding the current heading (zero yaw rate)."""
+        return self.send_guidance(output, heading_change_deg=0.0, yaw_rate_deg_s=0.0,
+                                  speed_m_s=0.0) or (
+            output in ("attitude", "velocity") and self.send_guidance(
+                "turn-rate", heading_change_deg=0.0, yaw_rate_deg_s=0.0, speed_m_s=0.0))
+
+    def send_named_floats(self, values: dict[str, float]) -> None:
+        """NAMED_VALUE_FLOAT per value (names up to 10 characters)."""
+        t_ms = self._time_boot_ms()
+        for name, value in values.items():
+            if len(name) > 10:
+                raise ValueError(f"NAMED_VALUE_FLOAT name {name!r} is longer than 10")
+            self._send("named_value_float_send", t_ms, name.encode(), float(value))
+
+    def send_statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> bool:
+        return self._send("statustext_send", severity, text[:50].encode())
+
+    @staticmethod
+    def severity(name: str) -> int:
+        return int(getattr(mav, f"MAV_SEVERITY_{name.upper()}"))
+
+
+def tlog_path_for(log_path: Path) -> str:
+    return str(log_path.with_suffix(".tlog"))

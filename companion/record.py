@@ -1,0 +1,66 @@
+"""``--record``: keep the run's raw frames and an annotated copy beside the log.
+
+``RUN.raw.mp4`` holds the frames exactly as processed (to replay the run), and
+``RUN.annotated.mp4`` the same frames with rows, guidance line, errors and state drawn.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from guidance import GuidanceOutput
+from vision import Detection
+from vision.overlay import draw_detection
+
+
+def annotate(img: np.ndarray, det: Detection, out: GuidanceOutput, state: str) -> np.ndarray:
+    """The detection overlay plus a line of guidance figures."""
+    pic = draw_detection(img, det)
+    est = out.estimate
+    if est.xte_m is not None and est.heading_err_deg is not None:
+        text = (f"{state}  {est.state.value}  xte {est.xte_m * 100:+.1f} cm  "
+                f"hdg {est.heading_err_deg:+.1f} deg  conf {est.confidence:.2f}  "
+                f"v {out.command.speed_m_s:.2f} m/s")
+    else:
+        text = f"{state}  {est.state.value}"
+    y = pic.shape[0] - 10
+    cv2.putText(pic, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(pic, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
+                cv2.LINE_AA)
+    return pic
+
+
+class VideoRecorder:
+    """Raw and annotated MP4 writers, opened on the first frame (its size and ``fps``)."""
+
+    def __init__(self, base: str | Path, fps: float = 10.0) -> None:
+        base = Path(base)
+        self.raw_path = base.with_suffix(".raw.mp4")
+        self.annotated_path = base.with_suffix(".annotated.mp4")
+        self.fps = fps
+        self._raw: cv2.VideoWriter | None = None
+        self._ann: cv2.VideoWriter | None = None
+        self.frames = 0
+
+    def _open(self, w: int, h: int) -> None:
+        fourcc = cv2.VideoWriter_fourcc(*"mp4v")
+        self._raw = cv2.VideoWriter(str(self.raw_path), fourcc, self.fps, (w, h))
+        self._ann = cv2.VideoWriter(str(self.annotated_path), fourcc, self.fps, (w, h))
+        if not (self._raw.isOpened() and self._ann.isOpened()):
+            raise OSError(f"cannot write video to {self.raw_path.parent}")
+
+    def write(self, img: np.ndarray, det: Detection, out: GuidanceOutput, state: str) -> None:
+        if self._raw is None:
+            self._open(img.shape[1], img.shape[0])
+        assert self._raw is not None and self._ann is not None
+        self._raw.write(img)
+        self._ann.write(annotate(img, det, out, state))
+        self.frames += 1
+
+    def close(self) -> None:
+        for w in (self._raw, self._ann):
+            if w is not None:
+                w.release()

@@ -1,0 +1,419 @@
+"""``paddypilot run``: the companion's main loop, source -> vision -> guidance -> link.
+
+Each turn of the loop reads what the autopilot sent, takes the newest frame (if one is
+ready), detects rows, updates guidance, and sends the freshest command when one is due.
+
+Safety rules, in one place (:meth:`Companion.commanding_allowed`):
+
+* guidance messages go out only while the autopilot heartbeats (within 3 s), reports
+  itself armed, and is in a guidance mode (ArduPilot GUIDED, PX4 OFFBOARD), and never
+  with ``dry_run``; otherwise the loop runs in **advisory** mode: it detects, logs and
+  telemeters, and sends no setpoint at all;
+* the mode is never changed and the vehicle never armed, unless ``allow_mode_change``
+  is set (simulation only);
+* when the rows are lost (guidance coasted for ``lost_after_s`` without a usable
+  frame, or the camera delivers nothing), a zero-speed command is sent at every command
+  slot and a STATUSTEXT says so; the speed also falls as confidence drops;
+* when the autopilot's heartbeat is lost, commanding stops at once (the autopilot's own
+  3 s GUIDED timeout then stops a rover or makes a boat station-keep), logging goes on
+  and the link keeps trying;
+* SIGINT / SIGTERM: one last stop command if commanding, log flushed, exit 0.
+"""
+
+from __future__ import annotations
+
+import enum
+import signal
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal, TextIO
+
+from companion.clock import Clock, RealClock
+from companion.link import ARDUPILOT_ROVER_GUIDED, OUTPUTS, LinkConfig, MavLink
+from companion.sources import FrameSource
+from companion.telemetry_log import TelemetryLog
+from guidance import CameraModel, Guidance, GuidanceConfig, GuidanceOutput, RowState
+from vision import CropRowDetector, Detection, DetectorConfig
+
+#: A live source that delivers nothing for this long counts as a failed camera.
+CAMERA_FAILED_S = 2.0
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """The ``[run]`` section (every key also a ``paddypilot run`` option)."""
+
+    source: str = "0"
+    mavlink: str = "udpin:0.0.0.0:14550"
+    baud: int = 57600
+    output: Literal["attitude", "turn-rate", "velocity", "px4"] = "attitude"
+    command_rate_hz: float = 10.0
+    telemetry_rate_hz: float = 2.0
+    heartbeat_timeout_s: float = 3.0
+    system_id: int | None = None
+    dry_run: bool = False
+    allow_mode_change: bool = False
+    source_fps: float | None = None
+    loop_source: bool = False
+    log_dir: str = "runs"
+    log_max_mb: float = 64.0
+    tlog: bool = False
+    record: str | None = None
+    signing_key_hex: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.output not in OUTPUTS:
+            raise ValueError(f"output must be one of {OUTPUTS}, got {self.output!r}")
+        if not 2.0 <= self.command_rate_hz <= 50.0:
+            raise ValueError("command_rate_hz must be in [2, 50]: ArduPilot stops after 3 s "
+                             f"without a setpoint and PX4 needs > 2 Hz; got "
+                             f"{self.command_rate_hz}")
+        if not 0.2 <= self.telemetry_rate_hz <= 10.0:
+            raise ValueError(f"telemetry_rate_hz must be in [0.2, 10], got "
+                             f"{self.telemetry_rate_hz}")
+        if self.heartbeat_timeout_s <= 0:
+            raise ValueError("heartbeat_timeout_s must be > 0")
+        if self.system_id is not None and not 1 <= self.system_id <= 255:
+            raise ValueError(f"system_id must be in [1, 255], got {self.system_id}")
+        if self.signing_key_hex is not None:
+            try:
+                key = bytes.fromhex(self.signing_key_hex)
+            except ValueError:
+                raise ValueError("signing_key_hex must be hexadecimal") from None
+            if len(key) != 32:
+                raise ValueError("signing_key_hex must be 32 bytes (64 hex digits)")
+
+
+class LinkState(enum.Enum):
+    WAITING = "waiting"  # no autopilot heartbeat yet
+    ADVISORY = "advisory"  # autopilot there, not (armed and in a guidance mode), or dry run
+    COMMANDING = "commanding"
+    LINK_LOST = "link_lost"
+
+
+@dataclass
+class Counters:
+    frames: int = 0
+    detector_errors: int = 0
+    commands: int = 0
+    stops: int = 0
+    telemetry: int = 0
+    status_changes: int = 0
+    latency_ms: list[float] = field(default_factory=list)
+
+
+class Companion:
+    """The loop, with every part handed in (so the same code runs on the boat, in the
+    simulation and in tests)."""
+
+    def __init__(self, run: RunConfig, source: FrameSource, link: MavLink, camera: CameraModel,
+                 detector: DetectorConfig | None = None, guidance: GuidanceConfig | None = None,
+                 clock: Clock | None = None, log: TelemetryLog | None = None,
+                 status_stream: TextIO | None = None) -> None:
+        self.cfg = run
+        self.source = source
+        self.link = link
+        self.clock: Clock = clock or RealClock()
+        self.detector = CropRowDetector(detector or DetectorConfig())
+        self.guidance = Guidance(camera, guidance or GuidanceConfig())
+        self.log = log
+        self.status_stream = status_stream
+        self.counters = Counters()
+        self.link_state = LinkState.WAITING
+        self.row_state = RowState.SEARCHING
+        self.last_output: GuidanceOutput | None = None
+        self.last_detection: Detection | None = None
+        self._last_frame_t: float | None = None
+        self._camera_failed = False
+        t = self.clock.now()
+        self._next_heartbeat = t
+        self._next_command = t
+        self._next_telemetry = t
+        self._next_status = t + 1.0
+        self._next_mode_request = t
+        self._stop_requested = False
+        self._closed = False
+        self._status_marks: list[float] = []
+        self.recorder = None
+
+    # -- rules ------------------------------------------------------------------------------
+    def commanding_allowed(self) -> bool:
+        v = self.link.vehicle
+        return (not self.cfg.dry_run and self.link.heartbeat_fresh() and v.armed
+                and v.in_guidance_mode)
+
+    def _update_link_state(self) -> None:
+        v = self.link.vehicle
+        if v.last_heartbeat_s is None:
+            new = LinkState.WAITING
+        elif not self.link.heartbeat_fresh():
+            new = LinkState.LINK_LOST
+        elif self.commanding_allowed():
+            new = LinkState.COMMANDING
+        else:
+            new = LinkState.ADVISORY
+        if new is not self.link_state:
+            texts = {LinkState.COMMANDING: ("PADDYPILOT COMMANDING", "notice"),
+                     LinkState.ADVISORY: (f"PADDYPILOT ADVISORY ({self._why_advisory()})",
+                                          "notice"),
+                     LinkState.LINK_LOST: ("PADDYPILOT AUTOPILOT LINK LOST", "warning"),
+                     LinkState.WAITING: ("PADDYPILOT WAITING FOR AUTOPILOT", "info")}
+            text, sev = texts[new]
+            was_commanding = self.link_state is LinkState.COMMANDING
+            was_unheard = self.link_state in (LinkState.WAITING, LinkState.LINK_LOST)
+            self.link_state = new
+            if was_commanding and new is LinkState.ADVISORY:
+                self.link.send_stop(self.cfg.output)  # leaving control: leave it stopped
+            self._announce(text, sev)
+            if was_unheard and new in (LinkState.ADVISORY, LinkState.COMMANDING):
+                # The ground station may have missed the row state while the link was down.
+                self._announce(f"PADDYPILOT ROWS {self.row_state.value.upper()}")
+
+    def _why_advisory(self) -> str:
+        v = self.link.vehicle
+        if self.cfg.dry_run:
+            return "dry run"
+        if not v.armed:
+            return "disarmed"
+        return f"mode {v.mode}"
+
+    def _announce(self, text: str, severity: str = "info") -> None:
+        self.counters.status_changes += 1
+        if self.link.vehicle.last_heartbeat_s is not None:
+            self.link.send_statustext(text, self.link.severity(severity))
+        if self.status_stream is not None:
+            print(f"\n[{self.clock.now():9.2f}] {text}", file=self.status_stream, flush=True)
+
+    # -- one turn ---------------------------------------------------------------------------
+    def step(self, frame_timeout_s: float = 0.0) -> bool:
+        """One turn of the loop; False once a finite source is exhausted."""
+        self.link.poll()
+        now = self.clock.now()
+        if now >= self._next_heartbeat:
+            self.link.send_heartbeat(active=True)
+            self.link.request_streams()
+            self._next_heartbeat = now + 1.0
+        if self.cfg.allow_mode_change:
+            self._operate_vehicle(now)
+        self._update_link_state()
+        frame = self.source.read(frame_timeout_s)
+        if frame is not None:
+            self._process(frame)
+        elif self._last_frame_t is not None and now - self._last_frame_t > CAMERA_FAILED_S \
+                and not self._camera_failed:
+            self._camera_failed = True
+            self._announce("PADDYPILOT CAMERA FAILED", "error")
+        if frame is None and (self._last_frame_t is None or
+                              now - self._last_frame_t > self.guidance.config.lost_after_s):
+            # No frames: let guidance time out so that the rows are declared lost.
+            self._set_output(self.guidance.update(now, [], None, 1, 1), None)
+        if now >= self._next_command:
+            self._command(None)
+        if now >= self._next_telemetry:
+            self._telemetry()
+            self._next_telemetry = now + 1.0 / self.cfg.telemetry_rate_hz
+        if self.status_stream is not None and now >= self._next_status:
+            self._print_status()
+            self._next_status = now + 1.0
+        return not self.source.exhausted
+
+    def _process(self, frame) -> None:  # type: ignore[no-untyped-def]
+        t0 = self.clock.now()
+        if self._camera_failed:
+            self._camera_failed = False
+            self._announce("PADDYPILOT CAMERA OK")
+        self._last_frame_t = frame.t_capture_s
+        self.counters.frames += 1
+        try:
+            det = self.detector.detect(frame.image)
+        except Exception as e:  # a detector fault on one frame must not stop guidance
+            self.counters.detector_errors += 1
+            det = None
+            err = f"{type(e).__name__}: {e}"
+        else:
+            err = None
+        self.last_detection = det
+        h, w = frame.image.shape[:2]
+        pair = (det.guidance.left, det.guidance.right) if det and det.guidance else None
+        out = self.guidance.update(frame.t_capture_s, det.rows if det else [], pair, w, h)
+        self._set_output(out, det)
+        sent = None
+        if self.clock.now() >= self._next_command - 0.5 / self.cfg.command_rate_hz:
+            sent = self._command(frame.t_capture_s)
+        if self.recorder is not None and det is not None:
+            self.recorder.write(frame.image, det, out, self.link_state.value)
+        self._log_frame(frame, det, out, sent, t0, err)
+
+    def _set_output(self, out: GuidanceOutput, det: Detection | None) -> None:
+        self.last_output = out
+        new = out.estimate.state
+        if new is not self.row_state:
+            old, self.row_state = self.row_state, new
+            if new is RowState.TRACKING and old in (RowState.SEARCHING, RowState.LOST):
+                self._announce("PADDYPILOT ROWS ACQUIRED")
+            elif new is RowState.LOST:
+                self._announce("PADDYPILOT ROWS LOST: STOPPING", "warning")
+
+    def _command(self, t_capture: float | None) -> dict[str, Any] | None:
+        """Send the freshest command if allowed; returns what was sent (for the log)."""
+        now = self.clock.now()
+        self._next_command = max(self._next_command + 1.0 / self.cfg.command_rate_hz,
+                                 now + 0.5 / self.cfg.command_rate_hz)
+        if not self.commanding_allowed() or self.last_output is None:
+            return None
+        out = self.last_output
+        cmd = out.command
+        if out.estimate.valid:
+            ok = self.link.send_guidance(self.cfg.output, heading_change_deg=cmd.heading_change_deg,
+                                         yaw_rate_deg_s=cmd.yaw_rate_deg_s,
+                                         speed_m_s=cmd.speed_m_s)
+            kind = "guidance"
+            self.counters.commands += ok
+        else:
+            ok = self.link.send_stop(self.cfg.output)
+            kind = "stop"
+            self.counters.stops += ok
+        if not ok:
+            return None
+        sent: dict[str, Any] = {"kind": kind, "output": self.cfg.output,
+                                "heading_change_deg": round(cmd.heading_change_deg, 3),
+                                "yaw_rate_deg_s": round(cmd.yaw_rate_deg_s, 3),
+                                "speed_m_s": round(cmd.speed_m_s, 3)}
+        if t_capture is not None:
+            lat = (self.clock.now() - t_capture) * 1e3
+            sent["latency_ms"] = round(lat, 3)
+            self.counters.latency_ms.append(lat)
+            del self.counters.latency_ms[:-10000]
+        return sent
+
+    def _telemetry(self) -> None:
+        if self.link.vehicle.last_heartbeat_s is None or self.last_output is None:
+            return
+        est = self.last_output.estimate
+        values = {"conf": est.confidence,
+                  "rows": float(len(self.last_detection.rows)) if self.last_detection else 0.0,
+                  "state": float(list(RowState).index(est.state))}
+        if est.xte_m is not None and est.heading_err_deg is not None:
+            values |= {"xte": est.xte_m, "hdg_err": est.heading_err_deg}
+        self.link.send_named_floats(values)
+        self.counters.telemetry += 1
+
+    def _operate_vehicle(self, now: float) -> None:
+        """Simulation only: engage GUIDED and arm, as the operator would."""
+        v = self.link.vehicle
+        if v.last_heartbeat_s is None or now < self._next_mode_request:
+            return
+        if not v.in_guidance_mode:
+            self.link.set_mode(ARDUPILOT_ROVER_GUIDED)
+            self._next_mode_request = now + 1.0
+        elif not v.armed:
+            self.link.arm(True)
+            self._next_mode_request = now + 1.0
+
+    # -- log and status -----------------------------------------------------------------------
+    def _log_frame(self, frame, det: Detection | None, out: GuidanceOutput,  # type: ignore[no-untyped-def]
+                   sent: dict[str, Any] | None, t0: float, err: str | None) -> None:
+        if self.log is None:
+            return
+        v = self.link.vehicle
+        est, m = out.estimate, out.measurement
+        rec: dict[str, Any] = {
+            "type": "frame", "seq": frame.seq, "name": frame.name,
+            "t_capture_s": round(frame.t_capture_s, 6),
+            "t_done_s": round(self.clock.now(), 6),
+            "processing_ms": round((self.clock.now() - t0) * 1e3, 3),
+            "rows": [r.as_dict() for r in det.rows] if det else None,
+            "guidance_line": det.guidance.as_dict() if det and det.guidance else None,
+            "method": det.method if det else None,
+            "detect_ms": round(det.total_ms, 3) if det else None,
+            "measurement": None if m is None else {
+                "heading_err_deg": round(m.heading_err_deg, 4), "xte_m": round(m.xte_m, 5),
+                "row_spacing_m": round(m.row_spacing_m, 4), "confidence": round(m.confidence, 4)},
+            "estimate": {"state": est.state.value, "heading_err_deg": est.heading_err_deg,
+                         "xte_m": est.xte_m, "confidence": round(est.confidence, 4),
+                         "outlier": est.outlier},
+            "command": sent,
+            "link": self.link_state.value, "mode": v.mode, "armed": v.armed,
+            "pose": None if v.pose() is None else dict(zip(("north_m", "east_m", "yaw_deg"),
+                                                           v.pose(), strict=True)),
+        }
+        if err:
+            rec["error"] = err
+        if not self.log.write(rec) and self.log.write_errors == 1:
+            self._announce(f"PADDYPILOT LOG WRITE FAILED ({self.log.last_error})", "error")
+
+    def _print_status(self) -> None:
+        now = self.clock.now()
+        self._status_marks.append(now)
+        c = self.counters
+        lat = sorted(c.latency_ms[-100:])
+        est = self.last_output.estimate if self.last_output else None
+        xte = f"{est.xte_m * 100:+5.1f}cm" if est and est.xte_m is not None else "   --  "
+        hdg = f"{est.heading_err_deg:+5.1f}deg" if est and est.heading_err_deg is not None \
+            else "   --  "
+        line = (f"\r{self.link_state.value:<10} rows {self.row_state.value:<9} xte {xte} "
+                f"hdg {hdg} frames {c.frames} cmds {c.commands} stops {c.stops} "
+                f"lat {lat[len(lat) // 2]:.1f}ms" if lat else
+                f"\r{self.link_state.value:<10} rows {self.row_state.value:<9} xte {xte} "
+                f"hdg {hdg} frames {c.frames} cmds {c.commands} stops {c.stops}")
+        print(line, end="", file=self.status_stream, flush=True)
+
+    # -- lifetime -------------------------------------------------------------------------------
+    def request_stop(self, *_: object) -> None:
+        self._stop_requested = True
+
+    def run(self, max_seconds: float | None = None) -> int:
+        """Loop until the source ends, a signal arrives or ``max_seconds`` pass."""
+        end = None if max_seconds is None else self.clock.now() + max_seconds
+        while not self._stop_requested and (end is None or self.clock.now() < end):
+            if not self.step(frame_timeout_s=0.005):
+                break
+        return self.shutdown()
+
+    def shutdown(self) -> int:
+        """Stop the vehicle if commanding, close the log, source and link (idempotent)."""
+        if self._closed:
+            return 0
+        self._closed = True
+        if self.commanding_allowed():
+            self.link.send_stop(self.cfg.output)
+        if self.log is not None:
+            self.log.write({"type": "end", "t_s": self.clock.now(),
+                            "counters": {k: v for k, v in asdict(self.counters).items()
+                                         if k != "latency_ms"},
+                            "source_stats": dict(self.source.stats),
+                            "link_stats": dict(self.link.stats)})
+            self.log.close()
+        if self.recorder is not None:
+            self.recorder.close()
+        self.source.close()
+        self.link.close()
+        if self.status_stream is not None:
+            print(file=self.status_stream)
+        return 0
+
+
+def install_signal_handlers(companion: Companion) -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, companion.request_stop)
+
+
+def new_log_path(log_dir: str | Path, clock_wall: float | None = None) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(clock_wall))
+    return Path(log_dir) / f"run-{stamp}.jsonl"
+
+
+def link_config(run: RunConfig, log_path: Path | None) -> LinkConfig:
+    return LinkConfig(connection=run.mavlink, baud=run.baud, system_id=run.system_id,
+                      heartbeat_timeout_s=run.heartbeat_timeout_s,
+                      tlog_path=str(log_path.with_suffix(".tlog")) if run.tlog and log_path
+                      else None, signing_key_hex=run.signing_key_hex)
+
+
+def header(run: RunConfig, camera: CameraModel, detector: DetectorConfig,
+           guidance: GuidanceConfig) -> dict[str, Any]:
+    return {"started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "argv": sys.argv,
+            "run": asdict(run), "camera": camera.to_dict(), "detector": asdict(detector),
+            "guidance": asdict(guidance)}

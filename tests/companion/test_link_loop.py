@@ -1,0 +1,195 @@
+"""The companion loop against a real MAVLink peer on loopback: identity, rates, safety."""
+
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from companion.link import LinkConfig, MavLink
+from companion.run import Companion, RunConfig
+from companion.sources import ImageFolderSource
+from companion.telemetry_log import TelemetryLog, read_log
+from guidance import GuidanceConfig
+from sim.field import FieldLayout, generate_field
+from sim.levels import appearance_for
+from sim.render import FieldPose, render_frame
+from sim.world import synthetic_camera
+from tests.mavpeer import GUIDED, HOLD, AutopilotPeer, free_udp_port, mav
+
+
+@pytest.fixture(scope="module")
+def frames(tmp_path_factory):
+    """A folder of lane frames and a folder of bare water."""
+    root = tmp_path_factory.mktemp("frames")
+    cam = synthetic_camera()
+    lay = FieldLayout(n_rows=9, row_length_m=6.0, headland_m=4.0)
+    fld = generate_field(lay, appearance_for("weak"), 1)
+    (root / "rows").mkdir()
+    (root / "water").mkdir()
+    for i in range(6):
+        pose = FieldPose(1.0 + 0.1 * i, lay.lane_centre_y_m(4) + 0.04, 2.0)
+        cv2.imwrite(str(root / "rows" / f"{i}.jpg"),
+                    render_frame(fld, cam, pose, np.random.default_rng(i)))
+        cv2.imwrite(str(root / "water" / f"{i}.jpg"),
+                    render_frame(fld, cam, FieldPose(7.0, 0.0, 0.0), np.random.default_rng(i)))
+    return root
+
+
+class Rig:
+    def __init__(self, frames, tmp_path, **run_kw):
+        port = free_udp_port()
+        self.peer = AutopilotPeer(port)
+        self.run = RunConfig(mavlink=f"udpout:127.0.0.1:{port}", **run_kw)
+        self.link = MavLink(LinkConfig(connection=self.run.mavlink))
+        self.log_path = tmp_path / "run.jsonl"
+        self.log = TelemetryLog(self.log_path, {"test": True})
+        self.comp = Companion(self.run, ImageFolderSource(frames / "rows", fps=30, loop=True),
+                              self.link, synthetic_camera(),
+                              guidance=GuidanceConfig(lost_after_s=0.5), log=self.log)
+
+    def spin(self, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.comp.step(frame_timeout_s=0.002)
+            self.peer.pump()
+
+    def close(self):
+        self.comp.shutdown()
+        self.peer.close()
+
+
+@pytest.fixture
+def rig(frames, tmp_path):
+    r = Rig(frames, tmp_path)
+    yield r
+    r.close()
+
+
+def test_identity_streams_and_advisory_outside_guided(rig):
+    rig.peer.mode, rig.peer.armed = HOLD, True
+    rig.spin(1.5)
+    hb = rig.peer.received["HEARTBEAT"]
+    assert hb, "the companion must heartbeat"
+    assert all(m.type == mav.MAV_TYPE_ONBOARD_CONTROLLER and
+               m.autopilot == mav.MAV_AUTOPILOT_INVALID for m in hb)
+    assert {(m.get_srcSystem(), m.get_srcComponent()) for m in hb[1:]} == {(1, 191)}
+    assert 1 <= len(hb) <= 3  # 1 Hz
+    assert all(m.get_header().mlen > 0 for m in hb)
+    intervals = {int(m.param1) for m in rig.peer.received["COMMAND_LONG"]
+                 if m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL}
+    assert {mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED} <= intervals
+    assert rig.peer.received["PARAM_REQUEST_READ"]
+    assert rig.link.vehicle.wp_speed_m_s == 2.0
+    # In HOLD: not one setpoint.
+    assert not rig.peer.received["SET_ATTITUDE_TARGET"]
+    assert not rig.peer.received["SET_POSITION_TARGET_LOCAL_NED"]
+    texts = [m.text for m in rig.peer.received["STATUSTEXT"]]
+    assert any("ADVISORY" in t for t in texts)
+
+
+def test_guided_and_armed_commands_at_rate_with_right_fields(rig):
+    rig.peer.mode, rig.peer.armed = GUIDED, True
+    rig.spin(1.0)
+    t0 = time.monotonic()
+    rig.spin(1.5)
+    msgs = [m for m, t in zip(rig.peer.received["SET_ATTITUDE_TARGET"],
+                              rig.peer.t_received["SET_ATTITUDE_TARGET"], strict=True) if t >= t0]
+    rate = len(msgs) / 1.5
+    assert 7.0 <= rate <= 13.0, rate
+    for m in msgs:
+        assert (m.target_system, m.target_component) == (1, 1)
+        assert (m.get_srcSystem(), m.get_srcComponent()) == (1, 191)
+        assert m.type_mask == 0x07
+        assert 0.0 <= m.thrust <= 0.8 / 2.0 + 1e-6  # cruise 0.8 m/s over WP_SPEED 2
+        assert abs(sum(q * q for q in m.q) - 1.0) < 1e-4
+    assert max(m.thrust for m in msgs) > 0.1  # it is actually driving
+    texts = [m.text for m in rig.peer.received["STATUSTEXT"]]
+    assert any("COMMANDING" in t for t in texts)
+    assert any("ROWS TRACKING" in t or "ROWS ACQUIRED" in t for t in texts)
+    names = {m.name for m in rig.peer.received["NAMED_VALUE_FLOAT"]}
+    assert {"xte", "hdg_err", "conf", "rows"} <= names
+
+
+def test_disarm_stops_commanding(rig):
+    rig.peer.mode, rig.peer.armed = GUIDED, True
+    rig.spin(1.0)
+    assert rig.peer.received["SET_ATTITUDE_TARGET"]
+    rig.peer.armed = False
+    rig.spin(0.4)
+    t0 = time.monotonic()
+    rig.spin(1.0)
+    assert rig.peer.count("SET_ATTITUDE_TARGET", t0) == 0
+
+
+def test_rows_lost_sends_stop(rig, frames):
+    rig.peer.mode, rig.peer.armed = GUIDED, True
+    rig.spin(1.0)
+    rig.comp.source = ImageFolderSource(frames / "water", fps=30, loop=True)
+    rig.spin(1.2)  # lost after 0.5 s
+    t0 = time.monotonic()
+    rig.spin(0.8)
+    late = [m for m, t in zip(rig.peer.received["SET_ATTITUDE_TARGET"],
+                              rig.peer.t_received["SET_ATTITUDE_TARGET"], strict=True) if t >= t0]
+    assert late and all(m.thrust == 0.0 for m in late)
+    assert any("ROWS LOST" in m.text for m in rig.peer.received["STATUSTEXT"])
+
+
+def test_heartbeat_loss_stops_commanding(rig):
+    rig.peer.mode, rig.peer.armed = GUIDED, True
+    rig.spin(1.0)
+    rig.peer.alive = False
+    rig.spin(3.2)  # heartbeat timeout 3 s
+    t0 = time.monotonic()
+    rig.spin(0.6)
+    assert rig.peer.count("SET_ATTITUDE_TARGET", t0) == 0
+    assert rig.comp.link_state.value == "link_lost"
+
+
+def test_dry_run_sends_no_guidance_at_all(frames, tmp_path):
+    r = Rig(frames, tmp_path, dry_run=True)
+    try:
+        r.peer.mode, r.peer.armed = GUIDED, True
+        r.spin(1.5)
+        assert r.peer.received["HEARTBEAT"]
+        assert not r.peer.received["SET_ATTITUDE_TARGET"]
+        assert not r.peer.received["SET_POSITION_TARGET_LOCAL_NED"]
+    finally:
+        r.close()
+    _, records = read_log(r.log_path)
+    frames_ = [x for x in records if x["type"] == "frame"]
+    assert frames_ and all(x["command"] is None for x in frames_)
+    assert any(x["measurement"] for x in frames_)
+
+
+@pytest.mark.parametrize(("output", "kind", "mask", "frame"),
+                         [("turn-rate", "SET_ATTITUDE_TARGET", 0x83, None),
+                          ("velocity", "SET_POSITION_TARGET_LOCAL_NED", 0x09C7, 1),
+                          ("px4", "SET_POSITION_TARGET_LOCAL_NED", 0x05C7, 8)])
+def test_other_outputs(frames, tmp_path, output, kind, mask, frame):
+    r = Rig(frames, tmp_path, output=output)
+    try:
+        r.peer.mode, r.peer.armed = GUIDED, True
+        r.spin(1.2)
+        msgs = r.peer.received[kind]
+        assert msgs
+        assert all(m.type_mask == mask for m in msgs)
+        if frame is not None:
+            assert all(m.coordinate_frame == frame for m in msgs)
+            # Acceleration always ignored (ArduPilot rejects the message otherwise).
+            assert all(m.type_mask & 0x1C0 == 0x1C0 for m in msgs)
+    finally:
+        r.close()
+
+
+def test_log_records_every_frame_with_latency(rig):
+    rig.peer.mode, rig.peer.armed = GUIDED, True
+    rig.spin(1.5)
+    rig.comp.shutdown()
+    header, records = read_log(rig.log_path)
+    assert header["version"] == 1
+    frames_ = [x for x in records if x["type"] == "frame"]
+    assert len(frames_) >= 20
+    sent = [x["command"] for x in frames_ if x["command"]]
+    assert sent and all(c["latency_ms"] >= 0 for c in sent if "latency_ms" in c)
+    assert records[-1]["type"] == "end"

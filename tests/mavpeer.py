@@ -1,0 +1,79 @@
+"""A test autopilot endpoint: a real pymavlink connection on a loopback socket that
+heartbeats as ArduPilot Rover, streams attitude/position, answers WP_SPEED, and records
+every message the companion sends."""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import time
+from collections import defaultdict
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil
+
+mavutil.set_dialect("ardupilotmega")
+mav = mavutil.mavlink
+
+GUIDED, HOLD = 15, 4
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class AutopilotPeer:
+    def __init__(self, port: int, system_id: int = 1, wp_speed: float = 2.0,
+                 signing_key: bytes | None = None) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}",
+                                               source_system=system_id, source_component=1)
+        if signing_key:
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
+        self.mode, self.armed, self.alive = HOLD, False, True
+        self.wp_speed = wp_speed
+        self.yaw_deg = 0.0
+        self.received: dict[str, list] = defaultdict(list)
+        self.t_received: dict[str, list[float]] = defaultdict(list)
+        self._next_hb = 0.0
+
+    def pump(self, duration_s: float = 0.0) -> None:
+        end = time.monotonic() + duration_s
+        while True:
+            now = time.monotonic()
+            if self.alive and now >= self._next_hb and self._known():
+                base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+                    mav.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+                self.conn.mav.heartbeat_send(mav.MAV_TYPE_SURFACE_BOAT,
+                                             mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode,
+                                             mav.MAV_STATE_ACTIVE)
+                self.conn.mav.attitude_send(int(now * 1000) & 0xFFFFFFFF, 0, 0,
+                                            math.radians(self.yaw_deg), 0, 0, 0)
+                self.conn.mav.local_position_ned_send(int(now * 1000) & 0xFFFFFFFF,
+                                                      1.0, 2.0, 0, 0, 0, 0)
+                self._next_hb = now + 0.2
+            while (m := self.conn.recv_msg()) is not None:
+                kind = m.get_type()
+                self.received[kind].append(m)
+                self.t_received[kind].append(time.monotonic())
+                if kind == "PARAM_REQUEST_READ" and self.alive:
+                    self.conn.mav.param_value_send(b"WP_SPEED", self.wp_speed,
+                                                   mav.MAV_PARAM_TYPE_REAL32, 1, 0)
+            if time.monotonic() >= end:
+                return
+            time.sleep(0.002)
+
+    def _known(self) -> bool:
+        # udpin learns the companion's address from its first packet.
+        return bool(getattr(self.conn, "clients", None)) or \
+            getattr(self.conn, "last_address", None) is not None
+
+    def count(self, kind: str, since: float = 0.0) -> int:
+        return sum(1 for t in self.t_received[kind] if t >= since)
+
+    def close(self) -> None:
+        self.conn.close()
