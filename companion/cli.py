@@ -376,25 +376,115 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return comp.run(args.duration)
 
 
-# -- demo ----------------------------------------------------------------------------------
+# -- demo ------------------------------------------------------------------------------------
 def _add_demo(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="the first thing to run: a synthetic dataset per level",
-                       description="Render a small synthetic dataset of each interference "
-                       "level with truth overlays and print where it went.")
-    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
-    p.add_argument("--n", type=int, default=8, help="frames per level (default 8)")
+    from companion import demo
+
+    p = sub.add_parser(
+        "demo", help="the whole loop on a laptop: simulated boat, camera and autopilot",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Run a closed-loop scenario: GUIDED, arm, follow the lane to the end of "
+        "the rows, stop, and print a summary (true cross-track error, time in lane, "
+        "detection rate, latency, command rate); writes the telemetry log and a plot.\n\n"
+        + (demo.__doc__ or "").split("\n\n", 1)[1],
+        epilog="examples:\n  paddypilot demo\n  paddypilot demo --level strong --distance 20 "
+        "--json\n  paddypilot demo --autopilot tcp:127.0.0.1:5760   # ArduPilot SITL")
+    p.add_argument("--level", choices=LEVELS, default="moderate")
+    p.add_argument("--distance", type=float, default=40.0, help="metres of rows (default 40)")
+    p.add_argument("--speed", type=float, default=0.8, help="cruise speed, m/s (default 0.8)")
+    p.add_argument("--start-offset", type=float, default=0.10,
+                   help="start this far right of the lane centre, m (default 0.10)")
+    p.add_argument("--start-heading", type=float, default=8.0,
+                   help="start turned this far right of the rows, deg (default 8)")
+    p.add_argument("--speedup", type=float, default=None,
+                   help="cap simulated time at this many times real time (default: as fast "
+                   "as the machine goes; results do not depend on it)")
+    p.add_argument("--camera-fps", type=float, default=10.0, help="synthetic camera rate")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--autopilot", metavar="CONNECTION",
+                   help="run against this external autopilot instead, in real time")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="log and plot folder")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=_cmd_demo)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from sim.dataset import synth_dataset
+    import json
 
-    for level in LEVELS:
-        out = args.out / level
-        for _ in _progress(synth_dataset(out, args.n, level, seed=1, overlay=True), args.n,
-                           f"demo {level}"):
-            pass
-        print(f"{level:>9}: {args.n} frames in {out}/, truth drawn in {out}/overlay/")
+    from companion.demo import Scenario, format_summary, run_builtin, run_external
+
+    try:
+        sc = Scenario(level=args.level, distance_m=args.distance, speed_m_s=args.speed,
+                      start_offset_m=args.start_offset, start_heading_deg=args.start_heading,
+                      seed=args.seed, speedup=args.speedup, camera_fps=args.camera_fps)
+    except ValueError as e:
+        raise SystemExit(f"demo: {e}") from None
+    if not args.json:
+        print(f"demo: {sc.level}, {sc.distance_m:.0f} m of rows; building the field...",
+              file=sys.stderr)
+    try:
+        summary = (run_external(sc, args.autopilot, args.out) if args.autopilot
+                   else run_builtin(sc, args.out))
+    except TimeoutError as e:
+        raise SystemExit(f"demo: {e}") from None
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(format_summary(summary))
+        print(f"  log {args.out / 'run.jsonl'}, plot {args.out / 'demo.png'}")
+    return 0
+
+
+# -- sim ---------------------------------------------------------------------------------------
+def _add_sim(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "sim", help="the simulated autopilot (ArduPilot Rover, boat frame) on a socket",
+        description="Run the simulated boat and autopilot in real time (or --speedup x), "
+        "speaking MAVLink 2 like ArduPilot Rover. Steer it with 'paddypilot run --source "
+        "synthetic:FIELD.toml --mavlink ...' from another terminal; it starts at the lane "
+        "entrance of the field, disarmed in MANUAL.",
+        epilog="example: paddypilot sim --field field.toml --mavlink udpin:127.0.0.1:14551")
+    p.add_argument("--field", type=Path, help="field TOML ([field] of sim.world)")
+    p.add_argument("--mavlink", default="udpin:127.0.0.1:14551",
+                   help="where to listen (default udpin:127.0.0.1:14551)")
+    p.add_argument("--speedup", type=float, default=1.0)
+    p.add_argument("--start-offset", type=float, default=0.10)
+    p.add_argument("--start-heading", type=float, default=8.0)
+    p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.set_defaults(func=_cmd_sim)
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    import math
+    import signal
+    import time
+
+    from sim.autopilot import SimAutopilot
+    from sim.boat import Boat, BoatParams, BoatState
+    from sim.clock import SimClock
+    from sim.world import load_field
+
+    try:
+        placement = load_field(args.field)
+    except (OSError, ValueError) as e:
+        raise SystemExit(f"sim: {e}") from None
+    n0, e0 = placement.to_ned(0.3, args.start_offset)
+    state = BoatState(n0, e0, math.radians(placement.row_heading_deg + args.start_heading))
+    clock = SimClock()
+    ap = SimAutopilot(args.mavlink, clock, Boat(BoatParams(), state, seed=placement.seed))
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.append(1))
+    dt = 0.01
+    wall0 = time.perf_counter()
+    print(f"sim: boat at the lane entrance, listening on {args.mavlink}", file=sys.stderr)
+    while not stop and (args.duration is None or clock.now() < args.duration):
+        ap.step(dt)
+        clock.advance(dt)
+        ahead = clock.now() / args.speedup - (time.perf_counter() - wall0)
+        if ahead > 0:
+            time.sleep(ahead)
+    ap.close()
     return 0
 
 
@@ -407,8 +497,8 @@ def build_parser() -> argparse.ArgumentParser:
         "MAVLink.",
         epilog="Run 'paddypilot COMMAND --help' for the options of a command.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in (_add_run, _add_synth, _add_detect, _add_evaluate, _add_bench, _add_calibrate,
-                _add_demo):
+    for add in (_add_demo, _add_run, _add_sim, _add_synth, _add_detect, _add_evaluate,
+                _add_bench, _add_calibrate):
         add(sub)
     return parser
 

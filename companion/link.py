@@ -55,6 +55,7 @@ MASK_ATTITUDE_THRUST = 0x07  # ignore body roll, pitch, yaw rates
 MASK_YAW_RATE_THRUST = 0x83  # ignore attitude, body roll and pitch rates
 MASK_LOCAL_VEL_YAW = 0x09C7  # use vx, vy, vz (vz ignored by Rover) and yaw
 MASK_BODY_VEL_YAW_RATE = 0x05C7  # use vx, vy, vz and yaw rate
+MASK_POSITION = 0x0DF8  # use x, y, z only
 
 #: Heartbeats from these vehicle types are not the autopilot (pymavlink's rule too).
 NOT_AUTOPILOT_TYPES = frozenset({mav.MAV_TYPE_GCS, mav.MAV_TYPE_GIMBAL, mav.MAV_TYPE_ADSB,
@@ -400,6 +401,14 @@ class MavLink:
                               speed_m_s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                               math.radians(yaw_rate_deg_s))
         raise ValueError(f"unknown output {output!r}; choose one of {OUTPUTS}")
+
+    def send_hold_position(self, north_m: float, east_m: float) -> bool:
+        """A position target in LOCAL_NED: ArduPilot drives there (WP sub-mode, no 3 s
+        timeout) and a boat then station-keeps on the spot."""
+        ts, tc = self._target()
+        return self._send("set_position_target_local_ned_send", self._time_boot_ms(), ts, tc,
+                          mav.MAV_FRAME_LOCAL_NED, MASK_POSITION, north_m, east_m, 0.0,
+                          0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def send_stop(self, output: str) -> bool:
         """Zero speed, holding the current heading (zero yaw rate)."""

@@ -12,8 +12,13 @@ Safety rules, in one place (:meth:`Companion.commanding_allowed`):
 * the mode is never changed and the vehicle never armed, unless ``allow_mode_change``
   is set (simulation only);
 * when the rows are lost (guidance coasted for ``lost_after_s`` without a usable
-  frame, or the camera delivers nothing), a zero-speed command is sent at every command
-  slot and a STATUSTEXT says so; the speed also falls as confidence drops;
+  frame, or the camera delivers nothing), a zero-speed command goes out at the next
+  command slot and a STATUSTEXT says so; after ``brake_s`` of zero-speed commands, with
+  ``stop_action = "hold-position"`` (ArduPilot outputs, position known) a position
+  target on the spot where the stop began makes the boat station-keep there instead of
+  drifting with the current (ArduPilot's reached-position behaviour for boats); with
+  ``"zero-speed"``, and always for PX4, zero speed keeps being sent; the speed also falls
+  as confidence drops;
 * when the autopilot's heartbeat is lost, commanding stops at once (the autopilot's own
   3 s GUIDED timeout then stops a rover or makes a boat station-keep), logging goes on
   and the link keeps trying;
@@ -62,8 +67,15 @@ class RunConfig:
     tlog: bool = False
     record: str | None = None
     signing_key_hex: str | None = None
+    stop_action: Literal["hold-position", "zero-speed"] = "hold-position"
+    brake_s: float = 1.5
 
     def __post_init__(self) -> None:
+        if self.stop_action not in ("hold-position", "zero-speed"):
+            raise ValueError(f"stop_action must be hold-position or zero-speed, got "
+                             f"{self.stop_action!r}")
+        if self.brake_s < 0:
+            raise ValueError(f"brake_s must be >= 0, got {self.brake_s}")
         if self.output not in OUTPUTS:
             raise ValueError(f"output must be one of {OUTPUTS}, got {self.output!r}")
         if not 2.0 <= self.command_rate_hz <= 50.0:
@@ -129,12 +141,17 @@ class Companion:
         self._camera_failed = False
         t = self.clock.now()
         self._next_heartbeat = t
-        self._next_command = t
+        self._last_command_t = -float("inf")
         self._next_telemetry = t
         self._next_status = t + 1.0
         self._next_mode_request = t
         self._stop_requested = False
         self._closed = False
+        self.frames_with_lane = 0
+        self._stop_since: float | None = None
+        self._hold_point: tuple[float | None, float | None] | None = None
+        self.commanding_s = 0.0
+        self._last_turn_t = t
         self._status_marks: list[float] = []
         self.recorder = None
 
@@ -191,6 +208,9 @@ class Companion:
         """One turn of the loop; False once a finite source is exhausted."""
         self.link.poll()
         now = self.clock.now()
+        if self.link_state is LinkState.COMMANDING:
+            self.commanding_s += now - self._last_turn_t
+        self._last_turn_t = now
         if now >= self._next_heartbeat:
             self.link.send_heartbeat(active=True)
             self.link.request_streams()
@@ -200,17 +220,18 @@ class Companion:
         self._update_link_state()
         frame = self.source.read(frame_timeout_s)
         if frame is not None:
-            self._process(frame)
-        elif self._last_frame_t is not None and now - self._last_frame_t > CAMERA_FAILED_S \
-                and not self._camera_failed:
-            self._camera_failed = True
-            self._announce("PADDYPILOT CAMERA FAILED", "error")
-        if frame is None and (self._last_frame_t is None or
-                              now - self._last_frame_t > self.guidance.config.lost_after_s):
-            # No frames: let guidance time out so that the rows are declared lost.
-            self._set_output(self.guidance.update(now, [], None, 1, 1), None)
-        if now >= self._next_command:
-            self._command(None)
+            self._process(frame)  # sends the command itself when one is due
+        else:
+            if self._last_frame_t is not None and now - self._last_frame_t > \
+                    CAMERA_FAILED_S and not self._camera_failed:
+                self._camera_failed = True
+                self._announce("PADDYPILOT CAMERA FAILED", "error")
+            if self._last_frame_t is None or \
+                    now - self._last_frame_t > self.guidance.config.lost_after_s:
+                # No frames: let guidance time out so that the rows are declared lost.
+                self._set_output(self.guidance.update(now, [], None, 1, 1), None)
+        if self.clock.now() - self._last_command_t >= 1.0 / self.cfg.command_rate_hz:
+            self._command()  # keep the rate up between frames (and without any)
         if now >= self._next_telemetry:
             self._telemetry()
             self._next_telemetry = now + 1.0 / self.cfg.telemetry_rate_hz
@@ -221,6 +242,8 @@ class Companion:
 
     def _process(self, frame) -> None:  # type: ignore[no-untyped-def]
         t0 = self.clock.now()
+        wall0 = time.perf_counter()
+        age_s = max(0.0, t0 - frame.t_capture_s)  # how old the frame was when read
         if self._camera_failed:
             self._camera_failed = False
             self._announce("PADDYPILOT CAMERA OK")
@@ -238,10 +261,15 @@ class Companion:
         h, w = frame.image.shape[:2]
         pair = (det.guidance.left, det.guidance.right) if det and det.guidance else None
         out = self.guidance.update(frame.t_capture_s, det.rows if det else [], pair, w, h)
+        if out.measurement is not None and \
+                out.measurement.confidence >= self.guidance.config.min_confidence:
+            self.frames_with_lane += 1
         self._set_output(out, det)
         sent = None
-        if self.clock.now() >= self._next_command - 0.5 / self.cfg.command_rate_hz:
-            sent = self._command(frame.t_capture_s)
+        # A fresh result goes out at once if that keeps within the rate (10 % slack so a
+        # camera at exactly the command rate triggers every frame).
+        if self.clock.now() - self._last_command_t >= 0.9 / self.cfg.command_rate_hz:
+            sent = self._command(latency_base=(wall0, age_s))
         if self.recorder is not None and det is not None:
             self.recorder.write(frame.image, det, out, self.link_state.value)
         self._log_frame(frame, det, out, sent, t0, err)
@@ -256,24 +284,27 @@ class Companion:
             elif new is RowState.LOST:
                 self._announce("PADDYPILOT ROWS LOST: STOPPING", "warning")
 
-    def _command(self, t_capture: float | None) -> dict[str, Any] | None:
-        """Send the freshest command if allowed; returns what was sent (for the log)."""
-        now = self.clock.now()
-        self._next_command = max(self._next_command + 1.0 / self.cfg.command_rate_hz,
-                                 now + 0.5 / self.cfg.command_rate_hz)
+    def _command(self, latency_base: tuple[float, float] | None = None
+                 ) -> dict[str, Any] | None:
+        """Send the freshest command if allowed; returns what was sent (for the log).
+
+        ``latency_base`` = (wall time the frame was read, its age then): the latency from
+        capture to the message leaving the socket is measured in wall time, so that it
+        is real even on the simulated clock."""
+        self._last_command_t = self.clock.now()
         if not self.commanding_allowed() or self.last_output is None:
             return None
         out = self.last_output
         cmd = out.command
         if out.estimate.valid:
+            self._stop_since = None
             ok = self.link.send_guidance(self.cfg.output, heading_change_deg=cmd.heading_change_deg,
                                          yaw_rate_deg_s=cmd.yaw_rate_deg_s,
                                          speed_m_s=cmd.speed_m_s)
             kind = "guidance"
             self.counters.commands += ok
         else:
-            ok = self.link.send_stop(self.cfg.output)
-            kind = "stop"
+            ok, kind = self._stop()
             self.counters.stops += ok
         if not ok:
             return None
@@ -281,12 +312,27 @@ class Companion:
                                 "heading_change_deg": round(cmd.heading_change_deg, 3),
                                 "yaw_rate_deg_s": round(cmd.yaw_rate_deg_s, 3),
                                 "speed_m_s": round(cmd.speed_m_s, 3)}
-        if t_capture is not None:
-            lat = (self.clock.now() - t_capture) * 1e3
+        if latency_base is not None:
+            lat = ((time.perf_counter() - latency_base[0]) + latency_base[1]) * 1e3
             sent["latency_ms"] = round(lat, 3)
             self.counters.latency_ms.append(lat)
             del self.counters.latency_ms[:-10000]
         return sent
+
+    def _stop(self) -> tuple[bool, str]:
+        """One stop command: brake with zero speed, then hold the position (see the
+        module docstring)."""
+        now = self.clock.now()
+        v = self.link.vehicle
+        if self._stop_since is None:
+            self._stop_since = now
+            self._hold_point = (v.north_m, v.east_m) if v.north_m is not None else None
+        hold = (self.cfg.stop_action == "hold-position" and self.cfg.output != "px4"
+                and now - self._stop_since >= self.cfg.brake_s and self._hold_point is not None)
+        if hold:
+            assert self._hold_point is not None and self._hold_point[1] is not None
+            return self.link.send_hold_position(*self._hold_point), "hold"  # type: ignore[arg-type]
+        return self.link.send_stop(self.cfg.output), "stop"
 
     def _telemetry(self) -> None:
         if self.link.vehicle.last_heartbeat_s is None or self.last_output is None:
@@ -330,7 +376,8 @@ class Companion:
             "detect_ms": round(det.total_ms, 3) if det else None,
             "measurement": None if m is None else {
                 "heading_err_deg": round(m.heading_err_deg, 4), "xte_m": round(m.xte_m, 5),
-                "row_spacing_m": round(m.row_spacing_m, 4), "confidence": round(m.confidence, 4)},
+                "row_spacing_m": round(m.row_spacing_m, 4), "confidence": round(m.confidence, 4),
+                "factors": {k: round(v, 3) for k, v in m.factors.items()}},
             "estimate": {"state": est.state.value, "heading_err_deg": est.heading_err_deg,
                          "xte_m": est.xte_m, "confidence": round(est.confidence, 4),
                          "outlier": est.outlier},

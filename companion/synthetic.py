@@ -13,7 +13,7 @@ import numpy as np
 from companion.clock import Clock
 from companion.sources import Frame, FrameSource, _PacedSource
 from sim.render import render_frame
-from sim.world import load_field, synthetic_camera
+from sim.world import FieldPlacement, load_field, synthetic_camera
 
 #: pose_provider() -> (north_m, east_m, yaw_deg) or None while the pose is unknown.
 PoseProvider = Callable[[], tuple[float, float, float] | None]
@@ -25,11 +25,11 @@ class SyntheticCameraSource(_PacedSource):
     ``jpeg_quality`` > 0 passes every frame through a real JPEG encode/decode, as a
     compressed camera stream would."""
 
-    def __init__(self, field_file: str | Path | None, pose_provider: PoseProvider,
+    def __init__(self, field: str | Path | FieldPlacement | None, pose_provider: PoseProvider,
                  fps: float = 30.0, clock: Clock | None = None, width_px: int = 640,
                  height_px: int = 480, jpeg_quality: int = 90, seed: int = 0) -> None:
         super().__init__(fps, False, clock)
-        self.placement = load_field(field_file)
+        self.placement = field if isinstance(field, FieldPlacement) else load_field(field)
         self.field = self.placement.build()
         self.camera = synthetic_camera(width_px, height_px)
         self.pose_provider = pose_provider

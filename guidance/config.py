@@ -116,6 +116,12 @@ class GuidanceConfig:
         k of the Stanley law, 1/s.
     stanley_softening_m_s : float
         v0 of the Stanley law, keeps the cross-track term finite at low speed.
+    xte_integral_gain : float
+        k_i (1/s) of the integral of the cross-track error added to it: a cross current
+        or wind makes the boat crab at a steady heading error, which the Stanley law
+        alone balances with a steady offset; the integral removes it (0 = plain law).
+    xte_integral_limit_m : float
+        Anti-windup: the integral term k_i * integral(e) is clamped to this.
     pursuit_lookahead_s, pursuit_min_lookahead_m : float
         Pure pursuit lookahead = max(min, speed x time).
     heading_time_constant_s : float
@@ -126,6 +132,8 @@ class GuidanceConfig:
         Saturation and rate limit of the yaw-rate command.
     cruise_speed_m_s : float
         Speed with full confidence and small errors.
+    full_speed_confidence : float
+        Confidence from which the cruise speed is allowed in full.
     min_speed_fraction : float
         Least fraction of cruise speed while the rows are tracked.
     slow_xte_m, slow_heading_deg : float
@@ -146,6 +154,8 @@ class GuidanceConfig:
     control_law: Literal["stanley", "pure_pursuit"] = "stanley"
     stanley_gain: float = 1.5
     stanley_softening_m_s: float = 0.3
+    xte_integral_gain: float = 0.4
+    xte_integral_limit_m: float = 0.15
     pursuit_lookahead_s: float = 1.5
     pursuit_min_lookahead_m: float = 0.8
     heading_time_constant_s: float = 1.0
@@ -153,9 +163,10 @@ class GuidanceConfig:
     max_yaw_rate_deg_s: float = 30.0
     max_yaw_accel_deg_s2: float = 90.0
     cruise_speed_m_s: float = 0.8
+    full_speed_confidence: float = 0.5
     min_speed_fraction: float = 0.3
-    slow_xte_m: float = 0.10
-    slow_heading_deg: float = 10.0
+    slow_xte_m: float = 0.15
+    slow_heading_deg: float = 20.0
 
     def __post_init__(self) -> None:
         positive = ("row_spacing_m", "row_spacing_tolerance", "lost_after_s", "gate_sigma",
@@ -168,6 +179,10 @@ class GuidanceConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.xte_integral_gain < 0 or self.xte_integral_limit_m < 0:
+            raise ValueError("xte_integral_gain and xte_integral_limit_m must be >= 0")
+        if not self.min_confidence < self.full_speed_confidence <= 1.0:
+            raise ValueError("full_speed_confidence must be in (min_confidence, 1]")
         for name in ("min_confidence", "min_speed_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")

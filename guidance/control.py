@@ -74,28 +74,42 @@ def desired_speed(heading_err_deg: float, xte_m: float, confidence: float,
     """Cruise speed, reduced with low confidence or large errors (m/s).
 
     v = v_cruise * max(f_min, min(conf', 1 - |e| / e_slow, 1 - |psi| / psi_slow)), with
-    conf' the confidence rescaled so that ``min_confidence`` maps to f_min."""
+    conf' the confidence rescaled from ``min_confidence`` (0) to ``full_speed_confidence``
+    (1)."""
     c = config
-    span = max(1.0 - c.min_confidence, 1e-6)
+    span = max(c.full_speed_confidence - c.min_confidence, 1e-6)
     conf = (confidence - c.min_confidence) / span
     f = min(conf, 1.0 - abs(xte_m) / c.slow_xte_m, 1.0 - abs(heading_err_deg) / c.slow_heading_deg)
     return c.cruise_speed_m_s * max(c.min_speed_fraction, min(1.0, f))
 
 
 class Controller:
-    """The configured law with its limits: ``command(t, estimate_values, speed)``."""
+    """The configured law with its limits and the cross-track integral.
+
+    The law sees e + i, where i = clip(k_i * integral(e dt), +-limit) integrates the
+    cross-track error while the rows are tracked and is forgotten when they are lost."""
 
     def __init__(self, config: GuidanceConfig | None = None) -> None:
         self.config = config or GuidanceConfig()
         self.limiter = SteeringLimiter(self.config)
+        self.integral_m = 0.0
+        self._last_t: float | None = None
 
     def reset(self) -> None:
         self.limiter.reset()
+        self.integral_m = 0.0
+        self._last_t = None
 
     def command(self, t_s: float, heading_err_deg: float, xte_m: float,
                 confidence: float) -> SteeringCommand:
         c = self.config
         speed = desired_speed(heading_err_deg, xte_m, confidence, c)
+        if self._last_t is not None and t_s > self._last_t:
+            lim = c.xte_integral_limit_m
+            self.integral_m = max(-lim, min(lim, self.integral_m + c.xte_integral_gain * xte_m
+                                            * (t_s - self._last_t)))
+        self._last_t = t_s
+        xte_m = xte_m + self.integral_m
         if c.control_law == "stanley":
             delta = stanley(heading_err_deg, xte_m, speed, c.stanley_gain,
                             c.stanley_softening_m_s)

@@ -98,6 +98,10 @@ def project_row(row: RowLike, cam: CameraModel, image_height_px: int,
     return GroundLine(pts[1], d)
 
 
+#: Angle between the two lane rows on the ground at which that factor is exp(-1).
+PARALLEL_TOLERANCE_DEG = 5.0
+
+
 def _gauss(x: float, width: float) -> float:
     return math.exp(-((x / width) ** 2))
 
@@ -131,8 +135,9 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
     * residual: ``exp(-(r / 0.15 s)^2)`` for the rows' mean RMS residual r against the
       lane's width s in pixels at the bottom (a rice hill is about a third of a lane
       wide, so its points scatter by a few percent of s about the row line);
-    * parallelism: ``exp(-(a / 3 deg)^2)`` for the angle a between the two rows on the
-      ground (rows are parallel: in the image, they must share a vanishing point);
+    * parallelism: ``exp(-(a / 5 deg)^2)`` for the angle a between the two rows on the
+      ground (rows are parallel: in the image, they must share a vanishing point; each
+      detected row's direction is good to about a degree);
     * spacing: ``exp(-((m / c - 1) / tolerance)^2)`` for measured m and configured c.
     """
     h = cam.height_px
@@ -152,7 +157,7 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
     factors = {
         "support": 1.0 - math.exp(-min(left.points, right.points) / full_support_points),
         "residual": _gauss((left.residual_px + right.residual_px) / 2.0, 0.15 * lane_px),
-        "parallel": _gauss(parallel_deg, 3.0),
+        "parallel": _gauss(parallel_deg, PARALLEL_TOLERANCE_DEG),
         "spacing": _gauss(spacing / row_spacing_m - 1.0, spacing_tolerance),
     }
     confidence = float(np.prod(list(factors.values())))

@@ -10,8 +10,10 @@ filter (state: value and rate), driven by the capture timestamps of the frames:
 A measurement whose normalised innovation |y| / sqrt(S) exceeds ``gate_sigma`` in
 either channel is rejected as an outlier; ``reset_after_outliers`` rejections in a row
 mean the filter, not the measurement, is wrong, and it restarts on the measurement.
-Without accepted measurements the filter coasts on its prediction; after
-``lost_after_s`` it declares the rows lost and forgets its state.
+Without accepted measurements the filter coasts on its prediction, with the rates
+decaying (time constant ``COAST_RATE_DECAY_S``) so that a last bad rate is not
+extrapolated into a turn; after ``lost_after_s`` it declares the rows lost and forgets
+its state.
 """
 
 from __future__ import annotations
@@ -24,6 +26,9 @@ import numpy as np
 
 from guidance.config import GuidanceConfig
 from guidance.errors import Measurement
+
+#: While coasting, the rates decay with this time constant (s).
+COAST_RATE_DECAY_S = 0.3
 
 
 class RowState(enum.Enum):
@@ -59,7 +64,9 @@ class _CV1D:
         self.x = np.array([value, 0.0])
         self.p = np.diag([var, rate_var])
 
-    def predict(self, dt: float, accel: float) -> None:
+    def predict(self, dt: float, accel: float, rate_decay_s: float | None = None) -> None:
+        if rate_decay_s is not None:  # coasting: do not extrapolate a rate for long
+            self.x[1] *= math.exp(-dt / rate_decay_s)
         f = np.array([[1.0, dt], [0.0, 1.0]])
         q = accel**2 * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
         self.x = f @ self.x
@@ -123,8 +130,10 @@ class GuidanceFilter:
             state = RowState.LOST if self._ever else RowState.SEARCHING
             return self._estimate(t_s, state, 0.0, False, False)
         if dt > 0:
-            self._xte.predict(dt, c.xte_accel_m_s2)
-            self._hdg.predict(dt, c.heading_accel_deg_s2)
+            coasting = self._last_accept is not None and t_s - self._last_accept > dt + 1e-9
+            decay = COAST_RATE_DECAY_S if coasting else None
+            self._xte.predict(dt, c.xte_accel_m_s2, decay)
+            self._hdg.predict(dt, c.heading_accel_deg_s2, decay)
         accepted = outlier = False
         conf = 0.0
         if usable:

@@ -156,11 +156,31 @@ def _camera_effects(img: np.ndarray, fld: PaddyField, rng: np.random.Generator) 
     if app.blur_sigma_px > 0:
         out = cv2.GaussianBlur(out, (0, 0), app.blur_sigma_px)
     if app.noise_sigma > 0:
-        noise = np.empty(out.shape, np.int16)
-        cv2.setRNGSeed(int(rng.integers(2**31)))  # cv2's generator, seeded from ours
-        cv2.randn(noise, 0.0, app.noise_sigma)
-        out = cv2.add(out, noise, dtype=cv2.CV_8U)
+        out = cv2.add(out, _noise_frame(out.shape, app.noise_sigma, rng), dtype=cv2.CV_8U)
     return out
+
+
+#: Sensor-noise frames are drawn once per (shape, sigma) and reused in random order and
+#: orientation: Gaussian noise is drawn fresh only NOISE_BANK times, not every frame.
+NOISE_BANK = 6
+_noise_bank: dict[tuple[tuple[int, ...], float], list[np.ndarray]] = {}
+
+
+def _noise_frame(shape: tuple[int, ...], sigma: float, rng: np.random.Generator) -> np.ndarray:
+    key = (shape, sigma)
+    bank = _noise_bank.get(key)
+    if bank is None:
+        bank = []
+        for i in range(NOISE_BANK):
+            n = np.empty(shape, np.int16)
+            cv2.setRNGSeed(7919 * (i + 1))
+            cv2.randn(n, 0.0, sigma)
+            bank.append(n)
+        _noise_bank.clear()  # one size at a time is what a run uses
+        _noise_bank[key] = bank
+    n = bank[int(rng.integers(NOISE_BANK))]
+    flip = int(rng.integers(4))
+    return n if flip == 3 else cv2.flip(n, flip - 1)
 
 
 # ---------------------------------------------------------------------------------------

@@ -1,0 +1,197 @@
+"""The simulated autopilot accepts and rejects exactly like ArduPilot Rover (boat)."""
+
+import math
+
+import pytest
+
+from sim.autopilot import GUIDED, MODES, SimAutopilot
+from sim.boat import Boat, BoatParams, BoatState
+from sim.clock import SimClock
+from tests.mavpeer import free_udp_port, mav, mavutil
+
+
+class Bench:
+    """Autopilot on udpin, a companion-like pymavlink peer on udpout, one SimClock."""
+
+    def __init__(self):
+        port = free_udp_port()
+        self.clock = SimClock()
+        calm = BoatParams(current_east_m_s=0.0, yaw_disturbance_deg_s=0.0,
+                          position_bias_m=0.0, heading_noise_deg=0.0)
+        self.ap = SimAutopilot(f"udpin:127.0.0.1:{port}", self.clock, Boat(calm, BoatState()))
+        self.gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                              source_component=191)
+        self.got: list = []
+        self.gcs.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
+                                    0, 0, 0)
+        self.run(0.1)
+
+    def run(self, seconds, every=None, dt=0.01):
+        for i in range(round(seconds / dt)):
+            if every is not None and i % round(0.2 / dt) == 0:
+                every()
+            self.ap.step(dt)
+            self.clock.advance(dt)
+            while (m := self.gcs.recv_msg()) is not None:
+                self.got.append(m)
+
+    def of(self, kind):
+        return [m for m in self.got if m.get_type() == kind]
+
+    def command(self, cmd, *p):
+        p = [*p, 0, 0, 0, 0, 0, 0, 0][:7]
+        self.gcs.mav.command_long_send(1, 1, cmd, 0, *p)
+        self.run(0.05)
+        return self.of("COMMAND_ACK")[-1]
+
+    def guided_armed(self):
+        assert self.command(mav.MAV_CMD_DO_SET_MODE, 1, GUIDED).result == mav.MAV_RESULT_ACCEPTED
+        assert self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
+
+    def heading(self, yaw_deg, thrust, mask=0x07):
+        h = math.radians(yaw_deg) / 2
+        self.gcs.mav.set_attitude_target_send(0, 1, 1, mask, [math.cos(h), 0, 0, math.sin(h)],
+                                              0, 0, 0, thrust)
+
+    @property
+    def s(self):
+        return self.ap.boat.s
+
+    def close(self):
+        self.gcs.close()
+        self.ap.close()
+
+
+@pytest.fixture
+def bench():
+    b = Bench()
+    yield b
+    b.close()
+
+
+def test_heartbeat_identity_and_modes(bench):
+    hb = bench.of("HEARTBEAT")[-1]
+    assert hb.type == mav.MAV_TYPE_SURFACE_BOAT and hb.autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert hb.custom_mode == MODES["MANUAL"] and not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+    bench.guided_armed()
+    bench.run(1.1)
+    hb = bench.of("HEARTBEAT")[-1]
+    assert hb.custom_mode == GUIDED and hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+    assert bench.command(mav.MAV_CMD_DO_SET_MODE, 1, 99).result == mav.MAV_RESULT_FAILED
+    # Compiled out of current Rover:
+    assert bench.command(mav.MAV_CMD_NAV_SET_YAW_SPEED, 10, 2, 0).result == \
+        mav.MAV_RESULT_UNSUPPORTED
+
+
+def test_heading_setpoint_speed_is_thrust_times_wp_speed(bench):
+    bench.guided_armed()
+    bench.run(8.0, every=lambda: bench.heading(90.0, 0.4))
+    assert bench.s.speed_m_s == pytest.approx(0.8, abs=0.02)  # 0.4 x WP_SPEED 2
+    assert math.degrees(bench.s.yaw_rad) == pytest.approx(90.0, abs=1.0)
+    assert not bench.of("COMMAND_ACK") or all(a.command != 82 for a in bench.of("COMMAND_ACK"))
+
+
+def test_setpoints_ignored_outside_guided_or_disarmed(bench):
+    bench.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)  # armed, but MANUAL
+    bench.run(3.0, every=lambda: bench.heading(90.0, 0.5))
+    assert abs(bench.s.speed_m_s) < 1e-6
+    bench.command(mav.MAV_CMD_DO_SET_MODE, 1, MODES["HOLD"])
+    bench.run(3.0, every=lambda: bench.heading(90.0, 0.5))
+    assert abs(bench.s.speed_m_s) < 0.05
+    assert bench.ap.stats["setpoint_outside_guided"] > 0
+
+
+def test_thrust_ignored_means_no_motion(bench):
+    bench.guided_armed()
+    bench.run(3.0, every=lambda: bench.heading(90.0, 0.5, mask=0x47))
+    assert abs(bench.s.speed_m_s) < 1e-6
+
+
+def test_three_second_timeout_then_station_keeping_in_guided(bench):
+    bench.guided_armed()
+    bench.run(5.0, every=lambda: bench.heading(0.0, 0.5))
+    assert bench.s.speed_m_s > 0.9
+    bench.run(2.5)
+    assert not any("target not received" in m.text for m in bench.of("STATUSTEXT"))
+    bench.run(1.0)
+    assert any("target not received last 3secs, stopping" in m.text
+               for m in bench.of("STATUSTEXT"))
+    bench.run(10.0)
+    assert abs(bench.s.speed_m_s) < 0.3
+    assert bench.of("HEARTBEAT")[-1].custom_mode == GUIDED  # stays in GUIDED
+
+
+def test_position_target_needs_acc_ignore(bench):
+    bench.guided_armed()
+
+    def bad():
+        bench.gcs.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0x0807, 0, 0, 0, 1, 0, 0,
+                                                         0, 0, 0, 0, 0)
+    bench.run(1.0, every=bad)
+    assert any(m.text.startswith("Ignoring SET_POSITION_TARGET_LOCAL_NED")
+               for m in bench.of("STATUSTEXT"))
+    assert abs(bench.s.speed_m_s) < 1e-6
+
+
+def test_local_velocity_with_yaw_yaw_wins(bench):
+    bench.guided_armed()
+
+    def sp():  # velocity north, yaw east: ArduPilot turns to the yaw
+        bench.gcs.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0x09C7, 0, 0, 0, 1.0, 0,
+                                                         0, 0, 0, 0, math.radians(90), 0)
+    bench.run(8.0, every=sp)
+    assert math.degrees(bench.s.yaw_rad) == pytest.approx(90.0, abs=1.5)
+    assert bench.s.speed_m_s == pytest.approx(1.0, abs=0.05)
+
+
+def test_body_frame_relative_yaw_is_a_runaway_turn(bench):
+    bench.guided_armed()
+
+    def sp():  # BODY_NED yaw -10 deg, re-applied on every message
+        bench.gcs.mav.set_position_target_local_ned_send(0, 1, 1, 8, 0x09C7, 0, 0, 0, 1.0, 0,
+                                                         0, 0, 0, 0, math.radians(-10), 0)
+    bench.run(10.0, every=sp)
+    turned = math.degrees(bench.ap.boat.s.yaw_rad)
+    assert turned < -60 or turned > 60  # far past the 10 deg asked: a continuous turn
+
+
+def test_frames_other_than_1_7_8_9_are_ignored(bench):
+    bench.guided_armed()
+
+    def sp():
+        bench.gcs.mav.set_position_target_local_ned_send(0, 1, 1, 20, 0x0DC7, 0, 0, 0, 1.0, 0,
+                                                         0, 0, 0, 0, 0, 0)
+    bench.run(2.0, every=sp)
+    assert abs(bench.s.speed_m_s) < 1e-6
+
+
+def test_message_interval_and_params(bench):
+    bench.run(2.0)
+    before = len(bench.of("ATTITUDE"))
+    ack = bench.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, 1e5)
+    assert ack.result == mav.MAV_RESULT_ACCEPTED
+    n0 = len(bench.of("ATTITUDE"))
+    bench.run(2.0)
+    assert len(bench.of("ATTITUDE")) - n0 >= 18  # 10 Hz now
+    assert n0 - before <= 10  # 4 Hz before
+    bench.gcs.mav.param_request_read_send(1, 1, b"WP_SPEED", -1)
+    bench.run(0.1)
+    p = bench.of("PARAM_VALUE")[-1]
+    assert p.param_id == "WP_SPEED" and p.param_value == 2.0
+    bench.gcs.mav.param_set_send(1, 1, b"WP_SPEED", 3.0, mav.MAV_PARAM_TYPE_REAL32)
+    bench.run(0.1)
+    assert bench.of("PARAM_VALUE")[-1].param_value == 3.0
+    bench.gcs.mav.param_request_read_send(1, 1, b"GUID_TIMEOUT", -1)  # not in Rover
+    n = len(bench.of("PARAM_VALUE"))
+    bench.run(0.2)
+    assert len(bench.of("PARAM_VALUE")) == n
+
+
+def test_reports_position_and_speed(bench):
+    bench.guided_armed()
+    bench.run(6.0, every=lambda: bench.heading(0.0, 0.5))
+    lp = bench.of("LOCAL_POSITION_NED")[-1]
+    assert lp.x == pytest.approx(bench.s.north_m, abs=0.3)  # reported at 4 Hz, moving 1 m/s
+    assert bench.of("VFR_HUD")[-1].groundspeed == pytest.approx(1.0, abs=0.1)
+    gp = bench.of("GLOBAL_POSITION_INT")[-1]
+    assert gp.lat > 0 and gp.lon > 0
