@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from companion.clock import RealClock
-from companion.link import LinkConfig, MavLink
+from companion.link import ARDUPILOT_ROVER_GUIDED, LinkConfig, MavLink
 from companion.run import Companion, RunConfig, header
 from companion.synthetic import SyntheticCameraSource
 from companion.telemetry_log import TelemetryLog
@@ -218,16 +218,29 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
     clock = RealClock()
     probe = MavLink(LinkConfig(connection=connection), clock)
     end = clock.now() + wait_s
-    while clock.now() < end and probe.vehicle.pose() is None:
+    next_request = 0.0
+    # Act as the operator first (GUIDED, arm), then lay the field where the vehicle is:
+    # a boat waiting disarmed drifts, and the scenario must start where it says.
+    while clock.now() < end:
         probe.poll()
-        probe.send_heartbeat()
-        probe.request_streams()
-        time.sleep(0.05)
+        v = probe.vehicle
+        if clock.now() >= next_request:
+            probe.send_heartbeat()
+            probe.request_streams()
+            if v.last_heartbeat_s is not None and not v.in_guidance_mode:
+                probe.set_mode(ARDUPILOT_ROVER_GUIDED)
+            elif v.last_heartbeat_s is not None and not v.armed:
+                probe.arm(True)
+            next_request = clock.now() + 0.5
+        if v.pose() is not None and v.in_guidance_mode and v.armed:
+            break
+        time.sleep(0.02)
     pose = probe.vehicle.pose()
+    ready = probe.vehicle.in_guidance_mode and probe.vehicle.armed
     probe.close()
-    if pose is None:
-        raise TimeoutError(f"no heartbeat with attitude and local position from {connection} "
-                           f"within {wait_s:.0f} s")
+    if pose is None or not ready:
+        raise TimeoutError(f"{connection}: no armed GUIDED vehicle with attitude and local "
+                           f"position within {wait_s:.0f} s")
     n, e, yaw = pose
     heading = yaw - sc.start_heading_deg
     base = FieldPlacement(row_heading_deg=heading, row_spacing_m=sc.row_spacing_m,

@@ -44,6 +44,10 @@ from vision import CropRowDetector, Detection, DetectorConfig
 
 #: A live source that delivers nothing for this long counts as a failed camera.
 CAMERA_FAILED_S = 2.0
+#: Commands follow fresh frames (at most at the command rate); only a gap of this many
+#: command periods without one is filled by re-sending the freshest command, so that a
+#: camera running near the command rate is never phase-locked behind a timer.
+KEEPALIVE_PERIODS = 1.5
 
 
 @dataclass(frozen=True)
@@ -230,8 +234,8 @@ class Companion:
                     now - self._last_frame_t > self.guidance.config.lost_after_s:
                 # No frames: let guidance time out so that the rows are declared lost.
                 self._set_output(self.guidance.update(now, [], None, 1, 1), None)
-        if self.clock.now() - self._last_command_t >= 1.0 / self.cfg.command_rate_hz:
-            self._command()  # keep the rate up between frames (and without any)
+        if self.clock.now() - self._last_command_t >= KEEPALIVE_PERIODS / self.cfg.command_rate_hz:
+            self._command()  # fill a gap between frames (or their absence)
         if now >= self._next_telemetry:
             self._telemetry()
             self._next_telemetry = now + 1.0 / self.cfg.telemetry_rate_hz

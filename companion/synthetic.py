@@ -43,12 +43,13 @@ class SyntheticCameraSource(_PacedSource):
             return None
         if not self._due(timeout_s):
             return None
-        t = self.clock.now()
         img = render_frame(self.field, self.camera, self.placement.to_field(*pose), self._rng)
         if self.jpeg_quality > 0:
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
             img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if ok else img
-        return self._frame(img, "synthetic", t)
+        # Stamped when the image is complete, as a camera stamps its frame at readout;
+        # the pose was sampled when rendering began (the "exposure").
+        return self._frame(img, "synthetic", self.clock.now())
 
 
 __all__ = ["FrameSource", "SyntheticCameraSource"]

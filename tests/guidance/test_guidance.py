@@ -161,7 +161,7 @@ def test_filter_time_never_runs_backwards():
 
 
 def test_low_confidence_is_not_used():
-    f = GuidanceFilter(GuidanceConfig(min_confidence=0.5))
+    f = GuidanceFilter(GuidanceConfig(min_confidence=0.45))
     assert f.step(0.0, meas(conf=0.2)).state is RowState.SEARCHING
 
 

@@ -1,0 +1,54 @@
+"""Short closed-loop runs: the whole stack against the simulated autopilot."""
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from companion.demo import Scenario, run_builtin, run_external
+from companion.telemetry_log import read_log
+
+
+@pytest.mark.parametrize("level", ["weak", "moderate", "strong"])
+def test_short_run_stays_in_lane_and_stops_at_the_end(level, tmp_path):
+    s = run_builtin(Scenario(level=level, distance_m=5.0, seed=3), tmp_path)
+    assert s["in_lane_fraction"] == 1.0, s
+    assert s["reached_end"] and s["stopped_at_end"], s
+    assert s["command_rate_hz"] >= 9.0
+    assert s["detection_rate"] > 0.5
+    _header, records = read_log(tmp_path / "run.jsonl")
+    kinds = {r["command"]["kind"] for r in records if r.get("command")}
+    assert "guidance" in kinds and (kinds & {"stop", "hold"})
+    assert (tmp_path / "demo.png").exists()
+
+
+def test_results_do_not_depend_on_the_speedup(tmp_path):
+    fast = run_builtin(Scenario(distance_m=5.0, seed=5), tmp_path / "fast")
+    slow = run_builtin(Scenario(distance_m=5.0, seed=5, speedup=3.0), tmp_path / "slow")
+    assert slow["realtime_factor"] <= 3.3
+    for key in ("rms_xte_m", "max_xte_all_m", "in_lane_fraction", "distance_m", "frames"):
+        assert fast[key] == pytest.approx(slow[key], rel=1e-6, abs=1e-9), key
+
+
+def test_demo_against_an_external_autopilot_process(tmp_path):
+    """``paddypilot sim`` in its own process, driven by ``demo --autopilot`` in real time."""
+    root = Path(__file__).resolve().parents[2]
+    port = 15000 + (int(time.time() * 1000) % 2000)
+    field = tmp_path / "field.toml"
+    field.write_text("[field]\nrow_length_m = 60.0\nlevel = \"weak\"\n")
+    sim = subprocess.Popen([sys.executable, "-m", "companion", "sim", "--field", str(field),
+                            "--mavlink", f"udpin:127.0.0.1:{port}", "--duration", "120"],
+                           cwd=root, stderr=subprocess.PIPE)
+    try:
+        s = run_external(Scenario(level="weak", distance_m=3.0, speed_m_s=1.0),
+                         f"udpout:127.0.0.1:{port}", tmp_path / "ext", wait_s=20)
+    finally:
+        sim.terminate()
+        sim.wait(10)
+    assert s["autopilot"].startswith("udpout")
+    assert s["in_lane_fraction"] == 1.0, s
+    assert s["reached_end"], s
+    json.dumps(s)
