@@ -177,21 +177,19 @@ class RowCluster:
 
 class _Chains:
     """Growing vertical clusters, with running least-squares sums for x = a*y + b so that
-    each cluster's line costs O(1) to update and to evaluate."""
+    each cluster's line costs O(1) to update and to evaluate. Arrays are allocated once
+    for the most clusters there can be (one per point)."""
 
-    def __init__(self) -> None:
+    def __init__(self, capacity: int) -> None:
+        self.count = 0
         self.members: list[list[int]] = []
-        self.n = np.zeros(0)
-        self.sy = np.zeros(0)
-        self.syy = np.zeros(0)
-        self.sx = np.zeros(0)
-        self.sxy = np.zeros(0)
-        self.last_x = np.zeros(0)
-        self.last_y = np.zeros(0)
-        self.last_strip = np.zeros(0, int)
+        z = np.zeros(capacity)
+        self.n, self.sy, self.syy, self.sx, self.sxy = z.copy(), z.copy(), z.copy(), z.copy(), z
+        self.last_x, self.last_y = np.zeros(capacity), np.zeros(capacity)
+        self.last_strip = np.zeros(capacity, int)
 
     def __len__(self) -> int:
-        return len(self.members)
+        return self.count
 
     def add(self, chain: np.ndarray, point: np.ndarray, x: np.ndarray, y: float,
             strip: int) -> None:
@@ -203,20 +201,16 @@ class _Chains:
         self.last_x[chain] = x
         self.last_y[chain] = y
         self.last_strip[chain] = strip
-        for c, p in zip(chain, point, strict=True):
-            self.members[c].append(int(p))
+        for c, p in zip(chain.tolist(), point.tolist(), strict=True):
+            self.members[c].append(p)
 
     def start(self, points: np.ndarray, x: np.ndarray, y: float, strip: int) -> None:
-        m = len(points)
-        self.members += [[int(p)] for p in points]
-        self.n = np.concatenate((self.n, np.ones(m)))
-        self.sy = np.concatenate((self.sy, np.full(m, y)))
-        self.syy = np.concatenate((self.syy, np.full(m, y * y)))
-        self.sx = np.concatenate((self.sx, x))
-        self.sxy = np.concatenate((self.sxy, x * y))
-        self.last_x = np.concatenate((self.last_x, x))
-        self.last_y = np.concatenate((self.last_y, np.full(m, y)))
-        self.last_strip = np.concatenate((self.last_strip, np.full(m, strip)))
+        a, b = self.count, self.count + len(points)
+        self.members += [[p] for p in points.tolist()]
+        self.n[a:b], self.sy[a:b], self.syy[a:b] = 1.0, y, y * y
+        self.sx[a:b], self.sxy[a:b] = x, x * y
+        self.last_x[a:b], self.last_y[a:b], self.last_strip[a:b] = x, y, strip
+        self.count = b
 
     def predict(self, y: float, min_line_points: int, vanishing_point: np.ndarray | None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -226,20 +220,22 @@ class _Chains:
         Clusters of fewer than ``min_line_points`` have no line of their own (two points
         give too noisy a slope): they are continued toward the vanishing point when one
         is known, which then also serves as their line, else straight up."""
-        var = self.n * self.syy - self.sy**2
-        ok = (var > 1e-9) & (self.n >= min_line_points)
-        a = np.where(ok, (self.n * self.sxy - self.sy * self.sx) / np.where(ok, var, 1.0), 0.0)
-        b = (self.sx - a * self.sy) / np.maximum(self.n, 1)
-        on_line = a * y + b
+        k = self.count
+        n, sy, sx = self.n[:k], self.sy[:k], self.sx[:k]
+        last_x, last_y = self.last_x[:k], self.last_y[:k]
+        var = n * self.syy[:k] - sy * sy
+        ok = (var > 1e-9) & (n >= min_line_points)
+        a = np.where(ok, (n * self.sxy[:k] - sy * sx) / np.where(ok, var, 1.0), 0.0)
+        on_line = a * y + (sx - a * sy) / n
         if vanishing_point is not None:
             vx, vy, vw = vanishing_point
-            dx, dy = vx - vw * self.last_x, vy - vw * self.last_y
+            dx, dy = vx - vw * last_x, vy - vw * last_y
             usable = ~ok & (np.abs(dy) > 1e-9 * (np.abs(dx) + 1))
             a_vp = np.where(usable, dx / np.where(usable, dy, 1.0), 0.0)
             a = np.where(usable, a_vp, a)
-            on_line = np.where(usable, self.last_x + a_vp * (y - self.last_y), on_line)
+            on_line = np.where(usable, last_x + a_vp * (y - last_y), on_line)
             ok = ok | usable
-        return on_line, self.last_x + a * (y - self.last_y), ok
+        return on_line, last_x + a * (y - last_y), ok
 
 
 def vertical_clusters(clusters: StripClusters, spacing: SpacingModel,
@@ -256,35 +252,36 @@ def vertical_clusters(clusters: StripClusters, spacing: SpacingModel,
     fewer than ``min_points`` points are dropped. With a homogeneous ``vanishing_point``
     (3,), young clusters are continued along the line through it (see ``_Chains``).
     """
-    chains = _Chains()
-    strips = clusters.strip
-    for k in np.unique(strips)[::-1]:  # bottom strip first
-        idx = np.flatnonzero(strips == k)
-        xs = clusters.x[idx]
-        y = float(clusters.y[idx[0]])
-        unmatched = np.ones(len(idx), bool)
-        if len(chains):
+    chains = _Chains(len(clusters.x))
+    ks, first, count = np.unique(clusters.strip, return_index=True, return_counts=True)
+    for k, i0, cnt in zip(ks[::-1].tolist(), first[::-1].tolist(), count[::-1].tolist(),
+                          strict=True):  # bottom strip first; points are sorted by strip
+        idx = np.arange(i0, i0 + cnt)
+        xs = clusters.x[i0 : i0 + cnt]
+        y = float(clusters.y[i0])
+        unmatched = np.ones(cnt, bool)
+        if chains.count:
             s = float(spacing.at(y))
             on_line, from_last, has_line = chains.predict(y, min_line_points, vanishing_point)
-            by_line = (chains.last_strip - k > 1) & has_line
+            by_line = (chains.last_strip[: chains.count] - k > 1) & has_line
             ref = np.where(by_line, on_line, from_last)
             limit = np.where(by_line, tl_frac * s, tp_frac * s)
             dist = np.abs(xs[:, None] - ref[None, :])
             pi, ci = np.nonzero(dist < limit[None, :])
-            order = np.argsort(dist[pi, ci], kind="stable")
-            taken: set[int] = set()
-            take_p, take_c = [], []
-            for p, c in zip(pi[order].tolist(), ci[order].tolist(), strict=True):
-                if unmatched[p] and c not in taken:
-                    unmatched[p] = False
-                    taken.add(c)
-                    take_p.append(p)
-                    take_c.append(c)
-            if take_p:
+            if len(pi):
+                order = np.argsort(dist[pi, ci], kind="stable")
+                taken: set[int] = set()
+                take_p, take_c = [], []
+                for p, c in zip(pi[order].tolist(), ci[order].tolist(), strict=True):
+                    if unmatched[p] and c not in taken:
+                        unmatched[p] = False
+                        taken.add(c)
+                        take_p.append(p)
+                        take_c.append(c)
                 tp = np.asarray(take_p)
-                chains.add(np.asarray(take_c), idx[tp], xs[tp], y, int(k))
+                chains.add(np.asarray(take_c), idx[tp], xs[tp], y, k)
         if unmatched.any():
-            chains.start(idx[unmatched], xs[unmatched], y, int(k))
+            chains.start(idx[unmatched], xs[unmatched], y, k)
     return [RowCluster(clusters.x[m], clusters.y[m]) for m in chains.members
             if len(m) >= min_points]
 

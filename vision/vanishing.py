@@ -28,14 +28,15 @@ def _row_geometry(x_top: np.ndarray, x_bottom: np.ndarray, y_mid: np.ndarray,
 
 def angle_to_point_deg(direction: np.ndarray, midpoint: np.ndarray, vp: np.ndarray
                        ) -> np.ndarray:
-    """Angle between each row and the ray from its midpoint to the homogeneous point
-    ``vp`` (3,), degrees in [0, 90]."""
-    to_vp = vp[None, :2] - vp[2] * midpoint
-    norm = np.linalg.norm(to_vp, axis=1)
-    cross = direction[:, 0] * to_vp[:, 1] - direction[:, 1] * to_vp[:, 0]
-    dot = np.abs(direction[:, 0] * to_vp[:, 0] + direction[:, 1] * to_vp[:, 1])
+    """Angle between each row (N) and the ray from its midpoint to each homogeneous point
+    ``vp`` ((3,) or (M, 3)), degrees in [0, 90]; shape (N,) or (M, N)."""
+    v = np.atleast_2d(vp)[:, None, :]  # (M, 1, 3)
+    to_vp = v[..., :2] - v[..., 2:] * midpoint[None]  # (M, N, 2)
+    cross = direction[None, :, 0] * to_vp[..., 1] - direction[None, :, 1] * to_vp[..., 0]
+    dot = np.abs(direction[None, :, 0] * to_vp[..., 0] + direction[None, :, 1] * to_vp[..., 1])
     ang = np.degrees(np.arctan2(np.abs(cross), dot))
-    return np.where(norm > 1e-9, ang, 0.0)
+    ang = np.where(np.hypot(to_vp[..., 0], to_vp[..., 1]) > 1e-9, ang, 0.0)
+    return ang[0] if np.ndim(vp) == 1 else ang
 
 
 def consistent_rows(x_top: np.ndarray, x_bottom: np.ndarray, y_mid: np.ndarray,
@@ -74,12 +75,7 @@ def consistent_rows(x_top: np.ndarray, x_bottom: np.ndarray, y_mid: np.ndarray,
     i, j = np.triu_indices(n, 1)
     vps = np.cross(lines[i], lines[j])
     vps /= np.linalg.norm(vps, axis=1, keepdims=True) + 1e-300
-    best_score, best = -1.0, None
-    for vp in vps:
-        inl = angle_to_point_deg(direction, mid, vp) < tolerance_deg
-        score = float(weight[inl].sum())
-        if score > best_score:
-            best_score, best = score, vp
-    assert best is not None
+    inliers = angle_to_point_deg(direction, mid, vps) < tolerance_deg  # (pairs, rows)
+    best = vps[int(np.argmax(inliers @ np.asarray(weight, float)))]  # first best on ties
     keep = angle_to_point_deg(direction, mid, best) < tolerance_deg
     return keep, best
