@@ -131,10 +131,9 @@ def score_pose(tally: Tally, det, label: Label) -> None:  # type: ignore[no-unty
     from guidance import CameraModel, measure
 
     tally.pose_frames += 1
-    if det.guidance is None:
+    if det.lane is None:
         return
-    g = det.guidance
-    m = measure(det.rows[g.left], det.rows[g.right], CameraModel.from_dict(cam),
+    m = measure(det.lane[0], det.lane[1], CameraModel.from_dict(cam),
                 row_spacing_m=float(truth.get("row_spacing_m", 0.3)))
     if m is not None:
         tally.heading_abs_err.append(abs(m.heading_err_deg - truth["heading_err_deg"]))

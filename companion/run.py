@@ -233,7 +233,7 @@ class Companion:
             if self._last_frame_t is None or \
                     now - self._last_frame_t > self.guidance.config.lost_after_s:
                 # No frames: let guidance time out so that the rows are declared lost.
-                self._set_output(self.guidance.update(now, [], None, 1, 1), None)
+                self._set_output(self.guidance.update(now, None, 1, 1), None)
         if self.clock.now() - self._last_command_t >= KEEPALIVE_PERIODS / self.cfg.command_rate_hz:
             self._command()  # fill a gap between frames (or their absence)
         if now >= self._next_telemetry:
@@ -263,8 +263,7 @@ class Companion:
             err = None
         self.last_detection = det
         h, w = frame.image.shape[:2]
-        pair = (det.guidance.left, det.guidance.right) if det and det.guidance else None
-        out = self.guidance.update(frame.t_capture_s, det.rows if det else [], pair, w, h)
+        out = self.guidance.update(frame.t_capture_s, det.lane if det else None, w, h)
         if out.measurement is not None and \
                 out.measurement.confidence >= self.guidance.config.min_confidence:
             self.frames_with_lane += 1

@@ -96,6 +96,10 @@ class GuidanceFilter:
         self.rejected_outliers = 0
         self.out_of_order = 0
 
+    def current_xte_m(self) -> float | None:
+        """The tracked cross-track error, None while nothing is tracked."""
+        return None if self._xte is None else float(self._xte.x[0])
+
     def reset(self) -> None:
         self._xte = self._hdg = None
         self._last_accept = None

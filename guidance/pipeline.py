@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from guidance.camera import CameraModel
 from guidance.config import GuidanceConfig
 from guidance.control import Controller, SteeringCommand
 from guidance.errors import Measurement, RowLike, measure
 from guidance.filter import Estimate, GuidanceFilter
+
+#: A measurement within this fraction of a row spacing of a whole lane away from the
+#: tracked one is taken for the neighbouring lane (see :meth:`Guidance.lock_lane`).
+LANE_LOCK_TOLERANCE = 0.3
 
 
 @dataclass(frozen=True)
@@ -28,6 +31,7 @@ class Guidance:
         self.filter = GuidanceFilter(self.config)
         self.controller = Controller(self.config)
         self._sized: dict[tuple[int, int], CameraModel] = {}
+        self.lane_shifts = 0
 
     def camera_for(self, width_px: int, height_px: int) -> CameraModel:
         """The camera model scaled to a frame size (cached)."""
@@ -37,19 +41,36 @@ class Guidance:
             self._sized[key] = self.camera if same else self.camera.with_size(*key)
         return self._sized[key]
 
-    def measure(self, rows: Sequence[RowLike], pair: tuple[int, int] | None,
-                width_px: int, height_px: int) -> Measurement | None:
+    def measure(self, lane: tuple[RowLike, RowLike] | None, width_px: int, height_px: int
+                ) -> Measurement | None:
         """The raw measurement of one frame, or None without a lane."""
-        if pair is None:
+        if lane is None:
             return None
         c = self.config
-        return measure(rows[pair[0]], rows[pair[1]], self.camera_for(width_px, height_px),
+        return measure(lane[0], lane[1], self.camera_for(width_px, height_px),
                        row_spacing_m=c.row_spacing_m, spacing_tolerance=c.row_spacing_tolerance,
                        plane_height_m=c.feature_height_m)
 
-    def update(self, t_s: float, rows: Sequence[RowLike], pair: tuple[int, int] | None,
-               width_px: int, height_px: int) -> GuidanceOutput:
-        m = self.measure(rows, pair, width_px, height_px)
+    def lock_lane(self, m: Measurement | None) -> Measurement | None:
+        """Keep following the lane being tracked.
+
+        Near a row, the bottom-centre pixel can fall into the neighbouring lane, whose
+        centre is one row spacing away: a measurement that differs from the tracked
+        cross-track error by a whole number of spacings (within ``LANE_LOCK_TOLERANCE``
+        of one) is the neighbour's, and is moved back by that many spacings."""
+        current = self.filter.current_xte_m()
+        if m is None or current is None:
+            return m
+        s = self.config.row_spacing_m
+        k = round((m.xte_m - current) / s)
+        if k == 0 or abs(m.xte_m - current - k * s) > LANE_LOCK_TOLERANCE * s:
+            return m
+        self.lane_shifts += 1
+        return replace(m, xte_m=m.xte_m - k * s)
+
+    def update(self, t_s: float, lane: tuple[RowLike, RowLike] | None, width_px: int,
+               height_px: int) -> GuidanceOutput:
+        m = self.lock_lane(self.measure(lane, width_px, height_px))
         est = self.filter.step(t_s, m)
         if not est.valid or est.heading_err_deg is None or est.xte_m is None:
             self.controller.reset()

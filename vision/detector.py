@@ -33,7 +33,7 @@ from vision.clustering import (
 from vision.features import extract_feature_points
 from vision.indices import INDICES, grey_index
 from vision.islands import remove_small_islands
-from vision.rows import GuidanceLine, RowLine, central_line, fit_row
+from vision.rows import GuidanceLine, RowLine, central_line, fit_row, infer_missing_rows
 from vision.threshold import OtsuResult, histogram, otsu2, otsu3
 from vision.vanishing import consistent_rows
 
@@ -94,6 +94,9 @@ class DetectorConfig:
         steep rows chain up.
     guidance_max_gap_ratio : float
         See :func:`vision.rows.central_line`.
+    infer_missing_rows : bool
+        Find the lane also across a row the detector missed (beyond the paper; see
+        :func:`vision.rows.infer_missing_rows`).
     keep_debug : bool
         Keep intermediate images and points in the result (for overlays).
     """
@@ -117,6 +120,7 @@ class DetectorConfig:
     vanishing_tolerance_deg: float = 3.0
     vanishing_refine: bool = True
     guidance_max_gap_ratio: float = 1.6
+    infer_missing_rows: bool = True
     reference_height_px: int = 480
     keep_debug: bool = False
 
@@ -146,13 +150,16 @@ class Detection:
     """What :meth:`CropRowDetector.detect` returns.
 
     ``rows`` are sorted by ``x_bottom``; ``guidance`` is None when no two adjacent rows
-    enclose the bottom-centre pixel; ``method`` the threshold actually used;
-    ``timings_ms`` per stage; ``debug`` intermediate arrays when ``keep_debug``."""
+    enclose the bottom-centre pixel, and ``lane`` holds those two rows (one of them may
+    be ``inferred``, see :func:`vision.rows.infer_missing_rows`); ``method`` the
+    threshold actually used; ``timings_ms`` per stage; ``debug`` intermediate arrays
+    when ``keep_debug``."""
 
     width_px: int
     height_px: int
     rows: list[RowLine]
     guidance: GuidanceLine | None
+    lane: tuple[RowLine, RowLine] | None
     method: str
     crop_threshold: int
     timings_ms: dict[str, float]
@@ -243,15 +250,17 @@ class CropRowDetector:
             spacing = row_spacing_model(hc, w_img, vanishing_point=vp)
             chains, rows, vp = self._rows(hc, spacing, h_img, vp)
         lap("clustering")
-        guidance = central_line(np.array([r.x_top for r in rows]),
-                                np.array([r.x_bottom for r in rows]), w_img, h_img,
+        candidates = infer_missing_rows(rows) if cfg.infer_missing_rows else rows
+        guidance = central_line(np.array([r.x_top for r in candidates]),
+                                np.array([r.x_bottom for r in candidates]), w_img, h_img,
                                 cfg.guidance_max_gap_ratio)
+        lane = (candidates[guidance.left], candidates[guidance.right]) if guidance else None
         lap("fit")
         debug: dict[str, object] = {}
         if cfg.keep_debug:
             debug = {"grey": grey, "mask": mask, "points": points, "strip_clusters": hc,
                      "row_clusters": chains, "spacing": spacing, "otsu": otsu}
-        return Detection(w_img, h_img, rows, guidance, method, int(k), t, debug)
+        return Detection(w_img, h_img, rows, guidance, lane, method, int(k), t, debug)
 
     def _rows(self, hc: StripClusters, spacing: SpacingModel, h_img: int,
               vp: np.ndarray | None) -> tuple[list[RowCluster], list[RowLine], np.ndarray | None]:

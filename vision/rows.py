@@ -30,6 +30,7 @@ class RowLine:
     residual_px: float
     y_min_px: float
     y_max_px: float
+    inferred: bool = False
 
     @property
     def slope(self) -> float:
@@ -121,3 +122,35 @@ def central_line(x_top: np.ndarray, x_bottom: np.ndarray, width_px: int, height_
             return None
     return GuidanceLine((xt[left] + xt[right]) / 2, (xb[left] + xb[right]) / 2, height_px,
                         left, right)
+
+
+def infer_missing_rows(rows: list[RowLine], ratio_range: tuple[float, float] = (1.6, 2.4)
+                       ) -> list[RowLine]:
+    """Rows sorted by ``x_bottom``, with a row inferred where one was missed.
+
+    Crop rows are equally spaced, and for a camera without roll so are their images
+    along every image row. With three or more rows, a gap between neighbours that is
+    ``ratio_range`` times the median of the other gaps, at the bottom and at the top of
+    the image alike, is a row the detector missed (a gap in the planting, say): a row
+    is inferred midway, marked ``inferred``, with the weaker neighbour's support and
+    residual. Only the lane finding uses inferred rows; they are not detections.
+    """
+    if len(rows) < 3:
+        return list(rows)
+    xb = np.array([r.x_bottom for r in rows])
+    xt = np.array([r.x_top for r in rows])
+    gaps_b, gaps_t = np.diff(xb), np.diff(xt)
+    out = [rows[0]]
+    for i in range(len(gaps_b)):
+        others_b, others_t = np.delete(gaps_b, i), np.delete(gaps_t, i)
+        rb = gaps_b[i] / max(float(np.median(others_b)), 1e-9)
+        rt = gaps_t[i] / float(np.median(others_t)) if abs(np.median(others_t)) > 1e-9 else rb
+        a, b = rows[i], rows[i + 1]
+        if ratio_range[0] <= rb <= ratio_range[1] and ratio_range[0] <= rt <= ratio_range[1]:
+            weaker = a if a.points <= b.points else b
+            out.append(RowLine((a.x_top + b.x_top) / 2, (a.x_bottom + b.x_bottom) / 2,
+                               a.height_px, weaker.points, weaker.residual_px,
+                               max(a.y_min_px, b.y_min_px), min(a.y_max_px, b.y_max_px),
+                               inferred=True))
+        out.append(b)
+    return out

@@ -112,7 +112,7 @@ def test_detected_rows_recover_the_pose_when_confident():
         det = CropRowDetector().detect(render_frame(fld, cam, pose, rng))
         if det.guidance is None:
             continue
-        m = measure(det.rows[det.guidance.left], det.rows[det.guidance.right], cam,
+        m = measure(det.lane[0], det.lane[1], cam,
                     row_spacing_m=lay.row_spacing_m)
         if m.confidence < min_conf:
             continue
@@ -174,9 +174,9 @@ def test_pipeline_stops_when_rows_are_lost():
     lane = next(i for i in range(len(t.rows) - 1)
                 if t.rows[i].x_bottom <= 319.5 <= t.rows[i + 1].x_bottom)
     rows = truth_rows(t, lane)
-    out = g.update(0.0, rows, (0, 1), 640, 480)
+    out = g.update(0.0, (rows[0], rows[1]), 640, 480)
     assert out.command.speed_m_s > 0 and out.command.heading_change_deg < 0
-    out = g.update(0.4, [], None, 640, 480)
+    out = g.update(0.4, None, 640, 480)
     assert out.estimate.state is RowState.LOST and out.command.speed_m_s == 0.0
 
 
@@ -205,6 +205,19 @@ def test_no_crop_frames_never_give_usable_guidance(level):
         for seed in range(3):
             fld = generate_field(lay, app, seed)
             d = det.detect(render_frame(fld, cam, pose, np.random.default_rng(seed)))
-            pair = (d.guidance.left, d.guidance.right) if d.guidance else None
-            m = g.measure(d.rows, pair, 640, 480)
+            m = g.measure(d.lane, 640, 480)
             assert m is None or m.confidence < g.config.min_confidence
+
+
+def test_lane_lock_follows_the_tracked_lane_across_a_row():
+    from guidance import Measurement
+
+    cam = SynthCamera().model(640, 480)
+    g = Guidance(cam, GuidanceConfig(row_spacing_m=0.30))
+    g.filter.step(0.0, Measurement(0.0, 0.14, 0.3, 0.9, {}))
+    # The boat drifted onto the row: the camera now sees the next lane, 0.30 m over.
+    m = g.lock_lane(Measurement(0.0, 0.145 - 0.30, 0.3, 0.9, {}))
+    assert m.xte_m == pytest.approx(0.145) and g.lane_shifts == 1
+    # A change that is not a whole lane is passed through.
+    m = g.lock_lane(Measurement(0.0, 0.0, 0.3, 0.9, {}))
+    assert m.xte_m == 0.0 and g.lane_shifts == 1

@@ -225,3 +225,20 @@ def test_central_line_between_enclosing_rows():
     # Missing row between the pair (gap far wider than the others): no line.
     assert central_line(np.array([0.0, 100, 200, 700]), np.array([0.0, 100, 200, 700]),
                         640, 480) is None
+
+
+def test_missed_row_is_inferred_for_the_lane_only():
+    from vision.rows import RowLine, infer_missing_rows
+
+    def row(xt, xb, pts=10):
+        return RowLine(xt, xb, 480, pts, 2.0, 50.0, 479.0)
+
+    # Rows every 100 px at the bottom (80 at the top); the one at 320 is missing.
+    rows = [row(80, 20), row(160, 120), row(220, 220), row(380, 420), row(460, 520)]
+    out = infer_missing_rows(rows)
+    assert len(out) == 6
+    inferred = [r for r in out if r.inferred]
+    assert len(inferred) == 1
+    assert inferred[0].x_bottom == 320 and inferred[0].x_top == 300
+    # An irregular gap (1.3x) infers nothing.
+    assert len(infer_missing_rows([row(0, 0), row(100, 100), row(230, 230), row(330, 330)])) == 4
