@@ -107,6 +107,7 @@ class VehicleState:
     groundspeed_m_s: float | None = None
     wp_speed_m_s: float | None = None
     boot_ms: int | None = None
+    last_message_s: float | None = None
     params: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -140,6 +141,7 @@ class LinkConfig:
     system_id: int | None = None  # None: the vehicle's, from its heartbeat
     autopilot_component_id: int | None = None  # None: whichever component heartbeats as one
     heartbeat_timeout_s: float = 3.0
+    silence_timeout_s: float = 1.2
     tlog_path: str | None = None
     signing_key_hex: str | None = None
 
@@ -208,9 +210,18 @@ class MavLink:
         return self._conn is not None
 
     def heartbeat_fresh(self) -> bool:
-        """An autopilot heartbeat arrived within ``heartbeat_timeout_s``."""
+        """The autopilot is there: a heartbeat within ``heartbeat_timeout_s`` and some
+        message of it within ``silence_timeout_s`` (it streams ATTITUDE at 20 Hz on our
+        request, so a dead link shows within about a second, not only after the 1 Hz
+        heartbeats have been missing for three)."""
         t = self.vehicle.last_heartbeat_s
-        return t is not None and self.clock() - t <= self.config.heartbeat_timeout_s
+        now = self.clock()
+        if t is None or now - t > self.config.heartbeat_timeout_s:
+            return False
+        heard = self.vehicle.last_message_s
+        streaming = self._streams_requested_for is not None and \
+            self.vehicle.attitude_t_s is not None
+        return not streaming or heard is None or now - heard <= self.config.silence_timeout_s
 
     # -- receiving -----------------------------------------------------------------------
     def poll(self, max_messages: int = 500) -> int:
@@ -286,11 +297,13 @@ class MavLink:
             v.custom_mode = msg.custom_mode
             v.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
             v.last_heartbeat_s = now
+            v.last_message_s = now
             v.heartbeats += 1
             return
         if not self._is_autopilot(msg):
             self.stats["ignored_foreign"] += 1
             return
+        v.last_message_s = now
         if kind == "ATTITUDE":
             v.yaw_deg = math.degrees(msg.yaw) % 360.0
             v.yaw_rate_deg_s = math.degrees(msg.yawspeed)
@@ -427,6 +440,11 @@ class MavLink:
 
     def send_statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> bool:
         return self._send("statustext_send", severity, text[:50].encode())
+
+    def signing_rejected(self) -> int:
+        """Incoming messages dropped for a bad or missing signature."""
+        sig = getattr(self._conn.mav, "signing", None) if self._conn is not None else None
+        return 0 if sig is None else int(sig.badsig_count + sig.reject_count)
 
     @staticmethod
     def severity(name: str) -> int:

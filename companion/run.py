@@ -112,6 +112,8 @@ class LinkState(enum.Enum):
 @dataclass
 class Counters:
     frames: int = 0
+    rejected_frames: int = 0
+    time_reversals: int = 0
     detector_errors: int = 0
     commands: int = 0
     stops: int = 0
@@ -182,11 +184,10 @@ class Companion:
                      LinkState.LINK_LOST: ("PADDYPILOT AUTOPILOT LINK LOST", "warning"),
                      LinkState.WAITING: ("PADDYPILOT WAITING FOR AUTOPILOT", "info")}
             text, sev = texts[new]
-            was_commanding = self.link_state is LinkState.COMMANDING
             was_unheard = self.link_state in (LinkState.WAITING, LinkState.LINK_LOST)
+            # Leaving control sends nothing: outside a guidance mode the autopilot (or
+            # the operator) is in charge, and not one setpoint may go out.
             self.link_state = new
-            if was_commanding and new is LinkState.ADVISORY:
-                self.link.send_stop(self.cfg.output)  # leaving control: leave it stopped
             self._announce(text, sev)
             if was_unheard and new in (LinkState.ADVISORY, LinkState.COMMANDING):
                 # The ground station may have missed the row state while the link was down.
@@ -251,6 +252,16 @@ class Companion:
         if self._camera_failed:
             self._camera_failed = False
             self._announce("PADDYPILOT CAMERA OK")
+        h, w = frame.image.shape[:2]
+        cam = self.guidance.camera
+        if abs(w * cam.height_px - h * cam.width_px) > max(w, h):  # not the camera's shape
+            self.counters.rejected_frames += 1
+            if self.counters.rejected_frames == 1:
+                self._announce(f"PADDYPILOT FRAME {w}x{h} IS NOT THE CAMERA'S "
+                               f"{cam.width_px}x{cam.height_px}: SKIPPED", "warning")
+            return
+        if self._last_frame_t is not None and frame.t_capture_s < self._last_frame_t:
+            self.counters.time_reversals += 1  # guidance holds its clock (never backwards)
         self._last_frame_t = frame.t_capture_s
         self.counters.frames += 1
         try:
@@ -262,7 +273,6 @@ class Companion:
         else:
             err = None
         self.last_detection = det
-        h, w = frame.image.shape[:2]
         out = self.guidance.update(frame.t_capture_s, det.lane if det else None, w, h)
         if out.measurement is not None and \
                 out.measurement.confidence >= self.guidance.config.min_confidence:

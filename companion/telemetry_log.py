@@ -51,9 +51,14 @@ class TelemetryLog:
         self._file = self._open(self.path)
 
     def _open(self, path: Path):  # type: ignore[no-untyped-def]
-        f = open(path, "a", buffering=1, encoding="utf-8")
-        f.write(json.dumps(_clean(self.header), separators=(",", ":")) + "\n")
-        f.flush()
+        # A log is one run: a file of the same name from an earlier run is replaced.
+        f = open(path, "w", buffering=1, encoding="utf-8")
+        try:
+            f.write(json.dumps(_clean(self.header), separators=(",", ":")) + "\n")
+            f.flush()
+        except OSError as e:  # disk full at the start: counted like any later failure
+            self.write_errors += 1
+            self.last_error = e.strerror or str(e)
         return f
 
     def _rotate(self) -> None:
@@ -87,7 +92,10 @@ class TelemetryLog:
             os.fsync(self._file.fileno())
         except OSError:
             pass
-        self._file.close()
+        try:
+            self._file.close()
+        except OSError:  # the last buffered bytes could not be written (disk full)
+            self.write_errors += 1
 
 
 def read_log(path: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:

@@ -1,0 +1,292 @@
+"""Faults a vehicle meets in a field, injected for real: link loss and restarts, garbage
+on the wire, floods, hostile peers, wrong signing keys, bad frames, a full disk."""
+
+import itertools
+import os
+import socket
+import time
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from companion.link import LinkConfig, MavLink
+from companion.run import Companion, RunConfig
+from companion.sources import FrameError, ImageFolderSource, normalise_frame
+from companion.telemetry_log import TelemetryLog, read_log
+from guidance import GuidanceConfig
+from sim.world import synthetic_camera
+from tests.companion.test_link_loop import Rig, frames  # noqa: F401 - fixture
+from tests.mavpeer import GUIDED, HOLD, AutopilotPeer, free_udp_port, mav, mavutil
+
+
+@pytest.fixture
+def rig(frames, tmp_path):  # noqa: F811
+    r = Rig(frames, tmp_path)
+    yield r
+    r.close()
+
+
+def companion_address(rig) -> tuple[str, int]:
+    return rig.link._conn.port.getsockname()
+
+
+def guided_and_flowing(rig):
+    rig.peer.mode, rig.peer.armed = GUIDED, True
+    rig.spin(1.0)
+    assert rig.peer.received["SET_ATTITUDE_TARGET"]
+
+
+def test_total_silence_stops_commanding_within_1_5_s(rig):
+    guided_and_flowing(rig)
+    rig.peer.alive = False
+    t_dead = time.monotonic()
+    last = t_dead
+    while time.monotonic() - t_dead < 2.5:
+        rig.spin(0.02)
+        if rig.peer.count("SET_ATTITUDE_TARGET", last) > 0:
+            last = rig.peer.t_received["SET_ATTITUDE_TARGET"][-1]
+    assert last - t_dead < 1.5
+
+
+def test_autopilot_restart_relearns_ids_and_waits_for_guided(rig, frames):  # noqa: F811
+    guided_and_flowing(rig)
+    port = rig.peer.conn.port.getsockname()[1]
+    rig.peer.close()
+    end = time.monotonic() + 3.5  # the old autopilot is gone: link lost
+    while time.monotonic() < end:
+        rig.comp.step(frame_timeout_s=0.002)
+    assert rig.comp.link_state.value == "link_lost"
+    rig.peer = AutopilotPeer(port, system_id=2)  # restarted, as another system id, MANUAL
+    rig.peer.mode, rig.peer.armed = 0, False
+    rig.spin(1.5)
+    assert rig.link.vehicle.system_id == 2
+    assert not rig.peer.received["SET_ATTITUDE_TARGET"]  # not before GUIDED and armed
+    rig.peer.mode, rig.peer.armed = GUIDED, True
+    rig.spin(1.0)
+    msgs = rig.peer.received["SET_ATTITUDE_TARGET"]
+    assert msgs and all(m.target_system == 2 for m in msgs)
+    hb = rig.peer.received["HEARTBEAT"][-1]
+    assert hb.get_srcSystem() == 2  # the companion speaks as part of the new system
+
+
+def test_garbage_bad_crc_and_truncated_frames_are_survived_and_counted(rig):
+    guided_and_flowing(rig)
+    rng = np.random.default_rng(0)
+    good = rig.peer.conn.mav.heartbeat_encode(mav.MAV_TYPE_SURFACE_BOAT,
+                                              mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 129, GUIDED, 4)
+    packet = bytearray(good.pack(rig.peer.conn.mav))
+    for _ in range(200):
+        kind = rng.integers(3)
+        if kind == 0:
+            junk = rng.integers(0, 256, rng.integers(1, 300)).astype(np.uint8).tobytes()
+        elif kind == 1:
+            bad = bytearray(packet)
+            bad[-1] ^= 0xFF  # bad CRC
+            junk = bytes(bad)
+        else:
+            junk = bytes(packet[: rng.integers(1, len(packet))])  # truncated
+        rig.peer.conn.write(junk)
+        rig.spin(0.002)
+    t0 = time.monotonic()
+    rig.spin(1.0)
+    assert rig.link.stats["bad_data"] + rig.link.stats["bad_data_msgs"] > 0
+    assert rig.peer.count("SET_ATTITUDE_TARGET", t0) >= 7  # still guiding at rate
+
+
+def test_flood_of_unrelated_messages_keeps_the_loop_responsive(rig):
+    guided_and_flowing(rig)
+    durations = []
+    for _ in range(40):
+        for _ in range(300):
+            rig.peer.conn.mav.debug_send(0, 1, 1.0)
+        t = time.perf_counter()
+        rig.comp.step(0.0)
+        durations.append(time.perf_counter() - t)
+        rig.peer.pump()
+    assert max(durations) < 0.25
+    assert np.median(durations) < 0.05
+
+
+def test_hostile_peer_claiming_guided_is_ignored(rig):
+    rig.peer.mode, rig.peer.armed = HOLD, True  # the real autopilot holds
+    rig.spin(1.0)
+    hostile = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    mavlink = mavutil.mavlink.MAVLink(None, srcSystem=42, srcComponent=1)
+    hb = mavlink.heartbeat_encode(mav.MAV_TYPE_SURFACE_BOAT, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                  mav.MAV_MODE_FLAG_SAFETY_ARMED | 1, GUIDED, 4).pack(mavlink)
+    for _ in range(30):
+        hostile.sendto(hb, companion_address(rig))
+        rig.spin(0.05)
+    hostile.close()
+    assert not rig.peer.received["SET_ATTITUDE_TARGET"]
+    assert rig.link.vehicle.system_id == 1
+    assert rig.link.stats["foreign_heartbeats"] > 0
+
+
+def test_signing_wrong_key_and_unsigned_are_ignored(frames, tmp_path):  # noqa: F811
+    key = bytes(range(32))
+    for peer_key, accepted in ((key, True), (bytes(32), False), (None, False)):
+        port = free_udp_port()
+        peer = AutopilotPeer(port, signing_key=peer_key)
+        link = MavLink(LinkConfig(connection=f"udpout:127.0.0.1:{port}",
+                                  signing_key_hex=key.hex()))
+        try:
+            peer.mode, peer.armed = GUIDED, True
+            end = time.monotonic() + 1.2
+            while time.monotonic() < end:
+                link.poll()
+                link.send_heartbeat()
+                peer.pump(0.02)
+            assert (link.vehicle.system_id == 1) is accepted, peer_key
+            if not accepted:
+                assert link.signing_rejected() > 0
+            else:  # our own messages go out signed
+                assert all(m.get_signed() for m in peer.received["HEARTBEAT"])
+        finally:
+            link.close()
+            peer.close()
+
+
+# -- camera faults ------------------------------------------------------------------------------
+@pytest.mark.parametrize(("img", "shape"), [
+    (np.zeros((48, 64), np.uint8), (48, 64, 3)),
+    (np.zeros((48, 64, 1), np.uint8), (48, 64, 3)),
+    (np.zeros((48, 64, 4), np.uint8), (48, 64, 3)),
+    (np.full((48, 64, 3), 65535, np.uint16), (48, 64, 3)),
+])
+def test_convertible_frames_are_converted(img, shape):
+    out = normalise_frame(img)
+    assert out.shape == shape and out.dtype == np.uint8
+
+
+@pytest.mark.parametrize(("img", "reason"), [
+    (np.zeros((0, 0, 3), np.uint8), "empty"),
+    (None, "empty"),
+    (np.full((4, 4, 3), np.nan, np.float32), "non_finite"),
+    (np.zeros((4, 4, 2), np.uint8), "bad_channels"),
+    (np.zeros((4, 4, 3), np.int64), "bad_dtype"),
+])
+def test_unusable_frames_give_a_reason(img, reason):
+    with pytest.raises(FrameError) as e:
+        normalise_frame(img)
+    assert e.value.reason == reason
+
+
+def test_wrong_size_against_the_camera(tmp_path):
+    with pytest.raises(FrameError, match="wrong_size"):
+        normalise_frame(np.zeros((10, 10, 3), np.uint8), (640, 480))
+
+
+def test_frames_of_another_shape_and_reversed_time_are_counted(frames, tmp_path):  # noqa: F811
+    import cv2
+
+    odd = tmp_path / "odd"
+    odd.mkdir()
+    cv2.imwrite(str(odd / "a.png"), np.zeros((100, 400, 3), np.uint8))  # 4:1, not 4:3
+    cv2.imwrite(str(odd / "b.png"), np.zeros((480, 640, 3), np.uint8))  # all black
+    cv2.imwrite(str(odd / "c.png"), np.full((480, 640, 3), 255, np.uint8))  # all white
+    g = np.zeros((480, 640, 3), np.uint8)
+    g[..., 1] = 255
+    cv2.imwrite(str(odd / "d.png"), g)  # all green
+    port = free_udp_port()
+    link = MavLink(LinkConfig(connection=f"udpout:127.0.0.1:{port}"))
+    comp = Companion(RunConfig(mavlink=f"udpout:127.0.0.1:{port}", dry_run=True),
+                     ImageFolderSource(odd, fps=0), link, synthetic_camera(),
+                     guidance=GuidanceConfig(lost_after_s=0.2))
+    while comp.step(0.0):
+        pass
+    assert comp.counters.rejected_frames == 1
+    assert comp.counters.frames == 3
+    assert comp.last_output is not None and not comp.last_output.estimate.valid
+    comp.shutdown()
+
+
+def test_full_disk_is_reported_and_counted_not_raised():
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full here")
+    log = TelemetryLog("/dev/full", {"x": 1}, fsync_interval_s=0.0)
+    assert log.write({"type": "frame"}) is False
+    assert log.write_errors >= 2 and log.last_error
+    log.close()
+
+
+# -- safety invariants ------------------------------------------------------------------------
+EVENTS = st.lists(st.sampled_from(["guided", "hold", "arm", "disarm", "rows", "water",
+                                   "link_down", "link_up"]), min_size=4, max_size=10)
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=list(HealthCheck))
+@given(EVENTS)
+def test_never_commands_outside_guided_armed_and_stops_on_loss(frames, tmp_path_factory,  # noqa: F811
+                                                               events):
+    r = Rig(frames, tmp_path_factory.mktemp("prop"))
+    timeline = []  # (time, allowed, how long the companion may take to notice)
+    try:
+        for ev in events:
+            if ev == "guided":
+                r.peer.mode = GUIDED
+            elif ev == "hold":
+                r.peer.mode = HOLD
+            elif ev in ("arm", "disarm"):
+                r.peer.armed = ev == "arm"
+            elif ev in ("rows", "water"):
+                r.comp.source = ImageFolderSource(frames / ev, fps=30, loop=True)
+            else:
+                r.peer.alive = ev == "link_up"
+            allowed = r.peer.mode == GUIDED and r.peer.armed and r.peer.alive
+            # A mode or arm change shows in the next 5 Hz heartbeat; a dead link within
+            # the 1.2 s silence timeout (issue: commanding stops within 1.5 s).
+            react_s = 1.5 if ev == "link_down" else 0.35
+            timeline.append((time.monotonic(), allowed, react_s))
+            r.spin(0.6)
+    finally:
+        r.close()
+    for t_msg in r.peer.t_received["SET_ATTITUDE_TARGET"]:
+        before = [(t, a, dt) for t, a, dt in timeline if t <= t_msg]
+        assert before, events
+        t_last, allowed, react_s = before[-1]
+        # Allowed now, or the change that forbade it is younger than its reaction time
+        # and the state before it allowed commanding.
+        grace = len(before) >= 2 and before[-2][1] and t_msg - t_last <= react_s
+        assert allowed or grace, (events, t_msg - t_last)
+    # Rows declared lost while commanding: the next command, within one command period
+    # (0.1 s) plus a frame, is a stop.
+    _, records = read_log(r.log_path)
+    frames_ = [x for x in records if x.get("type") == "frame"]
+    for prev, cur in itertools.pairwise(frames_):
+        if cur["estimate"]["state"] == "lost" and prev["estimate"]["state"] != "lost" \
+                and cur["link"] == "commanding":
+            after = [x for x in frames_ if cur["t_capture_s"] <= x["t_capture_s"] <=
+                     cur["t_capture_s"] + 0.1 + 0.04 and x["command"]]
+            assert after and after[0]["command"]["kind"] in ("stop", "hold"), events
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
+@given(st.lists(st.one_of(st.binary(max_size=300),
+                          st.tuples(st.integers(0, 200), st.integers(0, 255))),
+                min_size=1, max_size=20))
+def test_fuzzed_byte_streams_never_raise_out_of_the_link(chunks):
+    """Random bytes and mutated real packets into the receive path: nothing escapes."""
+    port = free_udp_port()
+    link = MavLink(LinkConfig(connection=f"udpin:127.0.0.1:{port}"))
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    m = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    good = bytearray(m.attitude_encode(1, 0.1, 0.2, 0.3, 0, 0, 0).pack(m) +
+                     m.heartbeat_encode(11, 3, 129, 15, 4).pack(m))
+    try:
+        for c in chunks:
+            if isinstance(c, tuple):
+                pos, val = c
+                data = bytearray(good)
+                data[pos % len(data)] = val
+                data = bytes(data)
+            else:
+                data = c
+            tx.sendto(data, ("127.0.0.1", port))
+            link.poll()
+        link.poll()
+    finally:
+        tx.close()
+        link.close()
