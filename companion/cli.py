@@ -376,6 +376,40 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return comp.run(args.duration)
 
 
+# -- config ----------------------------------------------------------------------------------
+def _add_config(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("config", help="write a commented paddypilot.toml, or check one",
+                       description="--init writes every option with its default and a "
+                       "comment; --check validates a file (unknown keys, wrong types, "
+                       "impossible values) and says what is wrong.",
+                       epilog="examples: paddypilot config --init paddypilot.toml; "
+                       "paddypilot config --check paddypilot.toml")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--init", type=Path, metavar="FILE", help="write the template ('-': print)")
+    g.add_argument("--check", type=Path, metavar="FILE", help="validate a configuration file")
+    p.add_argument("--force", action="store_true", help="overwrite an existing file")
+    p.set_defaults(func=_cmd_config)
+
+
+def _cmd_config(args: argparse.Namespace) -> int:
+    from companion.config import load_config
+    from companion.config_template import template
+
+    if args.init is not None:
+        if str(args.init) == "-":
+            print(template(), end="")
+            return 0
+        if args.init.exists() and not args.force:
+            raise SystemExit(f"config: {args.init} exists; use --force to overwrite it")
+        args.init.write_text(template())
+        print(f"wrote {args.init}: set [camera] height_m and pitch_deg before a real run")
+        return 0
+    cfg = load_config(args.check)  # raises ConfigError with the key and the value
+    note = "" if cfg.camera is not None else " (no [camera] yet: needed for 'run' on a vehicle)"
+    print(f"{args.check}: valid{note}")
+    return 0
+
+
 # -- demo ------------------------------------------------------------------------------------
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     from companion import demo
@@ -498,7 +532,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Run 'paddypilot COMMAND --help' for the options of a command.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in (_add_demo, _add_run, _add_sim, _add_synth, _add_detect, _add_evaluate,
-                _add_bench, _add_calibrate):
+                _add_bench, _add_calibrate, _add_config):
         add(sub)
     return parser
 

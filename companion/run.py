@@ -52,7 +52,49 @@ KEEPALIVE_PERIODS = 1.5
 
 @dataclass(frozen=True)
 class RunConfig:
-    """The ``[run]`` section (every key also a ``paddypilot run`` option)."""
+    """The ``[run]`` section (every key also a ``paddypilot run`` option).
+
+    Attributes
+    ----------
+    source : str
+        Camera index, /dev/videoN, stream URL, video file, image folder/glob, synthetic:F.
+    mavlink : str
+        pymavlink connection string to the autopilot.
+    baud : int
+        Serial baud rate (serial connections only).
+    output : {"attitude", "turn-rate", "velocity", "px4"}
+        Guidance message kind (see companion.link).
+    command_rate_hz : float
+        Setpoint rate while commanding, in [2, 50].
+    telemetry_rate_hz : float
+        NAMED_VALUE_FLOAT rate to the ground station.
+    heartbeat_timeout_s : float
+        Autopilot heartbeat silence after which the link counts as lost.
+    system_id : int
+        Our MAVLink system id; unset = the vehicle's, learned from its heartbeat.
+    dry_run : bool
+        Never send a guidance message.
+    allow_mode_change : bool
+        Set GUIDED and arm (simulation only).
+    source_fps : float
+        Replay rate of files and folders; unset = the file's own.
+    loop_source : bool
+        Loop files and folders (soak runs).
+    log_dir : str
+        Folder of the telemetry logs.
+    log_max_mb : float
+        Log size at which it rotates.
+    tlog : bool
+        Also write a MAVLink .tlog of the link.
+    record : str
+        Keep raw and annotated video beside the log.
+    signing_key_hex : str
+        MAVLink 2 signing key (64 hex digits); unsigned or wrongly signed input ignored.
+    stop_action : {"hold-position", "zero-speed"}
+        What to do after braking when the rows are lost.
+    brake_s : float
+        Zero-speed commands for this long before holding the position.
+    """
 
     source: str = "0"
     mavlink: str = "udpin:0.0.0.0:14550"

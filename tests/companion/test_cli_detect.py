@@ -86,3 +86,25 @@ def test_synth_cli_deterministic(tmp_path):
     ib = cv2.imread(str(b / "0001.jpg"))
     assert ia.shape == (120, 160, 3) and np.array_equal(ia, ib)
     assert json.loads((a / "0001.json").read_text()) == json.loads((b / "0001.json").read_text())
+
+
+def test_config_init_writes_a_file_that_checks_and_round_trips(tmp_path, capsys):
+    import tomllib
+
+    path = tmp_path / "p.toml"
+    assert main(["config", "--init", str(path)]) == 0
+    assert main(["config", "--check", str(path)]) == 0
+    assert "valid" in capsys.readouterr().out
+    data = tomllib.loads(path.read_text())
+    assert {"run", "detector", "guidance"} <= set(data) and "camera" not in data
+    assert data["detector"]["strip_height_px"] == 20 and data["run"]["command_rate_hz"] == 10
+    # With the camera filled in, it still checks; a bad value names key and value.
+    text = path.read_text().replace("# [camera]", "[camera]").replace(
+        "# height_m = ...", "height_m = 1.4 #").replace("# pitch_deg = ...", "pitch_deg = 55 #")
+    text = text.replace("# hfov_deg =", "hfov_deg = 62.0 #")
+    path.write_text(text)
+    assert main(["config", "--check", str(path)]) == 0, capsys.readouterr().err
+    path.write_text(text.replace("command_rate_hz = 10.0", "command_rate_hz = 0.5"))
+    assert main(["config", "--check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "command_rate_hz" in err and "0.5" in err

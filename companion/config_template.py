@@ -1,0 +1,83 @@
+"""``paddypilot config --init``: a commented paddypilot.toml with every option and default.
+
+The text is generated from the configuration dataclasses themselves (their fields,
+defaults and the "Attributes" sections of their docstrings), so it cannot drift from
+what ``--config`` accepts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import typing
+from typing import Any
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, tuple | list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(v)
+
+
+def _field_docs(cls: type) -> dict[str, str]:
+    """First line of each attribute's description in a NumPy-style docstring."""
+    doc = cls.__doc__ or ""
+    docs: dict[str, str] = {}
+    lines = doc.splitlines()
+    for i, line in enumerate(lines):
+        m = re.match(r"\s{4}([a-z_0-9, ]+) : (.+)$", line)
+        if not m:
+            continue
+        desc = lines[i + 1].strip() if i + 1 < len(lines) else ""
+        for name in m.group(1).split(","):
+            docs[name.strip()] = desc or m.group(2)
+    return docs
+
+
+def section_text(name: str, cls: type, required_note: str = "") -> str:
+    hints = typing.get_type_hints(cls)
+    docs = _field_docs(cls)
+    out = [f"[{name}]"]
+    if required_note:
+        out.append(f"# {required_note}")
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        doc = docs.get(f.name, "")
+        kind = getattr(hints[f.name], "__name__", str(hints[f.name])).replace("typing.", "")
+        comment = f"  # {doc}" if doc else f"  # {kind}"
+        if f.default is dataclasses.MISSING:
+            out.append(f"{f.name} = ...  # required:{comment.removeprefix('  #')}")
+        elif f.default is None:
+            out.append(f"# {f.name} ={comment} (unset by default)")
+        else:
+            out.append(f"{f.name} = {_toml_value(f.default)}{comment}")
+    return "\n".join(out)
+
+
+def template() -> str:
+    from companion.run import RunConfig
+    from guidance.config import CameraConfig, GuidanceConfig
+    from vision import DetectorConfig
+
+    parts = [
+        "# paddypilot.toml: every option with its default. Check it with",
+        "#   paddypilot config --check paddypilot.toml",
+        "",
+        section_text("run", RunConfig),
+        "",
+        "# Required on a vehicle: uncomment, measure height_m and pitch_deg, and run",
+        "# 'paddypilot calibrate' for the intrinsics (or give hfov_deg).",
+        "\n".join("# " + line if not line.startswith("#") else line
+                  for line in section_text("camera", CameraConfig).splitlines()),
+        "",
+        section_text("detector", DetectorConfig),
+        "",
+        section_text("guidance", GuidanceConfig),
+        "",
+    ]
+    return "\n".join(parts)
