@@ -65,12 +65,11 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
 
 # -- detect --------------------------------------------------------------------------------
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
-
-
 def image_paths(inputs: Sequence[Path]) -> list[Path]:
     """Files as given, and the images inside folders (sorted); missing paths kept so
     that they are reported as unreadable, not silently dropped."""
+    from companion.sources import IMAGE_SUFFIXES
+
     out: list[Path] = []
     for p in inputs:
         if p.is_dir():

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 import os
-import socket
 import time
 from collections import defaultdict
 
@@ -19,12 +18,7 @@ mav = mavutil.mavlink
 GUIDED, HOLD = 15, 4
 
 
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+from companion.demo import free_udp_port  # noqa: E402, F401 - one helper for tests and demo
 
 
 class AutopilotPeer:
