@@ -409,6 +409,61 @@ def _cmd_config(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- replay ------------------------------------------------------------------------------------
+def _add_replay(sub: argparse._SubParsersAction) -> None:
+    from companion import replay
+
+    p = sub.add_parser(
+        "replay", help="detection and guidance offline on a recorded video or frame folder",
+        description=(replay.__doc__ or "").split("\n\n", 1)[1].replace("\n", " "),
+        epilog="example: paddypilot replay field.mp4 --config paddypilot.toml "
+        "--overlay out/annotated.mp4")
+    p.add_argument("recording", type=Path, metavar="VIDEO_OR_DIR")
+    p.add_argument("--config", type=Path, help="paddypilot.toml ([camera], [detector], "
+                   "[guidance])")
+    p.add_argument("--synthetic-camera", action="store_true",
+                   help="use the synthetic camera of sim/ (for recordings of the simulator)")
+    p.add_argument("--fps", type=float, help="frame rate of a folder (default 10) or "
+                   "override of a video's")
+    p.add_argument("--log", type=Path, help="telemetry log to write (default: beside the "
+                   "recording, NAME.replay.jsonl)")
+    p.add_argument("--overlay", type=Path, metavar="OUT.mp4", help="annotated video")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_replay)
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from companion.config import load_config
+    from companion.replay import recorded_frames, replay
+    from guidance import GuidanceConfig
+    from vision import DetectorConfig
+
+    cfg = load_config(args.config) if args.config else None
+    if args.synthetic_camera:
+        from sim.world import synthetic_camera
+
+        camera = synthetic_camera()
+    elif cfg is not None and cfg.camera is not None:
+        camera = cfg.camera.model()
+    else:
+        raise SystemExit("replay: give --config with a [camera] section (or "
+                         "--synthetic-camera for recordings of the simulator)")
+    log = args.log or args.recording.with_suffix(".replay.jsonl")
+    try:
+        _, _, total = recorded_frames(args.recording, args.fps)
+        run = replay(args.recording, camera, log, args.overlay,
+                     cfg.detector if cfg else DetectorConfig(),
+                     cfg.guidance if cfg else GuidanceConfig(), args.fps)
+        done = [0]
+        for count in _progress(run, total, "replay", args.quiet):
+            done[0] = count
+    except ValueError as e:
+        raise SystemExit(f"replay: {e}") from None
+    video = f", video {args.overlay}" if args.overlay else ""
+    print(f"replayed {done[0]} frames; log {log}{video}")
+    return 0
+
+
 # -- demo ------------------------------------------------------------------------------------
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     from companion import demo
@@ -531,7 +586,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Run 'paddypilot COMMAND --help' for the options of a command.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in (_add_demo, _add_run, _add_sim, _add_synth, _add_detect, _add_evaluate,
-                _add_bench, _add_calibrate, _add_config):
+                _add_replay, _add_bench, _add_calibrate, _add_config):
         add(sub)
     return parser
 

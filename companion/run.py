@@ -419,28 +419,12 @@ class Companion:
         if self.log is None:
             return
         v = self.link.vehicle
-        est, m = out.estimate, out.measurement
-        rec: dict[str, Any] = {
-            "type": "frame", "seq": frame.seq, "name": frame.name,
-            "t_capture_s": round(frame.t_capture_s, 6),
-            "t_done_s": round(self.clock.now(), 6),
-            "processing_ms": round((self.clock.now() - t0) * 1e3, 3),
-            "rows": [r.as_dict() for r in det.rows] if det else None,
-            "guidance_line": det.guidance.as_dict() if det and det.guidance else None,
-            "method": det.method if det else None,
-            "detect_ms": round(det.total_ms, 3) if det else None,
-            "measurement": None if m is None else {
-                "heading_err_deg": round(m.heading_err_deg, 4), "xte_m": round(m.xte_m, 5),
-                "row_spacing_m": round(m.row_spacing_m, 4), "confidence": round(m.confidence, 4),
-                "factors": {k: round(v, 3) for k, v in m.factors.items()}},
-            "estimate": {"state": est.state.value, "heading_err_deg": est.heading_err_deg,
-                         "xte_m": est.xte_m, "confidence": round(est.confidence, 4),
-                         "outlier": est.outlier},
-            "command": sent,
-            "link": self.link_state.value, "mode": v.mode, "armed": v.armed,
-            "pose": None if v.pose() is None else dict(zip(("north_m", "east_m", "yaw_deg"),
-                                                           v.pose(), strict=True)),
-        }
+        pose = v.pose()
+        rec = frame_record(frame, det, out, (self.clock.now() - t0) * 1e3, self.clock.now(),
+                           command=sent, link=self.link_state.value, mode=v.mode,
+                           armed=v.armed,
+                           pose=None if pose is None else dict(zip(
+                               ("north_m", "east_m", "yaw_deg"), pose, strict=True)))
         if err:
             rec["error"] = err
         if not self.log.write(rec) and self.log.write_errors == 1:
@@ -495,6 +479,32 @@ class Companion:
         if self.status_stream is not None:
             print(file=self.status_stream)
         return 0
+
+
+def frame_record(frame, det: Detection | None, out: GuidanceOutput, processing_ms: float,  # type: ignore[no-untyped-def]
+                 t_done_s: float, **extra: Any) -> dict[str, Any]:
+    """One frame's line of the telemetry log (``run`` and ``replay`` write the same)."""
+    est, m = out.estimate, out.measurement
+    return {
+        "type": "frame", "seq": frame.seq, "name": frame.name,
+        "t_capture_s": round(frame.t_capture_s, 6), "t_done_s": round(t_done_s, 6),
+        "processing_ms": round(processing_ms, 3),
+        "rows": [r.as_dict() for r in det.rows] if det else None,
+        "guidance_line": det.guidance.as_dict() if det and det.guidance else None,
+        "method": det.method if det else None,
+        "detect_ms": round(det.total_ms, 3) if det else None,
+        "measurement": None if m is None else {
+            "heading_err_deg": round(m.heading_err_deg, 4), "xte_m": round(m.xte_m, 5),
+            "row_spacing_m": round(m.row_spacing_m, 4), "confidence": round(m.confidence, 4),
+            "factors": {k: round(v, 3) for k, v in m.factors.items()}},
+        "estimate": {"state": est.state.value, "heading_err_deg": est.heading_err_deg,
+                     "xte_m": est.xte_m, "confidence": round(est.confidence, 4),
+                     "outlier": est.outlier},
+        "planned": {"heading_change_deg": round(out.command.heading_change_deg, 3),
+                    "yaw_rate_deg_s": round(out.command.yaw_rate_deg_s, 3),
+                    "speed_m_s": round(out.command.speed_m_s, 3)},
+        **extra,
+    }
 
 
 def install_signal_handlers(companion: Companion) -> None:

@@ -1,0 +1,44 @@
+"""Replay of a recorded video reproduces the detections of ``detect`` frame by frame."""
+
+import json
+
+import cv2
+
+from companion.cli import main
+from companion.telemetry_log import read_log
+from sim.dataset import synth_frames
+from vision import CropRowDetector
+
+
+def test_replay_of_a_video_matches_detect(tmp_path, capsys):
+    video = tmp_path / "clip.mp4"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 10, (640, 480))
+    for img, _ in synth_frames(6, "moderate", seed=8):
+        w.write(img)
+    w.release()
+    log = tmp_path / "clip.jsonl"
+    out = tmp_path / "annotated.mp4"
+    assert main(["replay", str(video), "--synthetic-camera", "--log", str(log),
+                 "--overlay", str(out), "--quiet"]) == 0
+    header, records = read_log(log)
+    frames = [r for r in records if r["type"] == "frame"]
+    assert header["mode"] == "replay" and len(frames) == 6
+    # The same decoded frames through the detector give the same rows.
+    cap = cv2.VideoCapture(str(video))
+    det = CropRowDetector()
+    for rec in frames:
+        ok, img = cap.read()
+        assert ok
+        rows = [r.as_dict() for r in det.detect(img).rows]
+        assert json.loads(json.dumps(rows)) == rec["rows"]
+    assert frames[-1]["t_capture_s"] > frames[0]["t_capture_s"]  # the recording's clock
+    ann = cv2.VideoCapture(str(out))
+    assert int(ann.get(cv2.CAP_PROP_FRAME_COUNT)) == 6
+
+
+def test_replay_needs_a_camera(tmp_path):
+    import pytest
+
+    (tmp_path / "f").mkdir()
+    with pytest.raises(SystemExit, match="camera"):
+        main(["replay", str(tmp_path / "f")])
