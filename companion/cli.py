@@ -464,6 +464,43 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- report ------------------------------------------------------------------------------------
+def _add_report(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "report", help="summary, plots and an HTML page of a run's telemetry log",
+        description="Read a telemetry log (run, replay or demo) and write PNG plots (errors "
+        "over time with the guidance state, trajectory over the rows, latency histogram, "
+        "confidence), summary.json and a self-contained index.html.",
+        epilog="example: paddypilot report runs/run-20261212-101500.jsonl --out report/")
+    p.add_argument("log", type=Path, metavar="RUN.jsonl")
+    p.add_argument("--out", type=Path, help="folder (default: RUN.report/ beside the log)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=_cmd_report)
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    import json
+
+    from companion.report import build_report, summarise_log
+
+    out = args.out or args.log.with_suffix(".report")
+    try:
+        page = build_report(args.log, out)
+        s = summarise_log(args.log)
+    except (OSError, ValueError) as e:
+        raise SystemExit(f"report: {e}") from None
+    except ImportError:
+        raise SystemExit("report: needs matplotlib: pip install 'paddypilot[plot]'") from None
+    if args.json:
+        print(json.dumps(s))
+    else:
+        for k, v in s.items():
+            if k != "field":
+                print(f"  {k:<24} {v}")
+        print(f"report: {page}")
+    return 0
+
+
 # -- demo ------------------------------------------------------------------------------------
 def _add_demo(sub: argparse._SubParsersAction) -> None:
     from companion import demo
@@ -586,7 +623,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Run 'paddypilot COMMAND --help' for the options of a command.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in (_add_demo, _add_run, _add_sim, _add_synth, _add_detect, _add_evaluate,
-                _add_replay, _add_bench, _add_calibrate, _add_config):
+                _add_replay, _add_report, _add_bench, _add_calibrate, _add_config):
         add(sub)
     return parser
 

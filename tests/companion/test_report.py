@@ -1,0 +1,39 @@
+"""A report built from a recorded closed-loop run agrees with its log."""
+
+import numpy as np
+
+from companion.cli import main
+from companion.demo import Scenario, run_builtin
+from companion.report import summarise_log
+from companion.telemetry_log import read_log
+
+
+def test_report_of_a_closed_loop_run_matches_the_log(tmp_path, capsys):
+    run_builtin(Scenario(distance_m=4.0, seed=2), tmp_path / "run")
+    log = tmp_path / "run" / "run.jsonl"
+    assert main(["report", str(log), "--out", str(tmp_path / "rep")]) == 0
+    for name in ("index.html", "errors.png", "latency.png", "confidence.png",
+                 "trajectory.png", "summary.json"):
+        assert (tmp_path / "rep" / name).stat().st_size > 0, name
+    page = (tmp_path / "rep" / "index.html").read_text()
+    assert "errors.png" in page and "trajectory.png" in page
+    s = summarise_log(log)
+    _, records = read_log(log)
+    frames = [r for r in records if r["type"] == "frame"]
+    assert s["frames"] == len(frames)
+    lat = [f["command"]["latency_ms"] for f in frames if f["command"] and
+           "latency_ms" in f["command"]]
+    assert s["latency_ms_p50"] == np.percentile(lat, 50)
+    assert s["commands"] == sum(1 for f in frames if f["command"])
+    assert abs(sum(s["time_in_state_s"].values()) - s["duration_s"]) < 1e-6
+    assert s["rows_lost_at_s"]  # the rows end: lost at least once, with its time
+    assert 3.0 < s["distance_m"] < 6.0
+
+
+def test_report_of_a_broken_log_is_a_clear_error(tmp_path):
+    import pytest
+
+    bad = tmp_path / "x.jsonl"
+    bad.write_text('{"type": "header"}\n')
+    with pytest.raises(SystemExit, match="no frame records"):
+        main(["report", str(bad)])
