@@ -35,7 +35,7 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
     if not frames:
         raise ValueError(f"{path}: no frame records")
     t = np.array([f["t_capture_s"] for f in frames])
-    dt = np.diff(t, append=t[-1])
+    dt = np.clip(np.diff(t, append=t[-1]), 0.0, None)  # a clock step back counts as 0
     min_conf = float(header.get("guidance", {}).get("min_confidence", 0.25))
     used = [f for f in frames if f["measurement"] and
             f["measurement"]["confidence"] >= min_conf]
@@ -50,13 +50,14 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
         states[f["estimate"]["state"]] = states.get(f["estimate"]["state"], 0.0) + float(d)
         if "link" in f:
             links[f["link"]] = links.get(f["link"], 0.0) + float(d)
-    lost_events = [round(f["t_capture_s"] - t[0], 3) for p, f in itertools.pairwise(frames)
+    lost_events = [round(float(f["t_capture_s"] - t[0]), 3)
+                   for p, f in itertools.pairwise(frames)
                    if f["estimate"]["state"] == "lost" and p["estimate"]["state"] != "lost"]
     poses = [(f["pose"]["north_m"], f["pose"]["east_m"]) for f in frames if f.get("pose")]
     distance = float(np.sum(np.hypot(*np.diff(np.array(poses), axis=0).T))) \
         if len(poses) > 1 else None
     return {
-        "log": str(path), "frames": len(frames), "duration_s": float(t[-1] - t[0]),
+        "log": str(path), "frames": len(frames), "duration_s": float(dt.sum()),
         "distance_m": distance,
         "detection_rate": len(used) / len(frames),
         "xte_m_mean": float(xte.mean()) if len(xte) else None,
