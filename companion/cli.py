@@ -314,6 +314,10 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", action="store_true", default=None,
                    help="keep raw and annotated video beside the log")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--preview", metavar="HOST:PORT",
+                   help="serve a read-only live page (annotated MJPEG stream and figures) "
+                   "for setting up the camera, e.g. 127.0.0.1:8080; 0.0.0.0:8080 to reach "
+                   "it from another device")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.set_defaults(func=_cmd_run)
 
@@ -369,6 +373,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
         from companion.record import VideoRecorder
 
         comp.recorder = VideoRecorder(log_path, fps=run.source_fps or 10.0)
+    if args.preview:
+        from companion.preview import Preview, parse_address
+
+        try:
+            host, port = parse_address(args.preview)
+            comp.preview = Preview(host, port)
+        except (ValueError, OSError) as e:
+            comp.shutdown()
+            raise SystemExit(f"run: --preview: {e}") from None
+        print(f"paddypilot run: preview on http://{host}:{port}/", file=sys.stderr)
     install_signal_handlers(comp)
     print(f"paddypilot run: source {run.source}, autopilot {run.mavlink}, output "
           f"{run.output}{' (dry run)' if run.dry_run else ''}; log {log_path}", file=sys.stderr)

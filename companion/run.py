@@ -202,6 +202,8 @@ class Companion:
         self._last_turn_t = t
         self._status_marks: list[float] = []
         self.recorder = None
+        self.preview = None  # companion.preview.Preview, when --preview is given
+        self._fps_marks: list[float] = []
 
     # -- rules ------------------------------------------------------------------------------
     def commanding_allowed(self) -> bool:
@@ -327,6 +329,8 @@ class Companion:
             sent = self._command(latency_base=(wall0, age_s))
         if self.recorder is not None and det is not None:
             self.recorder.write(frame.image, det, out, self.link_state.value)
+        if self.preview is not None:
+            self.preview.publish(frame.image, det, out, self._preview_status())
         self._log_frame(frame, det, out, sent, t0, err)
 
     def _set_output(self, out: GuidanceOutput, det: Detection | None) -> None:
@@ -373,6 +377,15 @@ class Companion:
             self.counters.latency_ms.append(lat)
             del self.counters.latency_ms[:-10000]
         return sent
+
+    def _preview_status(self) -> dict[str, Any]:
+        now = self.clock.now()
+        self._fps_marks.append(now)
+        del self._fps_marks[:-30]
+        span = self._fps_marks[-1] - self._fps_marks[0]
+        fps = (len(self._fps_marks) - 1) / span if span > 0 else None
+        return {"frames": self.counters.frames, "fps": fps, "link": self.link_state.value,
+                "commands": self.counters.commands, "stops": self.counters.stops}
 
     def _stop(self) -> tuple[bool, str]:
         """One stop command: brake with zero speed, then hold the position (see the
@@ -474,6 +487,8 @@ class Companion:
             self.log.close()
         if self.recorder is not None:
             self.recorder.close()
+        if self.preview is not None:
+            self.preview.close()
         self.source.close()
         self.link.close()
         if self.status_stream is not None:

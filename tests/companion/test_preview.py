@@ -1,0 +1,112 @@
+"""The live preview page, end to end in a real headless Chromium."""
+
+import os
+import re
+import shutil
+import socket
+import subprocess
+import threading
+import time
+import urllib.request
+
+import cv2
+import numpy as np
+import pytest
+
+from companion.link import LinkConfig, MavLink
+from companion.preview import Preview
+from companion.run import Companion, RunConfig
+from companion.sources import ImageFolderSource
+from sim.world import synthetic_camera
+from tests.companion.test_link_loop import frames  # noqa: F401 - fixture
+from tests.mavpeer import free_udp_port
+
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                  "--no-first-run", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync"]
+
+
+@pytest.fixture(scope="module")
+def chromium():
+    """Debian's chromium, installed here when missing (as root; else the test skips)."""
+    path = shutil.which("chromium")
+    if path is None and os.geteuid() == 0 and shutil.which("apt-get"):
+        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+        subprocess.run(["apt-get", "update", "-qq"], env=env, capture_output=True, timeout=600)
+        subprocess.run(["apt-get", "install", "-y", "-qq", "chromium"], env=env,
+                       capture_output=True, timeout=900)
+        path = shutil.which("chromium")
+    if path is None:
+        pytest.skip("chromium is not installed and cannot be installed here")
+    return path
+
+
+def free_tcp_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@pytest.fixture
+def running(frames, tmp_path):  # noqa: F811
+    port = free_udp_port()
+    comp = Companion(RunConfig(mavlink=f"udpout:127.0.0.1:{port}", dry_run=True),
+                     ImageFolderSource(frames / "rows", fps=20, loop=True),
+                     MavLink(LinkConfig(connection=f"udpout:127.0.0.1:{port}")),
+                     synthetic_camera())
+    comp.preview = Preview("127.0.0.1", free_tcp_port())
+    stop = threading.Event()
+
+    def loop():
+        while not stop.is_set():
+            comp.step(frame_timeout_s=0.005)
+
+    t = threading.Thread(target=loop, daemon=True)
+    t.start()
+    yield comp
+    stop.set()
+    t.join(5)
+    comp.shutdown()
+
+
+def dump_dom(chromium, url, tmp_path, budget_ms=3000) -> str:
+    profile = tmp_path / f"profile-{time.monotonic_ns()}"
+    r = subprocess.run([chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}",
+                        f"--virtual-time-budget={budget_ms}", "--dump-dom", url],
+                       capture_output=True, text=True, timeout=120)
+    return r.stdout
+
+
+def test_page_loads_stream_shows_frames_and_numbers_update(chromium, running, tmp_path):
+    host, port = running.preview.address
+    url = f"http://{host}:{port}/"
+    time.sleep(1.0)
+    # The stream: real JPEG frames of the camera's size.
+    with urllib.request.urlopen(url + "stream.mjpg", timeout=10) as r:
+        data = r.read(400_000)
+    start = data.index(b"\xff\xd8")
+    end = data.index(b"\xff\xd9", start) + 2
+    img = cv2.imdecode(np.frombuffer(data[start:end], np.uint8), cv2.IMREAD_COLOR)
+    assert img is not None and img.shape == (480, 640, 3)
+    # The page in a browser: JS fills in the figures and sees the stream's frames.
+    dom1 = dump_dom(chromium, url, tmp_path)
+    frames1 = int(re.search(r'id="frames">(\d+)<', dom1).group(1))
+    assert frames1 > 0
+    assert re.search(r'id="img">640x480<', dom1), dom1[-600:]
+    assert re.search(r'id="xte">[-+]?\d+\.\d cm<', dom1)
+    time.sleep(1.0)
+    dom2 = dump_dom(chromium, url, tmp_path)
+    assert int(re.search(r'id="frames">(\d+)<', dom2).group(1)) > frames1  # it updates
+
+
+def test_preview_is_read_only_and_local(running):
+    host, port = running.preview.address
+    assert host == "127.0.0.1"
+    req = urllib.request.Request(f"http://{host}:{port}/", method="POST", data=b"x")
+    with pytest.raises(urllib.error.HTTPError) as e:
+        urllib.request.urlopen(req, timeout=5)
+    assert e.value.code == 501  # no control endpoints at all
+    with pytest.raises(urllib.error.HTTPError):
+        urllib.request.urlopen(f"http://{host}:{port}/arm", timeout=5)
