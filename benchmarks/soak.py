@@ -1,0 +1,123 @@
+"""Soak: a long accelerated closed-loop run at strong interference with injected faults.
+
+    .venv/bin/python benchmarks/soak.py --minutes 30
+
+The boat runs laps of a 40 m field (at each end of the rows the operator lifts it back
+to the start: the companion sees the rows lost, stops, then acquires them again). Every
+minute of simulated time one fault is injected in turn: a burst of garbage bytes on the
+link, a camera stall (2 s without frames), an autopilot silence (2 s), a flood of
+unrelated messages. Reports resident memory (RSS) at the start and end, lane keeping
+and counts; exits non-zero if the boat ever left the lane.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import resource
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from companion.demo import Scenario, _companion, free_udp_port
+from sim.autopilot import SimAutopilot
+from sim.boat import Boat, BoatParams, BoatState
+from sim.clock import SimClock
+from sim.world import FieldPlacement
+from vision import DetectorConfig
+
+
+def rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, default=30.0, help="simulated minutes")
+    ap.add_argument("--level", default="strong")
+    ap.add_argument("--out", type=Path, default=Path("out/soak"))
+    args = ap.parse_args()
+    sc = Scenario(level=args.level, distance_m=40.0, seed=4)
+    placement = FieldPlacement(row_length_m=sc.distance_m, level=sc.level, seed=sc.seed)
+    clock = SimClock()
+    n0, e0 = placement.to_ned(0.3, sc.start_offset_m)
+    start = BoatState(n0, e0, math.radians(sc.start_heading_deg))
+    port = free_udp_port()
+    sim = SimAutopilot(f"udpin:127.0.0.1:{port}", clock, Boat(BoatParams(), replace(start)))
+    comp = _companion(sc, placement, f"udpout:127.0.0.1:{port}", clock, args.out,
+                      DetectorConfig(), None)
+    dt = 1.0 / sc.physics_hz
+    end_s = args.minutes * 60.0
+    rss0 = rss_mb()
+    rss_after_warmup = None
+    wall0 = time.perf_counter()
+    worst, out_of_lane, laps, faults = 0.0, 0, 0, []
+    next_fault, fault_no = 60.0, 0
+    camera_blind_until = silent_until = -1.0
+    real_read = comp.source.read
+    comp.source.read = lambda timeout_s=0.0: None if clock.now() < camera_blind_until \
+        else real_read(timeout_s)
+    while clock.now() < end_s:
+        now = clock.now()
+        if now >= next_fault:
+            kind = ("garbage", "camera_stall", "autopilot_silence", "flood")[fault_no % 4]
+            faults.append((round(now, 1), kind))
+            if kind == "garbage":
+                rng = np.random.default_rng(fault_no)
+                for _ in range(100):
+                    sim.conn.write(rng.integers(0, 256, 120).astype(np.uint8).tobytes())
+            elif kind == "camera_stall":
+                camera_blind_until = now + 2.0
+            elif kind == "autopilot_silence":
+                silent_until = now + 2.0
+            else:
+                for _ in range(3000):
+                    sim.conn.mav.debug_send(0, 1, 0.0)
+            fault_no += 1
+            next_fault += 60.0
+        if comp.link_state.value != "commanding" and laps == 0 and comp.counters.commands == 0:
+            sim.boat.s = replace(start)  # held at the start until the companion has control
+        if now >= silent_until:
+            sim.step(dt)
+        else:
+            sim.boat.step(dt, 0.0, None, 0.0)  # the autopilot process hangs: no I/O
+        clock.advance(dt)
+        comp.step(frame_timeout_s=0.0)
+        s = sim.boat.s
+        along = placement.along_m(s.north_m, s.east_m)
+        if 0.0 <= along <= placement.row_length_m:
+            xte = abs(placement.lane_xte_m(s.north_m, s.east_m))
+            worst = max(worst, xte)
+            out_of_lane += xte >= placement.row_spacing_m / 2
+        if along > placement.row_length_m and abs(s.speed_m_s) < 0.05:
+            laps += 1  # lift the boat back to the start of the lane
+            sim.boat.s = replace(start)
+            sim.target = type(sim.target)()
+            sim.hold_point = None
+        if rss_after_warmup is None and now > 120.0:
+            rss_after_warmup = rss_mb()
+    wall = time.perf_counter() - wall0
+    comp.shutdown()
+    sim.close()
+    result = {"simulated_min": args.minutes, "wall_min": round(wall / 60, 2),
+              "realtime_factor": round(end_s / wall, 2), "laps": laps,
+              "rss_mb_start": round(rss0, 1), "rss_mb_after_2min": rss_after_warmup and
+              round(rss_after_warmup, 1), "rss_mb_end": round(rss_mb(), 1),
+              "max_xte_m": round(worst, 4), "samples_out_of_lane": out_of_lane,
+              "faults": faults, "frames": comp.counters.frames,
+              "commands": comp.counters.commands, "stops": comp.counters.stops,
+              "link_stats": {k: v for k, v in comp.link.stats.items()
+                             if k in ("bad_data", "bad_data_msgs", "rx_DEBUG")}}
+    print(json.dumps(result))
+    return 1 if out_of_lane else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
