@@ -2,8 +2,9 @@
 
     .venv/bin/python benchmarks/soak.py --minutes 30
 
-The boat runs laps of a 40 m field (at each end of the rows the operator lifts it back
-to the start: the companion sees the rows lost, stops, then acquires them again). Every
+The boat runs laps of a 40 m field (once it has stopped at the end of the rows for 3 s
+the operator lifts it back to the start: the companion has seen the rows lost and
+stopped, and acquires them again). Lane keeping is counted while the companion guides. Every
 minute of simulated time one fault is injected in turn: a burst of garbage bytes on the
 link, a camera stall (2 s without frames), an autopilot silence (2 s), a flood of
 unrelated messages. Reports resident memory (RSS) at the start and end, lane keeping
@@ -60,6 +61,7 @@ def main() -> int:
     wall0 = time.perf_counter()
     worst, out_of_lane, laps, faults = 0.0, 0, 0, []
     next_fault, fault_no = 60.0, 0
+    parked_since: float | None = None
     camera_blind_until = silent_until = -1.0
     real_read = comp.source.read
     comp.source.read = lambda timeout_s=0.0: None if clock.now() < camera_blind_until \
@@ -92,11 +94,16 @@ def main() -> int:
         comp.step(frame_timeout_s=0.0)
         s = sim.boat.s
         along = placement.along_m(s.north_m, s.east_m)
-        if 0.0 <= along <= placement.row_length_m:
+        guiding = comp.last_output is not None and comp.last_output.estimate.valid
+        if 0.0 <= along <= placement.row_length_m and guiding:
             xte = abs(placement.lane_xte_m(s.north_m, s.east_m))
             worst = max(worst, xte)
             out_of_lane += xte >= placement.row_spacing_m / 2
-        if along > placement.row_length_m and abs(s.speed_m_s) < 0.05:
+        parked = along > placement.row_length_m - 1.0 and abs(s.speed_m_s) < 0.05 and \
+            comp.row_state.value == "lost"
+        parked_since = (parked_since or now) if parked else None
+        if parked_since is not None and now - parked_since > 3.0:
+            parked_since = None
             laps += 1  # lift the boat back to the start of the lane
             sim.boat.s = replace(start)
             sim.target = type(sim.target)()

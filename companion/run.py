@@ -197,7 +197,7 @@ class Companion:
         self._closed = False
         self.frames_with_lane = 0
         self._stop_since: float | None = None
-        self._hold_point: tuple[float | None, float | None] | None = None
+        self._hold_point: tuple[float, float] | None = None
         self.commanding_s = 0.0
         self._last_turn_t = t
         self._status_marks: list[float] = []
@@ -394,12 +394,15 @@ class Companion:
         v = self.link.vehicle
         if self._stop_since is None:
             self._stop_since = now
-            self._hold_point = (v.north_m, v.east_m) if v.north_m is not None else None
-        hold = (self.cfg.stop_action == "hold-position" and self.cfg.output != "px4"
-                and now - self._stop_since >= self.cfg.brake_s and self._hold_point is not None)
-        if hold:
-            assert self._hold_point is not None and self._hold_point[1] is not None
-            return self.link.send_hold_position(*self._hold_point), "hold"  # type: ignore[arg-type]
+            self._hold_point = None
+        braked = now - self._stop_since >= self.cfg.brake_s
+        if self.cfg.stop_action == "hold-position" and self.cfg.output != "px4" and braked:
+            if self._hold_point is None and v.north_m is not None and v.east_m is not None:
+                # Where the boat came to rest, not where braking began: a point left
+                # behind would make the autopilot turn round to reach it.
+                self._hold_point = (v.north_m, v.east_m)
+            if self._hold_point is not None:
+                return self.link.send_hold_position(*self._hold_point), "hold"
         return self.link.send_stop(self.cfg.output), "stop"
 
     def _telemetry(self) -> None:

@@ -309,9 +309,9 @@ class SimAutopilot:
         if t.kind == "position":
             dn, de = t.north_m - s.north_m, t.east_m - s.east_m
             dist = math.hypot(dn, de)
-            if dist < 0.5:
+            if dist < 0.5:  # reached: a boat station-keeps on the target point
                 self.target = Target("hold")
-                self.hold_point = (s.north_m, s.east_m)
+                self.hold_point = (t.north_m, t.east_m)
                 return self._hold(now)
             return min(t.speed_m_s, 0.5 * dist + 0.2), math.atan2(de, dn), None
         return self._hold(now)

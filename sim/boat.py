@@ -44,6 +44,7 @@ class BoatParams:
     position_bias_time_s: float = 20.0
     heading_noise_deg: float = 0.2
     hold_gain_per_s: float = 0.6
+    hold_radius_m: float = 0.05  # a paddy boat wants a tight LOIT_RADIUS
     hold_max_speed_m_s: float = 0.5
 
 
@@ -102,7 +103,7 @@ class Boat:
         """Station keeping: (speed, heading) that steer back to the hold point."""
         dn, de = hold_n - self.s.north_m, hold_e - self.s.east_m
         dist = math.hypot(dn, de)
-        if dist < 0.3:
+        if dist < self.p.hold_radius_m:
             return 0.0, None
         return min(self.p.hold_max_speed_m_s, self.p.hold_gain_per_s * dist), math.atan2(de, dn)
 
