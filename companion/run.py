@@ -317,7 +317,8 @@ class Companion:
         else:
             err = None
         self.last_detection = det
-        out = self.guidance.update(frame.t_capture_s, det.lane if det else None, w, h)
+        lane = (self.guidance.choose_lane(det.lane_rows, w, h) or det.lane) if det else None
+        out = self.guidance.update(frame.t_capture_s, lane, w, h)
         if out.measurement is not None and \
                 out.measurement.confidence >= self.guidance.config.min_confidence:
             self.frames_with_lane += 1

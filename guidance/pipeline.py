@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 from guidance.camera import CameraModel
 from guidance.config import GuidanceConfig
 from guidance.control import Controller, SteeringCommand
-from guidance.errors import Measurement, RowLike, measure
+from guidance.errors import Measurement, RowLike, measure, project_row
 from guidance.filter import Estimate, GuidanceFilter
 
 #: A measurement within this fraction of a row spacing of a whole lane away from the
@@ -50,6 +52,28 @@ class Guidance:
         return measure(lane[0], lane[1], self.camera_for(width_px, height_px),
                        row_spacing_m=c.row_spacing_m, spacing_tolerance=c.row_spacing_tolerance,
                        plane_height_m=c.feature_height_m)
+
+    def choose_lane(self, rows: Sequence[RowLike], width_px: int, height_px: int
+                    ) -> tuple[RowLike, RowLike] | None:
+        """The two rows left and right of the vehicle's control point, on the ground.
+
+        The image's central line uses the rows around the bottom-centre pixel, which sees
+        the water some way ahead of the boat (and, with the boat turned, to one side):
+        near a row it can fall in the neighbouring lane. Guidance steers along the lane
+        the boat is in: rows are projected to the water and the pair whose lines pass
+        either side of the control point, about a row spacing apart, is chosen."""
+        cam = self.camera_for(width_px, height_px)
+        offsets = []
+        for r in rows:
+            g = project_row(r, cam, height_px, self.config.feature_height_m)
+            if g is not None:
+                offsets.append((g.lateral_offset_m(), r))
+        offsets.sort(key=lambda o: o[0])
+        s = self.config.row_spacing_m
+        for (off_l, left), (off_r, right) in itertools.pairwise(offsets):
+            if off_l < 0.0 <= off_r and 0.5 * s <= off_r - off_l <= 1.6 * s:
+                return left, right
+        return None
 
     def lock_lane(self, m: Measurement | None) -> Measurement | None:
         """Keep following the lane being tracked.

@@ -151,7 +151,8 @@ class Detection:
 
     ``rows`` are sorted by ``x_bottom``; ``guidance`` is None when no two adjacent rows
     enclose the bottom-centre pixel, and ``lane`` holds those two rows (one of them may
-    be ``inferred``, see :func:`vision.rows.infer_missing_rows`); ``method`` the
+    be ``inferred``, see :func:`vision.rows.infer_missing_rows`); ``lane_rows`` the rows
+    any lane may be made of (detected and inferred, by ``x_bottom``); ``method`` the
     threshold actually used; ``timings_ms`` per stage; ``debug`` intermediate arrays
     when ``keep_debug``."""
 
@@ -160,6 +161,7 @@ class Detection:
     rows: list[RowLine]
     guidance: GuidanceLine | None
     lane: tuple[RowLine, RowLine] | None
+    lane_rows: list[RowLine]
     method: str
     crop_threshold: int
     timings_ms: dict[str, float]
@@ -260,7 +262,8 @@ class CropRowDetector:
         if cfg.keep_debug:
             debug = {"grey": grey, "mask": mask, "points": points, "strip_clusters": hc,
                      "row_clusters": chains, "spacing": spacing, "otsu": otsu}
-        return Detection(w_img, h_img, rows, guidance, lane, method, int(k), t, debug)
+        return Detection(w_img, h_img, rows, guidance, lane, candidates, method, int(k), t,
+                         debug)
 
     def _rows(self, hc: StripClusters, spacing: SpacingModel, h_img: int,
               vp: np.ndarray | None) -> tuple[list[RowCluster], list[RowLine], np.ndarray | None]:

@@ -221,3 +221,20 @@ def test_lane_lock_follows_the_tracked_lane_across_a_row():
     # A change that is not a whole lane is passed through.
     m = g.lock_lane(Measurement(0.0, 0.0, 0.3, 0.9, {}))
     assert m.xte_m == 0.0 and g.lane_shifts == 1
+
+
+def test_lane_is_the_one_around_the_boat_not_the_bottom_centre_pixel():
+    # 14 cm right of the lane centre and turned 8 deg further right: the bottom-centre
+    # pixel sees the next lane (the image's central line is lane 5's), while the boat is
+    # still in its own lane 4.
+    lay = FieldLayout(n_rows=9)
+    fld = generate_field(lay, appearance_for("weak"), 2)
+    cam = SynthCamera().model(640, 480)
+    pose = FieldPose(1.0, lay.lane_centre_y_m(4) + 0.14, 8.0)
+    t = frame_truth(fld, cam, pose)
+    assert t.lane == 5
+    rows = [ImageRow(r.x_at(0.0), r.x_bottom, r.y_top, r.y_bottom, 20, 0.0) for r in t.rows]
+    g = Guidance(cam, GuidanceConfig(row_spacing_m=lay.row_spacing_m))
+    left, right = g.choose_lane(rows, 640, 480)
+    m = measure(left, right, cam, row_spacing_m=lay.row_spacing_m)
+    assert m.xte_m == pytest.approx(-0.14, abs=1e-6)  # the lane it is in: to its left
