@@ -200,7 +200,6 @@ class Companion:
         self._hold_point: tuple[float, float] | None = None
         self.commanding_s = 0.0
         self._last_turn_t = t
-        self._status_marks: list[float] = []
         self.recorder = None
         self.preview = None  # companion.preview.Preview, when --preview is given
         self._fps_marks: list[float] = []
@@ -448,8 +447,6 @@ class Companion:
             self._announce(f"PADDYPILOT LOG WRITE FAILED ({self.log.last_error})", "error")
 
     def _print_status(self) -> None:
-        now = self.clock.now()
-        self._status_marks.append(now)
         c = self.counters
         lat = sorted(c.latency_ms[-100:])
         est = self.last_output.estimate if self.last_output else None
