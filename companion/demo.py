@@ -84,7 +84,6 @@ def free_udp_port() -> int:
 class Track:
     """Samples of the true (or reported) track for the summary."""
 
-    t: list[float]
     along: list[float]
     xte: list[float]
     speed: list[float]
@@ -173,7 +172,7 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
     sim.params.values["WP_SPEED"] = max(2.0, sc.speed_m_s)
     comp = _companion(sc, placement, f"udpout:127.0.0.1:{port}", clock, out, detector, status)
     dt = 1.0 / sc.physics_hz
-    track = Track([], [], [], [])
+    track = Track([], [], [])
     pacer = _Pacer(sc.speedup, clock)
     wall0 = time.perf_counter()
     stopped_since: float | None = None
@@ -187,7 +186,6 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
             clock.advance(dt)
             comp.step(frame_timeout_s=0.0)
             s = sim.boat.s
-            track.t.append(clock.now())
             track.along.append(placement.along_m(s.north_m, s.east_m))
             track.xte.append(placement.lane_xte_m(s.north_m, s.east_m))
             track.speed.append(s.speed_m_s)
@@ -250,7 +248,7 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
     placement = replace(base, origin_north_m=n + on - base.origin_north_m,
                         origin_east_m=e + oe - base.origin_east_m)
     comp = _companion(sc, placement, connection, clock, out, detector, status)
-    track = Track([], [], [], [])
+    track = Track([], [], [])
     wall0 = time.perf_counter()
     stopped_since = None
     try:
@@ -259,7 +257,6 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
             p = comp.link.vehicle.pose()
             if p is None:
                 continue
-            track.t.append(clock.now())
             track.along.append(placement.along_m(p[0], p[1]))
             track.xte.append(placement.lane_xte_m(p[0], p[1]))
             speed = comp.link.vehicle.groundspeed_m_s or 0.0

@@ -251,17 +251,17 @@ class MavLink:
             if self._conn is not None else self.stats["bad_data"]
         return n
 
-    def _is_autopilot(self, msg) -> bool:  # type: ignore[no-untyped-def]
+    def _configured(self, src: int, comp: int) -> bool:
+        """The sender is the autopilot the configuration names (or names none)."""
         c = self.config
+        return (c.system_id is None or src == c.system_id) and (
+            c.autopilot_component_id is None or comp == c.autopilot_component_id)
+
+    def _is_autopilot(self, msg) -> bool:  # type: ignore[no-untyped-def]
         src, comp = msg.get_srcSystem(), msg.get_srcComponent()
-        if c.system_id is not None and src != c.system_id:
-            return False
-        if c.autopilot_component_id is not None and comp != c.autopilot_component_id:
-            return False
-        if self.vehicle.system_id is not None and (src, comp) != (
-                self.vehicle.system_id, self.vehicle.component_id):
-            return False
-        return True
+        v = self.vehicle
+        return self._configured(src, comp) and (
+            v.system_id is None or (src, comp) == (v.system_id, v.component_id))
 
     def _handle(self, msg) -> None:  # type: ignore[no-untyped-def]
         kind = msg.get_type()
@@ -276,14 +276,12 @@ class MavLink:
                 self.stats["other_heartbeats"] += 1
                 return
             src, comp = msg.get_srcSystem(), msg.get_srcComponent()
-            c = self.config
-            if (c.system_id is not None and src != c.system_id) or (
-                    c.autopilot_component_id is not None and comp != c.autopilot_component_id):
+            if not self._configured(src, comp):
                 self.stats["foreign_heartbeats"] += 1
                 return
             if v.system_id is not None and (src, comp) != (v.system_id, v.component_id):
                 stale = v.last_heartbeat_s is None or now - v.last_heartbeat_s > \
-                    c.heartbeat_timeout_s
+                    self.config.heartbeat_timeout_s
                 if not stale:
                     self.stats["foreign_heartbeats"] += 1
                     return
@@ -424,11 +422,12 @@ class MavLink:
                           0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def send_stop(self, output: str) -> bool:
-        """Zero speed, holding the current heading (zero yaw rate)."""
+        """Zero speed, holding the current heading (zero yaw rate). The heading outputs
+        need the current yaw; before ATTITUDE has arrived the stop goes as a turn rate."""
+        if output in ("attitude", "velocity") and self.vehicle.yaw_deg is None:
+            output = "turn-rate"
         return self.send_guidance(output, heading_change_deg=0.0, yaw_rate_deg_s=0.0,
-                                  speed_m_s=0.0) or (
-            output in ("attitude", "velocity") and self.send_guidance(
-                "turn-rate", heading_change_deg=0.0, yaw_rate_deg_s=0.0, speed_m_s=0.0))
+                                  speed_m_s=0.0)
 
     def send_named_floats(self, values: dict[str, float]) -> None:
         """NAMED_VALUE_FLOAT per value (names up to 10 characters)."""

@@ -70,7 +70,7 @@ def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None
             t0 = time.perf_counter()
             d = det.detect(frame.image)
             h, w = frame.image.shape[:2]
-            out = gd.update(frame.t_capture_s, gd.choose_lane(d.lane_rows, w, h) or d.lane, w, h)
+            out = gd.update_from_rows(frame.t_capture_s, d.lane_rows, d.lane, w, h)
             log.write(frame_record(frame, d, out, (time.perf_counter() - t0) * 1e3,
                                    frame.t_capture_s))
             if overlay is not None:

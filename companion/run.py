@@ -316,8 +316,8 @@ class Companion:
         else:
             err = None
         self.last_detection = det
-        lane = (self.guidance.choose_lane(det.lane_rows, w, h) or det.lane) if det else None
-        out = self.guidance.update(frame.t_capture_s, lane, w, h)
+        out = (self.guidance.update_from_rows(frame.t_capture_s, det.lane_rows, det.lane, w, h)
+               if det else self.guidance.update(frame.t_capture_s, None, w, h))
         if out.measurement is not None and \
                 out.measurement.confidence >= self.guidance.config.min_confidence:
             self.frames_with_lane += 1

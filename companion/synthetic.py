@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from companion.clock import Clock
-from companion.sources import Frame, FrameSource, _PacedSource
+from companion.sources import Frame, _PacedSource
 from sim.render import render_frame
 from sim.world import FieldPlacement, load_field, synthetic_camera
 
@@ -51,5 +51,3 @@ class SyntheticCameraSource(_PacedSource):
         # the pose was sampled when rendering began (the "exposure").
         return self._frame(img, "synthetic", self.clock.now())
 
-
-__all__ = ["FrameSource", "SyntheticCameraSource"]

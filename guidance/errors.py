@@ -108,7 +108,8 @@ def _gauss(x: float, width: float) -> float:
 
 def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: float,
             spacing_tolerance: float = 0.2, plane_height_m: float = 0.0,
-            full_support_points: int = 8) -> Measurement | None:
+            full_support_points: int = 8,
+            ground: tuple[GroundLine, GroundLine] | None = None) -> Measurement | None:
     """Heading error, cross-track error and confidence from the two lane rows.
 
     Parameters
@@ -121,6 +122,8 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
         Relative spacing error at which that factor is exp(-1).
     full_support_points : int
         Points per row at which the support factor reaches 1 - 1/e.
+    ground : (GroundLine, GroundLine), optional
+        The two rows already projected with :func:`project_row` (not projected again).
 
     Returns
     -------
@@ -140,9 +143,11 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
       detected row's direction is good to about a degree);
     * spacing: ``exp(-((m / c - 1) / tolerance)^2)`` for measured m and configured c.
     """
-    h = cam.height_px
-    gl = project_row(left, cam, h, plane_height_m)
-    gr = project_row(right, cam, h, plane_height_m)
+    if ground is None:
+        gl = project_row(left, cam, cam.height_px, plane_height_m)
+        gr = project_row(right, cam, cam.height_px, plane_height_m)
+    else:
+        gl, gr = ground
     if gl is None or gr is None:
         return None
     # Lane centre: the midline of the two ground lines.

@@ -123,8 +123,8 @@ def _draw_plants(img: np.ndarray, fld: PaddyField, cam: CameraModel, pose: Field
     # Depth of each base along the optical axis: draw far to near.
     depth = (np.column_stack((base_v[idx], np.zeros(idx.size))) - cam.position_m) @ \
         cam.rotation_vehicle_from_camera[:, 2]
-    idx = idx[np.argsort(-depth)]
-    depth = np.sort(depth)[::-1]
+    far_first = np.argsort(-depth)
+    idx, depth = idx[far_first], depth[far_first]
     starts, ends = plants.start[idx], plants.start[idx + 1]
     blade_idx = np.concatenate([np.arange(a, b) for a, b in zip(starts, ends, strict=True)])
     pts = plants.points_m[blade_idx]  # (B, P, 3)

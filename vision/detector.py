@@ -31,7 +31,7 @@ from vision.clustering import (
     vertical_clusters,
 )
 from vision.features import extract_feature_points
-from vision.indices import INDICES, grey_index
+from vision.indices import EXG_FULL_SCALE, INDICES, grey_index
 from vision.islands import remove_small_islands
 from vision.rows import GuidanceLine, RowLine, central_line, fit_row, infer_missing_rows
 from vision.threshold import OtsuResult, histogram, otsu2, otsu3
@@ -174,8 +174,6 @@ class Detection:
 
 def level_of_exg(exg_value: float) -> float:
     """Grey level of an ExG value under the fixed ExG mapping of ``vision.indices``."""
-    from vision.indices import EXG_FULL_SCALE
-
     return 255.0 * exg_value / EXG_FULL_SCALE
 
 

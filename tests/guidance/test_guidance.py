@@ -235,6 +235,7 @@ def test_lane_is_the_one_around_the_boat_not_the_bottom_centre_pixel():
     assert t.lane == 5
     rows = [ImageRow(r.x_at(0.0), r.x_bottom, r.y_top, r.y_bottom, 20, 0.0) for r in t.rows]
     g = Guidance(cam, GuidanceConfig(row_spacing_m=lay.row_spacing_m))
-    left, right = g.choose_lane(rows, 640, 480)
+    (left, right), ground = g.choose_lane(rows, 640, 480)
     m = measure(left, right, cam, row_spacing_m=lay.row_spacing_m)
+    assert measure(left, right, cam, row_spacing_m=lay.row_spacing_m, ground=ground) == m
     assert m.xte_m == pytest.approx(-0.14, abs=1e-6)  # the lane it is in: to its left

@@ -85,10 +85,11 @@ def test_heartbeat_identity_and_modes(bench):
 
 def test_heading_setpoint_speed_is_thrust_times_wp_speed(bench):
     bench.guided_armed()
+    acks_before = len(bench.of("COMMAND_ACK"))
     bench.run(8.0, every=lambda: bench.heading(90.0, 0.4))
     assert bench.s.speed_m_s == pytest.approx(0.8, abs=0.02)  # 0.4 x WP_SPEED 2
     assert math.degrees(bench.s.yaw_rad) == pytest.approx(90.0, abs=1.0)
-    assert not bench.of("COMMAND_ACK") or all(a.command != 82 for a in bench.of("COMMAND_ACK"))
+    assert len(bench.of("COMMAND_ACK")) == acks_before  # setpoints are never ACKed
 
 
 def test_setpoints_ignored_outside_guided_or_disarmed(bench):
