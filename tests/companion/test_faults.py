@@ -246,11 +246,16 @@ def test_never_commands_outside_guided_armed_and_stops_on_loss(frames, tmp_path_
     for t_msg in r.peer.t_received["SET_ATTITUDE_TARGET"]:
         before = [(t, a, dt) for t, a, dt in timeline if t <= t_msg]
         assert before, events
-        t_last, allowed, react_s = before[-1]
-        # Allowed now, or the change that forbade it is younger than its reaction time
-        # and the state before it allowed commanding.
-        grace = len(before) >= 2 and before[-2][1] and t_msg - t_last <= react_s
-        assert allowed or grace, (events, t_msg - t_last)
+        if before[-1][1]:
+            continue  # allowed now
+        # Forbidden now: since the event that made it so (the last allowed -> forbidden
+        # step; later events changed nothing), only that event's reaction time may pass.
+        j = len(before) - 1
+        while j > 0 and not before[j - 1][1]:
+            j -= 1
+        assert j > 0, (events, "sent before commanding was ever allowed")
+        t_forbid, _, react_s = before[j]
+        assert t_msg - t_forbid <= react_s, (events, t_msg - t_forbid)
     # Rows declared lost while commanding: the next command, within one command period
     # (0.1 s) plus a frame, is a stop.
     _, records = read_log(r.log_path)
