@@ -33,12 +33,15 @@ from vision.clustering import (
 from vision.features import extract_feature_points
 from vision.indices import EXG_FULL_SCALE, INDICES, grey_index
 from vision.islands import remove_small_islands
+from vision.pencil import find_vanishing_point, pencil_clusters
 from vision.rows import GuidanceLine, RowLine, central_line, fit_row, infer_missing_rows
 from vision.threshold import OtsuResult, histogram, otsu2, otsu3
 from vision.vanishing import consistent_rows
 
 Method = Literal["auto", "otsu3", "otsu2"]
 METHODS = ("auto", "otsu3", "otsu2")
+Clustering = Literal["pencil", "paper"]
+CLUSTERINGS = ("pencil", "paper")
 
 
 @dataclass(frozen=True)
@@ -78,8 +81,18 @@ class DetectorConfig:
         alpha of horizontal clustering (paper: 0.8).
     split_width_frac : float
         Second horizontal pass for clusters at least this fraction of W wide.
+    clustering : {"pencil", "paper"}
+        How feature points become rows. ``paper``: the double-dimensional clustering
+        of section 2.3 (``vision.clustering``), horizontal then vertical. ``pencil``:
+        horizontal clustering as in the paper, then all points vote for one vanishing
+        point and the rows are the peaks of the pencil of lines through it
+        (``vision.pencil``, beyond the paper), which copes with sparse plants and the
+        crowded far field where vertical chains break.
     tp_frac, tl_frac : float
         T_p and T_l as fractions of the local row spacing (``vision.clustering``).
+    pencil_window_frac, pencil_separation_frac : float
+        Row membership window and least separation of two rows, as fractions of the
+        row spacing (``vision.pencil.pencil_clusters``).
     min_row_points : int
         Clusters with fewer points are dropped (paper: 6).
     outlier_frac : float
@@ -113,6 +126,9 @@ class DetectorConfig:
     strip_mu: float = 0.3
     cluster_alpha: float = 0.8
     split_width_frac: float = 0.1
+    clustering: Clustering = "pencil"
+    pencil_window_frac: float = 0.15
+    pencil_separation_frac: float = 0.6
     tp_frac: float = 0.35
     tl_frac: float = 0.25
     min_row_points: int = 6
@@ -127,12 +143,16 @@ class DetectorConfig:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.clustering not in CLUSTERINGS:
+            raise ValueError(f"clustering must be one of {CLUSTERINGS}, got "
+                             f"{self.clustering!r}")
         if self.index not in INDICES:
             raise ValueError(f"index must be one of {INDICES}, got {self.index!r}")
         for name in ("strip_height_px", "min_row_points", "reference_height_px"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("cluster_alpha", "tp_frac", "tl_frac", "strip_mu"):
+        for name in ("cluster_alpha", "tp_frac", "tl_frac", "strip_mu", "pencil_window_frac",
+                     "pencil_separation_frac"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.crop_min_exg < 1.0:
@@ -244,11 +264,14 @@ class CropRowDetector:
         points = extract_feature_points(mask, strip_h, cfg.strip_mu)
         lap("features")
         hc = horizontal_clusters(points, w_img, cfg.cluster_alpha, cfg.split_width_frac)
-        spacing = row_spacing_model(hc, w_img)
-        chains, rows, vp = self._rows(hc, spacing, h_img, None)
-        if cfg.vanishing_refine and vp is not None:
-            spacing = row_spacing_model(hc, w_img, vanishing_point=vp)
-            chains, rows, vp = self._rows(hc, spacing, h_img, vp)
+        if cfg.clustering == "pencil":
+            chains, rows, spacing = self._pencil_rows(hc, w_img, h_img)
+        else:
+            spacing = row_spacing_model(hc, w_img)
+            chains, rows, vp = self._rows(hc, spacing, h_img, None)
+            if cfg.vanishing_refine and vp is not None:
+                spacing = row_spacing_model(hc, w_img, vanishing_point=vp)
+                chains, rows, vp = self._rows(hc, spacing, h_img, vp)
         lap("clustering")
         candidates = infer_missing_rows(rows) if cfg.infer_missing_rows else rows
         guidance = central_line(np.array([r.x_top for r in candidates]),
@@ -262,6 +285,22 @@ class CropRowDetector:
                      "row_clusters": chains, "spacing": spacing, "otsu": otsu}
         return Detection(w_img, h_img, rows, guidance, lane, candidates, method, int(k), t,
                          debug)
+
+    def _pencil_rows(self, hc: StripClusters, w_img: int, h_img: int
+                     ) -> tuple[list[RowCluster], list[RowLine], SpacingModel]:
+        """Rows of the pencil through the vanishing point the points vote for."""
+        cfg = self.config
+        pencil = find_vanishing_point(hc.x, hc.y, w_img)
+        if pencil is None:
+            return [], [], row_spacing_model(hc, w_img)
+        chains, spacing_ref = pencil_clusters(hc, pencil, w_img, cfg.min_row_points,
+                                              cfg.pencil_window_frac,
+                                              cfg.pencil_separation_frac)
+        spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
+        fitted = sorted(((fit_row(c, h_img, cfg.outlier_frac
+                                  * float(spacing.at(float(c.y.mean())))), c)
+                         for c in chains), key=lambda rc: rc[0].x_bottom)
+        return [c for _, c in fitted], [r for r, _ in fitted], spacing
 
     def _rows(self, hc: StripClusters, spacing: SpacingModel, h_img: int,
               vp: np.ndarray | None) -> tuple[list[RowCluster], list[RowLine], np.ndarray | None]:

@@ -1,0 +1,215 @@
+"""Rows as a pencil of lines through one vanishing point (beyond the paper).
+
+Crop rows on a flat field are parallel on the ground, so their images are a *pencil*:
+lines through one vanishing point (VP). The paper's vertical clustering (section 2.3)
+chains feature points strip by strip, which needs a point in nearly every strip. Sparse
+rows (young plants a metre apart, missing hills) and the far field, where rows crowd
+together toward the VP, break those chains. Here the whole frame's points vote at once:
+
+1. :func:`find_vanishing_point` projects every point along the ray from a candidate
+   VP onto one reference image row and scores how tightly the projections bunch
+   (sum of squares of their histogram). At the true VP the points of each row land on
+   one spot; anywhere else they smear. A coarse-to-fine grid search over
+   ``(d, t)`` finds it, where ``d = 1 / (y_ref - y_vp)`` is the inverse distance of
+   the VP above the reference row (``d = 0``: parallel rows, a camera looking
+   straight down) and ``t = (x_vp - x_ref) * d`` the tangent of its direction.
+2. :func:`pencil_clusters` histograms the projections at the found VP; rows are its
+   peaks. The row spacing along the reference row, ``S``, is the histogram's
+   autocorrelation peak; peaks closer than ``min_separation_frac * S`` to a stronger
+   one are the same row; a point belongs to a row within ``window_frac * S`` of it; a
+   row needs points from ``min_points`` strips.
+
+The row lines are then fitted by least squares to their member points, as in the
+paper (``vision.rows.fit_row``), not forced through the VP, so a VP a little off does
+not tilt every row.
+
+On a flat field the local row spacing is proportional to the distance below the VP,
+``s(y) = S * (y - y_vp) / (y_ref - y_vp)``: the projection onto the reference row
+maps every row's plants, near and far, onto the same width, which is what lets one
+histogram bin size serve the whole frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vision.clustering import RowCluster, SpacingModel, StripClusters
+
+
+@dataclass(frozen=True)
+class Pencil:
+    """A vanishing point found from feature points, in the search's coordinates.
+
+    ``y_ref`` / ``x_ref``: the reference point (the median point row, image centre);
+    ``d``: inverse distance of the VP above ``y_ref``, 1/px (0 = at infinity);
+    ``t``: tangent of the VP direction from the reference point (dx per px up)."""
+
+    x_ref: float
+    y_ref: float
+    d: float
+    t: float
+
+    @property
+    def homogeneous(self) -> np.ndarray:
+        """The VP as a homogeneous image point (3,), third coordinate 0 at infinity."""
+        # (x_vp, y_vp, 1) * d = (x_ref * d + t, y_ref * d - 1, d)
+        return np.array([self.x_ref * self.d + self.t, self.y_ref * self.d - 1.0, self.d])
+
+    def magnification(self, y: np.ndarray) -> np.ndarray:
+        """Factor from a horizontal distance at row ``y`` to its projection on y_ref."""
+        return 1.0 / (1.0 + self.d * (np.asarray(y, float) - self.y_ref))
+
+    def project(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """x where the ray from the VP through (x, y) crosses the reference row."""
+        return project(x, y, self.x_ref, self.y_ref, self.d, self.t)
+
+    def spacing_model(self, spacing_ref_px: float, floor_px: float) -> SpacingModel:
+        """s(y) for a row spacing ``spacing_ref_px`` on the reference row."""
+        return SpacingModel(spacing_ref_px * (1.0 - self.d * self.y_ref),
+                            spacing_ref_px * self.d, floor_px)
+
+
+def project(x: np.ndarray, y: np.ndarray, x_ref: float, y_ref: float, d: np.ndarray,
+            t: np.ndarray) -> np.ndarray:
+    """Projection of points (x, y) along rays from VP candidates (d, t) to row y_ref.
+
+    ``x_proj = x_ref + (x - x_ref + t * (y - y_ref)) / (1 + d * (y - y_ref))``; ``d``
+    and ``t`` broadcast against ``x`` and ``y`` (e.g. (M, 1) against (N,))."""
+    dy = y - y_ref
+    return x_ref + (x - x_ref + t * dy) / (1.0 + d * dy)
+
+
+def _bunching(xp: np.ndarray, bin_px: float, lo: float, n_bins: int) -> np.ndarray:
+    """Sum of squares of each row's [1, 2, 1]-smoothed histogram; xp is (M, N)."""
+    m = xp.shape[0]
+    b = np.floor((xp - lo) / bin_px).astype(np.int64)
+    ok = (b >= 0) & (b < n_bins)
+    flat = (b + (np.arange(m) * n_bins)[:, None])[ok]
+    hist = np.bincount(flat, minlength=m * n_bins).reshape(m, n_bins).astype(float)
+    smooth = 2.0 * hist
+    smooth[:, 1:] += hist[:, :-1]
+    smooth[:, :-1] += hist[:, 1:]
+    return np.einsum("ij,ij->i", smooth, smooth)
+
+
+def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
+                         bin_frac: float = 1 / 64, max_tan: float = 1.0,
+                         grid: tuple[int, int] = (16, 33), refinements: int = 3
+                         ) -> Pencil | None:
+    """The VP that bunches the points' projections most (step 1 of the module doc).
+
+    Parameters
+    ----------
+    x, y : (N,) ndarray
+        Feature points, pixels (one per plant and strip: horizontal clusters).
+    width_px : int
+        Image width; the histogram bin is ``bin_frac * width_px``.
+    max_tan : float
+        Largest |t| searched (1 = VP direction up to 45 deg from vertical).
+    grid : (int, int)
+        Candidates in d and t of the coarse search.
+    refinements : int
+        Times the grid is shrunk to 2 cells around the best candidate.
+
+    Returns
+    -------
+    Pencil or None
+        None with fewer than 4 points or no vertical extent.
+    """
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if len(x) < 4 or np.ptp(y) == 0:
+        return None
+    x_ref, y_ref = width_px / 2.0, float(np.median(y))
+    # The VP lies above every point: 1 + d (y - y_ref) > 0 for the topmost y.
+    d_max = 0.9 / max(y_ref - float(y.min()), 1.0)
+    bin_px = bin_frac * width_px
+    lo, n_bins = -2.0 * width_px, int(5.0 / bin_frac)
+    d_axis = np.linspace(0.0, d_max, grid[0])
+    t_axis = np.linspace(-max_tan, max_tan, grid[1])
+    best_d, best_t = 0.0, 0.0
+    for _ in range(refinements + 1):
+        dd, tt = np.meshgrid(d_axis, t_axis, indexing="ij")
+        dd, tt = dd.reshape(-1, 1), tt.reshape(-1, 1)
+        score = _bunching(project(x[None, :], y[None, :], x_ref, y_ref, dd, tt), bin_px,
+                          lo, n_bins)
+        i = int(np.argmax(score))
+        best_d, best_t = float(dd[i, 0]), float(tt[i, 0])
+        step_d = d_axis[1] - d_axis[0] if len(d_axis) > 1 else 0.0
+        step_t = t_axis[1] - t_axis[0] if len(t_axis) > 1 else 0.0
+        d_axis = np.linspace(max(best_d - 2 * step_d, 0.0), min(best_d + 2 * step_d, d_max), 9)
+        t_axis = np.linspace(best_t - 2 * step_t, best_t + 2 * step_t, 9)
+    return Pencil(x_ref, y_ref, best_d, best_t)
+
+
+def lattice_spacing(hist: np.ndarray, bin_px: float, min_px: float, max_px: float) -> float:
+    """Row spacing along the reference row: the lag of the histogram's highest
+    autocorrelation between ``min_px`` and ``max_px``, pixels."""
+    h = hist - hist.mean()
+    ac = np.correlate(h, h, mode="full")[len(h) - 1:]
+    lo = max(1, int(min_px / bin_px))
+    hi = min(len(ac), max(lo + 1, int(max_px / bin_px)))
+    return (lo + int(np.argmax(ac[lo:hi]))) * bin_px
+
+
+def pencil_clusters(clusters: StripClusters, pencil: Pencil, width_px: int,
+                    min_points: int = 6, window_frac: float = 0.15,
+                    min_separation_frac: float = 0.6, max_magnification: float = 4.0,
+                    bin_frac: float = 1 / 256, spacing_range_frac: tuple[float, float]
+                    = (1 / 12, 2 / 3)) -> tuple[list[RowCluster], float]:
+    """Rows of a pencil: peaks of the projections' histogram (step 2 of the module doc).
+
+    Parameters
+    ----------
+    clusters : StripClusters
+        Horizontal clusters (one point per plant and strip).
+    pencil : Pencil
+        From :func:`find_vanishing_point`.
+    min_points : int
+        A row needs points in at least this many strips (paper: 6 points).
+    window_frac, min_separation_frac : float
+        Membership window and least peak separation, fractions of the spacing S.
+    max_magnification : float
+        Points closer to the VP than this magnification are left out: there the rows
+        crowd together and a pixel of error is many pixels on the reference row.
+    bin_frac : float
+        Histogram bin, fraction of the width.
+    spacing_range_frac : (float, float)
+        Range of S searched, fractions of the width.
+
+    Returns
+    -------
+    rows : list of RowCluster
+        Member points of each row, strongest peak first.
+    spacing_ref_px : float
+        S, the row spacing along the reference row.
+    """
+    x, y, strip = clusters.x, clusters.y, clusters.strip
+    near = (1.0 + pencil.d * (y - pencil.y_ref)) > 1.0 / max_magnification
+    x, y, strip = x[near], y[near], strip[near]
+    xp = pencil.project(x, y)
+    bin_px = bin_frac * width_px
+    lo = -2.0 * width_px
+    n_bins = int(5.0 / bin_frac)
+    b = np.clip(np.floor((xp - lo) / bin_px).astype(np.int64), 0, n_bins - 1)
+    hist = np.bincount(b, minlength=n_bins).astype(float)
+    spacing = lattice_spacing(hist, bin_px, spacing_range_frac[0] * width_px,
+                              spacing_range_frac[1] * width_px)
+    sigma_bins = max(window_frac * spacing / bin_px / 2.0, 1.0)
+    half = int(3 * sigma_bins)
+    kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma_bins) ** 2)
+    density = np.convolve(hist, kernel, mode="same")
+    peaks = np.flatnonzero((density[1:-1] > density[:-2]) & (density[1:-1] >= density[2:])) + 1
+    peaks = peaks[np.argsort(-density[peaks], kind="stable")]
+    rows: list[RowCluster] = []
+    centres: list[float] = []
+    for c in (lo + (peaks + 0.5) * bin_px).tolist():
+        if any(abs(c - o) < min_separation_frac * spacing for o in centres):
+            continue
+        member = np.abs(xp - c) < window_frac * spacing
+        if len(np.unique(strip[member])) < min_points:
+            continue
+        centres.append(c)
+        rows.append(RowCluster(x[member], y[member]))
+    return rows, spacing
