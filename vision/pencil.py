@@ -8,8 +8,9 @@ together toward the VP, break those chains. Here the whole frame's points vote a
 
 1. :func:`find_vanishing_point` projects every point along the ray from a candidate
    VP onto one reference image row and scores how tightly the projections bunch
-   (sum of squares of their histogram). At the true VP the points of each row land on
-   one spot; anywhere else they smear. A coarse-to-fine grid search over
+   (sum of squares of their histogram, less what the large-scale density of the
+   points predicts). At the true VP the points of each row land on one spot;
+   anywhere else they smear. A coarse-to-fine grid search over
    ``(d, t)`` finds it, where ``d = 1 / (y_ref - y_vp)`` is the inverse distance of
    the VP above the reference row (``d = 0``: parallel rows, a camera looking
    straight down) and ``t = (x_vp - x_ref) * d`` the tangent of its direction.
@@ -81,23 +82,41 @@ def project(x: np.ndarray, y: np.ndarray, x_ref: float, y_ref: float, d: np.ndar
     return x_ref + (x - x_ref + t * dy) / (1.0 + d * dy)
 
 
-def _bunching(xp: np.ndarray, bin_px: float, lo: float, n_bins: int) -> np.ndarray:
-    """Sum of squares of each row's [1, 2, 1]-smoothed histogram; xp is (M, N)."""
+def _bunching(xp: np.ndarray, bin_px: float, lo: float, n_bins: int,
+              background_bins: int) -> np.ndarray:
+    """Excess bunching of each candidate's projections ``xp`` (M, N).
+
+    ``sum(h**2) - sum(H**2) / background_bins``, where h is the [1, 2, 1]-smoothed
+    histogram in bins of ``bin_px`` and H the same counts in blocks of
+    ``background_bins`` bins: the coincidences beyond those the frame's large-scale
+    point density predicts. A uniform scatter scores about 0 at any VP, so a VP that
+    merely squeezes the points together (a far VP does it to the points below the
+    reference row, a near one to those above it) gains nothing; only lining points up
+    does. Projections outside ``[lo, lo + n_bins * bin_px)`` fall into two dump bins
+    that are not counted (clipping instead of masking keeps it one pass over the
+    array)."""
     m = xp.shape[0]
-    b = np.floor((xp - lo) / bin_px).astype(np.int64)
-    ok = (b >= 0) & (b < n_bins)
-    flat = (b + (np.arange(m) * n_bins)[:, None])[ok]
-    hist = np.bincount(flat, minlength=m * n_bins).reshape(m, n_bins).astype(float)
-    smooth = 2.0 * hist
-    smooth[:, 1:] += hist[:, :-1]
-    smooth[:, :-1] += hist[:, 1:]
-    return np.einsum("ij,ij->i", smooth, smooth)
+    width = n_bins + 2
+    u = xp - np.float32(lo - bin_px)
+    u *= np.float32(1.0 / bin_px)
+    np.clip(u, 0.0, width - 1, out=u)
+    b = u.astype(np.int32)
+    b += (np.arange(m, dtype=np.int32) * width)[:, None]
+    hist = np.bincount(b.ravel(), minlength=m * width).reshape(m, width).astype(np.float32)
+    hist[:, 0] = hist[:, -1] = 0.0
+    smooth = hist[:, 1:-1] * 2.0
+    smooth += hist[:, :-2]
+    smooth += hist[:, 2:]
+    n = (n_bins // background_bins) * background_bins
+    blocks = smooth[:, :n].reshape(m, -1, background_bins).sum(axis=2)
+    return (np.einsum("ij,ij->i", smooth, smooth)
+            - np.einsum("ij,ij->i", blocks, blocks) / background_bins)
 
 
 def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
-                         bin_frac: float = 1 / 64, max_tan: float = 1.0,
-                         grid: tuple[int, int] = (16, 33), refinements: int = 3
-                         ) -> Pencil | None:
+                         bin_frac: float = 1 / 64, background_frac: float = 1 / 4,
+                         max_tan: float = 1.0,
+                         grid: tuple[int, int] = (16, 33), refinements: int = 3) -> Pencil | None:
     """The VP that bunches the points' projections most (step 1 of the module doc).
 
     Parameters
@@ -106,40 +125,50 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
         Feature points, pixels (one per plant and strip: horizontal clusters).
     width_px : int
         Image width; the histogram bin is ``bin_frac * width_px``.
+    background_frac : float
+        Scale of the point density the bunching is measured against, fraction of the
+        width (see ``_bunching``); well above a row's width, about a row spacing or two.
     max_tan : float
         Largest |t| searched (1 = VP direction up to 45 deg from vertical).
     grid : (int, int)
         Candidates in d and t of the coarse search.
     refinements : int
-        Times the grid is shrunk to 2 cells around the best candidate.
+        Times the grid is shrunk to 7 x 7 candidates at half the step around the best.
 
     Returns
     -------
     Pencil or None
         None with fewer than 4 points or no vertical extent.
     """
-    x, y = np.asarray(x, float), np.asarray(y, float)
+    # float32: the search is a few hundred thousand projections, and pixel accuracy is
+    # all it needs.
+    x, y = np.asarray(x, np.float32), np.asarray(y, np.float32)
     if len(x) < 4 or np.ptp(y) == 0:
         return None
     x_ref, y_ref = width_px / 2.0, float(np.median(y))
     # The VP lies above every point: 1 + d (y - y_ref) > 0 for the topmost y.
     d_max = 0.9 / max(y_ref - float(y.min()), 1.0)
     bin_px = bin_frac * width_px
-    lo, n_bins = -2.0 * width_px, int(5.0 / bin_frac)
+    # Rows that reach the reference row do so within the image or a width beside it.
+    lo, n_bins = -1.0 * width_px, int(3.0 / bin_frac)
+    background_bins = max(1, round(background_frac / bin_frac))
     d_axis = np.linspace(0.0, d_max, grid[0])
     t_axis = np.linspace(-max_tan, max_tan, grid[1])
     best_d, best_t = 0.0, 0.0
     for _ in range(refinements + 1):
         dd, tt = np.meshgrid(d_axis, t_axis, indexing="ij")
-        dd, tt = dd.reshape(-1, 1), tt.reshape(-1, 1)
-        score = _bunching(project(x[None, :], y[None, :], x_ref, y_ref, dd, tt), bin_px,
-                          lo, n_bins)
+        dd = dd.reshape(-1, 1).astype(np.float32)
+        tt = tt.reshape(-1, 1).astype(np.float32)
+        score = _bunching(project(x[None, :], y[None, :], np.float32(x_ref),
+                                  np.float32(y_ref), dd, tt), bin_px, lo, n_bins,
+                          background_bins)
         i = int(np.argmax(score))
         best_d, best_t = float(dd[i, 0]), float(tt[i, 0])
         step_d = d_axis[1] - d_axis[0] if len(d_axis) > 1 else 0.0
         step_t = t_axis[1] - t_axis[0] if len(t_axis) > 1 else 0.0
-        d_axis = np.linspace(max(best_d - 2 * step_d, 0.0), min(best_d + 2 * step_d, d_max), 9)
-        t_axis = np.linspace(best_t - 2 * step_t, best_t + 2 * step_t, 9)
+        d_axis = np.linspace(max(best_d - 1.5 * step_d, 0.0),
+                             min(best_d + 1.5 * step_d, d_max), 7)
+        t_axis = np.linspace(best_t - 1.5 * step_t, best_t + 1.5 * step_t, 7)
     return Pencil(x_ref, y_ref, best_d, best_t)
 
 
@@ -147,7 +176,9 @@ def lattice_spacing(hist: np.ndarray, bin_px: float, min_px: float, max_px: floa
     """Row spacing along the reference row: the lag of the histogram's highest
     autocorrelation between ``min_px`` and ``max_px``, pixels."""
     h = hist - hist.mean()
-    ac = np.correlate(h, h, mode="full")[len(h) - 1:]
+    n_fft = 1 << int(2 * len(h) - 1).bit_length()
+    f = np.fft.rfft(h, n_fft)
+    ac = np.fft.irfft(f * np.conj(f), n_fft)[: len(h)]  # Wiener-Khinchin, no wrap-around
     lo = max(1, int(min_px / bin_px))
     hi = min(len(ac), max(lo + 1, int(max_px / bin_px)))
     return (lo + int(np.argmax(ac[lo:hi]))) * bin_px
@@ -190,8 +221,8 @@ def pencil_clusters(clusters: StripClusters, pencil: Pencil, width_px: int,
     x, y, strip = x[near], y[near], strip[near]
     xp = pencil.project(x, y)
     bin_px = bin_frac * width_px
-    lo = -2.0 * width_px
-    n_bins = int(5.0 / bin_frac)
+    lo = -1.0 * width_px
+    n_bins = int(3.0 / bin_frac)
     b = np.clip(np.floor((xp - lo) / bin_px).astype(np.int64), 0, n_bins - 1)
     hist = np.bincount(b, minlength=n_bins).astype(float)
     spacing = lattice_spacing(hist, bin_px, spacing_range_frac[0] * width_px,
