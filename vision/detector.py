@@ -33,7 +33,7 @@ from vision.clustering import (
 from vision.features import extract_feature_points
 from vision.indices import EXG_FULL_SCALE, INDICES, grey_index
 from vision.islands import remove_small_islands
-from vision.pencil import find_vanishing_point, pencil_clusters
+from vision.pencil import find_vanishing_point, fit_pencil, pencil_clusters, pencil_row_lines
 from vision.rows import GuidanceLine, RowLine, central_line, fit_row, infer_missing_rows
 from vision.threshold import OtsuResult, histogram, otsu2, otsu3
 from vision.vanishing import consistent_rows
@@ -93,6 +93,11 @@ class DetectorConfig:
     pencil_window_frac, pencil_separation_frac : float
         Row membership window and least separation of two rows, as fractions of the
         row spacing (``vision.pencil.pencil_clusters``).
+    pencil_min_strips : int
+        A pencil row needs points in this many strips. Fewer than the paper's 6 points
+        of a vertical chain, because the vanishing point already fixes most of a
+        row's line: on the synthetic sets and crdld-train, 5 keeps sparse young rows
+        at no loss of precision (6 loses about 5 % of the real rows, 4 admits weeds).
     min_row_points : int
         Clusters with fewer points are dropped (paper: 6).
     outlier_frac : float
@@ -129,6 +134,7 @@ class DetectorConfig:
     clustering: Clustering = "pencil"
     pencil_window_frac: float = 0.15
     pencil_separation_frac: float = 0.6
+    pencil_min_strips: int = 5
     tp_frac: float = 0.35
     tl_frac: float = 0.25
     min_row_points: int = 6
@@ -148,7 +154,8 @@ class DetectorConfig:
                              f"{self.clustering!r}")
         if self.index not in INDICES:
             raise ValueError(f"index must be one of {INDICES}, got {self.index!r}")
-        for name in ("strip_height_px", "min_row_points", "reference_height_px"):
+        for name in ("strip_height_px", "min_row_points", "reference_height_px",
+                     "pencil_min_strips"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("cluster_alpha", "tp_frac", "tl_frac", "strip_mu", "pencil_window_frac",
@@ -293,13 +300,16 @@ class CropRowDetector:
         pencil = find_vanishing_point(hc.x, hc.y, w_img)
         if pencil is None:
             return [], [], row_spacing_model(hc, w_img)
-        chains, spacing_ref = pencil_clusters(hc, pencil, w_img, cfg.min_row_points,
+        chains, spacing_ref = pencil_clusters(hc, pencil, w_img, cfg.pencil_min_strips,
                                               cfg.pencil_window_frac,
                                               cfg.pencil_separation_frac)
+        if chains:
+            pencil, crossings = fit_pencil(chains, pencil)
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
-        fitted = sorted(((fit_row(c, h_img, cfg.outlier_frac
-                                  * float(spacing.at(float(c.y.mean())))), c)
-                         for c in chains), key=lambda rc: rc[0].x_bottom)
+        if not chains:
+            return [], [], spacing
+        rows = pencil_row_lines(pencil, crossings, chains, h_img)
+        fitted = sorted(zip(rows, chains, strict=True), key=lambda rc: rc[0].x_bottom)
         return [c for _, c in fitted], [r for r, _ in fitted], spacing
 
     def _rows(self, hc: StripClusters, spacing: SpacingModel, h_img: int,

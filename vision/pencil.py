@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vision.clustering import RowCluster, SpacingModel, StripClusters
+from vision.rows import RowLine
 
 
 @dataclass(frozen=True)
@@ -244,3 +245,70 @@ def pencil_clusters(clusters: StripClusters, pencil: Pencil, width_px: int,
         centres.append(c)
         rows.append(RowCluster(x[member], y[member]))
     return rows, spacing
+
+
+def _fit_pencil_once(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n_rows: int,
+                     x_ref: float, d: float, t: float, iterations: int
+                     ) -> tuple[float, float, np.ndarray]:
+    """Alternating least squares of :func:`fit_pencil` on flat arrays of points."""
+    c = np.zeros(n_rows)
+    for _ in range(iterations):
+        g = 1.0 + d * dy  # x = c * g + dy * (-d * x_ref - t)
+        c = (np.bincount(row, (x + dy * (d * x_ref + t)) * g, n_rows)
+             / np.maximum(np.bincount(row, g * g, n_rows), 1e-12))
+        # x - c = d * dy * (c - x_ref) - t * dy
+        a = np.column_stack((dy * (c[row] - x_ref), -dy))
+        (d, t), *_ = np.linalg.lstsq(a, x - c[row], rcond=None)
+        d = max(float(d), 0.0)  # the VP stays above the reference row
+    return float(d), float(t), c
+
+
+def fit_pencil(rows: list[RowCluster], pencil: Pencil, iterations: int = 8
+               ) -> tuple[Pencil, np.ndarray]:
+    """Least-squares pencil: one VP and one line through it per row, fitted jointly.
+
+    Row r is ``x = c_r + (y - y_ref) * (d * (c_r - x_ref) - t)``, the line through the
+    VP ``(d, t)`` that crosses the reference row at ``c_r``. The horizontal residuals
+    of all rows' points are minimised (the paper's least squares of x on y, for all
+    rows at once) by alternating two linear problems: the ``c_r`` for a given VP, and
+    the VP for given ``c_r``. Sparse rows borrow their direction from the whole
+    pencil instead of from their own few points. With a single row only ``c_r`` and
+    ``t`` are determined; ``d`` keeps its starting value.
+
+    Returns the refined pencil and the ``c_r`` (one per row, in order).
+    """
+    x_ref, y_ref = pencil.x_ref, pencil.y_ref
+    x = np.concatenate([r.x for r in rows])
+    dy = np.concatenate([r.y for r in rows]) - y_ref
+    row = np.repeat(np.arange(len(rows)), [len(r.x) for r in rows])
+    n, d, t = len(rows), pencil.d, pencil.t
+    c = np.zeros(n)
+    for _ in range(iterations):
+        g = 1.0 + d * dy  # x = c * g - dy * (d * x_ref + t)
+        c = (np.bincount(row, (x + dy * (d * x_ref + t)) * g, n)
+             / np.maximum(np.bincount(row, g * g, n), 1e-12))
+        if n == 1:  # one line: its slope is -t + d (c - x_ref); keep d
+            a = -dy[:, None]
+            (t,), *_ = np.linalg.lstsq(a, x - c[row] - d * dy * (c[row] - x_ref), rcond=None)
+            continue
+        # x - c = d * dy * (c - x_ref) - t * dy, linear in (d, t)
+        a = np.column_stack((dy * (c[row] - x_ref), -dy))
+        (d, t), *_ = np.linalg.lstsq(a, x - c[row], rcond=None)
+        d = max(float(d), 0.0)  # the VP stays above the reference row
+    return Pencil(x_ref, y_ref, float(d), float(t)), c
+
+
+def pencil_row_lines(pencil: Pencil, crossings: np.ndarray, rows: list[RowCluster],
+                     height_px: int) -> list[RowLine]:
+    """RowLines (in the given order) of a fitted pencil, with each row's support."""
+    out = []
+    for c, cl in zip(crossings.tolist(), rows, strict=True):
+        slope = pencil.d * (c - pencil.x_ref) - pencil.t  # dx/dy of the row
+        x_top = c - pencil.y_ref * slope
+        y, x = cl.y, cl.x
+        resid = x - (x_top + slope * y)
+        out.append(RowLine(x_top=x_top, x_bottom=x_top + slope * (height_px - 1),
+                           height_px=height_px, points=len(x),
+                           residual_px=float(np.sqrt(np.mean(resid**2))),
+                           y_min_px=float(y.min()), y_max_px=float(y.max())))
+    return out
