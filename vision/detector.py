@@ -303,11 +303,13 @@ class CropRowDetector:
         chains, spacing_ref = pencil_clusters(hc, pencil, w_img, cfg.pencil_min_strips,
                                               cfg.pencil_window_frac,
                                               cfg.pencil_separation_frac)
-        if chains:
-            pencil, crossings = fit_pencil(chains, pencil)
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
-        if not chains:
+        if len(chains) < 2:
+            # One line does not make a pencil: the VP it was found with is unconstrained,
+            # and a chance alignment of two weed patches looks just like it.
             return [], [], spacing
+        pencil, crossings = fit_pencil(chains, pencil)
+        spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
         rows = pencil_row_lines(pencil, crossings, chains, h_img)
         fitted = sorted(zip(rows, chains, strict=True), key=lambda rc: rc[0].x_bottom)
         return [c for _, c in fitted], [r for r, _ in fitted], spacing
