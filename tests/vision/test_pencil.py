@@ -1,0 +1,135 @@
+"""The pencil stage (vision.pencil): vanishing point, rows as histogram peaks, joint fit."""
+
+import numpy as np
+import pytest
+
+from vision.clustering import RowCluster, StripClusters
+from vision.pencil import (
+    Pencil,
+    find_vanishing_point,
+    fit_pencil,
+    pencil_clusters,
+    pencil_row_lines,
+    project,
+)
+
+W, H, STRIP = 640, 480, 20
+STRIP_Y = np.arange(H // STRIP) * STRIP + (STRIP - 1) / 2.0
+
+
+def rows_through(vp_x: float, vp_y: float, x_bottoms: list[float]) -> list[tuple[float, float]]:
+    """(x_top, x_bottom) of lines through (vp_x, vp_y) that cross y = H - 1 at x_bottoms."""
+    out = []
+    for xb in x_bottoms:
+        slope = (xb - vp_x) / (H - 1 - vp_y)
+        out.append((xb - slope * (H - 1), xb))
+    return out
+
+
+def strip_points(lines: list[tuple[float, float]], strips: list[np.ndarray] | None = None,
+                 noise_px: float = 0.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Points of each line at the middle rows of the given strips (all by default)."""
+    rng = np.random.default_rng(seed)
+    xs, ks = [], []
+    for i, (xt, xb) in enumerate(lines):
+        k = np.arange(len(STRIP_Y)) if strips is None else strips[i]
+        y = STRIP_Y[k]
+        xs.append(xt + (xb - xt) * y / (H - 1) + rng.normal(0, noise_px, len(k)) * (noise_px > 0))
+        ks.append(k)
+    return np.concatenate(xs), np.concatenate(ks)
+
+
+def clusters_of(x: np.ndarray, strip: np.ndarray) -> StripClusters:
+    order = np.lexsort((x, strip))
+    x, strip = x[order], strip[order]
+    return StripClusters(x, STRIP_Y[strip], strip, np.ones(len(x), int))
+
+
+def vp_xy(p: Pencil) -> tuple[float, float]:
+    h = p.homogeneous
+    return h[0] / h[2], h[1] / h[2]
+
+
+def test_projection_puts_a_pencil_line_on_one_point():
+    # Every point of a line through the VP projects to where that line crosses y_ref.
+    vp_x, vp_y, y_ref, x_ref = 250.0, -200.0, 300.0, 320.0
+    p = Pencil(x_ref, y_ref, 1.0 / (y_ref - vp_y), (vp_x - x_ref) / (y_ref - vp_y))
+    assert vp_xy(p) == pytest.approx((vp_x, vp_y))
+    ys = np.array([10.0, 200.0, 479.0])
+    xs = vp_x + (ys - vp_y) * 0.4
+    expected = vp_x + (y_ref - vp_y) * 0.4
+    assert project(xs, ys, x_ref, y_ref, p.d, p.t) == pytest.approx(np.full(3, expected))
+
+
+def test_vanishing_point_is_found_among_distractors():
+    lines = rows_through(300.0, -150.0, [-180.0, 60.0, 300.0, 540.0, 780.0])
+    x, strip = strip_points(lines, noise_px=1.5, seed=1)
+    rng = np.random.default_rng(2)
+    n_noise = 60  # weeds: a third as many points as the rows, anywhere
+    x = np.r_[x, rng.uniform(0, W, n_noise)]
+    strip = np.r_[strip, rng.integers(0, len(STRIP_Y), n_noise)]
+    inside = (x > 0) & (x < W)
+    hc = clusters_of(x[inside], strip[inside])
+    p = find_vanishing_point(hc.x, hc.y, W)
+    assert p is not None
+    vx, vy = vp_xy(p)
+    assert abs(vx - 300.0) < 15 and abs(vy + 150.0) < 40
+    rows, spacing = pencil_clusters(hc, p, W)
+    assert len(rows) == 5
+    fitted, crossings = fit_pencil(rows, p)
+    vx, vy = vp_xy(fitted)
+    assert abs(vx - 300.0) < 3 and abs(vy + 150.0) < 8
+    got = sorted(r.x_bottom for r in pencil_row_lines(fitted, crossings, rows, H))
+    assert got == pytest.approx([-180.0, 60.0, 300.0, 540.0, 780.0], abs=3.0)
+
+
+def test_parallel_rows_put_the_vanishing_point_at_infinity():
+    # A camera looking straight down: rows are parallel, here tilted by a heading error.
+    lines = [(xb - 0.2 * (H - 1), xb) for xb in (100.0, 260.0, 420.0, 580.0)]
+    x, strip = strip_points(lines, noise_px=1.0, seed=3)
+    hc = clusters_of(x, strip)
+    p = find_vanishing_point(hc.x, hc.y, W)
+    rows, _ = pencil_clusters(hc, p, W)
+    fitted, crossings = fit_pencil(rows, p)
+    assert fitted.d * H < 0.02  # the VP is more than 50 image heights away
+    slopes = [(r.x_bottom - r.x_top) / (H - 1)
+              for r in pencil_row_lines(fitted, crossings, rows, H)]
+    assert slopes == pytest.approx([0.2] * 4, abs=0.01)
+
+
+def test_sparse_rows_are_kept_and_a_distractor_between_rows_is_not_absorbed():
+    lines = rows_through(320.0, -300.0, [120.0, 320.0, 520.0])
+    # Young plants a metre apart: each row has points in only 5 of 24 strips.
+    strips = [np.array([2, 7, 12, 17, 22]), np.array([0, 5, 9, 15, 21]),
+              np.array([3, 8, 11, 19, 23])]
+    x, strip = strip_points(lines, strips, noise_px=1.0, seed=4)
+    # A line of weeds midway between the first two rows, in 4 strips.
+    weeds = rows_through(320.0, -300.0, [220.0])
+    wx, wk = strip_points(weeds, [np.array([4, 10, 16, 20])], seed=5)
+    hc = clusters_of(np.r_[x, wx], np.r_[strip, wk])
+    p = find_vanishing_point(hc.x, hc.y, W)
+    rows, _ = pencil_clusters(hc, p, W, min_points=5)
+    assert len(rows) == 3
+    members = np.concatenate([r.x for r in rows])
+    assert not np.isin(wx, members).any()
+
+
+def test_fit_pencil_is_exact_on_exact_points():
+    lines = rows_through(180.0, -90.0, [-50.0, 150.0, 350.0, 550.0])
+    rows = []
+    for xt, xb in lines:
+        y = STRIP_Y[::2]
+        rows.append(RowCluster(xt + (xb - xt) * y / (H - 1), y))
+    start = Pencil(W / 2, 240.0, 1 / 500.0, 0.1)  # well off the truth
+    fitted, crossings = fit_pencil(rows, start, iterations=50)
+    vx, vy = vp_xy(fitted)
+    assert (vx, vy) == pytest.approx((180.0, -90.0), abs=1e-3)
+    lines_fit = pencil_row_lines(fitted, crossings, rows, H)
+    for (xt, xb), r in zip(lines, lines_fit, strict=True):
+        assert (r.x_top, r.x_bottom) == pytest.approx((xt, xb), abs=1e-3)
+        assert r.residual_px < 1e-3
+
+
+def test_too_few_points_give_no_vanishing_point():
+    assert find_vanishing_point(np.array([1.0, 2.0, 3.0]), np.array([5.0, 9.0, 20.0]), W) is None
+    assert find_vanishing_point(np.arange(10.0), np.full(10, 100.0), W) is None
