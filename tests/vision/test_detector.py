@@ -15,26 +15,31 @@ from sim.render import FieldPose, render_frame
 from vision import CropRowDetector, DetectorConfig
 
 
-def tally_for(level: str, method: str, n: int = 16) -> dict:
-    det = CropRowDetector(DetectorConfig(method=method))
+def tally_for(level: str, method: str, n: int = 16, clustering: str = "pencil") -> dict:
+    det = CropRowDetector(DetectorConfig(method=method, clustering=clustering))
     t = Tally()
     for img, label in synth_frames(n, level, seed=77):
         score_frame(t, det.detect(img), label)
     return t.summary()
 
 
-# Bars a little below what the detector measures on these 16 frames per level (measured
-# recall 0.95 / 0.95 / 0.84, precision 0.99 / 1.0 / 0.98, d-bar 6.2 / 5.6 / 6.5 px):
-# a regression in any stage pushes a level below them.
-@pytest.mark.parametrize(("level", "min_recall"), [("weak", 0.9), ("moderate", 0.9),
-                                                   ("strong", 0.8)])
-def test_accuracy_bars(level, min_recall):
-    s = tally_for(level, "auto")
+# Bars a little below what the detector measures on these 16 frames per level: a
+# regression in any stage pushes a level below them. Measured, pencil (default):
+# recall 0.97 / 0.98 / 0.98, precision 1.0, theta 0.61 / 0.58 / 0.54 deg, d-bar
+# 5.5 / 5.0 / 5.2 px; the paper's vertical clustering: recall 0.96 / 0.94 / 0.87,
+# precision 1.0 / 1.0 / 0.99, theta 0.99 / 0.90 / 0.92 deg, d-bar 6.2 / 5.9 / 6.0 px.
+@pytest.mark.parametrize(("level", "clustering", "min_recall", "max_theta", "max_dbar"), [
+    ("weak", "pencil", 0.93, 0.8, 6.5), ("moderate", "pencil", 0.93, 0.8, 6.5),
+    ("strong", "pencil", 0.93, 0.8, 6.5),
+    ("weak", "paper", 0.9, 1.3, 7.5), ("moderate", "paper", 0.9, 1.3, 7.5),
+    ("strong", "paper", 0.8, 1.3, 7.5)])
+def test_accuracy_bars(level, clustering, min_recall, max_theta, max_dbar):
+    s = tally_for(level, "auto", clustering=clustering)
     assert s["recall"] >= min_recall
     assert s["precision"] >= 0.95
-    assert s["theta_deg"] <= 1.3
-    assert s["d_bar_px"] <= 7.5
-    assert s["guidance_ok"] >= 0.8
+    assert s["theta_deg"] <= max_theta
+    assert s["d_bar_px"] <= max_dbar
+    assert s["guidance_ok"] >= 0.85
 
 
 def test_otsu3_beats_otsu2_under_strong_interference():
