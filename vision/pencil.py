@@ -247,22 +247,6 @@ def pencil_clusters(clusters: StripClusters, pencil: Pencil, width_px: int,
     return rows, spacing
 
 
-def _fit_pencil_once(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n_rows: int,
-                     x_ref: float, d: float, t: float, iterations: int
-                     ) -> tuple[float, float, np.ndarray]:
-    """Alternating least squares of :func:`fit_pencil` on flat arrays of points."""
-    c = np.zeros(n_rows)
-    for _ in range(iterations):
-        g = 1.0 + d * dy  # x = c * g + dy * (-d * x_ref - t)
-        c = (np.bincount(row, (x + dy * (d * x_ref + t)) * g, n_rows)
-             / np.maximum(np.bincount(row, g * g, n_rows), 1e-12))
-        # x - c = d * dy * (c - x_ref) - t * dy
-        a = np.column_stack((dy * (c[row] - x_ref), -dy))
-        (d, t), *_ = np.linalg.lstsq(a, x - c[row], rcond=None)
-        d = max(float(d), 0.0)  # the VP stays above the reference row
-    return float(d), float(t), c
-
-
 def fit_pencil(rows: list[RowCluster], pencil: Pencil, iterations: int = 8
                ) -> tuple[Pencil, np.ndarray]:
     """Least-squares pencil: one VP and one line through it per row, fitted jointly.
@@ -287,14 +271,22 @@ def fit_pencil(rows: list[RowCluster], pencil: Pencil, iterations: int = 8
         g = 1.0 + d * dy  # x = c * g - dy * (d * x_ref + t)
         c = (np.bincount(row, (x + dy * (d * x_ref + t)) * g, n)
              / np.maximum(np.bincount(row, g * g, n), 1e-12))
-        if n == 1:  # one line: its slope is -t + d (c - x_ref); keep d
-            a = -dy[:, None]
-            (t,), *_ = np.linalg.lstsq(a, x - c[row] - d * dy * (c[row] - x_ref), rcond=None)
+        # x - c = d * u - t * dy with u = dy * (c - x_ref): linear in (d, t)
+        u, r = dy * (c[row] - x_ref), x - c[row]
+        suu, sud, sdd = float(u @ u), float(u @ dy), float(dy @ dy)
+        sur, sdr = float(u @ r), float(dy @ r)
+        if sdd <= 1e-12:
+            break  # all points on the reference row: no direction to fit
+        if n == 1:  # one line fixes its slope d (c - x_ref) - t, not d and t: keep d
+            t = (d * sud - sdr) / sdd
             continue
-        # x - c = d * dy * (c - x_ref) - t * dy, linear in (d, t)
-        a = np.column_stack((dy * (c[row] - x_ref), -dy))
-        (d, t), *_ = np.linalg.lstsq(a, x - c[row], rcond=None)
-        d = max(float(d), 0.0)  # the VP stays above the reference row
+        det = suu * sdd - sud * sud  # the 2 x 2 normal equations
+        if det <= 1e-12 * suu * sdd:
+            break  # the rows are one line: the VP is not determined
+        d = (sur * sdd - sdr * sud) / det
+        t = (sur * sud - sdr * suu) / det
+        if d < 0.0:  # the VP stays above the reference row: best t at d = 0
+            d, t = 0.0, -sdr / sdd
     return Pencil(x_ref, y_ref, float(d), float(t)), c
 
 

@@ -139,14 +139,14 @@ def infer_missing_rows(rows: list[RowLine], ratio_range: tuple[float, float] = (
         return list(rows)
     xb = np.array([r.x_bottom for r in rows])
     xt = np.array([r.x_top for r in rows])
-    gaps_b, gaps_t = np.diff(xb), np.diff(xt)
+    rb = _gap_ratios(np.diff(xb))
+    rt = _gap_ratios(np.diff(xt), fallback=rb)
+    lo, hi = ratio_range
+    missed = (rb >= lo) & (rb <= hi) & (rt >= lo) & (rt <= hi)
     out = [rows[0]]
-    for i in range(len(gaps_b)):
-        others_b, others_t = np.delete(gaps_b, i), np.delete(gaps_t, i)
-        rb = gaps_b[i] / max(float(np.median(others_b)), 1e-9)
-        rt = gaps_t[i] / float(np.median(others_t)) if abs(np.median(others_t)) > 1e-9 else rb
+    for i in range(len(rows) - 1):
         a, b = rows[i], rows[i + 1]
-        if ratio_range[0] <= rb <= ratio_range[1] and ratio_range[0] <= rt <= ratio_range[1]:
+        if missed[i]:
             weaker = a if a.points <= b.points else b
             out.append(RowLine((a.x_top + b.x_top) / 2, (a.x_bottom + b.x_bottom) / 2,
                                a.height_px, weaker.points, weaker.residual_px,
@@ -154,3 +154,16 @@ def infer_missing_rows(rows: list[RowLine], ratio_range: tuple[float, float] = (
                                inferred=True))
         out.append(b)
     return out
+
+
+def _gap_ratios(gaps: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
+    """Each gap over the median of the other gaps; ``fallback`` where that median is 0
+    (rows meeting at the top border), else a huge ratio."""
+    m = len(gaps)
+    others = np.broadcast_to(gaps, (m, m))[~np.eye(m, dtype=bool)].reshape(m, m - 1)
+    med = np.median(others, axis=1)
+    degenerate = np.abs(med) <= 1e-9
+    ratio = gaps / np.where(degenerate, 1.0, med)
+    if fallback is not None:
+        return np.where(degenerate, fallback, ratio)
+    return np.where(degenerate, np.inf, ratio)
