@@ -83,6 +83,9 @@ def project(x: np.ndarray, y: np.ndarray, x_ref: float, y_ref: float, d: np.ndar
     return x_ref + (x - x_ref + t * dy) / (1.0 + d * dy)
 
 
+_CHUNK = 128  # VP candidates scored at once
+
+
 def _bunching(xp: np.ndarray, bin_px: float, lo: float, n_bins: int,
               background_bins: int) -> np.ndarray:
     """Excess bunching of each candidate's projections ``xp`` (M, N).
@@ -160,9 +163,14 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
         dd, tt = np.meshgrid(d_axis, t_axis, indexing="ij")
         dd = dd.reshape(-1, 1).astype(np.float32)
         tt = tt.reshape(-1, 1).astype(np.float32)
-        score = _bunching(project(x[None, :], y[None, :], np.float32(x_ref),
-                                  np.float32(y_ref), dd, tt), bin_px, lo, n_bins,
-                          background_bins)
+        # In chunks of candidates: the (M, N) temporaries of one big batch are large
+        # enough to be fresh pages every call, and page faults then cost more than
+        # the arithmetic (measured: half the time at 128 candidates per chunk).
+        score = np.concatenate([
+            _bunching(project(x[None, :], y[None, :], np.float32(x_ref), np.float32(y_ref),
+                              dd[i:i + _CHUNK], tt[i:i + _CHUNK]),
+                      bin_px, lo, n_bins, background_bins)
+            for i in range(0, len(dd), _CHUNK)])
         i = int(np.argmax(score))
         best_d, best_t = float(dd[i, 0]), float(tt[i, 0])
         step_d = d_axis[1] - d_axis[0] if len(d_axis) > 1 else 0.0
