@@ -148,6 +148,20 @@ def test_island_filter_area_and_8_connectivity():
     assert out.sum() == 30
 
 
+@pytest.mark.parametrize("n_specks", [50, 400])  # under and over 256 components
+def test_island_filter_matches_a_reference_at_any_component_count(n_specks):
+    rng = np.random.default_rng(n_specks)
+    m = np.zeros((200, 300), np.uint8)
+    for _ in range(n_specks):  # isolated specks of 1-4 px on a grid, never touching
+        y, x = 4 * rng.integers(0, 50), 4 * rng.integers(0, 75)
+        m[y:y + rng.integers(1, 3), x:x + rng.integers(1, 3)] = 1
+    m[100:110, 100:110] = 1  # one big island
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    big = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= 30)
+    expected = np.isin(labels, big[big > 0]).astype(np.uint8)
+    assert (remove_small_islands(m, 30) == expected).all()
+
+
 # -- feature points ---------------------------------------------------------------------------
 def test_two_strips_two_bars_give_points_at_bar_centres():
     m = np.zeros((40, 100), np.uint8)
