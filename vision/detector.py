@@ -91,8 +91,10 @@ class DetectorConfig:
     tp_frac, tl_frac : float
         T_p and T_l as fractions of the local row spacing (``vision.clustering``).
     pencil_window_frac, pencil_separation_frac : float
-        Row membership window and least separation of two rows, as fractions of the
-        row spacing (``vision.pencil.pencil_clusters``).
+        Row membership window (half width) and least separation of two rows, as
+        fractions of the row spacing (``vision.pencil.pencil_clusters``): a row's
+        plants spread about +-0.2 of the spacing about its line, a weed midway between
+        rows lies 0.5 away, and two peaks closer than 0.6 are one row seen twice.
     pencil_min_strips : int
         A pencil row needs points in this many strips. Fewer than the paper's 6 points
         of a vertical chain, because the vanishing point already fixes most of a
@@ -132,7 +134,7 @@ class DetectorConfig:
     cluster_alpha: float = 0.8
     split_width_frac: float = 0.1
     clustering: Clustering = "pencil"
-    pencil_window_frac: float = 0.15
+    pencil_window_frac: float = 0.2
     pencil_separation_frac: float = 0.6
     pencil_min_strips: int = 5
     tp_frac: float = 0.35
@@ -308,7 +310,7 @@ class CropRowDetector:
             # One line does not make a pencil: the VP it was found with is unconstrained,
             # and a chance alignment of two weed patches looks just like it.
             return [], [], spacing
-        pencil, crossings = fit_pencil(chains, pencil)
+        pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref, cfg.outlier_frac)
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
         rows = pencil_row_lines(pencil, crossings, chains, h_img)
         fitted = sorted(zip(rows, chains, strict=True), key=lambda rc: rc[0].x_bottom)

@@ -194,7 +194,7 @@ def lattice_spacing(hist: np.ndarray, bin_px: float, min_px: float, max_px: floa
 
 
 def pencil_clusters(clusters: StripClusters, pencil: Pencil, width_px: int,
-                    min_points: int = 6, window_frac: float = 0.15,
+                    min_points: int = 6, window_frac: float = 0.2,
                     min_separation_frac: float = 0.6, max_magnification: float = 4.0,
                     bin_frac: float = 1 / 256, spacing_range_frac: tuple[float, float]
                     = (1 / 12, 2 / 3)) -> tuple[list[RowCluster], float]:
@@ -255,25 +255,9 @@ def pencil_clusters(clusters: StripClusters, pencil: Pencil, width_px: int,
     return rows, spacing
 
 
-def fit_pencil(rows: list[RowCluster], pencil: Pencil, iterations: int = 8
-               ) -> tuple[Pencil, np.ndarray]:
-    """Least-squares pencil: one VP and one line through it per row, fitted jointly.
-
-    Row r is ``x = c_r + (y - y_ref) * (d * (c_r - x_ref) - t)``, the line through the
-    VP ``(d, t)`` that crosses the reference row at ``c_r``. The horizontal residuals
-    of all rows' points are minimised (the paper's least squares of x on y, for all
-    rows at once) by alternating two linear problems: the ``c_r`` for a given VP, and
-    the VP for given ``c_r``. Sparse rows borrow their direction from the whole
-    pencil instead of from their own few points. With a single row only ``c_r`` and
-    ``t`` are determined; ``d`` keeps its starting value.
-
-    Returns the refined pencil and the ``c_r`` (one per row, in order).
-    """
-    x_ref, y_ref = pencil.x_ref, pencil.y_ref
-    x = np.concatenate([r.x for r in rows])
-    dy = np.concatenate([r.y for r in rows]) - y_ref
-    row = np.repeat(np.arange(len(rows)), [len(r.x) for r in rows])
-    n, d, t = len(rows), pencil.d, pencil.t
+def _alternate(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref: float,
+               d: float, t: float, iterations: int) -> tuple[float, float, np.ndarray]:
+    """The alternating least squares of :func:`fit_pencil` on flat point arrays."""
     c = np.zeros(n)
     for _ in range(iterations):
         g = 1.0 + d * dy  # x = c * g - dy * (d * x_ref + t)
@@ -295,7 +279,55 @@ def fit_pencil(rows: list[RowCluster], pencil: Pencil, iterations: int = 8
         t = (sur * sud - sdr * suu) / det
         if d < 0.0:  # the VP stays above the reference row: best t at d = 0
             d, t = 0.0, -sdr / sdd
-    return Pencil(x_ref, y_ref, float(d), float(t)), c
+    return float(d), float(t), c
+
+
+def fit_pencil(rows: list[RowCluster], pencil: Pencil, spacing_ref_px: float | None = None,
+               outlier_frac: float = 0.15, iterations: int = 8
+               ) -> tuple[Pencil, np.ndarray, list[RowCluster]]:
+    """Least-squares pencil: one VP and one line through it per row, fitted jointly.
+
+    Row r is ``x = c_r + (y - y_ref) * (d * (c_r - x_ref) - t)``, the line through the
+    VP ``(d, t)`` that crosses the reference row at ``c_r``. The horizontal residuals
+    of all rows' points are minimised (the paper's least squares of x on y, for all
+    rows at once) by alternating two linear problems: the ``c_r`` for a given VP, and
+    the VP for given ``c_r``. Sparse rows borrow their direction from the whole
+    pencil instead of from their own few points. With a single row only ``c_r`` and
+    ``t`` are determined; ``d`` keeps its starting value.
+
+    With ``spacing_ref_px`` (the row spacing on the reference row), the pencil is
+    fitted once more without the points farther from their line than
+    ``outlier_frac`` of the local row spacing (a weed inside the membership window
+    pulls a least-squares line), keeping at least half of each row's points.
+
+    Returns
+    -------
+    pencil : Pencil
+        The refined vanishing point.
+    crossings : (R,) ndarray
+        ``c_r`` of each row, in the order given.
+    rows : list of RowCluster
+        The points each row's final fit used.
+    """
+    x_ref, y_ref = pencil.x_ref, pencil.y_ref
+    sizes = np.array([len(r.x) for r in rows])
+    x = np.concatenate([r.x for r in rows])
+    y = np.concatenate([r.y for r in rows])
+    row = np.repeat(np.arange(len(rows)), sizes)
+    n = len(rows)
+    d, t, c = _alternate(x, y - y_ref, row, n, x_ref, pencil.d, pencil.t, iterations)
+    if spacing_ref_px is not None:
+        dy = y - y_ref
+        resid = np.abs(x - c[row] - dy * (d * (c[row] - x_ref) - t))
+        keep = resid <= outlier_frac * spacing_ref_px * (1.0 + d * dy)
+        keep |= (2 * np.bincount(row, keep, n) < sizes)[row]  # too few left: keep all
+        if not keep.all():
+            x, y, row = x[keep], y[keep], row[keep]
+            d, t, c = _alternate(x, y - y_ref, row, n, x_ref, d, t, iterations)
+    split = np.cumsum(np.bincount(row, minlength=n))[:-1]
+    kept = [RowCluster(xs, ys) for xs, ys in zip(np.split(x, split), np.split(y, split),
+                                                  strict=True)]
+    return Pencil(x_ref, y_ref, d, t), c, kept
 
 
 def pencil_row_lines(pencil: Pencil, crossings: np.ndarray, rows: list[RowCluster],

@@ -42,10 +42,16 @@ def test_accuracy_bars(level, clustering, min_recall, max_theta, max_dbar):
     assert s["guidance_ok"] >= 0.85
 
 
-def test_otsu3_beats_otsu2_under_strong_interference():
-    three, two = tally_for("strong", "otsu3"), tally_for("strong", "otsu2")
-    assert three["recall"] > two["recall"] and three["precision"] > two["precision"]
-    assert three["d_bar_px"] < two["d_bar_px"]
+@pytest.mark.parametrize("clustering", ["pencil", "paper"])
+def test_otsu3_beats_otsu2_under_strong_interference(clustering):
+    three = tally_for("strong", "otsu3", clustering=clustering)
+    two = tally_for("strong", "otsu2", clustering=clustering)
+    # The pencil finds the rows in otsu2's noisier mask too (recall ties on these 16
+    # frames), but otsu3's rows are the accurate ones; the paper's chains lose rows.
+    assert three["recall"] >= two["recall"] and three["precision"] >= two["precision"]
+    assert three["d_bar_px"] < two["d_bar_px"] and three["theta_deg"] < two["theta_deg"]
+    if clustering == "paper":
+        assert three["recall"] > two["recall"] and three["precision"] > two["precision"]
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -76,11 +76,15 @@ def test_vanishing_point_is_found_among_distractors():
     assert abs(vx - 300.0) < 15 and abs(vy + 150.0) < 40
     rows, spacing = pencil_clusters(hc, p, W)
     assert len(rows) == 5
-    fitted, crossings = fit_pencil(rows, p)
+    fitted, crossings, rows = fit_pencil(rows, p, spacing)
     vx, vy = vp_xy(fitted)
     assert abs(vx - 300.0) < 3 and abs(vy + 150.0) < 8
-    got = sorted(r.x_bottom for r in pencil_row_lines(fitted, crossings, rows, H))
-    assert got == pytest.approx([-180.0, 60.0, 300.0, 540.0, 780.0], abs=3.0)
+    # Compared at mid-height, where every row is in view: the outer rows' x_bottom lies
+    # 180 px beyond the image, where a few hundredths of a degree are pixels.
+    got = sorted(float(r.x_at(240.0)) for r in pencil_row_lines(fitted, crossings, rows, H))
+    want = [300.0 + (xb - 300.0) * (240.0 + 150.0) / (H - 1 + 150.0) for xb, _ in
+            [(-180.0, 0), (60.0, 0), (300.0, 0), (540.0, 0), (780.0, 0)]]
+    assert got == pytest.approx(want, abs=1.5)
 
 
 def test_parallel_rows_put_the_vanishing_point_at_infinity():
@@ -90,7 +94,7 @@ def test_parallel_rows_put_the_vanishing_point_at_infinity():
     hc = clusters_of(x, strip)
     p = find_vanishing_point(hc.x, hc.y, W)
     rows, _ = pencil_clusters(hc, p, W)
-    fitted, crossings = fit_pencil(rows, p)
+    fitted, crossings, rows = fit_pencil(rows, p)
     assert fitted.d * H < 0.02  # the VP is more than 50 image heights away
     slopes = [(r.x_bottom - r.x_top) / (H - 1)
               for r in pencil_row_lines(fitted, crossings, rows, H)]
@@ -121,7 +125,7 @@ def test_fit_pencil_is_exact_on_exact_points():
         y = STRIP_Y[::2]
         rows.append(RowCluster(xt + (xb - xt) * y / (H - 1), y))
     start = Pencil(W / 2, 240.0, 1 / 500.0, 0.1)  # well off the truth
-    fitted, crossings = fit_pencil(rows, start, iterations=50)
+    fitted, crossings, rows = fit_pencil(rows, start, iterations=50)
     vx, vy = vp_xy(fitted)
     assert (vx, vy) == pytest.approx((180.0, -90.0), abs=1e-3)
     lines_fit = pencil_row_lines(fitted, crossings, rows, H)
