@@ -157,6 +157,7 @@ def test_island_filter_matches_a_reference_at_any_component_count(n_specks):
         m[y:y + rng.integers(1, 3), x:x + rng.integers(1, 3)] = 1
     m[100:110, 100:110] = 1  # one big island
     n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    assert (n > 256) == (n_specks > 256)  # both lookup paths are exercised
     big = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= 30)
     expected = np.isin(labels, big[big > 0]).astype(np.uint8)
     assert (remove_small_islands(m, 30) == expected).all()
