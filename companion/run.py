@@ -48,6 +48,9 @@ CAMERA_FAILED_S = 2.0
 #: command periods without one is filled by re-sending the freshest command, so that a
 #: camera running near the command rate is never phase-locked behind a timer.
 KEEPALIVE_PERIODS = 1.5
+#: The autopilot's position and attitude count as the vehicle's pose at a frame for this
+#: long after they arrived (it streams both at 20 Hz on request).
+POSE_FRESH_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -203,6 +206,7 @@ class Companion:
         self.recorder = None
         self.preview = None  # companion.preview.Preview, when --preview is given
         self._fps_marks: list[float] = []
+        self._lane_restores = 0
 
     # -- rules ------------------------------------------------------------------------------
     def commanding_allowed(self) -> bool:
@@ -210,8 +214,22 @@ class Companion:
         return (not self.cfg.dry_run and self.link.heartbeat_fresh() and v.armed
                 and v.in_guidance_mode)
 
+    def _fresh_pose(self) -> tuple[float, float, float] | None:
+        """The vehicle's (north, east, yaw) if the autopilot reported it just now."""
+        v = self.link.vehicle
+        now = self.clock.now()
+        if v.position_t_s is None or v.attitude_t_s is None or \
+                now - min(v.position_t_s, v.attitude_t_s) > POSE_FRESH_S:
+            return None
+        return v.pose()
+
     def _update_link_state(self) -> None:
         v = self.link.vehicle
+        if self.guidance.lane is not None and v.last_heartbeat_s is not None and \
+                not (v.armed and v.in_guidance_mode):
+            # The operator has the vehicle: where it is brought back into guidance is
+            # their choice of lane, not the one remembered from before.
+            self.guidance.forget_lane()
         if v.last_heartbeat_s is None:
             new = LinkState.WAITING
         elif not self.link.heartbeat_fresh():
@@ -316,11 +334,16 @@ class Companion:
         else:
             err = None
         self.last_detection = det
-        out = (self.guidance.update_from_rows(frame.t_capture_s, det.lane_rows, det.lane, w, h)
-               if det else self.guidance.update(frame.t_capture_s, None, w, h))
+        pose = self._fresh_pose()
+        out = (self.guidance.update_from_rows(frame.t_capture_s, det.lane_rows, det.lane, w, h,
+                                              pose)
+               if det else self.guidance.update(frame.t_capture_s, None, w, h, pose=pose))
         if out.measurement is not None and \
                 out.measurement.confidence >= self.guidance.config.min_confidence:
             self.frames_with_lane += 1
+        if self.guidance.lane_restores != self._lane_restores:
+            self._lane_restores = self.guidance.lane_restores
+            self._announce("PADDYPILOT OWN LANE FOUND AGAIN (DRIFTED OVER A ROW)", "notice")
         self._set_output(out, det)
         sent = None
         # A fresh result goes out at once if that keeps within the rate (10 % slack so a
@@ -484,7 +507,9 @@ class Companion:
                             "counters": {k: v for k, v in asdict(self.counters).items()
                                          if k != "latency_ms"},
                             "source_stats": dict(self.source.stats),
-                            "link_stats": dict(self.link.stats)})
+                            "link_stats": dict(self.link.stats),
+                            "guidance_stats": {"lane_shifts": self.guidance.lane_shifts,
+                                               "lane_restores": self.guidance.lane_restores}})
             self.log.close()
         if self.recorder is not None:
             self.recorder.close()

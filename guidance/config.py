@@ -102,6 +102,12 @@ class GuidanceConfig:
     lost_after_s : float
         Rows are declared lost after this long without a usable measurement (the filter
         coasts until then).
+    lane_memory_s : float
+        How long after the rows are lost the tracked lane's centre line is remembered
+        in the autopilot's local frame (from LOCAL_POSITION_NED and ATTITUDE). Rows
+        found again within it are taken as that lane's, shifted by whole row spacings
+        if the vehicle drifted over a row meanwhile; the memory is forgotten when the
+        vehicle leaves the guidance mode or disarms. 0 turns it off.
     gate_sigma : float
         Innovation gate of the filter: a measurement this many standard deviations off
         the prediction is rejected as an outlier.
@@ -145,6 +151,7 @@ class GuidanceConfig:
     feature_height_m: float = 0.0
     min_confidence: float = 0.25
     lost_after_s: float = 1.0
+    lane_memory_s: float = 30.0
     gate_sigma: float = 4.0
     reset_after_outliers: int = 5
     xte_noise_m: float = 0.02
@@ -179,6 +186,8 @@ class GuidanceConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.lane_memory_s < 0:
+            raise ValueError(f"lane_memory_s must be >= 0, got {self.lane_memory_s}")
         if self.xte_integral_gain < 0 or self.xte_integral_limit_m < 0:
             raise ValueError("xte_integral_gain and xte_integral_limit_m must be >= 0")
         if not self.min_confidence < self.full_speed_confidence <= 1.0:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -15,6 +16,39 @@ from guidance.filter import Estimate, GuidanceFilter
 #: A measurement within this fraction of a row spacing of a whole lane away from the
 #: tracked one is taken for the neighbouring lane (see :meth:`Guidance.lock_lane`).
 LANE_LOCK_TOLERANCE = 0.3
+
+
+#: (north_m, east_m, yaw_deg) of the vehicle in the autopilot's local frame.
+Pose = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class LaneLine:
+    """The tracked lane's centre line in the autopilot's local NED frame.
+
+    ``north_m``, ``east_m``: its point abeam the vehicle when it was stored;
+    ``yaw_deg``: its direction (clockwise from north); ``t_s``: when it was stored."""
+
+    north_m: float
+    east_m: float
+    yaw_deg: float
+    t_s: float
+
+    @classmethod
+    def from_estimate(cls, pose: Pose, heading_err_deg: float, xte_m: float,
+                      t_s: float) -> LaneLine:
+        """The line a vehicle at ``pose`` sees at these errors: the lane runs at yaw +
+        heading error (positive = to the right), its centre ``xte_m`` to the right."""
+        n, e, yaw = pose
+        lane_yaw = yaw + heading_err_deg
+        r = math.radians(lane_yaw)
+        return cls(n - xte_m * math.sin(r), e + xte_m * math.cos(r), lane_yaw, t_s)
+
+    def xte_from(self, pose: Pose) -> float:
+        """Cross-track error of a vehicle at ``pose`` to this line (positive = the line
+        lies to the right, the sign convention of ``guidance.errors``)."""
+        r = math.radians(self.yaw_deg)
+        return (self.north_m - pose[0]) * -math.sin(r) + (self.east_m - pose[1]) * math.cos(r)
 
 
 @dataclass(frozen=True)
@@ -34,6 +68,8 @@ class Guidance:
         self.controller = Controller(self.config)
         self._sized: dict[tuple[int, int], CameraModel] = {}
         self.lane_shifts = 0
+        self.lane_restores = 0  # lanes re-identified from the remembered lane line
+        self.lane: LaneLine | None = None  # where the tracked lane was last seen
 
     def camera_for(self, width_px: int, height_px: int) -> CameraModel:
         """The camera model scaled to a frame size (cached)."""
@@ -76,41 +112,65 @@ class Guidance:
                 return (left, right), (gl, gr)
         return None
 
-    def lock_lane(self, m: Measurement | None) -> Measurement | None:
+    def lock_lane(self, m: Measurement | None, t_s: float | None = None,
+                  pose: Pose | None = None) -> Measurement | None:
         """Keep following the lane being tracked.
 
         Near a row, the bottom-centre pixel can fall into the neighbouring lane, whose
         centre is one row spacing away: a measurement that differs from the tracked
         cross-track error by a whole number of spacings (within ``LANE_LOCK_TOLERANCE``
-        of one) is the neighbour's, and is moved back by that many spacings."""
+        of one) is the neighbour's, and is moved back by that many spacings.
+
+        While nothing is tracked (the rows were lost), the reference is the remembered
+        lane line seen from the vehicle's ``pose``, for ``lane_memory_s``: a vehicle
+        that drifted over a row while stopped finds its own lane again, not the next."""
+        if m is None:
+            return None
         current = self.filter.current_xte_m()
-        if m is None or current is None:
-            return m
+        restoring = False
+        if current is None:
+            if pose is None or self.lane is None or t_s is None or \
+                    t_s - self.lane.t_s > self.config.lane_memory_s:
+                return m
+            current, restoring = self.lane.xte_from(pose), True
         s = self.config.row_spacing_m
         k = round((m.xte_m - current) / s)
         if k == 0 or abs(m.xte_m - current - k * s) > LANE_LOCK_TOLERANCE * s:
             return m
-        self.lane_shifts += 1
+        if restoring:
+            self.lane_restores += 1
+        else:
+            self.lane_shifts += 1
         return replace(m, xte_m=m.xte_m - k * s)
+
+    def forget_lane(self) -> None:
+        """Drop the remembered lane (the operator took over: the next lane is theirs)."""
+        self.lane = None
 
     def update_from_rows(self, t_s: float, rows: Sequence[RowLike],
                          fallback: tuple[RowLike, RowLike] | None, width_px: int,
-                         height_px: int) -> GuidanceOutput:
+                         height_px: int, pose: Pose | None = None) -> GuidanceOutput:
         """:meth:`update` with the lane around the control point among ``rows``
         (:meth:`choose_lane`), else ``fallback`` (the image's central pair)."""
         chosen = self.choose_lane(rows, width_px, height_px)
         if chosen is None:
-            return self.update(t_s, fallback, width_px, height_px)
-        return self.update(t_s, chosen[0], width_px, height_px, ground=chosen[1])
+            return self.update(t_s, fallback, width_px, height_px, pose=pose)
+        return self.update(t_s, chosen[0], width_px, height_px, ground=chosen[1], pose=pose)
 
     def update(self, t_s: float, lane: tuple[RowLike, RowLike] | None, width_px: int,
-               height_px: int, ground: tuple[GroundLine, GroundLine] | None = None
-               ) -> GuidanceOutput:
-        m = self.lock_lane(self.measure(lane, width_px, height_px, ground))
+               height_px: int, ground: tuple[GroundLine, GroundLine] | None = None,
+               pose: Pose | None = None) -> GuidanceOutput:
+        """One frame: measure, lock to the tracked lane, filter, command.
+
+        ``pose``: the vehicle's (north_m, east_m, yaw_deg) at capture, when known; it
+        lets the lane be recognised again after the rows were lost (:meth:`lock_lane`)."""
+        m = self.lock_lane(self.measure(lane, width_px, height_px, ground), t_s, pose)
         est = self.filter.step(t_s, m)
         if not est.valid or est.heading_err_deg is None or est.xte_m is None:
             self.controller.reset()
             return GuidanceOutput(m, est, Controller.stop())
+        if est.accepted and pose is not None and self.config.lane_memory_s > 0:
+            self.lane = LaneLine.from_estimate(pose, est.heading_err_deg, est.xte_m, t_s)
         cmd = self.controller.command(t_s, est.heading_err_deg, est.xte_m,
                                       est.confidence if est.accepted else
                                       self.config.min_confidence)

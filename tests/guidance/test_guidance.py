@@ -239,3 +239,61 @@ def test_lane_is_the_one_around_the_boat_not_the_bottom_centre_pixel():
     m = measure(left, right, cam, row_spacing_m=lay.row_spacing_m)
     assert measure(left, right, cam, row_spacing_m=lay.row_spacing_m, ground=ground) == m
     assert m.xte_m == pytest.approx(-0.14, abs=1e-6)  # the lane it is in: to its left
+
+
+def test_lane_line_in_the_local_frame_round_trips_and_moves_with_the_vehicle():
+    from guidance.pipeline import LaneLine
+
+    # Vehicle at (10, 5) heading 30 deg; rows point 4 deg right of it, lane 0.1 m right.
+    lane = LaneLine.from_estimate((10.0, 5.0, 30.0), 4.0, 0.10, 0.0)
+    assert lane.yaw_deg == pytest.approx(34.0)
+    assert lane.xte_from((10.0, 5.0, 30.0)) == pytest.approx(0.10)
+    # 2 m along the lane the error is the same; 0.25 m to its right it is 0.15 m left.
+    r = math.radians(34.0)
+    along = (10.0 + 2 * math.cos(r), 5.0 + 2 * math.sin(r), 34.0)
+    assert lane.xte_from(along) == pytest.approx(0.10)
+    right = (10.0 - 0.25 * math.sin(r), 5.0 + 0.25 * math.cos(r), 34.0)
+    assert lane.xte_from(right) == pytest.approx(-0.15)
+
+
+def test_lane_memory_finds_the_own_lane_after_drifting_over_a_row():
+    # Rows run north (field x = north, field y = east). The boat tracks lane 4, loses the
+    # rows, drifts east over the row into lane 5 while stopped, then sees rows again.
+    lay = FieldLayout(n_rows=9)
+    fld = generate_field(lay, appearance_for("weak"), 2)
+    cam = SynthCamera().model(640, 480)
+    s = lay.row_spacing_m
+
+    def rows_at(pose: FieldPose) -> list[ImageRow]:
+        t = frame_truth(fld, cam, pose)
+        return [ImageRow(r.x_at(0.0), r.x_bottom, r.y_top, r.y_bottom, 20, 0.0)
+                for r in t.rows]
+
+    def run(with_pose: bool, forget: bool = False, gap_s: float = 2.0) -> tuple:
+        g = Guidance(cam, GuidanceConfig(row_spacing_m=s))
+        y0 = lay.lane_centre_y_m(4) - 0.05
+        t = 0.0
+        for i in range(10):  # tracking lane 4, 5 cm left of its centre
+            pose = FieldPose(1.0 + 0.05 * i, y0, 0.0)
+            g.update_from_rows(t, rows_at(pose), None, 640, 480,
+                               (pose.x_m, pose.y_m, 0.0) if with_pose else None)
+            t += 0.1
+        lost = g.update(t + gap_s, None, 640, 480)
+        assert lost.estimate.state is RowState.LOST
+        if forget:
+            g.forget_lane()
+        y1 = lay.row_y_m[5] + 0.04  # 4 cm past the row between lanes 4 and 5
+        pose = FieldPose(1.5, y1, 0.0)
+        assert frame_truth(fld, cam, pose).lane == 5
+        out = g.update_from_rows(t + gap_s + 0.1, rows_at(pose), None, 640, 480,
+                                 (pose.x_m, pose.y_m, 0.0) if with_pose else None)
+        return out.estimate.xte_m, g.lane_restores, lay.lane_centre_y_m(4) - y1
+
+    xte, restores, own = run(with_pose=True)
+    assert xte == pytest.approx(own, abs=0.01) and restores == 1  # lane 4, to the west
+    xte, restores, own = run(with_pose=False)
+    assert xte == pytest.approx(own + s, abs=0.01) and restores == 0  # lane 5 is taken
+    xte, _, own = run(with_pose=True, forget=True)  # the operator took over meanwhile
+    assert xte == pytest.approx(own + s, abs=0.01)
+    xte, _, own = run(with_pose=True, gap_s=40.0)  # too long ago to trust
+    assert xte == pytest.approx(own + s, abs=0.01)
