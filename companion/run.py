@@ -343,7 +343,7 @@ class Companion:
             self.frames_with_lane += 1
         if self.guidance.lane_restores != self._lane_restores:
             self._lane_restores = self.guidance.lane_restores
-            self._announce("PADDYPILOT OWN LANE FOUND AGAIN (DRIFTED OVER A ROW)", "notice")
+            self._announce("PADDYPILOT OWN LANE FOUND AGAIN AFTER DRIFT", "notice")
         self._set_output(out, det)
         sent = None
         # A fresh result goes out at once if that keeps within the rate (10 % slack so a
