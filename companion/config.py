@@ -15,6 +15,7 @@ is allowed (:class:`ConfigError`).
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -62,6 +63,8 @@ def _check_type(section: str, key: str, value: Any, hint: Any) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{where}: expected a number")
+        if not math.isfinite(value):  # TOML spells nan and inf; no setting means them
+            raise ConfigError(f"{where}: expected a finite number")
         return float(value)
     if hint is str:
         if not isinstance(value, str):
@@ -87,7 +90,11 @@ def build_section(cls: type, section: str, values: dict[str, Any]) -> Any:
     try:
         return cls(**kwargs)
     except ValueError as e:
-        raise ConfigError(f"[{section}]: {e}") from None
+        # The dataclass names the rule; add the values it was given for the keys the
+        # rule names (all given values when it names none), so the message says both.
+        named = {k: v for k, v in values.items() if k in str(e)} or values
+        given = ", ".join(f"{k} = {v!r}" for k, v in named.items())
+        raise ConfigError(f"[{section}] {given}: {e}") from None
 
 
 @dataclass(frozen=True)

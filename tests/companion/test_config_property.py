@@ -1,0 +1,96 @@
+"""Every key of every section of paddypilot.toml, with any value: accepted as given or
+refused with a ConfigError naming the section, the key and the value (issue 8)."""
+
+import dataclasses
+import math
+import types
+import typing
+from typing import Any, Literal, get_args, get_origin
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from companion.config import ConfigError, _section_types, parse_config
+
+#: The camera section needs these to exist at all.
+CAMERA_REQUIRED = {"height_m": 1.2, "pitch_deg": 35.0, "hfov_deg": 70.0}
+
+SECTIONS = _section_types()
+FIELDS = [(section, f.name, typing.get_type_hints(cls)[f.name])
+          for section, cls in SECTIONS.items() for f in dataclasses.fields(cls) if f.init]
+
+# TOML can spell every one of these (nan and inf included).
+any_toml_value = st.one_of(
+    st.booleans(), st.integers(-10**9, 10**9),
+    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=12),
+    st.lists(st.floats(-10, 10), max_size=6), st.dictionaries(st.text(max_size=3),
+                                                              st.integers(), max_size=2))
+
+
+def values_for(hint: Any) -> st.SearchStrategy:
+    """Values of the field's own type (mostly) and of any other type (sometimes)."""
+    origin = get_origin(hint)
+    if origin is Literal:
+        own = st.sampled_from(get_args(hint))
+    elif hint is bool:
+        own = st.booleans()
+    elif hint is int:
+        own = st.integers(-10**6, 10**6)
+    elif hint is float or (origin in (typing.Union, types.UnionType)
+                           and float in get_args(hint)):
+        own = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                        st.floats(-1e3, 1e3), st.integers(-1000, 1000))
+    elif origin is tuple:
+        own = st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=8)
+    else:
+        own = st.text(max_size=12)
+    return st.one_of(own, own, own, any_toml_value)
+
+
+def document(section: str, key: str, value: Any) -> dict:
+    table = dict(CAMERA_REQUIRED) if section == "camera" else {}
+    table[key] = value
+    return {section: table}
+
+
+def finite_numbers(obj: Any) -> bool:
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        vals = v if isinstance(v, tuple) else (v,)
+        if any(isinstance(x, float) and not math.isfinite(x) for x in vals):
+            return False
+    return True
+
+
+@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_every_key_takes_a_valid_value_or_names_what_is_wrong(data):
+    section, key, hint = data.draw(st.sampled_from(FIELDS), label="field")
+    value = data.draw(values_for(hint), label="value")
+    try:
+        cfg = parse_config(document(section, key, value))
+    except ConfigError as e:
+        msg = str(e)
+        assert f"[{section}]" in msg, msg
+        assert key in msg, msg
+        shown = {str(value), repr(value)}
+        if isinstance(value, float):
+            shown.add(format(value, "g"))
+        assert any(s in msg for s in shown), msg
+        return
+    built = getattr(cfg, section)
+    got = getattr(built, key)
+    assert got == value or (isinstance(got, tuple) and list(got) == list(value)), (got, value)
+    assert finite_numbers(built), f"[{section}] {key} = {value!r} was accepted"
+
+
+@pytest.mark.parametrize(("section", "key", "hint"), FIELDS,
+                         ids=[f"{s}.{k}" for s, k, _ in FIELDS])
+def test_every_key_refuses_a_value_of_the_wrong_kind(section, key, hint):
+    origin = get_origin(hint)
+    is_text = hint is str or origin is Literal or str in get_args(hint)
+    bad = 3.5 if is_text else "three"
+    with pytest.raises(ConfigError) as e:
+        parse_config(document(section, key, bad))
+    assert f"[{section}]" in str(e.value) and key in str(e.value) and str(bad) in str(e.value)
