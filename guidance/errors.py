@@ -12,6 +12,7 @@ the control point. Both positive mean "steer right".
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -100,16 +101,42 @@ def project_row(row: RowLike, cam: CameraModel, image_height_px: int,
 
 #: Angle between the two lane rows on the ground at which that factor is exp(-1).
 PARALLEL_TOLERANCE_DEG = 5.0
+#: RMS distance of the other rows from the lattice of row positions, in row spacings,
+#: at which the lattice factor is exp(-1).
+LATTICE_TOLERANCE = 0.2
 
 
 def _gauss(x: float, width: float) -> float:
     return math.exp(-((x / width) ** 2))
 
 
+def lattice_error(centre: GroundLine, others: Sequence[GroundLine], row_spacing_m: float,
+                  forward_m: float) -> float:
+    """RMS distance, in row spacings, of ``others`` from the nearest row position of
+    the lattice a lane centred on ``centre`` implies (centre +- (k + 1/2) spacings),
+    measured across the lane ``forward_m`` ahead of the control point, where the rows
+    are seen (extrapolating to the vehicle would magnify small angle errors); 0
+    without others."""
+    if not others:
+        return 0.0
+    d = centre.direction
+    normal = np.array([-d[1], d[0]])
+
+    def across(g: GroundLine) -> float:  # where g crosses the lane's cross line
+        # point + s * direction lies on the line x' = forward_m measured along the lane
+        ahead = forward_m - float((g.point_m - centre.point_m) @ d)
+        s = ahead / max(float(g.direction @ d), 1e-6)
+        return float((g.point_m + s * g.direction - centre.point_m) @ normal)
+
+    rel = np.array([across(g) / row_spacing_m for g in others]) - 0.5
+    return float(np.sqrt(np.mean((rel - np.round(rel)) ** 2)))
+
+
 def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: float,
             spacing_tolerance: float = 0.2, plane_height_m: float = 0.0,
             full_support_points: int = 8,
-            ground: tuple[GroundLine, GroundLine] | None = None) -> Measurement | None:
+            ground: tuple[GroundLine, GroundLine] | None = None,
+            others: Sequence[GroundLine] = ()) -> Measurement | None:
     """Heading error, cross-track error and confidence from the two lane rows.
 
     Parameters
@@ -124,6 +151,8 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
         Points per row at which the support factor reaches 1 - 1/e.
     ground : (GroundLine, GroundLine), optional
         The two rows already projected with :func:`project_row` (not projected again).
+    others : sequence of GroundLine
+        The frame's other detected rows on the ground, for the lattice check.
 
     Returns
     -------
@@ -141,7 +170,12 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
     * parallelism: ``exp(-(a / 5 deg)^2)`` for the angle a between the two rows on the
       ground (rows are parallel: in the image, they must share a vanishing point; each
       detected row's direction is good to about a degree);
-    * spacing: ``exp(-((m / c - 1) / tolerance)^2)`` for measured m and configured c.
+    * spacing: ``exp(-((m / c - 1) / tolerance)^2)`` for measured m and configured c;
+    * lattice: ``exp(-(e / 0.2)^2)`` for the RMS distance e, in row spacings, of the
+      ``others`` from the row positions the lane implies (its rows plus whole
+      spacings). Crop rows are planted equally spaced; rows of a pencil are parallel
+      by construction, so a set of chance alignments (duckweed patches, weeds) shows
+      itself by where its lines lie, not by their angles. 1 without other rows.
     """
     if ground is None:
         gl = project_row(left, cam, cam.height_px, plane_height_m)
@@ -164,6 +198,9 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
         "residual": _gauss((left.residual_px + right.residual_px) / 2.0, 0.15 * lane_px),
         "parallel": _gauss(parallel_deg, PARALLEL_TOLERANCE_DEG),
         "spacing": _gauss(spacing / row_spacing_m - 1.0, spacing_tolerance),
+        "lattice": _gauss(lattice_error(centre, others, row_spacing_m,
+                                        (gl.point_m[0] + gr.point_m[0]) / 2.0),
+                          LATTICE_TOLERANCE),
     }
     confidence = float(np.prod(list(factors.values())))
     return Measurement(centre.heading_deg, centre.lateral_offset_m(), spacing, confidence,

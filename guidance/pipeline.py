@@ -80,19 +80,21 @@ class Guidance:
         return self._sized[key]
 
     def measure(self, lane: tuple[RowLike, RowLike] | None, width_px: int, height_px: int,
-                ground: tuple[GroundLine, GroundLine] | None = None) -> Measurement | None:
+                ground: tuple[GroundLine, GroundLine] | None = None,
+                others: Sequence[GroundLine] = ()) -> Measurement | None:
         """The raw measurement of one frame, or None without a lane."""
         if lane is None:
             return None
         c = self.config
         return measure(lane[0], lane[1], self.camera_for(width_px, height_px),
                        row_spacing_m=c.row_spacing_m, spacing_tolerance=c.row_spacing_tolerance,
-                       plane_height_m=c.feature_height_m, ground=ground)
+                       plane_height_m=c.feature_height_m, ground=ground, others=others)
 
     def choose_lane(self, rows: Sequence[RowLike], width_px: int, height_px: int
-                    ) -> tuple[tuple[RowLike, RowLike], tuple[GroundLine, GroundLine]] | None:
-        """The two rows left and right of the vehicle's control point, on the ground,
-        and their projections.
+                    ) -> tuple[tuple[RowLike, RowLike], tuple[GroundLine, GroundLine],
+                               list[GroundLine]] | None:
+        """The two rows left and right of the vehicle's control point, their
+        projections, and the projections of the other detected (not inferred) rows.
 
         The image's central line uses the rows around the bottom-centre pixel, which sees
         the water some way ahead of the boat (and, with the boat turned, to one side):
@@ -109,7 +111,9 @@ class Guidance:
         s = self.config.row_spacing_m
         for (off_l, left, gl), (off_r, right, gr) in itertools.pairwise(projected):
             if off_l < 0.0 <= off_r and 0.5 * s <= off_r - off_l <= 1.6 * s:
-                return (left, right), (gl, gr)
+                others = [g for _, r, g in projected if r is not left and r is not right
+                          and not getattr(r, "inferred", False)]
+                return (left, right), (gl, gr), others
         return None
 
     def lock_lane(self, m: Measurement | None, t_s: float | None = None,
@@ -147,24 +151,34 @@ class Guidance:
         """Drop the remembered lane (the operator took over: the next lane is theirs)."""
         self.lane = None
 
+    def measure_rows(self, rows: Sequence[RowLike], fallback: tuple[RowLike, RowLike] | None,
+                     width_px: int, height_px: int) -> Measurement | None:
+        """The measurement of the lane around the control point among ``rows``
+        (:meth:`choose_lane`), checked against the other rows; else of ``fallback`` (the
+        image's central pair)."""
+        chosen = self.choose_lane(rows, width_px, height_px)
+        if chosen is None:
+            return self.measure(fallback, width_px, height_px)
+        return self.measure(chosen[0], width_px, height_px, chosen[1], chosen[2])
+
     def update_from_rows(self, t_s: float, rows: Sequence[RowLike],
                          fallback: tuple[RowLike, RowLike] | None, width_px: int,
                          height_px: int, pose: Pose | None = None) -> GuidanceOutput:
-        """:meth:`update` with the lane around the control point among ``rows``
-        (:meth:`choose_lane`), else ``fallback`` (the image's central pair)."""
-        chosen = self.choose_lane(rows, width_px, height_px)
-        if chosen is None:
-            return self.update(t_s, fallback, width_px, height_px, pose=pose)
-        return self.update(t_s, chosen[0], width_px, height_px, ground=chosen[1], pose=pose)
+        """One frame from its detected rows: :meth:`measure_rows`, then as :meth:`update`."""
+        return self.step(t_s, self.measure_rows(rows, fallback, width_px, height_px), pose)
 
     def update(self, t_s: float, lane: tuple[RowLike, RowLike] | None, width_px: int,
-               height_px: int, ground: tuple[GroundLine, GroundLine] | None = None,
-               pose: Pose | None = None) -> GuidanceOutput:
-        """One frame: measure, lock to the tracked lane, filter, command.
+               height_px: int, pose: Pose | None = None) -> GuidanceOutput:
+        """One frame from a given lane (None: no rows): measure, then :meth:`step`."""
+        return self.step(t_s, self.measure(lane, width_px, height_px), pose)
+
+    def step(self, t_s: float, m: Measurement | None, pose: Pose | None = None
+             ) -> GuidanceOutput:
+        """Lock the measurement to the tracked lane, filter it, command.
 
         ``pose``: the vehicle's (north_m, east_m, yaw_deg) at capture, when known; it
         lets the lane be recognised again after the rows were lost (:meth:`lock_lane`)."""
-        m = self.lock_lane(self.measure(lane, width_px, height_px, ground), t_s, pose)
+        m = self.lock_lane(m, t_s, pose)
         est = self.filter.step(t_s, m)
         if not est.valid or est.heading_err_deg is None or est.xte_m is None:
             self.controller.reset()

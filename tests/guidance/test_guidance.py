@@ -192,8 +192,8 @@ def test_camera_config_needs_intrinsics_and_validates():
 @pytest.mark.parametrize("level", ["weak", "strong"])
 def test_no_crop_frames_never_give_usable_guidance(level):
     # Duckweed-only water and the headland past the last plant can give the detector
-    # phantom "rows"; on the ground they are neither parallel nor a row spacing apart,
-    # so guidance never uses them.
+    # phantom "rows"; on the ground they are not a lattice at the row spacing, so
+    # guidance never uses them.
     cam = SynthCamera().model(640, 480)
     det = CropRowDetector()
     cases = [(FieldLayout(n_rows=1, row_length_m=0.01, headland_m=4.0),
@@ -205,7 +205,7 @@ def test_no_crop_frames_never_give_usable_guidance(level):
         for seed in range(3):
             fld = generate_field(lay, app, seed)
             d = det.detect(render_frame(fld, cam, pose, np.random.default_rng(seed)))
-            m = g.measure(d.lane, 640, 480)
+            m = g.measure_rows(d.lane_rows, d.lane, 640, 480)  # as the loop measures
             assert m is None or m.confidence < g.config.min_confidence
 
 
@@ -235,7 +235,7 @@ def test_lane_is_the_one_around_the_boat_not_the_bottom_centre_pixel():
     assert t.lane == 5
     rows = [ImageRow(r.x_at(0.0), r.x_bottom, r.y_top, r.y_bottom, 20, 0.0) for r in t.rows]
     g = Guidance(cam, GuidanceConfig(row_spacing_m=lay.row_spacing_m))
-    (left, right), ground = g.choose_lane(rows, 640, 480)
+    (left, right), ground, _others = g.choose_lane(rows, 640, 480)
     m = measure(left, right, cam, row_spacing_m=lay.row_spacing_m)
     assert measure(left, right, cam, row_spacing_m=lay.row_spacing_m, ground=ground) == m
     assert m.xte_m == pytest.approx(-0.14, abs=1e-6)  # the lane it is in: to its left
