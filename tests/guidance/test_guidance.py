@@ -297,3 +297,25 @@ def test_lane_memory_finds_the_own_lane_after_drifting_over_a_row():
     assert xte == pytest.approx(own + s, abs=0.01)
     xte, _, own = run(with_pose=True, gap_s=40.0)  # too long ago to trust
     assert xte == pytest.approx(own + s, abs=0.01)
+
+
+def test_lattice_error_is_zero_on_the_lattice_and_grows_off_it():
+    from guidance.errors import GroundLine, lattice_error
+
+    fwd = np.array([1.0, 0.0])
+    centre = GroundLine(np.array([0.0, 0.05]), fwd)  # lane centre 5 cm to the right
+
+    def row(offset_m: float) -> GroundLine:
+        return GroundLine(np.array([0.5, offset_m]), fwd)
+
+    on = [row(0.05 + 0.15 + 0.30), row(0.05 - 0.15 - 0.60)]  # next row right, two left
+    assert lattice_error(centre, on, 0.30, 1.0) == pytest.approx(0.0, abs=1e-9)
+    assert lattice_error(centre, [], 0.30, 1.0) == 0.0
+    midway = [row(0.05 + 0.30)]  # a line in the middle of the next lane
+    assert lattice_error(centre, midway, 0.30, 1.0) == pytest.approx(0.5)
+    # Measured across the lane where the rows are seen: a lane turned 10 deg.
+    d = np.array([math.cos(math.radians(10)), math.sin(math.radians(10))])
+    n = np.array([-d[1], d[0]])
+    turned_centre = GroundLine(np.zeros(2), d)
+    turned = [GroundLine(0.45 * n + 0.3 * d, d)]  # 1.5 spacings right, 0.3 m ahead
+    assert lattice_error(turned_centre, turned, 0.30, 1.0) == pytest.approx(0.0, abs=1e-9)
