@@ -194,7 +194,7 @@ def lattice_spacing(hist: np.ndarray, bin_px: float, min_px: float, max_px: floa
 
 
 def pencil_clusters(clusters: StripClusters, pencil: Pencil, width_px: int,
-                    min_points: int = 6, window_frac: float = 0.2,
+                    min_points: int = 5, window_frac: float = 0.2,
                     min_separation_frac: float = 0.6, max_magnification: float = 4.0,
                     bin_frac: float = 1 / 256, spacing_range_frac: tuple[float, float]
                     = (1 / 12, 2 / 3)) -> tuple[list[RowCluster], float]:
@@ -207,7 +207,8 @@ def pencil_clusters(clusters: StripClusters, pencil: Pencil, width_px: int,
     pencil : Pencil
         From :func:`find_vanishing_point`.
     min_points : int
-        A row needs points in at least this many strips (paper: 6 points).
+        A row needs points in at least this many strips (the paper asks 6 points of a
+        vertical chain; see ``DetectorConfig.pencil_min_strips``).
     window_frac, min_separation_frac : float
         Membership window and least peak separation, fractions of the spacing S.
     max_magnification : float
