@@ -108,6 +108,10 @@ class GuidanceConfig:
         found again within it are taken as that lane's, shifted by whole row spacings
         if the vehicle drifted over a row meanwhile; the memory is forgotten when the
         vehicle leaves the guidance mode or disarms. 0 turns it off.
+    lane_memory_m : float
+        ... and only within this distance along the lane of where it was last seen: the
+        line's direction is known to about a degree, so its position 3 m away to about
+        5 cm (a sixth of a spacing), 40 m away not at all.
     gate_sigma : float
         Innovation gate of the filter: a measurement this many standard deviations off
         the prediction is rejected as an outlier.
@@ -152,6 +156,7 @@ class GuidanceConfig:
     min_confidence: float = 0.25
     lost_after_s: float = 1.0
     lane_memory_s: float = 30.0
+    lane_memory_m: float = 3.0
     gate_sigma: float = 4.0
     reset_after_outliers: int = 5
     xte_noise_m: float = 0.02
@@ -186,8 +191,9 @@ class GuidanceConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.lane_memory_s < 0:
-            raise ValueError(f"lane_memory_s must be >= 0, got {self.lane_memory_s}")
+        for name in ("lane_memory_s", "lane_memory_m"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.xte_integral_gain < 0 or self.xte_integral_limit_m < 0:
             raise ValueError("xte_integral_gain and xte_integral_limit_m must be >= 0")
         if not self.min_confidence < self.full_speed_confidence <= 1.0:

@@ -44,6 +44,11 @@ class LaneLine:
         r = math.radians(lane_yaw)
         return cls(n - xte_m * math.sin(r), e + xte_m * math.cos(r), lane_yaw, t_s)
 
+    def along_from(self, pose: Pose) -> float:
+        """How far along the lane a vehicle at ``pose`` is from the stored point, m."""
+        r = math.radians(self.yaw_deg)
+        return (pose[0] - self.north_m) * math.cos(r) + (pose[1] - self.east_m) * math.sin(r)
+
     def xte_from(self, pose: Pose) -> float:
         """Cross-track error of a vehicle at ``pose`` to this line (positive = the line
         lies to the right, the sign convention of ``guidance.errors``)."""
@@ -126,15 +131,18 @@ class Guidance:
         of one) is the neighbour's, and is moved back by that many spacings.
 
         While nothing is tracked (the rows were lost), the reference is the remembered
-        lane line seen from the vehicle's ``pose``, for ``lane_memory_s``: a vehicle
-        that drifted over a row while stopped finds its own lane again, not the next."""
+        lane line seen from the vehicle's ``pose``, for ``lane_memory_s`` and within
+        ``lane_memory_m`` of where it was seen: a vehicle that drifted over a row while
+        stopped finds its own lane again, not the next."""
         if m is None:
             return None
         current = self.filter.current_xte_m()
         restoring = False
         if current is None:
+            c = self.config
             if pose is None or self.lane is None or t_s is None or \
-                    t_s - self.lane.t_s > self.config.lane_memory_s:
+                    t_s - self.lane.t_s > c.lane_memory_s or \
+                    abs(self.lane.along_from(pose)) > c.lane_memory_m:
                 return m
             current, restoring = self.lane.xte_from(pose), True
         s = self.config.row_spacing_m

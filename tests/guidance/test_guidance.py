@@ -259,7 +259,7 @@ def test_lane_line_in_the_local_frame_round_trips_and_moves_with_the_vehicle():
 def test_lane_memory_finds_the_own_lane_after_drifting_over_a_row():
     # Rows run north (field x = north, field y = east). The boat tracks lane 4, loses the
     # rows, drifts east over the row into lane 5 while stopped, then sees rows again.
-    lay = FieldLayout(n_rows=9)
+    lay = FieldLayout(n_rows=9, row_length_m=15.0)
     fld = generate_field(lay, appearance_for("weak"), 2)
     cam = SynthCamera().model(640, 480)
     s = lay.row_spacing_m
@@ -269,7 +269,8 @@ def test_lane_memory_finds_the_own_lane_after_drifting_over_a_row():
         return [ImageRow(r.x_at(0.0), r.x_bottom, r.y_top, r.y_bottom, 20, 0.0)
                 for r in t.rows]
 
-    def run(with_pose: bool, forget: bool = False, gap_s: float = 2.0) -> tuple:
+    def run(with_pose: bool, forget: bool = False, gap_s: float = 2.0,
+            moved_m: float = 0.0) -> tuple:
         g = Guidance(cam, GuidanceConfig(row_spacing_m=s))
         y0 = lay.lane_centre_y_m(4) - 0.05
         t = 0.0
@@ -283,7 +284,7 @@ def test_lane_memory_finds_the_own_lane_after_drifting_over_a_row():
         if forget:
             g.forget_lane()
         y1 = lay.row_y_m[5] + 0.04  # 4 cm past the row between lanes 4 and 5
-        pose = FieldPose(1.5, y1, 0.0)
+        pose = FieldPose(1.5 + moved_m, y1, 0.0)
         assert frame_truth(fld, cam, pose).lane == 5
         out = g.update_from_rows(t + gap_s + 0.1, rows_at(pose), None, 640, 480,
                                  (pose.x_m, pose.y_m, 0.0) if with_pose else None)
@@ -296,6 +297,8 @@ def test_lane_memory_finds_the_own_lane_after_drifting_over_a_row():
     xte, _, own = run(with_pose=True, forget=True)  # the operator took over meanwhile
     assert xte == pytest.approx(own + s, abs=0.01)
     xte, _, own = run(with_pose=True, gap_s=40.0)  # too long ago to trust
+    assert xte == pytest.approx(own + s, abs=0.01)
+    xte, _, own = run(with_pose=True, moved_m=10.0)  # lifted 10 m back along the rows
     assert xte == pytest.approx(own + s, abs=0.01)
 
 
