@@ -120,6 +120,8 @@ def main() -> int:
               "max_xte_m": round(worst, 4), "samples_out_of_lane": out_of_lane,
               "faults": faults, "frames": comp.counters.frames,
               "commands": comp.counters.commands, "stops": comp.counters.stops,
+              "lane_shifts": comp.guidance.lane_shifts,
+              "lane_restores": comp.guidance.lane_restores,
               "link_stats": {k: v for k, v in comp.link.stats.items()
                              if k in ("bad_data", "bad_data_msgs", "rx_DEBUG")}}
     print(json.dumps(result))
