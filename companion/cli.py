@@ -81,6 +81,7 @@ def image_paths(inputs: Sequence[Path]) -> list[Path]:
 
 def _add_detector_options(p: argparse.ArgumentParser, many_methods: bool = False) -> None:
     from vision import METHODS
+    from vision.detector import CLUSTERINGS
     from vision.indices import INDICES
 
     if many_methods:
@@ -93,12 +94,15 @@ def _add_detector_options(p: argparse.ArgumentParser, many_methods: bool = False
                        "the paper's 'traditional' typical Otsu")
     p.add_argument("--index", choices=INDICES, default=None,
                    help="grey-level index (default exg, as in the paper)")
+    p.add_argument("--clustering", choices=CLUSTERINGS, default=None,
+                   help="pencil (default): rows as lines through one vanishing point all "
+                   "feature points vote for; paper: the paper's vertical clustering")
     p.add_argument("--config", type=Path, default=None,
                    help="TOML file whose [detector] section sets any DetectorConfig field")
 
 
 def detector_config(args: argparse.Namespace, method: str | None = None):  # type: ignore[no-untyped-def]
-    """DetectorConfig from --config, then --method / --index on top."""
+    """DetectorConfig from --config, then --method / --index / --clustering on top."""
     from dataclasses import replace
 
     from companion.config import load_config
@@ -113,6 +117,8 @@ def detector_config(args: argparse.Namespace, method: str | None = None):  # typ
         overrides["method"] = m
     if args.index:
         overrides["index"] = args.index
+    if getattr(args, "clustering", None):
+        overrides["clustering"] = args.clustering
     return replace(cfg, **overrides)
 
 

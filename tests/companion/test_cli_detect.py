@@ -108,3 +108,15 @@ def test_config_init_writes_a_file_that_checks_and_round_trips(tmp_path, capsys)
     assert main(["config", "--check", str(path)]) == 2
     err = capsys.readouterr().err
     assert "command_rate_hz" in err and "0.5" in err
+
+
+def test_clustering_option_selects_the_row_grouping(small_set, capsys):
+    # Both groupings find the frame's rows; the paper's chains and the pencil differ in
+    # the lines they fit, so the same frame gives two different answers.
+    out = {}
+    for clustering in ("pencil", "paper"):
+        assert main(["detect", str(small_set / "0000.jpg"), "--json", "--clustering",
+                     clustering]) == 0
+        out[clustering] = json.loads(capsys.readouterr().out)["rows"]
+        assert len(out[clustering]) >= 4
+    assert out["pencil"] != out["paper"]
