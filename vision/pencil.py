@@ -83,38 +83,71 @@ def project(x: np.ndarray, y: np.ndarray, x_ref: float, y_ref: float, d: np.ndar
     return x_ref + (x - x_ref + t * dy) / (1.0 + d * dy)
 
 
-_CHUNK = 128  # VP candidates scored at once
+_CHUNK_ELEMENTS = 1 << 14  # projections scored at once (see _grid_scores)
 
 
-def _bunching(xp: np.ndarray, bin_px: float, lo: float, n_bins: int,
-              background_bins: int) -> np.ndarray:
-    """Excess bunching of each candidate's projections ``xp`` (M, N).
+def _block_matrix(n_bins: int, block_bins: int) -> np.ndarray:
+    """(n_bins, n_bins // block_bins) float32 0/1 matrix that sums whole blocks of bins."""
+    n_blocks = n_bins // block_bins
+    m = np.zeros((n_bins, n_blocks), np.float32)
+    m[np.arange(n_blocks * block_bins), np.repeat(np.arange(n_blocks), block_bins)] = 1.0
+    return m
+
+
+def _bunching(bins: np.ndarray, n_bins: int, blocks: np.ndarray) -> np.ndarray:
+    """Excess bunching of each candidate's projections, given as bin indices (M, N).
 
     ``sum(h**2) - sum(H**2) / background_bins``, where h is the [1, 2, 1]-smoothed
-    histogram in bins of ``bin_px`` and H the same counts in blocks of
-    ``background_bins`` bins: the coincidences beyond those the frame's large-scale
-    point density predicts. A uniform scatter scores about 0 at any VP, so a VP that
-    merely squeezes the points together (a far VP does it to the points below the
-    reference row, a near one to those above it) gains nothing; only lining points up
-    does. Projections outside ``[lo, lo + n_bins * bin_px)`` fall into two dump bins
-    that are not counted (clipping instead of masking keeps it one pass over the
-    array)."""
-    m = xp.shape[0]
+    histogram and H the same counts in blocks of ``background_bins`` bins (``blocks``
+    is the :func:`_block_matrix` that sums them): the coincidences beyond those the
+    frame's large-scale point density predicts. A uniform scatter scores about 0 at
+    any VP, so a VP that merely squeezes the points together (a far VP does it to the
+    points below the reference row, a near one to those above it) gains nothing; only
+    lining points up does. Bin indices run over ``0 .. n_bins + 1``: 0 and
+    ``n_bins + 1`` are dump bins for projections outside the histogram, not counted."""
+    m = bins.shape[0]
     width = n_bins + 2
-    u = xp - np.float32(lo - bin_px)
-    u *= np.float32(1.0 / bin_px)
-    np.clip(u, 0.0, width - 1, out=u)
-    b = u.astype(np.int32)
-    b += (np.arange(m, dtype=np.int32) * width)[:, None]
-    hist = np.bincount(b.ravel(), minlength=m * width).reshape(m, width).astype(np.float32)
+    flat = bins + (np.arange(m, dtype=np.intp) * width)[:, None]
+    # intp indices: bincount casts anything else first, which costs more than the count.
+    hist = np.bincount(flat.ravel(), minlength=m * width).reshape(m, width).astype(np.float32)
     hist[:, 0] = hist[:, -1] = 0.0
-    smooth = hist[:, 1:-1] * 2.0
+    smooth = hist[:, 1:-1] * np.float32(2.0)
     smooth += hist[:, :-2]
     smooth += hist[:, 2:]
-    n = (n_bins // background_bins) * background_bins
-    blocks = smooth[:, :n].reshape(m, -1, background_bins).sum(axis=2)
+    big = smooth @ blocks  # a matrix product sums the blocks faster than a reshape
+    background_bins = n_bins // blocks.shape[1] if blocks.shape[1] else 1
     return (np.einsum("ij,ij->i", smooth, smooth)
-            - np.einsum("ij,ij->i", blocks, blocks) / background_bins)
+            - np.einsum("ij,ij->i", big, big) / np.float32(background_bins))
+
+
+def _grid_scores(x: np.ndarray, dy: np.ndarray, x_ref: float, d_axis: np.ndarray,
+                 t_axis: np.ndarray, bin_px: float, lo: float, n_bins: int,
+                 blocks: np.ndarray) -> np.ndarray:
+    """:func:`_bunching` of every VP candidate of the grid ``d_axis`` x ``t_axis``.
+
+    The projection (:func:`project`) in histogram-bin units is
+    ``a(d) + t * b(d)`` with ``a = (x_ref - lo) / bin + (x - x_ref) * g``,
+    ``b = dy * g`` and ``g = 1 / (bin * (1 + d * dy))``: one multiply-add per
+    candidate and point once ``a`` and ``b`` are known per ``d``.
+
+    Returns
+    -------
+    (len(d_axis), len(t_axis)) ndarray
+    """
+    nd, nt = len(d_axis), len(t_axis)
+    g = np.float32(1.0 / bin_px) / (np.float32(1.0) + d_axis[:, None] * dy[None, :])
+    a = (x - np.float32(x_ref))[None, :] * g + np.float32((x_ref - lo) / bin_px + 1.0)
+    b = dy[None, :] * g
+    # Chunks of a few d values: the temporaries of one big batch are fresh pages every
+    # call, and page faults then cost more than the arithmetic.
+    per_chunk = max(1, _CHUNK_ELEMENTS // max(nt * len(x), 1))
+    scores = np.empty((nd, nt), np.float32)
+    for i in range(0, nd, per_chunk):
+        u = a[i:i + per_chunk, None, :] + t_axis[None, :, None] * b[i:i + per_chunk, None, :]
+        np.clip(u, 0.0, n_bins + 1, out=u)  # outside the histogram: the dump bins
+        scores[i:i + per_chunk] = _bunching(u.astype(np.intp).reshape(-1, len(x)), n_bins,
+                                            blocks).reshape(-1, nt)
+    return scores
 
 
 def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
@@ -156,28 +189,21 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
     # Rows that reach the reference row do so within the image or a width beside it.
     lo, n_bins = -1.0 * width_px, int(3.0 / bin_frac)
     background_bins = max(1, round(background_frac / bin_frac))
-    d_axis = np.linspace(0.0, d_max, grid[0])
-    t_axis = np.linspace(-max_tan, max_tan, grid[1])
+    blocks = _block_matrix(n_bins, background_bins)
+    dy = y - np.float32(y_ref)
+    d_axis = np.linspace(0.0, d_max, grid[0], dtype=np.float32)
+    t_axis = np.linspace(-max_tan, max_tan, grid[1], dtype=np.float32)
     best_d, best_t = 0.0, 0.0
     for _ in range(refinements + 1):
-        dd, tt = np.meshgrid(d_axis, t_axis, indexing="ij")
-        dd = dd.reshape(-1, 1).astype(np.float32)
-        tt = tt.reshape(-1, 1).astype(np.float32)
-        # In chunks of candidates: the (M, N) temporaries of one big batch are large
-        # enough to be fresh pages every call, and page faults then cost more than
-        # the arithmetic (measured: half the time at 128 candidates per chunk).
-        score = np.concatenate([
-            _bunching(project(x[None, :], y[None, :], np.float32(x_ref), np.float32(y_ref),
-                              dd[i:i + _CHUNK], tt[i:i + _CHUNK]),
-                      bin_px, lo, n_bins, background_bins)
-            for i in range(0, len(dd), _CHUNK)])
-        i = int(np.argmax(score))
-        best_d, best_t = float(dd[i, 0]), float(tt[i, 0])
-        step_d = d_axis[1] - d_axis[0] if len(d_axis) > 1 else 0.0
-        step_t = t_axis[1] - t_axis[0] if len(t_axis) > 1 else 0.0
+        score = _grid_scores(x, dy, x_ref, d_axis, t_axis, bin_px, lo, n_bins, blocks)
+        i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+        best_d, best_t = float(d_axis[i]), float(t_axis[j])
+        step_d = float(d_axis[1] - d_axis[0]) if len(d_axis) > 1 else 0.0
+        step_t = float(t_axis[1] - t_axis[0]) if len(t_axis) > 1 else 0.0
         d_axis = np.linspace(max(best_d - 1.5 * step_d, 0.0),
-                             min(best_d + 1.5 * step_d, d_max), 7)
-        t_axis = np.linspace(best_t - 1.5 * step_t, best_t + 1.5 * step_t, 7)
+                             min(best_d + 1.5 * step_d, d_max), 7, dtype=np.float32)
+        t_axis = np.linspace(best_t - 1.5 * step_t, best_t + 1.5 * step_t, 7,
+                             dtype=np.float32)
     return Pencil(x_ref, y_ref, best_d, best_t)
 
 
