@@ -282,30 +282,77 @@ def pencil_clusters(clusters: StripClusters, pencil: Pencil, width_px: int,
     return rows, spacing
 
 
-def _alternate(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref: float,
-               d: float, t: float, iterations: int) -> tuple[float, float, np.ndarray]:
-    """The alternating least squares of :func:`fit_pencil` on flat point arrays."""
-    c = np.zeros(n)
+def _line_params(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref: float,
+                 d: float) -> tuple[float, np.ndarray, float] | None:
+    """Best ``t`` and ``c_r`` for a fixed ``d``, and the sum of squared residuals: the
+    model is linear in them.
+
+    ``x = c_r * g - dy * (d * x_ref + t)`` with ``g = 1 + d * dy``; eliminating each
+    ``c_r`` (its own normal equation) leaves one equation in ``t``. None when the
+    points fix no direction (all on the reference row)."""
+    g = 1.0 + d * dy
+    w = np.maximum(np.bincount(row, g * g, n), 1e-12)  # sum of g^2 per row
+    # c_r = (sum g (x + dy (d x_ref + t))) / w: write it as c0 + t c1
+    c0 = np.bincount(row, g * (x + dy * d * x_ref), n) / w
+    c1 = np.bincount(row, g * dy, n) / w
+    # residual x - c_r g + dy (d x_ref + t) = e0 + t e1
+    e0 = x - c0[row] * g + dy * d * x_ref
+    e1 = dy - c1[row] * g
+    den = float(e1 @ e1)
+    if den <= 1e-12 * max(float(dy @ dy), 1e-12):
+        return None
+    t = -float(e0 @ e1) / den
+    e0 += t * e1
+    return t, c0 + t * c1, float(e0 @ e0)
+
+
+def _solve_pencil(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref: float,
+                  d: float, t: float, iterations: int) -> tuple[float, float, np.ndarray]:
+    """The least squares of :func:`fit_pencil` on flat point arrays, by Gauss-Newton.
+
+    Unknowns ``c_1..c_R, d, t``; the residual of point i of row r is
+    ``x_i - c_r g_i + dy_i (d x_ref + t)``. Its Jacobian is ``g_i`` in ``c_r``,
+    ``dy_i (c_r - x_ref)`` in ``d`` and ``dy_i`` in ``t``; the normal equations
+    are diagonal in the ``c_r``, so they are eliminated (Schur complement) and each
+    step is a 2 x 2 solve for ``(d, t)``. The ``c_r`` and ``t`` are then re-solved
+    exactly for the new ``d`` (:func:`_line_params`). ``d`` stays >= 0 (the VP above
+    the reference row). With one row only ``c_r`` and ``t`` are determined and
+    ``d`` keeps its starting value."""
+    best = _line_params(x, dy, row, n, x_ref, d)
+    if best is None:
+        return float(d), float(t), np.bincount(row, x, n) / np.maximum(np.bincount(row, None, n), 1)
+    t, c, current = best
+    if n == 1:
+        return float(d), float(t), c
     for _ in range(iterations):
-        g = 1.0 + d * dy  # x = c * g - dy * (d * x_ref + t)
-        c = (np.bincount(row, (x + dy * (d * x_ref + t)) * g, n)
-             / np.maximum(np.bincount(row, g * g, n), 1e-12))
-        # x - c = d * u - t * dy with u = dy * (c - x_ref): linear in (d, t)
-        u, r = dy * (c[row] - x_ref), x - c[row]
-        suu, sud, sdd = float(u @ u), float(u @ dy), float(dy @ dy)
-        sur, sdr = float(u @ r), float(dy @ r)
-        if sdd <= 1e-12:
-            break  # all points on the reference row: no direction to fit
-        if n == 1:  # one line fixes its slope d (c - x_ref) - t, not d and t: keep d
-            t = (d * sud - sdr) / sdd
-            continue
-        det = suu * sdd - sud * sud  # the 2 x 2 normal equations
-        if det <= 1e-12 * suu * sdd:
+        g = 1.0 + d * dy
+        r = x - c[row] * g + dy * (d * x_ref + t)
+        jd, jt = dy * (c[row] - x_ref), -dy  # derivative of the model in d and t
+        w = np.maximum(np.bincount(row, g * g, n), 1e-12)
+        bd, bt = np.bincount(row, g * jd, n), np.bincount(row, g * jt, n)
+        rc = np.bincount(row, g * r, n)
+        # (C - B^T A^-1 B) [dd, dt] = J_p^T r - B^T A^-1 J_c^T r
+        s_dd = float(jd @ jd) - float(bd @ (bd / w))
+        s_dt = float(jd @ jt) - float(bd @ (bt / w))
+        s_tt = float(jt @ jt) - float(bt @ (bt / w))
+        rhs_d = float(jd @ r) - float(bd @ (rc / w))
+        rhs_t = float(jt @ r) - float(bt @ (rc / w))
+        det = s_dd * s_tt - s_dt * s_dt
+        if det <= 1e-12 * max(s_dd * s_tt, 1e-300):
             break  # the rows are one line: the VP is not determined
-        d = (sur * sdd - sdr * sud) / det
-        t = (sur * sud - sdr * suu) / det
-        if d < 0.0:  # the VP stays above the reference row: best t at d = 0
-            d, t = 0.0, -sdr / sdd
+        step_d = (rhs_d * s_tt - rhs_t * s_dt) / det
+        for _halving in range(8):  # a step that does not lower the cost is halved
+            d_new = max(d + step_d, 0.0)
+            fit = _line_params(x, dy, row, n, x_ref, d_new)
+            if fit is not None and fit[2] <= current:
+                break
+            step_d *= 0.5
+        else:
+            break
+        d_old, d = d, d_new
+        t, c, current = fit
+        if abs(d - d_old) * float(np.abs(dy).max()) * float(np.abs(c - x_ref).max()) < 1e-3:
+            break  # converged: the change moves no point by a thousandth of a pixel
     return float(d), float(t), c
 
 
@@ -317,9 +364,11 @@ def fit_pencil(rows: list[RowCluster], pencil: Pencil, spacing_ref_px: float | N
     Row r is ``x = c_r + (y - y_ref) * (d * (c_r - x_ref) - t)``, the line through the
     VP ``(d, t)`` that crosses the reference row at ``c_r``. The horizontal residuals
     of all rows' points are minimised (the paper's least squares of x on y, for all
-    rows at once) by alternating two linear problems: the ``c_r`` for a given VP, and
-    the VP for given ``c_r``. Sparse rows borrow their direction from the whole
-    pencil instead of from their own few points. With a single row only ``c_r`` and
+    rows at once) by Gauss-Newton steps in the VP's ``d``, with ``t`` and the
+    ``c_r``, in which the model is linear, solved exactly at each ``d``
+    (``_solve_pencil``); ``iterations`` bounds the steps, 3 or 4 are typical. Sparse
+    rows borrow their direction from the whole pencil instead of from their own few
+    points. With a single row only ``c_r`` and
     ``t`` are determined; ``d`` keeps its starting value.
 
     With ``spacing_ref_px`` (the row spacing on the reference row), the pencil is
@@ -342,7 +391,7 @@ def fit_pencil(rows: list[RowCluster], pencil: Pencil, spacing_ref_px: float | N
     y = np.concatenate([r.y for r in rows])
     row = np.repeat(np.arange(len(rows)), sizes)
     n = len(rows)
-    d, t, c = _alternate(x, y - y_ref, row, n, x_ref, pencil.d, pencil.t, iterations)
+    d, t, c = _solve_pencil(x, y - y_ref, row, n, x_ref, pencil.d, pencil.t, iterations)
     if spacing_ref_px is not None:
         dy = y - y_ref
         resid = np.abs(x - c[row] - dy * (d * (c[row] - x_ref) - t))
@@ -350,7 +399,7 @@ def fit_pencil(rows: list[RowCluster], pencil: Pencil, spacing_ref_px: float | N
         keep |= (2 * np.bincount(row, keep, n) < sizes)[row]  # too few left: keep all
         if not keep.all():
             x, y, row = x[keep], y[keep], row[keep]
-            d, t, c = _alternate(x, y - y_ref, row, n, x_ref, d, t, iterations)
+            d, t, c = _solve_pencil(x, y - y_ref, row, n, x_ref, d, t, iterations)
     split = np.cumsum(np.bincount(row, minlength=n))[:-1]
     kept = [RowCluster(xs, ys) for xs, ys in zip(np.split(x, split), np.split(y, split),
                                                   strict=True)]

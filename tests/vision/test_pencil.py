@@ -134,6 +134,37 @@ def test_fit_pencil_is_exact_on_exact_points():
         assert r.residual_px < 1e-3
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_fit_pencil_reaches_the_least_squares_optimum_of_noisy_rows(seed):
+    # Against a general solver on the same model: a fit that stops early (as
+    # alternating between the crossings and the VP does) leaves the optimum by pixels.
+    from scipy.optimize import least_squares
+
+    rng = np.random.default_rng(seed)
+    lines = rows_through(rng.uniform(150, 490), rng.uniform(-400, -60),
+                         list(np.sort(rng.uniform(-300, 940, rng.integers(2, 6)))))
+    rows = []
+    for xt, xb in lines:
+        y = np.sort(rng.choice(STRIP_Y, rng.integers(6, len(STRIP_Y)), replace=False))
+        rows.append(RowCluster(xt + (xb - xt) * y / (H - 1) + rng.normal(0, 3.0, len(y)), y))
+    start = Pencil(W / 2, 240.0, 1 / 600.0, 0.0)
+    fitted, crossings, kept = fit_pencil(rows, start)
+
+    def residuals(p: np.ndarray) -> np.ndarray:
+        d, t, c = p[0], p[1], p[2:]
+        return np.concatenate([r.x - (c[i] + (r.y - 240.0) * (d * (c[i] - W / 2) - t))
+                               for i, r in enumerate(rows)])
+
+    ref = least_squares(residuals, np.r_[fitted.d, fitted.t, crossings], x_scale="jac",
+                        xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    ours = float(np.sum(residuals(np.r_[fitted.d, fitted.t, crossings]) ** 2))
+    assert ours <= 2.0 * ref.cost * (1 + 1e-6) + 1e-9  # least_squares' cost is half the sum
+    for got, want in zip(pencil_row_lines(fitted, crossings, kept, H),
+                         pencil_row_lines(Pencil(W / 2, 240.0, ref.x[0], ref.x[1]), ref.x[2:],
+                                          rows, H), strict=True):
+        assert (got.x_top, got.x_bottom) == pytest.approx((want.x_top, want.x_bottom), abs=0.01)
+
+
 def test_too_few_points_give_no_vanishing_point():
     assert find_vanishing_point(np.array([1.0, 2.0, 3.0]), np.array([5.0, 9.0, 20.0]), W) is None
     assert find_vanishing_point(np.arange(10.0), np.full(10, 100.0), W) is None
