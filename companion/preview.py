@@ -68,6 +68,7 @@ class Preview:
     def __init__(self, host: str = "127.0.0.1", port: int = 8080, max_fps: float = 10.0
                  ) -> None:
         self._lock = threading.Lock()
+        self._closing = threading.Event()
         self._latest: tuple[np.ndarray, Any, Any, dict[str, Any]] | None = None
         self._seq = 0
         self.max_fps = max_fps
@@ -127,12 +128,14 @@ class Preview:
                 "heading_err_deg": est.heading_err_deg, "confidence": est.confidence,
                 "speed_m_s": out.command.speed_m_s, **st}
 
-    def _jpeg(self) -> tuple[int, bytes] | None:
+    def _jpeg(self, last_seq: int) -> tuple[int, bytes] | None:
+        """The newest frame as (seq, JPEG bytes); None when there is none newer than
+        ``last_seq`` (a stream waiting for the loop must not re-encode the same frame)."""
         from companion.record import annotate
 
         with self._lock:
             latest, seq = self._latest, self._seq
-        if latest is None:
+        if latest is None or seq == last_seq:
             return None
         image, det, out, st = latest
         pic = annotate(image, det, out, st.get("link", "")) if det is not None else image
@@ -146,9 +149,11 @@ class Preview:
         handler.end_headers()
         last = -1
         try:
-            while True:
-                got = self._jpeg()
-                if got is None or got[0] == last:
+            # Until close(): a handler left running at interpreter exit could be stopped
+            # inside OpenCV's encoder, which aborts the process.
+            while not self._closing.is_set():
+                got = self._jpeg(last)
+                if got is None:
                     time.sleep(0.02)
                     continue
                 last, jpg = got
@@ -160,6 +165,7 @@ class Preview:
             return  # the browser went away
 
     def close(self) -> None:
+        self._closing.set()  # ends the streams too, not only the accepting loop
         self.server.shutdown()
         self.server.server_close()
 

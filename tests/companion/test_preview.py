@@ -110,3 +110,22 @@ def test_preview_is_read_only_and_local(running):
     assert e.value.code == 501  # no control endpoints at all
     with pytest.raises(urllib.error.HTTPError):
         urllib.request.urlopen(f"http://{host}:{port}/arm", timeout=5)
+
+
+def test_close_ends_a_stream_whose_client_stays_connected():
+    # A handler streaming to a client that never hangs up must end on close(): left
+    # running to interpreter exit, it can be stopped inside OpenCV and abort the process.
+    before = set(threading.enumerate())
+    preview = Preview("127.0.0.1", free_tcp_port())
+    preview.publish(np.full((48, 64, 3), 90, np.uint8), None, None, {})
+    host, port = preview.address
+    r = urllib.request.urlopen(f"http://{host}:{port}/stream.mjpg", timeout=5)
+    assert b"\xff\xd8" in r.read(100)  # a JPEG came through
+    time.sleep(0.2)
+    assert preview.served_frames == 1  # no new frame published: nothing re-sent
+    preview.close()
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline and set(threading.enumerate()) - before:
+        time.sleep(0.05)
+    assert not set(threading.enumerate()) - before
+    r.close()
