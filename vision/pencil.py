@@ -368,8 +368,8 @@ def fit_pencil(rows: list[RowCluster], pencil: Pencil, spacing_ref_px: float | N
     ``c_r``, in which the model is linear, solved exactly at each ``d``
     (``_solve_pencil``); ``iterations`` bounds the steps, 3 or 4 are typical. Sparse
     rows borrow their direction from the whole pencil instead of from their own few
-    points. With a single row only ``c_r`` and
-    ``t`` are determined; ``d`` keeps its starting value.
+    points. With a single row only ``c_r`` and ``t`` are determined; ``d`` keeps its
+    starting value.
 
     With ``spacing_ref_px`` (the row spacing on the reference row), the pencil is
     fitted once more without the points farther from their line than
