@@ -87,10 +87,13 @@ _CHUNK_ELEMENTS = 1 << 14  # projections scored at once (see _grid_scores)
 
 
 def _block_matrix(n_bins: int, block_bins: int) -> np.ndarray:
-    """(n_bins, n_bins // block_bins) float32 0/1 matrix that sums whole blocks of bins."""
+    """(n_bins, n_bins // block_bins) float32 matrix that sums whole blocks of bins,
+    scaled by ``1 / sqrt(block_bins)`` so that the squared block sums come out divided
+    by the block size (the background term of :func:`_bunching`)."""
     n_blocks = n_bins // block_bins
     m = np.zeros((n_bins, n_blocks), np.float32)
-    m[np.arange(n_blocks * block_bins), np.repeat(np.arange(n_blocks), block_bins)] = 1.0
+    m[np.arange(n_blocks * block_bins), np.repeat(np.arange(n_blocks), block_bins)] = \
+        1.0 / np.sqrt(block_bins)
     return m
 
 
@@ -99,7 +102,7 @@ def _bunching(bins: np.ndarray, n_bins: int, blocks: np.ndarray) -> np.ndarray:
 
     ``sum(h**2) - sum(H**2) / background_bins``, where h is the [1, 2, 1]-smoothed
     histogram and H the same counts in blocks of ``background_bins`` bins (``blocks``
-    is the :func:`_block_matrix` that sums them): the coincidences beyond those the
+    is the :func:`_block_matrix` that sums and scales them): the coincidences beyond those the
     frame's large-scale point density predicts. A uniform scatter scores about 0 at
     any VP, so a VP that merely squeezes the points together (a far VP does it to the
     points below the reference row, a near one to those above it) gains nothing; only
@@ -115,9 +118,7 @@ def _bunching(bins: np.ndarray, n_bins: int, blocks: np.ndarray) -> np.ndarray:
     smooth += hist[:, :-2]
     smooth += hist[:, 2:]
     big = smooth @ blocks  # a matrix product sums the blocks faster than a reshape
-    background_bins = n_bins // blocks.shape[1] if blocks.shape[1] else 1
-    return (np.einsum("ij,ij->i", smooth, smooth)
-            - np.einsum("ij,ij->i", big, big) / np.float32(background_bins))
+    return np.einsum("ij,ij->i", smooth, smooth) - np.einsum("ij,ij->i", big, big)
 
 
 def _grid_scores(x: np.ndarray, dy: np.ndarray, x_ref: float, d_axis: np.ndarray,
@@ -314,7 +315,7 @@ def _solve_pencil(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref:
     ``x_i - c_r g_i + dy_i (d x_ref + t)``. Its Jacobian is ``g_i`` in ``c_r``,
     ``dy_i (c_r - x_ref)`` in ``d`` and ``dy_i`` in ``t``; the normal equations
     are diagonal in the ``c_r``, so they are eliminated (Schur complement) and each
-    step is a 2 x 2 solve for ``(d, t)``. The ``c_r`` and ``t`` are then re-solved
+    step in ``d`` is a scalar division. The ``c_r`` and ``t`` are then re-solved
     exactly for the new ``d`` (:func:`_line_params`). ``d`` stays >= 0 (the VP above
     the reference row). With one row only ``c_r`` and ``t`` are determined and
     ``d`` keeps its starting value."""
@@ -327,20 +328,19 @@ def _solve_pencil(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref:
     for _ in range(iterations):
         g = 1.0 + d * dy
         r = x - c[row] * g + dy * (d * x_ref + t)
-        jd, jt = dy * (c[row] - x_ref), -dy  # derivative of the model in d and t
+        jd = dy * (c[row] - x_ref)  # derivative of the model in d (in t it is -dy)
+        # The c_r and t are optimal for this d, so r is orthogonal to their directions
+        # and the step is jd.r over the part of jd outside them: the Schur complement
+        # of the normal equations, whose c-block is diagonal (w).
         w = np.maximum(np.bincount(row, g * g, n), 1e-12)
-        bd, bt = np.bincount(row, g * jd, n), np.bincount(row, g * jt, n)
-        rc = np.bincount(row, g * r, n)
-        # (C - B^T A^-1 B) [dd, dt] = J_p^T r - B^T A^-1 J_c^T r
+        bd, bt = np.bincount(row, g * jd, n), np.bincount(row, g * dy, n)
         s_dd = float(jd @ jd) - float(bd @ (bd / w))
-        s_dt = float(jd @ jt) - float(bd @ (bt / w))
-        s_tt = float(jt @ jt) - float(bt @ (bt / w))
-        rhs_d = float(jd @ r) - float(bd @ (rc / w))
-        rhs_t = float(jt @ r) - float(bt @ (rc / w))
+        s_dt = float(jd @ dy) - float(bd @ (bt / w))
+        s_tt = float(dy @ dy) - float(bt @ (bt / w))
         det = s_dd * s_tt - s_dt * s_dt
         if det <= 1e-12 * max(s_dd * s_tt, 1e-300):
             break  # the rows are one line: the VP is not determined
-        step_d = (rhs_d * s_tt - rhs_t * s_dt) / det
+        step_d = float(jd @ r) * s_tt / det
         for _halving in range(8):  # a step that does not lower the cost is halved
             d_new = max(d + step_d, 0.0)
             fit = _line_params(x, dy, row, n, x_ref, d_new)
