@@ -51,7 +51,10 @@ def _check_type(section: str, key: str, value: Any, hint: Any) -> Any:
             raise ConfigError(f"{where}: expected a list")
         args = get_args(hint)
         item = args[0] if args else Any
-        return tuple(_check_type(section, key, v, item) for v in value)
+        try:
+            return tuple(_check_type(section, key, v, item) for v in value)
+        except ConfigError as e:  # name the whole list the user wrote, then the item
+            raise ConfigError(f"{where}: {str(e).split(': ', 1)[-1]} in every item") from None
     if hint is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{where}: expected true or false")
