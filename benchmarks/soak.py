@@ -23,12 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.demo import Scenario, _companion, free_udp_port
-from sim.autopilot import SimAutopilot
-from sim.boat import Boat, BoatParams, BoatState
-from sim.clock import SimClock
-from sim.world import FieldPlacement
-from vision import DetectorConfig
+from paddypilot.companion.demo import Scenario, _companion, free_udp_port
+from paddypilot.sim.autopilot import SimAutopilot
+from paddypilot.sim.boat import Boat, BoatParams, BoatState
+from paddypilot.sim.clock import SimClock
+from paddypilot.sim.world import FieldPlacement
+from paddypilot.vision import DetectorConfig
 
 
 def rss_mb() -> float:

@@ -1,5 +1,5 @@
-"""``python -m companion`` is the ``paddypilot`` command."""
+"""``python -m paddypilot.companion`` is the ``paddypilot`` command too."""
 
-from companion.cli import main
+from paddypilot.companion.cli import main
 
 raise SystemExit(main())

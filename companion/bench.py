@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from sim.dataset import synth_frames
-from vision import CropRowDetector, DetectorConfig
-from vision.indices import exg
-from vision.threshold import histogram, otsu3
+from paddypilot.sim.dataset import synth_frames
+from paddypilot.vision import CropRowDetector, DetectorConfig
+from paddypilot.vision.indices import exg
+from paddypilot.vision.threshold import histogram, otsu3
 
 
 @dataclass(frozen=True)

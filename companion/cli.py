@@ -7,7 +7,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from sim.levels import LEVELS
+from paddypilot.sim.levels import LEVELS
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -51,7 +51,7 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:
-    from sim.dataset import SynthCamera, synth_dataset
+    from paddypilot.sim.dataset import SynthCamera, synth_dataset
 
     if args.n < 1:
         raise SystemExit("synth: --n must be >= 1")
@@ -68,7 +68,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 def image_paths(inputs: Sequence[Path]) -> list[Path]:
     """Files as given, and the images inside folders (sorted); missing paths kept so
     that they are reported as unreadable, not silently dropped."""
-    from companion.sources import IMAGE_SUFFIXES
+    from paddypilot.companion.sources import IMAGE_SUFFIXES
 
     out: list[Path] = []
     for p in inputs:
@@ -80,9 +80,9 @@ def image_paths(inputs: Sequence[Path]) -> list[Path]:
 
 
 def _add_detector_options(p: argparse.ArgumentParser, many_methods: bool = False) -> None:
-    from vision import METHODS
-    from vision.detector import CLUSTERINGS
-    from vision.indices import INDICES
+    from paddypilot.vision import METHODS
+    from paddypilot.vision.detector import CLUSTERINGS
+    from paddypilot.vision.indices import INDICES
 
     if many_methods:
         p.add_argument("--method", action="append", choices=METHODS, dest="methods",
@@ -105,10 +105,10 @@ def detector_config(args: argparse.Namespace, method: str | None = None):  # typ
     """DetectorConfig from --config, then --method / --index / --clustering on top."""
     from dataclasses import replace
 
-    from companion.config import load_config
+    from paddypilot.companion.config import load_config
 
     cfg = load_config(args.config).detector if args.config else None
-    from vision import DetectorConfig
+    from paddypilot.vision import DetectorConfig
 
     cfg = cfg or DetectorConfig()
     overrides = {}
@@ -144,8 +144,8 @@ def _cmd_detect(args: argparse.Namespace) -> int:
 
     import cv2
 
-    from vision import CropRowDetector
-    from vision.overlay import draw_detection
+    from paddypilot.vision import CropRowDetector
+    from paddypilot.vision.overlay import draw_detection
 
     cfg = detector_config(args)
     if args.overlay:
@@ -196,7 +196,7 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from companion.evaluate import evaluate, format_table
+    from paddypilot.companion.evaluate import evaluate, format_table
 
     methods = args.methods or ["otsu3", "otsu2"]
     try:
@@ -233,7 +233,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 def _cmd_bench(args: argparse.Namespace) -> int:
     import json
 
-    from companion.bench import format_bench, run_bench
+    from paddypilot.companion.bench import format_bench, run_bench
 
     r = run_bench(args.size[0], args.size[1], args.frames, args.level)
     print(json.dumps(r, indent=1) if args.json else format_bench(r))
@@ -242,7 +242,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 # -- calibrate -----------------------------------------------------------------------------
 def _add_calibrate(sub: argparse._SubParsersAction) -> None:
-    from companion import calibrate
+    from paddypilot.companion import calibrate
 
     p = sub.add_parser(
         "calibrate", help="camera intrinsics from chessboard photos -> [camera] TOML",
@@ -260,7 +260,7 @@ def _add_calibrate(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from companion.calibrate import calibrate, camera_section
+    from paddypilot.companion.calibrate import calibrate, camera_section
 
     try:
         c = calibrate(image_paths(args.images), args.board[0], args.board[1],
@@ -331,9 +331,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 def _cmd_run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from companion.config import Config, ConfigError, load_config
-    from companion.link import MavLink
-    from companion.run import (
+    from paddypilot.companion.config import Config, ConfigError, load_config
+    from paddypilot.companion.link import MavLink
+    from paddypilot.companion.run import (
         Companion,
         RunConfig,
         header,
@@ -341,10 +341,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         link_config,
         new_log_path,
     )
-    from companion.sources import open_source
-    from companion.telemetry_log import TelemetryLog
-    from guidance import GuidanceConfig
-    from vision import DetectorConfig
+    from paddypilot.companion.sources import open_source
+    from paddypilot.companion.telemetry_log import TelemetryLog
+    from paddypilot.guidance import GuidanceConfig
+    from paddypilot.vision import DetectorConfig
 
     cfg = load_config(args.config) if args.config else Config(DetectorConfig(), None,
                                                               GuidanceConfig(), RunConfig())
@@ -359,7 +359,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     link = MavLink(link_config(run, log_path))
     try:
         source = open_source(run.source, fps=run.source_fps, loop=run.loop_source,
-                             pose_provider=link.vehicle.pose)
+                             pose_provider=link.vehicle.latest)
     except ValueError as e:
         link.close()
         raise SystemExit(f"run: {e}") from None
@@ -376,11 +376,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     comp = Companion(run, source, link, camera, cfg.detector, cfg.guidance, log=log,
                      status_stream=None if args.quiet else sys.stderr)
     if args.record or run.record:
-        from companion.record import VideoRecorder
+        from paddypilot.companion.record import VideoRecorder
 
         comp.recorder = VideoRecorder(log_path, fps=run.source_fps or 10.0)
     if args.preview:
-        from companion.preview import Preview, parse_address
+        from paddypilot.companion.preview import Preview, parse_address
 
         try:
             host, port = parse_address(args.preview)
@@ -411,8 +411,8 @@ def _add_config(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_config(args: argparse.Namespace) -> int:
-    from companion.config import load_config
-    from companion.config_template import template
+    from paddypilot.companion.config import load_config
+    from paddypilot.companion.config_template import template
 
     if args.init is not None:
         if str(args.init) == "-":
@@ -431,7 +431,7 @@ def _cmd_config(args: argparse.Namespace) -> int:
 
 # -- replay ------------------------------------------------------------------------------------
 def _add_replay(sub: argparse._SubParsersAction) -> None:
-    from companion import replay
+    from paddypilot.companion import replay
 
     p = sub.add_parser(
         "replay", help="detection and guidance offline on a recorded video or frame folder",
@@ -453,14 +453,14 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from companion.config import load_config
-    from companion.replay import recorded_frames, replay
-    from guidance import GuidanceConfig
-    from vision import DetectorConfig
+    from paddypilot.companion.config import load_config
+    from paddypilot.companion.replay import recorded_frames, replay
+    from paddypilot.guidance import GuidanceConfig
+    from paddypilot.vision import DetectorConfig
 
     cfg = load_config(args.config) if args.config else None
     if args.synthetic_camera:
-        from sim.world import synthetic_camera
+        from paddypilot.sim.world import synthetic_camera
 
         camera = synthetic_camera()
     elif cfg is not None and cfg.camera is not None:
@@ -501,7 +501,7 @@ def _add_report(sub: argparse._SubParsersAction) -> None:
 def _cmd_report(args: argparse.Namespace) -> int:
     import json
 
-    from companion.report import build_report, summarise_log
+    from paddypilot.companion.report import build_report, summarise_log
 
     out = args.out or args.log.with_suffix(".report")
     try:
@@ -523,7 +523,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 # -- demo ------------------------------------------------------------------------------------
 def _add_demo(sub: argparse._SubParsersAction) -> None:
-    from companion import demo
+    from paddypilot.companion import demo
 
     p = sub.add_parser(
         "demo", help="the whole loop on a laptop: simulated boat, camera and autopilot",
@@ -556,7 +556,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 def _cmd_demo(args: argparse.Namespace) -> int:
     import json
 
-    from companion.demo import Scenario, format_summary, run_builtin, run_external
+    from paddypilot.companion.demo import Scenario, format_summary, run_builtin, run_external
 
     try:
         sc = Scenario(level=args.level, distance_m=args.distance, speed_m_s=args.speed,
@@ -604,10 +604,10 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     import signal
     import time
 
-    from sim.autopilot import SimAutopilot
-    from sim.boat import Boat, BoatParams, BoatState
-    from sim.clock import SimClock
-    from sim.world import load_field
+    from paddypilot.sim.autopilot import SimAutopilot
+    from paddypilot.sim.boat import Boat, BoatParams, BoatState
+    from paddypilot.sim.clock import SimClock
+    from paddypilot.sim.world import load_field
 
     try:
         placement = load_field(args.field)
@@ -649,7 +649,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from companion.config import ConfigError
+    from paddypilot.companion.config import ConfigError
 
     args = build_parser().parse_args(argv)
     try:

@@ -113,17 +113,17 @@ class Config:
 
 
 def _section_types() -> dict[str, type]:
-    from vision import DetectorConfig
+    from paddypilot.vision import DetectorConfig
 
     types_: dict[str, type] = {"detector": DetectorConfig}
     try:
-        from guidance.config import CameraConfig, GuidanceConfig
+        from paddypilot.guidance.config import CameraConfig, GuidanceConfig
 
         types_ |= {"camera": CameraConfig, "guidance": GuidanceConfig}
     except ImportError:  # pragma: no cover - during bootstrap of the package
         pass
     try:
-        from companion.run import RunConfig
+        from paddypilot.companion.run import RunConfig
 
         types_["run"] = RunConfig
     except ImportError:  # pragma: no cover

@@ -60,9 +60,9 @@ def section_text(name: str, cls: type, required_note: str = "") -> str:
 
 
 def template() -> str:
-    from companion.run import RunConfig
-    from guidance.config import CameraConfig, GuidanceConfig
-    from vision import DetectorConfig
+    from paddypilot.companion.run import RunConfig
+    from paddypilot.guidance.config import CameraConfig, GuidanceConfig
+    from paddypilot.vision import DetectorConfig
 
     parts = [
         "# paddypilot.toml: every option with its default. Check it with",

@@ -26,15 +26,15 @@ from typing import Any
 
 import numpy as np
 
-from companion.clock import RealClock
-from companion.link import ARDUPILOT_ROVER_GUIDED, LinkConfig, MavLink
-from companion.run import Companion, RunConfig, header
-from companion.synthetic import SyntheticCameraSource
-from companion.telemetry_log import TelemetryLog
-from guidance import GuidanceConfig
-from sim.clock import SimClock
-from sim.world import FieldPlacement
-from vision import DetectorConfig
+from paddypilot.companion.clock import RealClock
+from paddypilot.companion.link import ARDUPILOT_ROVER_GUIDED, LinkConfig, MavLink
+from paddypilot.companion.run import Companion, RunConfig, header
+from paddypilot.companion.synthetic import SyntheticCameraSource
+from paddypilot.companion.telemetry_log import TelemetryLog
+from paddypilot.guidance import GuidanceConfig
+from paddypilot.sim.clock import SimClock
+from paddypilot.sim.world import FieldPlacement
+from paddypilot.vision import DetectorConfig
 
 #: Errors before this much travel are the acquisition transient, not tracking (issue 6).
 SETTLE_DISTANCE_M = 3.0
@@ -143,7 +143,7 @@ def _companion(sc: Scenario, placement: FieldPlacement, mavlink: str, clock, out
     run = RunConfig(source="synthetic:", mavlink=mavlink, allow_mode_change=True,
                     log_dir=str(out))
     link = MavLink(LinkConfig(connection=mavlink), clock)
-    source = SyntheticCameraSource(placement, link.vehicle.pose, fps=sc.camera_fps, clock=clock,
+    source = SyntheticCameraSource(placement, link.vehicle.latest, fps=sc.camera_fps, clock=clock,
                                    seed=sc.seed)
     guidance = GuidanceConfig(row_spacing_m=placement.row_spacing_m,
                               cruise_speed_m_s=sc.speed_m_s)
@@ -157,8 +157,8 @@ def _companion(sc: Scenario, placement: FieldPlacement, mavlink: str, clock, out
 def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
                 status=None) -> dict[str, Any]:  # type: ignore[no-untyped-def]
     """The scenario against the built-in simulated autopilot (lock step, simulated time)."""
-    from sim.autopilot import SimAutopilot
-    from sim.boat import Boat, BoatParams, BoatState
+    from paddypilot.sim.autopilot import SimAutopilot
+    from paddypilot.sim.boat import Boat, BoatParams, BoatState
 
     detector = detector or DetectorConfig()
     placement = FieldPlacement(row_spacing_m=sc.row_spacing_m, row_length_m=sc.distance_m,

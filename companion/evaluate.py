@@ -17,9 +17,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from sim.labels import Label, dataset_items
-from vision import CropRowDetector, DetectorConfig, central_line
-from vision.metrics import d_bar, match_rows
+from paddypilot.sim.labels import Label, dataset_items
+from paddypilot.vision import CropRowDetector, DetectorConfig, central_line
+from paddypilot.vision.metrics import d_bar, match_rows
 
 
 @dataclass
@@ -128,7 +128,7 @@ def score_pose(tally: Tally, det, label: Label) -> None:  # type: ignore[no-unty
     truth, cam = label.truth, label.camera
     if truth.get("xte_m") is None or not cam:
         return
-    from guidance import CameraModel, measure
+    from paddypilot.guidance import CameraModel, measure
 
     tally.pose_frames += 1
     if det.lane is None:

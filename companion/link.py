@@ -29,13 +29,15 @@ Setpoints are never acknowledged; their effect is seen in ATTITUDE / VFR_HUD.
 
 from __future__ import annotations
 
+import bisect
 import math
 import os
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from companion.clock import Clock, RealClock
+from paddypilot.companion.clock import Clock, RealClock
+from paddypilot.guidance import VehiclePose
 
 os.environ["MAVLINK20"] = "1"  # before pymavlink is imported anywhere through us
 
@@ -86,6 +88,64 @@ def mode_name(autopilot: int, vehicle_type: int, custom_mode: int) -> str:
     return table.get(custom_mode, str(custom_mode))
 
 
+#: Seconds of attitude and position kept to look up the pose at a frame's capture.
+POSE_HISTORY_S = 2.0
+
+
+class AutopilotTime:
+    """The autopilot's clock (``time_boot_ms``) mapped onto ours.
+
+    offset = min(arrival - boot time) over the last ``window`` messages: the least
+    delayed message best shows when the autopilot stamped it. A boot time that goes
+    back (a reboot) starts over."""
+
+    def __init__(self, window: int = 200) -> None:
+        self._offsets: deque[float] = deque(maxlen=window)
+        self._last_boot_s: float | None = None
+
+    def local(self, boot_ms: int, arrival_s: float) -> float:
+        boot_s = boot_ms / 1000.0
+        if self._last_boot_s is not None and boot_s < self._last_boot_s - 1.0:
+            self._offsets.clear()
+        self._last_boot_s = boot_s
+        self._offsets.append(arrival_s - boot_s)
+        return boot_s + min(self._offsets)
+
+
+class _Series:
+    """A short history of time-stamped samples (tuples), interpolated linearly."""
+
+    def __init__(self) -> None:
+        self.t: deque[float] = deque()
+        self.v: deque[tuple[float, ...]] = deque()
+
+    def add(self, t: float, values: tuple[float, ...]) -> None:
+        if self.t and t <= self.t[-1]:
+            if t < self.t[-1] - 1.0:  # a new timeline (autopilot rebooted)
+                self.t.clear()
+                self.v.clear()
+            else:
+                return
+        self.t.append(t)
+        self.v.append(values)
+        while self.t and self.t[0] < t - POSE_HISTORY_S:
+            self.t.popleft()
+            self.v.popleft()
+
+    def at(self, t: float) -> tuple[float, ...] | None:
+        """Values at ``t`` (clamped to the oldest and newest samples)."""
+        if not self.t:
+            return None
+        i = bisect.bisect_left(self.t, t)
+        if i == 0:
+            return self.v[0]
+        if i >= len(self.t):
+            return self.v[-1]
+        t0, t1 = self.t[i - 1], self.t[i]
+        a = (t - t0) / (t1 - t0)
+        return tuple(x0 + a * (x1 - x0) for x0, x1 in zip(self.v[i - 1], self.v[i], strict=True))
+
+
 @dataclass
 class VehicleState:
     """What the companion knows of the vehicle, from its messages."""
@@ -100,15 +160,23 @@ class VehicleState:
     heartbeats: int = 0
     yaw_deg: float | None = None
     yaw_rate_deg_s: float | None = None
+    roll_deg: float = 0.0
+    pitch_deg: float = 0.0
     attitude_t_s: float | None = None
     north_m: float | None = None
     east_m: float | None = None
+    vn_m_s: float = 0.0
+    ve_m_s: float = 0.0
     position_t_s: float | None = None
     groundspeed_m_s: float | None = None
     wp_speed_m_s: float | None = None
     boot_ms: int | None = None
     last_message_s: float | None = None
     params: dict[str, float] = field(default_factory=dict)
+    #: (roll, pitch, unwrapped yaw) and (north, east, vn, ve) by the time the autopilot
+    #: measured them, on our clock.
+    attitudes: _Series = field(default_factory=_Series, repr=False)
+    positions: _Series = field(default_factory=_Series, repr=False)
 
     @property
     def mode(self) -> str:
@@ -130,6 +198,21 @@ class VehicleState:
         if self.north_m is None or self.east_m is None or self.yaw_deg is None:
             return None
         return self.north_m, self.east_m, self.yaw_deg
+
+    def latest(self) -> VehiclePose | None:
+        """The newest pose with velocity and hull attitude, once both are known."""
+        if self.north_m is None or self.east_m is None or self.yaw_deg is None:
+            return None
+        return VehiclePose(self.north_m, self.east_m, self.yaw_deg, self.vn_m_s,
+                           self.ve_m_s, self.roll_deg, self.pitch_deg)
+
+    def pose_at(self, t_s: float) -> VehiclePose | None:
+        """The pose at ``t_s`` on our clock (a frame's capture), interpolated between the
+        autopilot's samples, which are stamped with its own measurement time."""
+        att, pos = self.attitudes.at(t_s), self.positions.at(t_s)
+        if att is None or pos is None:
+            return None
+        return VehiclePose(pos[0], pos[1], att[2] % 360.0, pos[2], pos[3], att[0], att[1])
 
 
 @dataclass(frozen=True)
@@ -162,6 +245,7 @@ class MavLink:
         self._next_connect_s = 0.0
         self._backoff_s = 0.0
         self._streams_requested_for: int | None = None
+        self._autopilot_time = AutopilotTime()
         self._t0 = self.clock()
         self.connect()
 
@@ -303,13 +387,23 @@ class MavLink:
             return
         v.last_message_s = now
         if kind == "ATTITUDE":
-            v.yaw_deg = math.degrees(msg.yaw) % 360.0
+            yaw = math.degrees(msg.yaw)
+            if v.attitudes.v:  # unwrapped, so that it interpolates across north
+                last = v.attitudes.v[-1][2]
+                yaw = last + (yaw - last + 180.0) % 360.0 - 180.0
+            v.yaw_deg = yaw % 360.0
             v.yaw_rate_deg_s = math.degrees(msg.yawspeed)
+            v.roll_deg, v.pitch_deg = math.degrees(msg.roll), math.degrees(msg.pitch)
             v.attitude_t_s = now
             v.boot_ms = msg.time_boot_ms
+            v.attitudes.add(self._autopilot_time.local(msg.time_boot_ms, now),
+                            (v.roll_deg, v.pitch_deg, yaw))
         elif kind == "LOCAL_POSITION_NED":
             v.north_m, v.east_m = float(msg.x), float(msg.y)
+            v.vn_m_s, v.ve_m_s = float(msg.vx), float(msg.vy)
             v.position_t_s = now
+            v.positions.add(self._autopilot_time.local(msg.time_boot_ms, now),
+                            (v.north_m, v.east_m, v.vn_m_s, v.ve_m_s))
         elif kind == "VFR_HUD":
             v.groundspeed_m_s = float(msg.groundspeed)
         elif kind == "PARAM_VALUE":

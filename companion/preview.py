@@ -131,7 +131,7 @@ class Preview:
     def _jpeg(self, last_seq: int) -> tuple[int, bytes] | None:
         """The newest frame as (seq, JPEG bytes); None when there is none newer than
         ``last_seq`` (a stream waiting for the loop must not re-encode the same frame)."""
-        from companion.record import annotate
+        from paddypilot.companion.record import annotate
 
         with self._lock:
             latest, seq = self._latest, self._seq

@@ -11,9 +11,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from guidance import GuidanceOutput
-from vision import Detection
-from vision.overlay import draw_detection
+from paddypilot.guidance import GuidanceOutput
+from paddypilot.vision import Detection
+from paddypilot.vision.overlay import draw_detection
 
 
 def annotate(img: np.ndarray, det: Detection, out: GuidanceOutput, state: str) -> np.ndarray:

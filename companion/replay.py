@@ -15,13 +15,13 @@ from pathlib import Path
 
 import cv2
 
-from companion.record import annotate
-from companion.run import frame_record
-from companion.sources import Frame, ImageFolderSource, VideoFileSource
-from companion.telemetry_log import TelemetryLog
-from guidance import CameraModel, Guidance, GuidanceConfig
-from sim.clock import SimClock
-from vision import CropRowDetector, DetectorConfig
+from paddypilot.companion.record import annotate
+from paddypilot.companion.run import frame_record
+from paddypilot.companion.sources import Frame, ImageFolderSource, VideoFileSource
+from paddypilot.companion.telemetry_log import TelemetryLog
+from paddypilot.guidance import CameraModel, Guidance, GuidanceConfig
+from paddypilot.sim.clock import SimClock
+from paddypilot.vision import CropRowDetector, DetectorConfig
 
 
 def recorded_frames(path: Path, fps: float | None) -> tuple[Iterator[Frame], float, int]:

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.telemetry_log import read_log
+from paddypilot.companion.telemetry_log import read_log
 
 STATE_COLOURS = {"tracking": "#d8f0d8", "coasting": "#fff2c0", "lost": "#f6d0d0",
                  "searching": "#e8e8e8"}
@@ -144,7 +144,7 @@ def build_report(path: str | Path, out: str | Path) -> Path:
     if len(poses):
         fig, ax = plt.subplots(figsize=(6, 8))
         if s["field"]:
-            from sim.world import FieldPlacement
+            from paddypilot.sim.world import FieldPlacement
 
             pl = FieldPlacement(**s["field"])
             for y in pl.layout.row_y_m - pl.lane_offset_m:

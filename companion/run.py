@@ -35,12 +35,19 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TextIO
 
-from companion.clock import Clock, RealClock
-from companion.link import ARDUPILOT_ROVER_GUIDED, OUTPUTS, LinkConfig, MavLink
-from companion.sources import FrameSource
-from companion.telemetry_log import TelemetryLog
-from guidance import CameraModel, Guidance, GuidanceConfig, GuidanceOutput, RowState
-from vision import CropRowDetector, Detection, DetectorConfig
+from paddypilot.companion.clock import Clock, RealClock
+from paddypilot.companion.link import ARDUPILOT_ROVER_GUIDED, OUTPUTS, LinkConfig, MavLink
+from paddypilot.companion.sources import FrameSource
+from paddypilot.companion.telemetry_log import TelemetryLog
+from paddypilot.guidance import (
+    CameraModel,
+    Guidance,
+    GuidanceConfig,
+    GuidanceOutput,
+    RowState,
+    VehiclePose,
+)
+from paddypilot.vision import CropRowDetector, Detection, DetectorConfig
 
 #: A live source that delivers nothing for this long counts as a failed camera.
 CAMERA_FAILED_S = 2.0
@@ -207,6 +214,7 @@ class Companion:
         self.preview = None  # companion.preview.Preview, when --preview is given
         self._fps_marks: list[float] = []
         self._lane_restores = 0
+        self._at_end_of_rows = False
 
     # -- rules ------------------------------------------------------------------------------
     def commanding_allowed(self) -> bool:
@@ -214,14 +222,15 @@ class Companion:
         return (not self.cfg.dry_run and self.link.heartbeat_fresh() and v.armed
                 and v.in_guidance_mode)
 
-    def _fresh_pose(self) -> tuple[float, float, float] | None:
-        """The vehicle's (north, east, yaw) if the autopilot reported it just now."""
+    def _pose(self, at_s: float | None = None) -> VehiclePose | None:
+        """The vehicle's pose at ``at_s`` (a frame's capture; None = the newest), if the
+        autopilot reported its attitude and position just now."""
         v = self.link.vehicle
         now = self.clock.now()
         if v.position_t_s is None or v.attitude_t_s is None or \
                 now - min(v.position_t_s, v.attitude_t_s) > POSE_FRESH_S:
             return None
-        return v.pose()
+        return v.latest() if at_s is None else v.pose_at(at_s)
 
     def _update_link_state(self) -> None:
         v = self.link.vehicle
@@ -292,12 +301,11 @@ class Companion:
                     CAMERA_FAILED_S and not self._camera_failed:
                 self._camera_failed = True
                 self._announce("PADDYPILOT CAMERA FAILED", "error")
-            if self._last_frame_t is None or \
-                    now - self._last_frame_t > self.guidance.config.lost_after_s:
-                # No frames: let guidance time out so that the rows are declared lost.
-                self._set_output(self.guidance.update(now, None, 1, 1), None)
         if self.clock.now() - self._last_command_t >= KEEPALIVE_PERIODS / self.cfg.command_rate_hz:
-            self._command()  # fill a gap between frames (or their absence)
+            # Fill a gap between frames (or their absence) with a command from the pose
+            # now; guidance declares the rows lost when no frame has shown them for long.
+            self._set_output(self.guidance.tick(self.clock.now(), self._pose()), None)
+            self._command()
         if now >= self._next_telemetry:
             self._telemetry()
             self._next_telemetry = now + 1.0 / self.cfg.telemetry_rate_hz
@@ -334,17 +342,21 @@ class Companion:
         else:
             err = None
         self.last_detection = det
-        pose = self._fresh_pose()
+        pose = self._pose(frame.t_capture_s)
         out = (self.guidance.update_from_rows(frame.t_capture_s, det.lane_rows, det.lane, w, h,
                                               pose)
-               if det else self.guidance.update(frame.t_capture_s, None, w, h, pose=pose))
+               if det else self.guidance.step(frame.t_capture_s, None, pose))
         if out.measurement is not None and \
                 out.measurement.confidence >= self.guidance.config.min_confidence:
             self.frames_with_lane += 1
         if self.guidance.lane_restores != self._lane_restores:
             self._lane_restores = self.guidance.lane_restores
             self._announce("PADDYPILOT OWN LANE FOUND AGAIN AFTER DRIFT", "notice")
-        self._set_output(out, det)
+        now_pose = self._pose()
+        # The command steers from where the vehicle is now (a lane line tracked in the
+        # local frame moves with it), not from where it was when the frame was taken.
+        self._set_output(self.guidance.tick(self.clock.now(), now_pose)
+                         if out.estimate.line and now_pose is not None else out, det)
         sent = None
         # A fresh result goes out at once if that keeps within the rate (10 % slack so a
         # camera at exactly the command rate triggers every frame).
@@ -354,7 +366,7 @@ class Companion:
             self.recorder.write(frame.image, det, out, self.link_state.value)
         if self.preview is not None:
             self.preview.publish(frame.image, det, out, self._preview_status())
-        self._log_frame(frame, det, out, sent, t0, err)
+        self._log_frame(frame, det, out, sent, t0, err, pose)
 
     def _set_output(self, out: GuidanceOutput, det: Detection | None) -> None:
         self.last_output = out
@@ -365,6 +377,10 @@ class Companion:
                 self._announce("PADDYPILOT ROWS ACQUIRED")
             elif new is RowState.LOST:
                 self._announce("PADDYPILOT ROWS LOST: STOPPING", "warning")
+        if out.end_of_rows != self._at_end_of_rows:
+            self._at_end_of_rows = out.end_of_rows
+            if out.end_of_rows:
+                self._announce("PADDYPILOT END OF ROWS: STOPPING", "notice")
 
     def _command(self, latency_base: tuple[float, float] | None = None
                  ) -> dict[str, Any] | None:
@@ -454,16 +470,17 @@ class Companion:
 
     # -- log and status -----------------------------------------------------------------------
     def _log_frame(self, frame, det: Detection | None, out: GuidanceOutput,  # type: ignore[no-untyped-def]
-                   sent: dict[str, Any] | None, t0: float, err: str | None) -> None:
+                   sent: dict[str, Any] | None, t0: float, err: str | None,
+                   pose: VehiclePose | None) -> None:
         if self.log is None:
             return
         v = self.link.vehicle
-        pose = v.pose()
         rec = frame_record(frame, det, out, (self.clock.now() - t0) * 1e3, self.clock.now(),
                            command=sent, link=self.link_state.value, mode=v.mode,
-                           armed=v.armed,
-                           pose=None if pose is None else dict(zip(
-                               ("north_m", "east_m", "yaw_deg"), pose, strict=True)))
+                           armed=v.armed, pose=None if pose is None else {
+                               k: round(getattr(pose, k), 4) for k in (
+                                   "north_m", "east_m", "yaw_deg", "roll_deg", "pitch_deg",
+                                   "vn_m_s", "ve_m_s")})
         if err:
             rec["error"] = err
         if not self.log.write(rec) and self.log.write_errors == 1:
@@ -540,7 +557,9 @@ def frame_record(frame, det: Detection | None, out: GuidanceOutput, processing_m
             "factors": {k: round(v, 3) for k, v in m.factors.items()}},
         "estimate": {"state": est.state.value, "heading_err_deg": est.heading_err_deg,
                      "xte_m": est.xte_m, "confidence": round(est.confidence, 4),
-                     "outlier": est.outlier},
+                     "outlier": est.outlier, "line": est.line,
+                     "rows_left_m": None if out.rows_left_m is None
+                     else round(out.rows_left_m, 3), "crab_deg": round(out.crab_deg, 3)},
         "planned": {"heading_change_deg": round(out.command.heading_change_deg, 3),
                     "yaw_rate_deg_s": round(out.command.yaw_rate_deg_s, 3),
                     "speed_m_s": round(out.command.speed_m_s, 3)},

@@ -33,7 +33,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from companion.clock import Clock, RealClock
+from paddypilot.companion.clock import Clock, RealClock
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm", ".mjpeg", ".mjpg")
@@ -359,7 +359,7 @@ def open_source(spec: str, *, fps: float | None = None, loop: bool = False,
                 expected_size: tuple[int, int] | None = None) -> FrameSource:
     """The source named by ``spec`` (see the module docstring)."""
     if spec.startswith("synthetic:") or spec == "synthetic":
-        from companion.synthetic import SyntheticCameraSource
+        from paddypilot.companion.synthetic import SyntheticCameraSource
 
         if pose_provider is None:
             raise ValueError("synthetic: needs the vehicle pose from the MAVLink link")

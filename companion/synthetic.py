@@ -1,6 +1,7 @@
 """The synthetic camera as a frame source: renders what the vehicle would see from the pose
-the autopilot reports over MAVLink (LOCAL_POSITION_NED + ATTITUDE), so the same loop runs
-against the built-in simulator and against a real SITL."""
+the autopilot reports over MAVLink (LOCAL_POSITION_NED + ATTITUDE, roll and pitch
+included: the camera moves with the hull), so the same loop runs against the built-in
+simulator and against a real SITL."""
 
 from __future__ import annotations
 
@@ -10,26 +11,30 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from companion.clock import Clock
-from companion.sources import Frame, _PacedSource
-from sim.render import render_frame
-from sim.world import FieldPlacement, load_field, synthetic_camera
+from paddypilot.companion.clock import Clock
+from paddypilot.companion.sources import Frame, _PacedSource
+from paddypilot.guidance import VehiclePose
+from paddypilot.sim.render import render_frame
+from paddypilot.sim.world import FieldPlacement, load_field, synthetic_camera
 
-#: pose_provider() -> (north_m, east_m, yaw_deg) or None while the pose is unknown.
-PoseProvider = Callable[[], tuple[float, float, float] | None]
+#: pose_provider() -> the vehicle's reported pose, or None while it is unknown.
+PoseProvider = Callable[[], VehiclePose | None]
 
 
 class SyntheticCameraSource(_PacedSource):
     """Frames of a simulated field at ``fps``, drawn from the reported vehicle pose.
 
     ``jpeg_quality`` > 0 passes every frame through a real JPEG encode/decode, as a
-    compressed camera stream would."""
+    compressed camera stream would. ``placement`` may be changed while running (the
+    demo lays the field where the vehicle is when guidance starts); with None, no frame
+    is drawn."""
 
     def __init__(self, field: str | Path | FieldPlacement | None, pose_provider: PoseProvider,
                  fps: float = 30.0, clock: Clock | None = None, width_px: int = 640,
                  height_px: int = 480, jpeg_quality: int = 90, seed: int = 0) -> None:
         super().__init__(fps, False, clock)
-        self.placement = field if isinstance(field, FieldPlacement) else load_field(field)
+        self.placement: FieldPlacement | None = (
+            field if isinstance(field, FieldPlacement) else load_field(field))
         self.field = self.placement.build()
         self.camera = synthetic_camera(width_px, height_px)
         self.pose_provider = pose_provider
@@ -38,16 +43,20 @@ class SyntheticCameraSource(_PacedSource):
 
     def read(self, timeout_s: float = 0.0) -> Frame | None:
         pose = self.pose_provider()
-        if pose is None:
-            self.stats["no_pose"] += 1
+        if pose is None or self.placement is None:
+            self.stats["no_pose" if pose is None else "no_field"] += 1
             return None
         if not self._due(timeout_s):
             return None
-        img = render_frame(self.field, self.camera, self.placement.to_field(*pose), self._rng)
+        # The exposure: the pose is sampled now, and the frame is stamped with this
+        # moment, as a camera driver stamps the start of its exposure.
+        exposure_s = self.clock.now()
+        pose = self.pose_provider() or pose
+        cam = self.camera.with_hull_attitude(pose.roll_deg, pose.pitch_deg)
+        img = render_frame(self.field, cam, self.placement.to_field(
+            pose.north_m, pose.east_m, pose.yaw_deg), self._rng)
         if self.jpeg_quality > 0:
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
             img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if ok else img
-        # Stamped when the image is complete, as a camera stamps its frame at readout;
-        # the pose was sampled when rendering began (the "exposure").
-        return self._frame(img, "synthetic", self.clock.now())
+        return self._frame(img, "synthetic", exposure_s)
 

@@ -3,12 +3,19 @@
 Sign convention: see ``guidance.camera`` (positive = the lane is to the right).
 """
 
-from guidance.camera import CameraModel, pitch_from_vertical
-from guidance.config import CameraConfig, GuidanceConfig
-from guidance.control import Controller, SteeringCommand, desired_speed, pure_pursuit, stanley
-from guidance.errors import ImageRow, Measurement, measure, project_row
-from guidance.filter import Estimate, GuidanceFilter, RowState
-from guidance.pipeline import Guidance, GuidanceOutput
+from paddypilot.guidance.camera import CameraModel, pitch_from_vertical
+from paddypilot.guidance.config import CameraConfig, GuidanceConfig
+from paddypilot.guidance.control import (
+    Controller,
+    SteeringCommand,
+    desired_speed,
+    pure_pursuit,
+    stanley,
+)
+from paddypilot.guidance.errors import ImageRow, Measurement, measure, project_row
+from paddypilot.guidance.filter import Estimate, GuidanceFilter, RowState
+from paddypilot.guidance.pipeline import Guidance, GuidanceOutput
+from paddypilot.guidance.tracker import VehiclePose
 
 __all__ = [
     "CameraConfig",
@@ -23,6 +30,7 @@ __all__ = [
     "Measurement",
     "RowState",
     "SteeringCommand",
+    "VehiclePose",
     "desired_speed",
     "measure",
     "pitch_from_vertical",

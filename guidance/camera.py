@@ -14,6 +14,11 @@ Camera pose
     vertical (as some papers and brackets state it) converts with
     :func:`pitch_from_vertical`. ``yaw_deg`` turns the camera to the right of the bow,
     ``roll_deg`` turns it about its optical axis, positive = right side down.
+Hull attitude
+    ``hull_roll_deg`` (right side down) and ``hull_pitch_deg`` (bow up) of the vehicle at
+    the frame's capture, as the autopilot reports them (ATTITUDE): the mounting turns
+    with the hull about the control point, while the vehicle frame above stays level
+    (x forward along the heading, z down to the water). 0 = an even keel.
 Guidance errors (see ``guidance.errors``)
     Positive heading error and positive cross-track error both mean "the lane is to the
     right: steer right"; positive yaw rate is a right (clockwise seen from above) turn, as
@@ -25,7 +30,7 @@ The model is a frozen dataclass; its rotation is derived once in ``__post_init__
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -79,6 +84,9 @@ class CameraModel:
         Camera position relative to the control point (forward, right).
     dist_coeffs : tuple of float
         OpenCV's ``(k1, k2, p1, p2, k3)``; all zero for an ideal lens.
+    hull_roll_deg, hull_pitch_deg : float
+        The vehicle's roll (right side down) and pitch (bow up) when the frame was taken
+        (:meth:`with_hull_attitude`).
     """
 
     width_px: int
@@ -94,7 +102,10 @@ class CameraModel:
     forward_offset_m: float = 0.0
     lateral_offset_m: float = 0.0
     dist_coeffs: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    hull_roll_deg: float = 0.0
+    hull_pitch_deg: float = 0.0
     _r_vc: np.ndarray = field(init=False, repr=False, compare=False)
+    _p_v: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.width_px < 1 or self.height_px < 1:
@@ -110,13 +121,22 @@ class CameraModel:
             )
         if len(self.dist_coeffs) not in (4, 5, 8):
             raise ValueError("dist_coeffs takes OpenCV's 4, 5 or 8 coefficients")
+        # The hull's attitude (Z-Y-X Euler angles without the yaw, which the level
+        # vehicle frame already carries) turns the mounted camera about the control point.
+        r_hull = _rot_y(math.radians(self.hull_pitch_deg)) @ _rot_x(math.radians(self.hull_roll_deg))
         r_vc = (
-            _rot_z(math.radians(self.yaw_deg))
+            r_hull
+            @ _rot_z(math.radians(self.yaw_deg))
             @ _rot_y(-math.radians(self.pitch_deg))
             @ _LEVEL_CAMERA_AXES
             @ _rot_z(math.radians(self.roll_deg))
         )
+        p_v = r_hull @ np.array([self.forward_offset_m, self.lateral_offset_m, -self.height_m])
+        if p_v[2] >= 0:
+            raise ValueError(f"hull attitude roll {self.hull_roll_deg}, pitch "
+                             f"{self.hull_pitch_deg} deg puts the camera under the water")
         object.__setattr__(self, "_r_vc", r_vc)
+        object.__setattr__(self, "_p_v", p_v)
 
     # -- construction -------------------------------------------------------------------
     @classmethod
@@ -167,8 +187,19 @@ class CameraModel:
 
     @property
     def position_m(self) -> np.ndarray:
-        """Optical centre in the vehicle frame, shape (3,)."""
-        return np.array([self.forward_offset_m, self.lateral_offset_m, -self.height_m])
+        """Optical centre in the (level) vehicle frame, shape (3,)."""
+        return self._p_v.copy()
+
+    @property
+    def height_above_water_m(self) -> float:
+        """Height of the optical centre above the water at this hull attitude."""
+        return float(-self._p_v[2])
+
+    def with_hull_attitude(self, roll_deg: float, pitch_deg: float) -> CameraModel:
+        """The same camera on a hull rolled and pitched by these angles (deg)."""
+        if roll_deg == self.hull_roll_deg and pitch_deg == self.hull_pitch_deg:
+            return self
+        return replace(self, hull_roll_deg=roll_deg, hull_pitch_deg=pitch_deg)
 
     @property
     def has_distortion(self) -> bool:
@@ -191,6 +222,8 @@ class CameraModel:
             forward_offset_m=self.forward_offset_m,
             lateral_offset_m=self.lateral_offset_m,
             dist_coeffs=self.dist_coeffs,
+            hull_roll_deg=self.hull_roll_deg,
+            hull_pitch_deg=self.hull_pitch_deg,
         )
 
     # -- projection -----------------------------------------------------------------------
@@ -238,9 +271,9 @@ class CameraModel:
         """
         rays = self.pixels_to_rays(uv)
         valid = rays[:, 2] > MIN_RAY_DOWN
-        drop = self.height_m - plane_height_m
+        drop = self.height_above_water_m - plane_height_m
         t = np.where(valid, drop / np.where(valid, rays[:, 2], 1.0), 0.0)
-        pts = self.position_m[None, :2] + rays[:, :2] * t[:, None]
+        pts = self._p_v[None, :2] + rays[:, :2] * t[:, None]
         pts[~valid] = 0.0
         return pts, valid
 
@@ -254,7 +287,7 @@ class CameraModel:
         pts = pts.reshape(-1, pts.shape[-1])
         if pts.shape[1] == 2:
             pts = np.column_stack((pts, np.zeros(len(pts))))
-        p_c = (pts - self.position_m) @ self._r_vc
+        p_c = (pts - self._p_v) @ self._r_vc
         depth = p_c[:, 2]
         in_front = depth > 1e-6
         safe = np.where(in_front, depth, 1.0)
@@ -275,7 +308,7 @@ class CameraModel:
         """3x3 homography from ground points ``(x, y, 1)`` (vehicle frame, metres) to
         undistorted pixels ``(u, v, 1)``: ``K [r1 r2 t]`` of the plane z = 0."""
         r_cv = self._r_vc.T
-        t = -r_cv @ self.position_m
+        t = -r_cv @ self._p_v
         return self.camera_matrix @ np.column_stack((r_cv[:, 0], r_cv[:, 1], t))
 
     def horizon_row_px(self, u_px: float | None = None) -> float:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from guidance.camera import CameraModel, pitch_from_vertical
+from paddypilot.guidance.camera import CameraModel, pitch_from_vertical
 
 
 @dataclass(frozen=True)
@@ -120,7 +120,19 @@ class GuidanceConfig:
     xte_noise_m, heading_noise_deg : float
         Measurement noise at confidence 1.
     xte_accel_m_s2, heading_accel_deg_s2 : float
-        Process noise (random acceleration) of the constant-velocity filter.
+        Process noise (random acceleration) of the constant-velocity filters used when
+        the vehicle's pose is not known.
+    line_offset_walk_m, line_direction_walk_deg : float
+        Process noise (random walk per square-root second) of the lane line tracked in
+        the autopilot's local frame when the pose is known: how fast the EKF's position
+        and heading may drift against the rows, and the rows may curve.
+    crab_min_speed_m_s : float
+        The drift angle (heading minus course over ground) is measured only above this
+        ground speed, where the course is well defined.
+    crab_time_constant_s : float
+        Low-pass time constant of the drift angle (a current or wind changes slowly).
+    max_crab_deg : float
+        Largest drift angle allowed for.
     control_law : {"stanley", "pure_pursuit"}
     stanley_gain : float
         k of the Stanley law, 1/s.
@@ -163,6 +175,11 @@ class GuidanceConfig:
     heading_noise_deg: float = 1.0
     xte_accel_m_s2: float = 0.3
     heading_accel_deg_s2: float = 30.0
+    line_offset_walk_m: float = 0.02
+    line_direction_walk_deg: float = 0.5
+    crab_min_speed_m_s: float = 0.3
+    crab_time_constant_s: float = 2.0
+    max_crab_deg: float = 25.0
     control_law: Literal["stanley", "pure_pursuit"] = "stanley"
     stanley_gain: float = 1.5
     stanley_softening_m_s: float = 0.3
@@ -183,7 +200,8 @@ class GuidanceConfig:
     def __post_init__(self) -> None:
         positive = ("row_spacing_m", "row_spacing_tolerance", "lost_after_s", "gate_sigma",
                     "xte_noise_m", "heading_noise_deg", "xte_accel_m_s2",
-                    "heading_accel_deg_s2", "stanley_gain", "stanley_softening_m_s",
+                    "heading_accel_deg_s2", "line_offset_walk_m", "line_direction_walk_deg",
+                    "crab_time_constant_s", "stanley_gain", "stanley_softening_m_s",
                     "pursuit_lookahead_s", "pursuit_min_lookahead_m",
                     "heading_time_constant_s", "max_heading_change_deg",
                     "max_yaw_rate_deg_s", "max_yaw_accel_deg_s2", "slow_xte_m",
@@ -191,7 +209,7 @@ class GuidanceConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("lane_memory_s", "lane_memory_m"):
+        for name in ("lane_memory_s", "lane_memory_m", "crab_min_speed_m_s", "max_crab_deg"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.xte_integral_gain < 0 or self.xte_integral_limit_m < 0:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from guidance.config import GuidanceConfig
+from paddypilot.guidance.config import GuidanceConfig
 
 
 def stanley(heading_err_deg: float, xte_m: float, speed_m_s: float, gain: float,

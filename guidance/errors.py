@@ -18,7 +18,7 @@ from typing import Protocol
 
 import numpy as np
 
-from guidance.camera import CameraModel
+from paddypilot.guidance.camera import CameraModel
 
 
 class RowLike(Protocol):
@@ -48,10 +48,17 @@ class ImageRow:
 @dataclass(frozen=True)
 class GroundLine:
     """A line on the water in the vehicle frame: a point on it and its unit direction
-    (pointing forward), metres."""
+    (pointing forward), metres; ``length_m`` of it ahead of the point is supported by
+    what the detector saw (0 for a line without support)."""
 
     point_m: np.ndarray
     direction: np.ndarray
+    length_m: float = 0.0
+
+    @property
+    def far_point_m(self) -> np.ndarray:
+        """The farthest supported point."""
+        return self.point_m + self.length_m * self.direction
 
     @property
     def heading_deg(self) -> float:
@@ -67,13 +74,17 @@ class GroundLine:
 
 @dataclass(frozen=True)
 class Measurement:
-    """One frame's guidance measurement."""
+    """One frame's guidance measurement.
+
+    ``seen_ahead_m``: how far ahead of the control point, along the lane, the lane's rows
+    were seen (where a row ends, this stops growing as the vehicle comes on)."""
 
     heading_err_deg: float
     xte_m: float
     row_spacing_m: float
     confidence: float
     factors: dict[str, float]
+    seen_ahead_m: float = math.inf
 
 
 def project_row(row: RowLike, cam: CameraModel, image_height_px: int,
@@ -94,9 +105,9 @@ def project_row(row: RowLike, cam: CameraModel, image_height_px: int,
     if n < 1e-9:
         return None
     d = d / n
-    if d[0] < 0:
-        d = -d
-    return GroundLine(pts[1], d)
+    if d[0] < 0:  # the image row's far end is nearer: the line points back
+        return GroundLine(pts[0], -d, n)
+    return GroundLine(pts[1], d, n)
 
 
 #: Angle between the two lane rows on the ground at which that factor is exp(-1).
@@ -203,5 +214,6 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
                           LATTICE_TOLERANCE),
     }
     confidence = float(np.prod(list(factors.values())))
+    seen_ahead = max(float(g.far_point_m @ d) for g in (gl, gr))
     return Measurement(centre.heading_deg, centre.lateral_offset_m(), spacing, confidence,
-                       factors)
+                       factors, seen_ahead)

@@ -1,4 +1,17 @@
-"""Guidance for one frame: rows -> measurement -> filtered estimate -> steering command."""
+"""Guidance: rows -> measurement -> filtered estimate -> steering command.
+
+Two entry points, in time order:
+
+* :meth:`Guidance.step`: a frame, at its capture time, with the vehicle's pose then
+  (from the autopilot's attitude and local position at that moment): the rows are
+  measured through the camera at the hull's attitude of that frame, locked to the lane
+  being followed, and filtered;
+* :meth:`Guidance.tick`: any moment without a new frame, with the pose now: the
+  estimate is evaluated there (a lane line tracked in the local frame moves with the
+  vehicle's reported motion between frames) and a command computed. The loop calls it
+  at every command slot, so the steering follows the autopilot's 20 Hz pose, not the
+  camera's frame rate.
+"""
 
 from __future__ import annotations
 
@@ -7,19 +20,16 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
-from guidance.camera import CameraModel
-from guidance.config import GuidanceConfig
-from guidance.control import Controller, SteeringCommand
-from guidance.errors import GroundLine, Measurement, RowLike, measure, project_row
-from guidance.filter import Estimate, GuidanceFilter
+from paddypilot.guidance.camera import CameraModel
+from paddypilot.guidance.config import GuidanceConfig
+from paddypilot.guidance.control import Controller, SteeringCommand
+from paddypilot.guidance.errors import GroundLine, Measurement, RowLike, measure, project_row
+from paddypilot.guidance.filter import Estimate, GuidanceFilter, RowState
+from paddypilot.guidance.tracker import VehiclePose, wrap_deg
 
 #: A measurement within this fraction of a row spacing of a whole lane away from the
 #: tracked one is taken for the neighbouring lane (see :meth:`Guidance.lock_lane`).
 LANE_LOCK_TOLERANCE = 0.3
-
-
-#: (north_m, east_m, yaw_deg) of the vehicle in the autopilot's local frame.
-Pose = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -35,36 +45,48 @@ class LaneLine:
     t_s: float
 
     @classmethod
-    def from_estimate(cls, pose: Pose, heading_err_deg: float, xte_m: float,
+    def from_estimate(cls, pose: VehiclePose, heading_err_deg: float, xte_m: float,
                       t_s: float) -> LaneLine:
         """The line a vehicle at ``pose`` sees at these errors: the lane runs at yaw +
         heading error (positive = to the right), its centre ``xte_m`` to the right."""
-        n, e, yaw = pose
-        lane_yaw = yaw + heading_err_deg
+        lane_yaw = pose.yaw_deg + heading_err_deg
         r = math.radians(lane_yaw)
-        return cls(n - xte_m * math.sin(r), e + xte_m * math.cos(r), lane_yaw, t_s)
+        return cls(pose.north_m - xte_m * math.sin(r), pose.east_m + xte_m * math.cos(r),
+                   lane_yaw, t_s)
 
-    def along_from(self, pose: Pose) -> float:
+    def along_from(self, pose: VehiclePose) -> float:
         """How far along the lane a vehicle at ``pose`` is from the stored point, m."""
         r = math.radians(self.yaw_deg)
-        return (pose[0] - self.north_m) * math.cos(r) + (pose[1] - self.east_m) * math.sin(r)
+        return (pose.north_m - self.north_m) * math.cos(r) + \
+            (pose.east_m - self.east_m) * math.sin(r)
 
-    def xte_from(self, pose: Pose) -> float:
+    def xte_from(self, pose: VehiclePose) -> float:
         """Cross-track error of a vehicle at ``pose`` to this line (positive = the line
         lies to the right, the sign convention of ``guidance.errors``)."""
         r = math.radians(self.yaw_deg)
-        return (self.north_m - pose[0]) * -math.sin(r) + (self.east_m - pose[1]) * math.cos(r)
+        return (self.north_m - pose.north_m) * -math.sin(r) + \
+            (self.east_m - pose.east_m) * math.cos(r)
 
 
 @dataclass(frozen=True)
 class GuidanceOutput:
+    """``rows_left_m``: how far the lane's rows were seen to go on ahead of the control
+    point (None when unknown); ``crab_deg``: the drift angle (heading minus course over
+    ground) the command allows for."""
+
     measurement: Measurement | None
     estimate: Estimate
     command: SteeringCommand  # zero speed whenever the estimate is not valid
+    rows_left_m: float | None = None
+    crab_deg: float = 0.0
+
+    @property
+    def end_of_rows(self) -> bool:
+        return self.rows_left_m is not None and self.rows_left_m <= 0.0
 
 
 class Guidance:
-    """Stateful guidance: call :meth:`update` once per processed frame, in time order."""
+    """Stateful guidance: :meth:`step` once per processed frame, :meth:`tick` between."""
 
     def __init__(self, camera: CameraModel, config: GuidanceConfig | None = None) -> None:
         self.camera = camera
@@ -75,27 +97,24 @@ class Guidance:
         self.lane_shifts = 0
         self.lane_restores = 0  # lanes re-identified from the remembered lane line
         self.lane: LaneLine | None = None  # where the tracked lane was last seen
+        self.crab_deg = 0.0
+        self._crab_t: float | None = None
+        self._rows_end: tuple[float, float, float] | None = None  # north, east, yaw
+        self._last: GuidanceOutput | None = None
 
-    def camera_for(self, width_px: int, height_px: int) -> CameraModel:
-        """The camera model scaled to a frame size (cached)."""
+    # -- measuring -----------------------------------------------------------------------
+    def camera_for(self, width_px: int, height_px: int, pose: VehiclePose | None = None
+                   ) -> CameraModel:
+        """The camera model scaled to a frame size (cached), on the hull's attitude at
+        ``pose`` when given."""
         key = (width_px, height_px)
         if key not in self._sized:
             same = (width_px, height_px) == (self.camera.width_px, self.camera.height_px)
             self._sized[key] = self.camera if same else self.camera.with_size(*key)
-        return self._sized[key]
+        cam = self._sized[key]
+        return cam if pose is None else cam.with_hull_attitude(pose.roll_deg, pose.pitch_deg)
 
-    def measure(self, lane: tuple[RowLike, RowLike] | None, width_px: int, height_px: int,
-                ground: tuple[GroundLine, GroundLine] | None = None,
-                others: Sequence[GroundLine] = ()) -> Measurement | None:
-        """The raw measurement of one frame, or None without a lane."""
-        if lane is None:
-            return None
-        c = self.config
-        return measure(lane[0], lane[1], self.camera_for(width_px, height_px),
-                       row_spacing_m=c.row_spacing_m, spacing_tolerance=c.row_spacing_tolerance,
-                       plane_height_m=c.feature_height_m, ground=ground, others=others)
-
-    def choose_lane(self, rows: Sequence[RowLike], width_px: int, height_px: int
+    def choose_lane(self, rows: Sequence[RowLike], cam: CameraModel
                     ) -> tuple[tuple[RowLike, RowLike], tuple[GroundLine, GroundLine],
                                list[GroundLine]] | None:
         """The two rows left and right of the vehicle's control point, their
@@ -106,10 +125,9 @@ class Guidance:
         near a row it can fall in the neighbouring lane. Guidance steers along the lane
         the boat is in: rows are projected to the water and the pair whose lines pass
         either side of the control point, about a row spacing apart, is chosen."""
-        cam = self.camera_for(width_px, height_px)
         projected = []
         for r in rows:
-            g = project_row(r, cam, height_px, self.config.feature_height_m)
+            g = project_row(r, cam, cam.height_px, self.config.feature_height_m)
             if g is not None:
                 projected.append((g.lateral_offset_m(), r, g))
         projected.sort(key=lambda p: p[0])
@@ -121,8 +139,26 @@ class Guidance:
                 return (left, right), (gl, gr), others
         return None
 
+    def measure_rows(self, rows: Sequence[RowLike], fallback: tuple[RowLike, RowLike] | None,
+                     width_px: int, height_px: int, pose: VehiclePose | None = None
+                     ) -> Measurement | None:
+        """The measurement of the lane around the control point among ``rows``
+        (:meth:`choose_lane`), checked against the other rows; else of ``fallback`` (the
+        image's central pair); None without a lane. The rows are projected through the
+        camera on the hull's attitude at ``pose`` (a pitching boat must not bias them)."""
+        cam = self.camera_for(width_px, height_px, pose)
+        c = self.config
+        chosen = self.choose_lane(rows, cam)
+        if chosen is None and fallback is None:
+            return None
+        lane, ground, others = chosen if chosen is not None else (fallback, None, ())
+        return measure(lane[0], lane[1], cam, row_spacing_m=c.row_spacing_m,
+                       spacing_tolerance=c.row_spacing_tolerance,
+                       plane_height_m=c.feature_height_m, ground=ground, others=others)
+
+    # -- lane identity ---------------------------------------------------------------------
     def lock_lane(self, m: Measurement | None, t_s: float | None = None,
-                  pose: Pose | None = None) -> Measurement | None:
+                  pose: VehiclePose | None = None) -> Measurement | None:
         """Keep following the lane being tracked.
 
         Near a row, the bottom-centre pixel can fall into the neighbouring lane, whose
@@ -136,7 +172,7 @@ class Guidance:
         stopped finds its own lane again, not the next."""
         if m is None:
             return None
-        current = self.filter.current_xte_m()
+        current = self.filter.current_xte_m(pose)
         restoring = False
         if current is None:
             c = self.config
@@ -158,42 +194,85 @@ class Guidance:
     def forget_lane(self) -> None:
         """Drop the remembered lane (the operator took over: the next lane is theirs)."""
         self.lane = None
+        self._rows_end = None
 
-    def measure_rows(self, rows: Sequence[RowLike], fallback: tuple[RowLike, RowLike] | None,
-                     width_px: int, height_px: int) -> Measurement | None:
-        """The measurement of the lane around the control point among ``rows``
-        (:meth:`choose_lane`), checked against the other rows; else of ``fallback`` (the
-        image's central pair)."""
-        chosen = self.choose_lane(rows, width_px, height_px)
-        if chosen is None:
-            return self.measure(fallback, width_px, height_px)
-        return self.measure(chosen[0], width_px, height_px, chosen[1], chosen[2])
+    # -- time steps ------------------------------------------------------------------------
+    def step(self, t_s: float, m: Measurement | None, pose: VehiclePose | None = None
+             ) -> GuidanceOutput:
+        """A frame's measurement ``m`` (None: no lane) at its capture time, with the
+        vehicle's ``pose`` at that moment: lock it to the tracked lane, filter, command."""
+        m = self.lock_lane(m, t_s, pose)
+        est = self.filter.step(t_s, m, pose)
+        if est.accepted and pose is not None and m is not None and \
+                est.heading_err_deg is not None and est.xte_m is not None:
+            if self.config.lane_memory_s > 0:
+                self.lane = LaneLine.from_estimate(pose, est.heading_err_deg, est.xte_m, t_s)
+            self._note_rows_end(pose, est.heading_err_deg, m.seen_ahead_m)
+        return self._output(m, est, pose)
+
+    def tick(self, t_s: float, pose: VehiclePose | None = None) -> GuidanceOutput:
+        """The estimate and command at ``t_s`` without a new frame, for a vehicle at
+        ``pose`` (the latest the autopilot reported)."""
+        conf = self._last.estimate.confidence if self._last is not None else 0.0
+        return self._output(None, self.filter.tick(t_s, pose, conf), pose)
 
     def update_from_rows(self, t_s: float, rows: Sequence[RowLike],
                          fallback: tuple[RowLike, RowLike] | None, width_px: int,
-                         height_px: int, pose: Pose | None = None) -> GuidanceOutput:
-        """One frame from its detected rows: :meth:`measure_rows`, then as :meth:`update`."""
-        return self.step(t_s, self.measure_rows(rows, fallback, width_px, height_px), pose)
+                         height_px: int, pose: VehiclePose | None = None) -> GuidanceOutput:
+        """A frame from its detected rows: :meth:`measure_rows`, then :meth:`step`."""
+        return self.step(t_s, self.measure_rows(rows, fallback, width_px, height_px, pose),
+                         pose)
 
-    def update(self, t_s: float, lane: tuple[RowLike, RowLike] | None, width_px: int,
-               height_px: int, pose: Pose | None = None) -> GuidanceOutput:
-        """One frame from a given lane (None: no rows): measure, then :meth:`step`."""
-        return self.step(t_s, self.measure(lane, width_px, height_px), pose)
+    # -- inside ----------------------------------------------------------------------------
+    def _note_rows_end(self, pose: VehiclePose, heading_err_deg: float, ahead_m: float
+                       ) -> None:
+        """Keep the farthest point along the lane where its rows were seen."""
+        if not math.isfinite(ahead_m):
+            return
+        yaw = pose.yaw_deg + heading_err_deg
+        r = math.radians(yaw)
+        end = (pose.north_m + ahead_m * math.cos(r), pose.east_m + ahead_m * math.sin(r), yaw)
+        if self._rows_end is None or self._ahead_of(self._rows_end, end) > 0:
+            self._rows_end = end
 
-    def step(self, t_s: float, m: Measurement | None, pose: Pose | None = None
-             ) -> GuidanceOutput:
-        """Lock the measurement to the tracked lane, filter it, command.
+    @staticmethod
+    def _ahead_of(ref: tuple[float, float, float], p: tuple[float, ...]) -> float:
+        r = math.radians(ref[2])
+        return (p[0] - ref[0]) * math.cos(r) + (p[1] - ref[1]) * math.sin(r)
 
-        ``pose``: the vehicle's (north_m, east_m, yaw_deg) at capture, when known; it
-        lets the lane be recognised again after the rows were lost (:meth:`lock_lane`)."""
-        m = self.lock_lane(m, t_s, pose)
-        est = self.filter.step(t_s, m)
-        if not est.valid or est.heading_err_deg is None or est.xte_m is None:
+    def _rows_left(self, pose: VehiclePose | None) -> float | None:
+        if self._rows_end is None or pose is None:
+            return None
+        return -self._ahead_of(self._rows_end, (pose.north_m, pose.east_m))
+
+    def _update_crab(self, t_s: float, pose: VehiclePose | None) -> None:
+        """Low-pass the drift angle heading - course while the vehicle makes way: a cross
+        current or wind makes a boat crab, and it is the course that must follow the
+        lane."""
+        c = self.config
+        if pose is None or pose.ground_speed_m_s < c.crab_min_speed_m_s:
+            return
+        crab = wrap_deg(pose.yaw_deg - pose.course_deg)
+        if self._crab_t is None:
+            self.crab_deg, self._crab_t = 0.0, t_s
+        dt = max(t_s - self._crab_t, 0.0)
+        self._crab_t = t_s
+        a = 1.0 - math.exp(-dt / c.crab_time_constant_s)
+        lim = c.max_crab_deg
+        self.crab_deg = max(-lim, min(lim, self.crab_deg + a * (crab - self.crab_deg)))
+
+    def _output(self, m: Measurement | None, est: Estimate, pose: VehiclePose | None
+                ) -> GuidanceOutput:
+        self._update_crab(est.t_s, pose)
+        left = self._rows_left(pose)
+        if not est.valid or est.heading_err_deg is None or est.xte_m is None or \
+                (left is not None and left <= 0.0):
             self.controller.reset()
-            return GuidanceOutput(m, est, Controller.stop())
-        if est.accepted and pose is not None and self.config.lane_memory_s > 0:
-            self.lane = LaneLine.from_estimate(pose, est.heading_err_deg, est.xte_m, t_s)
-        cmd = self.controller.command(t_s, est.heading_err_deg, est.xte_m,
-                                      est.confidence if est.accepted else
-                                      self.config.min_confidence)
-        return GuidanceOutput(m, est, cmd)
+            out = GuidanceOutput(m, est, Controller.stop(), left, self.crab_deg)
+        else:
+            conf = est.confidence if est.confidence > 0 else self.config.min_confidence
+            cmd = self.controller.command(est.t_s, est.heading_err_deg + self.crab_deg,
+                                          est.xte_m, conf)
+            out = GuidanceOutput(m, est, cmd, left, self.crab_deg)
+        self._last = out
+        return out

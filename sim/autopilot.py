@@ -35,7 +35,7 @@ os.environ["MAVLINK20"] = "1"
 
 from pymavlink import mavutil
 
-from sim.boat import Boat, BoatParams, BoatState, wrap_pi
+from paddypilot.sim.boat import Boat, BoatParams, BoatState, wrap_pi
 
 mavutil.set_dialect("ardupilotmega")
 mav = mavutil.mavlink

@@ -15,11 +15,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from guidance.camera import CameraModel
-from sim.field import FieldLayout, generate_field
-from sim.labels import ImageLine, Label, write_label
-from sim.levels import appearance_for
-from sim.render import FieldPose, frame_truth, render_frame
+from paddypilot.guidance.camera import CameraModel
+from paddypilot.sim.field import FieldLayout, generate_field
+from paddypilot.sim.labels import ImageLine, Label, write_label
+from paddypilot.sim.levels import appearance_for
+from paddypilot.sim.render import FieldPose, frame_truth, render_frame
 
 TRUTH_ROW_BGR = (0, 0, 255)
 TRUTH_PARTIAL_BGR = (0, 200, 255)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from sim.levels import Appearance
+from paddypilot.sim.levels import Appearance
 
 #: Sample points along one leaf blade (base to tip).
 BLADE_POINTS = 5

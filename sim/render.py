@@ -23,9 +23,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from guidance.camera import CameraModel
-from sim.field import PaddyField
-from sim.labels import ImageLine
+from paddypilot.guidance.camera import CameraModel
+from paddypilot.sim.field import PaddyField
+from paddypilot.sim.labels import ImageLine
 
 #: Subpixel bits for cv2 drawing (coordinates are scaled by 2**DRAW_SHIFT).
 DRAW_SHIFT = 4

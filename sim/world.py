@@ -26,10 +26,10 @@ import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
-from guidance.camera import CameraModel
-from sim.field import FieldLayout, PaddyField, generate_field
-from sim.levels import LEVELS, appearance_for
-from sim.render import FieldPose
+from paddypilot.guidance.camera import CameraModel
+from paddypilot.sim.field import FieldLayout, PaddyField, generate_field
+from paddypilot.sim.levels import LEVELS, appearance_for
+from paddypilot.sim.render import FieldPose
 
 
 @dataclass(frozen=True)
@@ -111,6 +111,6 @@ def load_field(path: str | Path | None) -> FieldPlacement:
 
 def synthetic_camera(width_px: int = 640, height_px: int = 480) -> CameraModel:
     """The synthetic camera: the paper's mounting (1.5 m, 60 deg below horizontal)."""
-    from sim.dataset import SynthCamera
+    from paddypilot.sim.dataset import SynthCamera
 
     return SynthCamera().model(width_px, height_px)

@@ -18,7 +18,7 @@ mav = mavutil.mavlink
 GUIDED, HOLD = 15, 4
 
 
-from companion.demo import free_udp_port  # noqa: E402, F401 - one helper for tests and demo
+from paddypilot.companion.demo import free_udp_port  # noqa: E402, F401 - one helper for tests and demo
 
 
 class AutopilotPeer:

@@ -1,13 +1,13 @@
 """Pure image -> crop rows: the detector of Yu et al., Remote Sens. 2021, 13, 901."""
 
-from vision.detector import (
+from paddypilot.vision.detector import (
     METHODS,
     CropRowDetector,
     Detection,
     DetectorConfig,
     choose_classes,
 )
-from vision.rows import GuidanceLine, RowLine, central_line
+from paddypilot.vision.rows import GuidanceLine, RowLine, central_line
 
 __all__ = [
     "METHODS",

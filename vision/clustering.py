@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vision.features import FeaturePoints
+from paddypilot.vision.features import FeaturePoints
 
 
 @dataclass(frozen=True)

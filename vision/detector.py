@@ -24,7 +24,7 @@ from typing import Literal
 
 import numpy as np
 
-from vision.clustering import (
+from paddypilot.vision.clustering import (
     RowCluster,
     SpacingModel,
     StripClusters,
@@ -33,13 +33,18 @@ from vision.clustering import (
     row_spacing_model,
     vertical_clusters,
 )
-from vision.features import extract_feature_points
-from vision.indices import EXG_FULL_SCALE, INDICES, grey_index
-from vision.islands import remove_small_islands
-from vision.pencil import find_vanishing_point, fit_pencil, pencil_clusters, pencil_row_lines
-from vision.rows import GuidanceLine, RowLine, central_line, fit_row, infer_missing_rows
-from vision.threshold import OtsuResult, histogram, otsu2, otsu3
-from vision.vanishing import consistent_rows
+from paddypilot.vision.features import extract_feature_points
+from paddypilot.vision.indices import EXG_FULL_SCALE, INDICES, grey_index
+from paddypilot.vision.islands import remove_small_islands
+from paddypilot.vision.pencil import (
+    find_vanishing_point,
+    fit_pencil,
+    pencil_clusters,
+    pencil_row_lines,
+)
+from paddypilot.vision.rows import GuidanceLine, RowLine, central_line, fit_row, infer_missing_rows
+from paddypilot.vision.threshold import OtsuResult, histogram, otsu2, otsu3
+from paddypilot.vision.vanishing import consistent_rows
 
 Method = Literal["auto", "otsu3", "otsu2"]
 METHODS = ("auto", "otsu3", "otsu2")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from vision.detector import Detection
+from paddypilot.vision.detector import Detection
 
 _PALETTE = [(0, 0, 255), (0, 255, 255), (255, 0, 255), (0, 128, 255), (255, 255, 0),
             (128, 0, 255), (0, 255, 128), (255, 128, 0)]

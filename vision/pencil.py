@@ -36,8 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vision.clustering import RowCluster, SpacingModel, StripClusters
-from vision.rows import RowLine
+from paddypilot.vision.clustering import RowCluster, SpacingModel, StripClusters
+from paddypilot.vision.rows import RowLine
 
 
 @dataclass(frozen=True)

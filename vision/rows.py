@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vision.clustering import RowCluster
+from paddypilot.vision.clustering import RowCluster
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.cli import main
-from sim.dataset import synth_dataset
+from paddypilot.companion.cli import main
+from paddypilot.sim.dataset import synth_dataset
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from companion.demo import Scenario, run_builtin, run_external
-from companion.telemetry_log import read_log
+from paddypilot.companion.demo import Scenario, run_builtin, run_external
+from paddypilot.companion.telemetry_log import read_log
 
 
 @pytest.mark.parametrize("level", ["weak", "moderate", "strong"])
@@ -39,7 +39,7 @@ def test_demo_against_an_external_autopilot_process(tmp_path):
     port = 15000 + (int(time.time() * 1000) % 2000)
     field = tmp_path / "field.toml"
     field.write_text("[field]\nrow_length_m = 60.0\nlevel = \"weak\"\n")
-    sim = subprocess.Popen([sys.executable, "-m", "companion", "sim", "--field", str(field),
+    sim = subprocess.Popen([sys.executable, "-m", "paddypilot", "sim", "--field", str(field),
                             "--mavlink", f"udpin:127.0.0.1:{port}", "--duration", "120"],
                            cwd=root, stderr=subprocess.PIPE)
     try:

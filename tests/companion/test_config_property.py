@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from companion.config import ConfigError, _section_types, parse_config
+from paddypilot.companion.config import ConfigError, _section_types, parse_config
 
 #: The camera section needs these to exist at all.
 CAMERA_REQUIRED = {"height_m": 1.2, "pitch_deg": 35.0, "hfov_deg": 70.0}

@@ -11,12 +11,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from companion.link import LinkConfig, MavLink
-from companion.run import Companion, RunConfig
-from companion.sources import FrameError, ImageFolderSource, normalise_frame
-from companion.telemetry_log import TelemetryLog, read_log
-from guidance import GuidanceConfig
-from sim.world import synthetic_camera
+from paddypilot.companion.link import LinkConfig, MavLink
+from paddypilot.companion.run import Companion, RunConfig
+from paddypilot.companion.sources import FrameError, ImageFolderSource, normalise_frame
+from paddypilot.companion.telemetry_log import TelemetryLog, read_log
+from paddypilot.guidance import GuidanceConfig
+from paddypilot.sim.world import synthetic_camera
 from tests.companion.test_link_loop import Rig, frames  # noqa: F401 - fixture
 from tests.mavpeer import GUIDED, HOLD, AutopilotPeer, free_udp_port, mav, mavutil
 

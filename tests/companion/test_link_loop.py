@@ -6,15 +6,15 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.link import LinkConfig, MavLink
-from companion.run import Companion, RunConfig
-from companion.sources import ImageFolderSource
-from companion.telemetry_log import TelemetryLog, read_log
-from guidance import GuidanceConfig
-from sim.field import FieldLayout, generate_field
-from sim.levels import appearance_for
-from sim.render import FieldPose, render_frame
-from sim.world import synthetic_camera
+from paddypilot.companion.link import LinkConfig, MavLink
+from paddypilot.companion.run import Companion, RunConfig
+from paddypilot.companion.sources import ImageFolderSource
+from paddypilot.companion.telemetry_log import TelemetryLog, read_log
+from paddypilot.guidance import GuidanceConfig
+from paddypilot.sim.field import FieldLayout, generate_field
+from paddypilot.sim.levels import appearance_for
+from paddypilot.sim.render import FieldPose, render_frame
+from paddypilot.sim.world import synthetic_camera
 from tests.mavpeer import GUIDED, HOLD, AutopilotPeer, free_udp_port, mav
 
 

@@ -13,11 +13,11 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.link import LinkConfig, MavLink
-from companion.preview import Preview
-from companion.run import Companion, RunConfig
-from companion.sources import ImageFolderSource
-from sim.world import synthetic_camera
+from paddypilot.companion.link import LinkConfig, MavLink
+from paddypilot.companion.preview import Preview
+from paddypilot.companion.run import Companion, RunConfig
+from paddypilot.companion.sources import ImageFolderSource
+from paddypilot.sim.world import synthetic_camera
 from tests.companion.test_link_loop import frames  # noqa: F401 - fixture
 from tests.mavpeer import free_udp_port
 

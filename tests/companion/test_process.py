@@ -12,8 +12,8 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.sources import VideoFileSource
-from sim.dataset import synth_frames
+from paddypilot.companion.sources import VideoFileSource
+from paddypilot.sim.dataset import synth_frames
 from tests.mavpeer import GUIDED, AutopilotPeer, free_udp_port
 
 
@@ -30,7 +30,7 @@ def start(folder: Path, logs: Path, port: int, *extra: str) -> subprocess.Popen:
     cfg = logs / "p.toml"
     cfg.write_text("[camera]\nheight_m = 1.5\npitch_deg = 60.0\nhfov_deg = 60.0\n"
                    "[guidance]\nrow_spacing_m = 0.28\n")
-    cmd = [sys.executable, "-m", "companion", "run", "--source", str(folder), "--loop",
+    cmd = [sys.executable, "-m", "paddypilot", "run", "--source", str(folder), "--loop",
            "--fps", "20", "--mavlink", f"udpout:127.0.0.1:{port}", "--config", str(cfg),
            "--log-dir", str(logs), "--quiet", *extra]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -95,7 +95,7 @@ def test_sigterm_stops_the_vehicle_flushes_and_exits_0(folder, tmp_path):
 
 
 def test_run_without_camera_config_is_refused(folder, tmp_path):
-    r = subprocess.run([sys.executable, "-m", "companion", "run", "--source", str(folder),
+    r = subprocess.run([sys.executable, "-m", "paddypilot", "run", "--source", str(folder),
                         "--mavlink", f"udpout:127.0.0.1:{free_udp_port()}", "--quiet",
                         "--log-dir", str(tmp_path)], capture_output=True, text=True,
                        timeout=60, cwd=Path(__file__).resolve().parents[2])
@@ -103,7 +103,7 @@ def test_run_without_camera_config_is_refused(folder, tmp_path):
 
 
 def test_video_file_that_disappears_is_reopened(tmp_path):
-    from sim.clock import SimClock
+    from paddypilot.sim.clock import SimClock
 
     path = tmp_path / "clip.mp4"
     w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10, (160, 120))

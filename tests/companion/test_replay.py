@@ -4,10 +4,10 @@ import json
 
 import cv2
 
-from companion.cli import main
-from companion.telemetry_log import read_log
-from sim.dataset import synth_frames
-from vision import CropRowDetector
+from paddypilot.companion.cli import main
+from paddypilot.companion.telemetry_log import read_log
+from paddypilot.sim.dataset import synth_frames
+from paddypilot.vision import CropRowDetector
 
 
 def test_replay_of_a_video_matches_detect(tmp_path, capsys):

@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from companion.cli import main
-from companion.demo import Scenario, run_builtin
-from companion.report import summarise_log
-from companion.telemetry_log import read_log
+from paddypilot.companion.cli import main
+from paddypilot.companion.demo import Scenario, run_builtin
+from paddypilot.companion.report import summarise_log
+from paddypilot.companion.telemetry_log import read_log
 
 
 def test_report_of_a_closed_loop_run_matches_the_log(tmp_path, capsys):

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from guidance.camera import CameraModel, pitch_from_vertical
+from paddypilot.guidance.camera import CameraModel, pitch_from_vertical
 
 
 def cam(**kw):

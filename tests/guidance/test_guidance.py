@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from guidance import (
+from paddypilot.guidance import (
     CameraConfig,
     Controller,
     Guidance,
@@ -11,15 +11,16 @@ from guidance import (
     GuidanceFilter,
     ImageRow,
     RowState,
+    VehiclePose,
     measure,
     pure_pursuit,
     stanley,
 )
-from sim.dataset import SynthCamera
-from sim.field import FieldLayout, generate_field
-from sim.levels import appearance_for
-from sim.render import FieldPose, frame_truth, render_frame
-from vision import CropRowDetector
+from paddypilot.sim.dataset import SynthCamera
+from paddypilot.sim.field import FieldLayout, generate_field
+from paddypilot.sim.levels import appearance_for
+from paddypilot.sim.render import FieldPose, frame_truth, render_frame
+from paddypilot.vision import CropRowDetector
 
 # -- control law signs ------------------------------------------------------------------------
 # (xte, heading): lane to the right / left of the vehicle, vehicle pointing toward / away.
@@ -124,7 +125,7 @@ def test_detected_rows_recover_the_pose_when_confident():
 
 # -- filter -------------------------------------------------------------------------------------
 def meas(xte=0.0, hdg=0.0, conf=0.9):
-    from guidance import Measurement
+    from paddypilot.guidance import Measurement
 
     return Measurement(hdg, xte, 0.3, conf, {})
 
@@ -174,9 +175,10 @@ def test_pipeline_stops_when_rows_are_lost():
     lane = next(i for i in range(len(t.rows) - 1)
                 if t.rows[i].x_bottom <= 319.5 <= t.rows[i + 1].x_bottom)
     rows = truth_rows(t, lane)
-    out = g.update(0.0, (rows[0], rows[1]), 640, 480)
+    out = g.update_from_rows(0.0, [], (rows[0], rows[1]), 640, 480)
     assert out.command.speed_m_s > 0 and out.command.heading_change_deg < 0
-    out = g.update(0.4, None, 640, 480)
+    assert g.tick(0.2).estimate.state is RowState.TRACKING  # between frames
+    out = g.step(0.4, None)
     assert out.estimate.state is RowState.LOST and out.command.speed_m_s == 0.0
 
 
@@ -210,7 +212,7 @@ def test_no_crop_frames_never_give_usable_guidance(level):
 
 
 def test_lane_lock_follows_the_tracked_lane_across_a_row():
-    from guidance import Measurement
+    from paddypilot.guidance import Measurement
 
     cam = SynthCamera().model(640, 480)
     g = Guidance(cam, GuidanceConfig(row_spacing_m=0.30))
@@ -235,24 +237,24 @@ def test_lane_is_the_one_around_the_boat_not_the_bottom_centre_pixel():
     assert t.lane == 5
     rows = [ImageRow(r.x_at(0.0), r.x_bottom, r.y_top, r.y_bottom, 20, 0.0) for r in t.rows]
     g = Guidance(cam, GuidanceConfig(row_spacing_m=lay.row_spacing_m))
-    (left, right), ground, _others = g.choose_lane(rows, 640, 480)
+    (left, right), ground, _others = g.choose_lane(rows, cam)
     m = measure(left, right, cam, row_spacing_m=lay.row_spacing_m)
     assert measure(left, right, cam, row_spacing_m=lay.row_spacing_m, ground=ground) == m
     assert m.xte_m == pytest.approx(-0.14, abs=1e-6)  # the lane it is in: to its left
 
 
 def test_lane_line_in_the_local_frame_round_trips_and_moves_with_the_vehicle():
-    from guidance.pipeline import LaneLine
+    from paddypilot.guidance.pipeline import LaneLine
 
     # Vehicle at (10, 5) heading 30 deg; rows point 4 deg right of it, lane 0.1 m right.
-    lane = LaneLine.from_estimate((10.0, 5.0, 30.0), 4.0, 0.10, 0.0)
+    lane = LaneLine.from_estimate(VehiclePose(10.0, 5.0, 30.0), 4.0, 0.10, 0.0)
     assert lane.yaw_deg == pytest.approx(34.0)
-    assert lane.xte_from((10.0, 5.0, 30.0)) == pytest.approx(0.10)
+    assert lane.xte_from(VehiclePose(10.0, 5.0, 30.0)) == pytest.approx(0.10)
     # 2 m along the lane the error is the same; 0.25 m to its right it is 0.15 m left.
     r = math.radians(34.0)
-    along = (10.0 + 2 * math.cos(r), 5.0 + 2 * math.sin(r), 34.0)
+    along = VehiclePose(10.0 + 2 * math.cos(r), 5.0 + 2 * math.sin(r), 34.0)
     assert lane.xte_from(along) == pytest.approx(0.10)
-    right = (10.0 - 0.25 * math.sin(r), 5.0 + 0.25 * math.cos(r), 34.0)
+    right = VehiclePose(10.0 - 0.25 * math.sin(r), 5.0 + 0.25 * math.cos(r), 34.0)
     assert lane.xte_from(right) == pytest.approx(-0.15)
 
 
@@ -277,9 +279,9 @@ def test_lane_memory_finds_the_own_lane_after_drifting_over_a_row():
         for i in range(10):  # tracking lane 4, 5 cm left of its centre
             pose = FieldPose(1.0 + 0.05 * i, y0, 0.0)
             g.update_from_rows(t, rows_at(pose), None, 640, 480,
-                               (pose.x_m, pose.y_m, 0.0) if with_pose else None)
+                               VehiclePose(pose.x_m, pose.y_m, 0.0) if with_pose else None)
             t += 0.1
-        lost = g.update(t + gap_s, None, 640, 480)
+        lost = g.step(t + gap_s, None)
         assert lost.estimate.state is RowState.LOST
         if forget:
             g.forget_lane()
@@ -287,7 +289,7 @@ def test_lane_memory_finds_the_own_lane_after_drifting_over_a_row():
         pose = FieldPose(1.5 + moved_m, y1, 0.0)
         assert frame_truth(fld, cam, pose).lane == 5
         out = g.update_from_rows(t + gap_s + 0.1, rows_at(pose), None, 640, 480,
-                                 (pose.x_m, pose.y_m, 0.0) if with_pose else None)
+                                 VehiclePose(pose.x_m, pose.y_m, 0.0) if with_pose else None)
         return out.estimate.xte_m, g.lane_restores, lay.lane_centre_y_m(4) - y1
 
     xte, restores, own = run(with_pose=True)
@@ -303,7 +305,7 @@ def test_lane_memory_finds_the_own_lane_after_drifting_over_a_row():
 
 
 def test_lattice_error_is_zero_on_the_lattice_and_grows_off_it():
-    from guidance.errors import GroundLine, lattice_error
+    from paddypilot.guidance.errors import GroundLine, lattice_error
 
     fwd = np.array([1.0, 0.0])
     centre = GroundLine(np.array([0.0, 0.05]), fwd)  # lane centre 5 cm to the right

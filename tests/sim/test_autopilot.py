@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from sim.autopilot import GUIDED, MODES, SimAutopilot
-from sim.boat import Boat, BoatParams, BoatState
-from sim.clock import SimClock
+from paddypilot.sim.autopilot import GUIDED, MODES, SimAutopilot
+from paddypilot.sim.boat import Boat, BoatParams, BoatState
+from paddypilot.sim.clock import SimClock
 from tests.mavpeer import free_udp_port, mav, mavutil
 
 

@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from sim.dataset import SynthCamera, synth_dataset, synth_frames
-from sim.field import FieldLayout, generate_field
-from sim.labels import dataset_items, read_label
-from sim.levels import LEVELS, appearance_for
-from sim.render import FieldPose, frame_truth
+from paddypilot.sim.dataset import SynthCamera, synth_dataset, synth_frames
+from paddypilot.sim.field import FieldLayout, generate_field
+from paddypilot.sim.labels import dataset_items, read_label
+from paddypilot.sim.levels import LEVELS, appearance_for
+from paddypilot.sim.render import FieldPose, frame_truth
 
 
 def exg(img: np.ndarray) -> np.ndarray:

@@ -6,13 +6,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from companion.evaluate import Tally, score_frame
-from guidance.camera import CameraModel
-from sim.dataset import synth_frames
-from sim.field import FieldLayout, generate_field
-from sim.levels import appearance_for
-from sim.render import FieldPose, render_frame
-from vision import CropRowDetector, DetectorConfig
+from paddypilot.companion.evaluate import Tally, score_frame
+from paddypilot.guidance.camera import CameraModel
+from paddypilot.sim.dataset import synth_frames
+from paddypilot.sim.field import FieldLayout, generate_field
+from paddypilot.sim.levels import appearance_for
+from paddypilot.sim.render import FieldPose, render_frame
+from paddypilot.vision import CropRowDetector, DetectorConfig
 
 
 def tally_for(level: str, method: str, n: int = 16, clustering: str = "pencil") -> dict:

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from vision.clustering import RowCluster, StripClusters
-from vision.pencil import (
+from paddypilot.vision.clustering import RowCluster, StripClusters
+from paddypilot.vision.pencil import (
     Pencil,
     find_vanishing_point,
     fit_pencil,

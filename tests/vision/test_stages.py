@@ -6,17 +6,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vision.clustering import (
+from paddypilot.vision.clustering import (
     SpacingModel,
     StripClusters,
     horizontal_clusters,
     vertical_clusters,
 )
-from vision.features import extract_feature_points, strip_thresholds
-from vision.indices import cive, exg, exg_float, ndi, veg
-from vision.islands import remove_small_islands
-from vision.rows import central_line
-from vision.threshold import histogram, otsu2, otsu3
+from paddypilot.vision.features import extract_feature_points, strip_thresholds
+from paddypilot.vision.indices import cive, exg, exg_float, ndi, veg
+from paddypilot.vision.islands import remove_small_islands
+from paddypilot.vision.rows import central_line
+from paddypilot.vision.threshold import histogram, otsu2, otsu3
 
 
 # -- indices ---------------------------------------------------------------------------------
@@ -109,7 +109,7 @@ def test_otsu3_equals_scikit_image():
 
 def test_otsu3_equals_scikit_image_on_rendered_frames():
     skimage = pytest.importorskip("skimage.filters")
-    from sim.dataset import synth_frames
+    from paddypilot.sim.dataset import synth_frames
 
     for img, _ in synth_frames(3, "strong", seed=4, width_px=320, height_px=240):
         g = exg(img)
@@ -202,7 +202,7 @@ def strips_from(points: list[tuple[float, int]], strip_h: float = 20.0) -> Strip
 
 
 def test_horizontal_clustering_merges_points_of_one_row():
-    from vision.features import FeaturePoints
+    from paddypilot.vision.features import FeaturePoints
 
     x = np.array([100.0, 106.0, 111.0, 300.0, 304.0, 500.0])
     fp = FeaturePoints(x=x, y=np.full(6, 10.0), strip=np.zeros(6, int),
@@ -243,7 +243,7 @@ def test_central_line_between_enclosing_rows():
 
 
 def test_missed_row_is_inferred_for_the_lane_only():
-    from vision.rows import RowLine, infer_missing_rows
+    from paddypilot.vision.rows import RowLine, infer_missing_rows
 
     def row(xt, xb, pts=10):
         return RowLine(xt, xb, 480, pts, 2.0, 50.0, 479.0)
