@@ -25,7 +25,7 @@ import numpy as np
 
 from paddypilot.companion.demo import Scenario, _companion, free_udp_port
 from paddypilot.sim.autopilot import SimAutopilot
-from paddypilot.sim.boat import Boat, BoatParams, BoatState
+from paddypilot.sim.boat import Boat, BoatState
 from paddypilot.sim.clock import SimClock
 from paddypilot.sim.world import FieldPlacement
 from paddypilot.vision import DetectorConfig
@@ -51,7 +51,7 @@ def main() -> int:
     n0, e0 = placement.to_ned(0.3, sc.start_offset_m)
     start = BoatState(n0, e0, math.radians(sc.start_heading_deg))
     port = free_udp_port()
-    sim = SimAutopilot(f"udpin:127.0.0.1:{port}", clock, Boat(BoatParams(), replace(start)))
+    sim = SimAutopilot(f"udpin:127.0.0.1:{port}", clock, Boat(state=replace(start)))
     comp = _companion(sc, placement, f"udpout:127.0.0.1:{port}", clock, args.out,
                       DetectorConfig(), None)
     dt = 1.0 / sc.physics_hz

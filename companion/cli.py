@@ -605,7 +605,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     import time
 
     from paddypilot.sim.autopilot import SimAutopilot
-    from paddypilot.sim.boat import Boat, BoatParams, BoatState
+    from paddypilot.sim.boat import Boat, BoatState
     from paddypilot.sim.clock import SimClock
     from paddypilot.sim.world import load_field
 
@@ -616,7 +616,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     n0, e0 = placement.to_ned(0.3, args.start_offset)
     state = BoatState(n0, e0, math.radians(placement.row_heading_deg + args.start_heading))
     clock = SimClock()
-    ap = SimAutopilot(args.mavlink, clock, Boat(BoatParams(), state, seed=placement.seed))
+    ap = SimAutopilot(args.mavlink, clock, Boat(state=state, seed=placement.seed))
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(1))

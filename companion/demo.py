@@ -158,7 +158,7 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
                 status=None) -> dict[str, Any]:  # type: ignore[no-untyped-def]
     """The scenario against the built-in simulated autopilot (lock step, simulated time)."""
     from paddypilot.sim.autopilot import SimAutopilot
-    from paddypilot.sim.boat import Boat, BoatParams, BoatState
+    from paddypilot.sim.boat import Boat, BoatState
 
     detector = detector or DetectorConfig()
     placement = FieldPlacement(row_spacing_m=sc.row_spacing_m, row_length_m=sc.distance_m,
@@ -168,8 +168,7 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
     n0, e0 = placement.to_ned(x0, sc.start_offset_m)
     state = BoatState(n0, e0, math.radians(placement.row_heading_deg + sc.start_heading_deg))
     port = free_udp_port()
-    sim = SimAutopilot(f"udpin:127.0.0.1:{port}", clock, Boat(BoatParams(), state, seed=sc.seed))
-    sim.params.values["WP_SPEED"] = max(2.0, sc.speed_m_s)
+    sim = SimAutopilot(f"udpin:127.0.0.1:{port}", clock, Boat(state=state, seed=sc.seed))
     comp = _companion(sc, placement, f"udpout:127.0.0.1:{port}", clock, out, detector, status)
     dt = 1.0 / sc.physics_hz
     track = Track([], [], [])

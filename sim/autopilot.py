@@ -20,8 +20,19 @@ real ArduPilot Rover SITL" of ``../shared/mavlink-conventions.md``:
   and the boat station-keeps while staying in GUIDED;
 * speeds are clamped to WP_SPEED; PARAM_REQUEST_READ / PARAM_SET / PARAM_REQUEST_LIST for
   the parameters it models;
-* ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT (from a home), VFR_HUD and SYS_STATUS
-  at the requested rates, on a simulated clock (any object with ``now()``).
+* ATTITUDE (with the roll and pitch the waves give the hull), LOCAL_POSITION_NED (with
+  the velocity over ground), GLOBAL_POSITION_INT (from a home), VFR_HUD and SYS_STATUS
+  at the requested rates, on a simulated clock (any object with ``now()``);
+* several links, as the firmware's serial ports: replies go back on the link a request
+  came from, streams go to every link, and messages without a target (a companion's
+  HEARTBEAT, NAMED_VALUE_FLOAT, STATUSTEXT) are forwarded to the other links, never
+  echoed back (ArduPilot's routing);
+* GUIDED is refused ("Flight mode change failed") until the EKF is ready
+  (``ekf_delay_s`` after start, about 30 s on SITL), and the local position appears
+  ``origin_delay_s`` after start.
+
+The boat is steered as Rover steers it: heading -> turn rate -> rudder, speed -> throttle
+(``sim.rover_control``), on the hull of ``sim.boat``.
 """
 
 from __future__ import annotations
@@ -29,13 +40,15 @@ from __future__ import annotations
 import math
 import os
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 os.environ["MAVLINK20"] = "1"
 
 from pymavlink import mavutil
 
-from paddypilot.sim.boat import Boat, BoatParams, BoatState, wrap_pi
+from paddypilot.sim.boat import Boat, wrap_pi
+from paddypilot.sim.rover_control import RoverControl, RoverControlParams
 
 mavutil.set_dialect("ardupilotmega")
 mav = mavutil.mavlink
@@ -65,8 +78,8 @@ class Params:
     """The parameters the simulator models."""
 
     values: dict[str, float] = field(default_factory=lambda: {
-        "WP_SPEED": 2.0, "CRUISE_SPEED": 2.0, "FRAME_CLASS": 2.0, "MAV_GCS_SYSID": 255.0,
-        "FS_GCS_ENABLE": 0.0, "SYSID_THISMAV": 1.0})
+        "WP_SPEED": 5.0, "CRUISE_SPEED": 5.0, "FRAME_CLASS": 2.0, "MAV_GCS_SYSID": 255.0,
+        "FS_GCS_ENABLE": 0.0, "SYSID_THISMAV": 1.0, "LOIT_RADIUS": 2.0})
 
 
 @dataclass
@@ -85,17 +98,22 @@ class Target:
 class SimAutopilot:
     """The simulated vehicle; call :meth:`step` with the clock's time step."""
 
-    def __init__(self, connection: str, clock, boat: Boat | None = None,  # type: ignore[no-untyped-def]
+    def __init__(self, connection: str | Sequence[str], clock, boat: Boat | None = None,  # type: ignore[no-untyped-def]
                  home_lat_deg: float = 30.27, home_lon_deg: float = 120.12,
-                 system_id: int = 1, origin_delay_s: float = 0.0,
-                 signing_key: bytes | None = None) -> None:
+                 system_id: int = 1, origin_delay_s: float = 0.0, ekf_delay_s: float = 0.0,
+                 signing_key: bytes | None = None,
+                 control: RoverControlParams | None = None) -> None:
         self.clock = clock
-        self.conn = mavutil.mavlink_connection(connection, source_system=system_id,
-                                               source_component=1)
-        self.conn.mav.WIRE_PROTOCOL_VERSION = "2.0"
-        if signing_key:
-            self.conn.setup_signing(signing_key, sign_outgoing=True)
-        self.boat = boat or Boat(BoatParams(), BoatState())
+        names = [connection] if isinstance(connection, str) else list(connection)
+        self.links = [mavutil.mavlink_connection(c, source_system=system_id,
+                                                 source_component=1) for c in names]
+        for link in self.links:
+            link.mav.WIRE_PROTOCOL_VERSION = "2.0"
+            if signing_key:
+                link.setup_signing(signing_key, sign_outgoing=True)
+        self.conn = self.links[0]  # the link a request came from, while handling it
+        self.boat = boat or Boat()
+        self.control = RoverControl(control)
         self.home = (home_lat_deg, home_lon_deg)
         self.system_id = system_id
         self.mode = MODES["MANUAL"]
@@ -104,6 +122,7 @@ class SimAutopilot:
         self.target = Target()
         self.hold_point: tuple[float, float] | None = None
         self.origin_at_s = clock.now() + origin_delay_s
+        self.ekf_ready_at_s = clock.now() + ekf_delay_s
         self.intervals_s = {k: 1.0 / hz for k, hz in DEFAULT_STREAMS_HZ.items()}
         self._next_send: dict[str, float] = {k: clock.now() for k in self.intervals_s}
         self._t0 = clock.now()
@@ -116,30 +135,52 @@ class SimAutopilot:
 
     def statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
         self.statustexts.append(text)
-        self.conn.mav.statustext_send(severity, text.encode()[:50])
+        for link in self._known_links():
+            link.mav.statustext_send(severity, text.encode()[:50])
 
     def _ack(self, command: int, result: int) -> None:
         self.conn.mav.command_ack_send(command, result)
 
-    def _peer_known(self) -> bool:
-        c = self.conn
-        return bool(getattr(c, "clients", None)) or getattr(c, "last_address", None) is not None \
-            or not getattr(c, "udp_server", False)
+    @staticmethod
+    def _peer_known(link) -> bool:  # type: ignore[no-untyped-def]
+        return bool(getattr(link, "clients", None)) or \
+            getattr(link, "last_address", None) is not None or \
+            not getattr(link, "udp_server", False)
+
+    def _known_links(self) -> list:  # type: ignore[type-arg]
+        return [link for link in self.links if self._peer_known(link)]
 
     def poll(self) -> None:
-        while True:
-            try:
-                msg = self.conn.recv_msg()
-            except (OSError, ConnectionError):
-                self.stats["receive_errors"] += 1
-                return
-            if msg is None:
-                return
-            self.stats["rx_" + msg.get_type()] += 1
-            try:
-                self._handle(msg)
-            except (ValueError, TypeError, AttributeError):
-                self.stats["handler_errors"] += 1
+        for link in self.links:
+            self.conn = link
+            while True:
+                try:
+                    msg = link.recv_msg()
+                except (OSError, ConnectionError):
+                    self.stats["receive_errors"] += 1
+                    break
+                if msg is None:
+                    break
+                self.stats["rx_" + msg.get_type()] += 1
+                self._forward(link, msg)
+                try:
+                    self._handle(msg)
+                except (ValueError, TypeError, AttributeError):
+                    self.stats["handler_errors"] += 1
+        self.conn = self.links[0]
+
+    def _forward(self, came_from, msg) -> None:  # type: ignore[no-untyped-def]
+        """Route a message without a target (or for another system) to the other links,
+        as ArduPilot does; never back down the link it came from."""
+        if len(self.links) < 2 or msg.get_type() == "BAD_DATA":
+            return
+        target = getattr(msg, "target_system", 0)
+        if target == self.system_id:
+            return
+        for link in self._known_links():
+            if link is not came_from:
+                link.write(msg.get_msgbuf())
+                self.stats["forwarded"] += 1
 
     def _handle(self, msg) -> None:  # type: ignore[no-untyped-def]
         kind = msg.get_type()
@@ -203,6 +244,9 @@ class SimAutopilot:
 
     def _set_mode(self, mode: int) -> bool:
         if mode not in MODES.values():
+            return False
+        if mode == GUIDED and self.clock.now() < self.ekf_ready_at_s:
+            self.statustext("Flight mode change failed", mav.MAV_SEVERITY_WARNING)
             return False
         if mode != self.mode:
             self.mode = mode
@@ -289,14 +333,15 @@ class SimAutopilot:
         self.stats["setpoints"] += 1
 
     # -- simulation -----------------------------------------------------------------------------
-    def _targets(self, now: float) -> tuple[float, float | None, float | None]:
-        """(speed, heading, yaw rate) the controllers aim at now."""
+    def _targets(self, now: float) -> tuple[float | None, float | None, float | None]:
+        """(speed, heading, yaw rate) the controllers aim at now; speed None = motor off
+        (no RC throttle in simulation: the boat drifts)."""
         t = self.target
         s = self.boat.s
         if not self.armed or self.mode in (MODES["MANUAL"], MODES["ACRO"], MODES["STEERING"]):
-            return 0.0, None, 0.0  # no RC throttle in simulation: drift
+            return None, None, 0.0
         if self.mode != GUIDED:
-            return self._hold(now)
+            return self._hold()
         if t.kind in ("heading", "rate") and now - t.t_s > SETPOINT_TIMEOUT_S:
             self.statustext("target not received last 3secs, stopping")
             self.target = Target("hold")
@@ -312,76 +357,95 @@ class SimAutopilot:
             if dist < 0.5:  # reached: a boat station-keeps on the target point
                 self.target = Target("hold")
                 self.hold_point = (t.north_m, t.east_m)
-                return self._hold(now)
+                return self._hold()
             return min(t.speed_m_s, 0.5 * dist + 0.2), math.atan2(de, dn), None
-        return self._hold(now)
+        return self._hold()
 
-    def _hold(self, now: float) -> tuple[float, float | None, float | None]:
+    def _hold(self) -> tuple[float | None, float | None, float | None]:
+        """Loiter: drift inside LOIT_RADIUS, else make for the hold point."""
         s = self.boat.s
         if self.hold_point is None:
             self.hold_point = (s.north_m, s.east_m)
-        speed, heading = self.boat.hold_targets(*self.hold_point)
-        return speed, heading, None if heading is not None else 0.0
+        dn, de = self.hold_point[0] - s.north_m, self.hold_point[1] - s.east_m
+        dist = math.hypot(dn, de)
+        if dist < self.params.values["LOIT_RADIUS"]:
+            return None, None, 0.0
+        return min(self._wp_speed(), 0.5 * dist), math.atan2(de, dn), None
 
     def step(self, dt: float) -> None:
-        """Read what arrived, integrate the boat over ``dt``, send what is due."""
+        """Read what arrived, steer and integrate the boat over ``dt``, send what is due."""
         self.poll()
         now = self.clock.now()
         speed, heading, rate = self._targets(now)
-        self.boat.step(dt, speed, heading, rate)
+        s = self.boat.s
+        if heading is not None:
+            steering = self.control.steering_for_heading(heading, s.yaw_rad, s.yaw_rate_rad_s, dt)
+        else:
+            steering = self.control.steering_for_rate(rate or 0.0, s.yaw_rate_rad_s, dt)
+        if speed is None:
+            self.control.reset()
+            throttle = 0.0
+        else:
+            throttle = self.control.throttle_for_speed(speed, s.speed_m_s, dt)
+        self.boat.step(dt, steering, throttle)
         self._send_streams(self.clock.now())
 
     def _send_streams(self, now: float) -> None:
-        if not self._peer_known():
+        links = self._known_links()
+        if not links:
             return
         for name, interval in self.intervals_s.items():
             if now + 1e-9 < self._next_send.get(name, now):
                 continue
             self._next_send[name] = max(self._next_send.get(name, now) + interval,
                                         now + 0.5 * interval)
-            getattr(self, "_send_" + name.lower())()
+            msg = getattr(self, "_msg_" + name.lower())()
+            if msg is None:
+                continue
+            for link in links:
+                link.mav.send(msg)
             self.stats["tx_" + name] += 1
 
-    def _send_heartbeat(self) -> None:
+    def _msg_heartbeat(self):  # type: ignore[no-untyped-def]
         base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
             mav.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-        self.conn.mav.heartbeat_send(mav.MAV_TYPE_SURFACE_BOAT, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                     base, self.mode, mav.MAV_STATE_ACTIVE)
+        return self.conn.mav.heartbeat_encode(mav.MAV_TYPE_SURFACE_BOAT,
+                                              mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode,
+                                              mav.MAV_STATE_ACTIVE)
 
-    def _send_attitude(self) -> None:
+    def _msg_attitude(self):  # type: ignore[no-untyped-def]
         _, _, yaw = self.boat.reported()
-        self.conn.mav.attitude_send(self._time_boot_ms(), 0.0, 0.0, yaw, 0.0, 0.0,
-                                    self.boat.s.yaw_rate_rad_s)
-
-    def _velocity(self) -> tuple[float, float]:
         s = self.boat.s
-        return s.speed_m_s * math.cos(s.yaw_rad), s.speed_m_s * math.sin(s.yaw_rad)
+        return self.conn.mav.attitude_encode(self._time_boot_ms(), s.roll_rad, s.pitch_rad, yaw,
+                                             0.0, 0.0, s.yaw_rate_rad_s)
 
-    def _send_local_position_ned(self) -> None:
+    def _msg_local_position_ned(self):  # type: ignore[no-untyped-def]
         if self.clock.now() < self.origin_at_s:
-            return
+            return None
         n, e, _ = self.boat.reported()
-        vn, ve = self._velocity()
-        self.conn.mav.local_position_ned_send(self._time_boot_ms(), n, e, 0.0, vn, ve, 0.0)
+        vn, ve = (float(v) for v in self.boat.velocity_ne)
+        return self.conn.mav.local_position_ned_encode(self._time_boot_ms(), n, e, 0.0, vn, ve,
+                                                       0.0)
 
-    def _send_global_position_int(self) -> None:
+    def _msg_global_position_int(self):  # type: ignore[no-untyped-def]
         n, e, yaw = self.boat.reported()
         lat = self.home[0] + math.degrees(n / EARTH_RADIUS_M)
         lon = self.home[1] + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(
             self.home[0]))))
-        vn, ve = self._velocity()
+        vn, ve = (float(v) for v in self.boat.velocity_ne)
         hdg = int((math.degrees(yaw) % 360) * 100)
-        self.conn.mav.global_position_int_send(self._time_boot_ms(), int(lat * 1e7),
-                                               int(lon * 1e7), 0, 0, int(vn * 100),
-                                               int(ve * 100), 0, hdg)
+        return self.conn.mav.global_position_int_encode(
+            self._time_boot_ms(), int(lat * 1e7), int(lon * 1e7), 0, 0, int(vn * 100),
+            int(ve * 100), 0, hdg)
 
-    def _send_vfr_hud(self) -> None:
-        s = self.boat.s
-        hdg = int(math.degrees(s.yaw_rad) % 360)
-        self.conn.mav.vfr_hud_send(0.0, abs(s.speed_m_s), hdg, 0, 0.0, 0.0)
+    def _msg_vfr_hud(self):  # type: ignore[no-untyped-def]
+        hdg = int(math.degrees(self.boat.s.yaw_rad) % 360)
+        return self.conn.mav.vfr_hud_encode(0.0, float(math.hypot(*self.boat.velocity_ne)),
+                                            hdg, 0, 0.0, 0.0)
 
-    def _send_sys_status(self) -> None:
-        self.conn.mav.sys_status_send(0, 0, 0, 500, 12000, -1, -1, 0, 0, 0, 0, 0, 0)
+    def _msg_sys_status(self):  # type: ignore[no-untyped-def]
+        return self.conn.mav.sys_status_encode(0, 0, 0, 500, 12000, -1, -1, 0, 0, 0, 0, 0, 0)
 
     def close(self) -> None:
-        self.conn.close()
+        for link in self.links:
+            link.close()

@@ -1,17 +1,25 @@
-"""A small boat on a paddy, as ArduPilot Rover's boat frame drives it.
+"""A small motorboat on a paddy: rudder, motor, wind, waves and a water current.
 
-State: position (north, east, m), heading psi (rad, clockwise from north), forward speed
-u (m/s) and yaw rate r (rad/s). The autopilot's speed and steering controllers are
-modelled as first-order responses with limits:
+The hull follows the physics of ArduPilot SITL's boat model (``motorboat``), which the
+real firmware is tested against, so that the same autopilot settings give the same
+response here as there (``tests/sim/test_twin.py`` compares both with traces recorded
+from SITL):
 
-    u' = clip((u_target - u) / tau_u, +-a_max)
-    r' = clip((r_target - r) / tau_r, +-alpha_max),  |r_target| <= r_max
-    heading target: r_target = clip(k_psi * wrap(psi_target - psi), +-r_max)
-    n' = u cos(psi) + c_n,  e' = u sin(psi) + c_e,  psi' = r + w
+* the rudder turns the boat kinematically: at forward speed u through the water and
+  rudder angle s * 35 deg the boat runs on a circle of diameter
+  D(s) = D_min sin(35 deg) / sin(s * 35 deg), so its yaw rate is
+  r = 2 u sin(s * 35 deg) / (D_min sin(35 deg)) -- no way on, no steering;
+* thrust pushes along the hull: m u' = F_max T - k u|u| + F_wind, throttle T in [-1, 1];
+* the wind pushes along the hull as a drag on the apparent wind's fore-aft component,
+  F_wind = -c_wind w_x |w| (w: the air's velocity relative to the boat, body frame);
+* waves: the hull's roll and pitch follow the slope of a travelling sine wave
+  (amplitude a, length L, speed c) split by the heading relative to the waves,
+  phi' = k (sin(beta) alpha - phi), theta' = k (cos(beta) alpha - theta),
+  alpha = atan(a/2 * 2 pi / L * cos(phase));
+* a water current carries the boat over ground.
 
-with a water current (c_n, c_e) and a wind-like yaw disturbance w, a first-order
-(Ornstein-Uhlenbeck) random process. The reported pose carries the sensor errors of an
-EKF: a slowly wandering position bias and heading noise (``BoatSensors``).
+The reported pose carries the sensor errors of an EKF: a slowly wandering position bias
+and heading noise (``SensorParams``).
 """
 
 from __future__ import annotations
@@ -27,25 +35,101 @@ def wrap_pi(a: float) -> float:
 
 
 @dataclass(frozen=True)
-class BoatParams:
-    """Dynamics and disturbances (every knob of ``[boat]`` in the field file)."""
+class HullParams:
+    """The boat itself (SITL ``motorboat``'s values; the mass fitted to its speed steps).
 
-    speed_time_constant_s: float = 0.8
-    max_accel_m_s2: float = 0.6
-    yaw_rate_time_constant_s: float = 0.35
-    max_yaw_rate_deg_s: float = 45.0
-    max_yaw_accel_deg_s2: float = 120.0
-    heading_gain_per_s: float = 2.0
-    current_north_m_s: float = 0.0
-    current_east_m_s: float = 0.02
-    yaw_disturbance_deg_s: float = 1.0
+    Attributes
+    ----------
+    turning_circle_m : float
+        Diameter of the tightest turn, full rudder.
+    rudder_max_deg : float
+        Rudder angle at full steering.
+    mass_kg : float
+        Mass with added water mass, as the speed response shows it.
+    max_thrust_n : float
+        Motor force at full throttle.
+    drag_n_s2_m2 : float
+        Hull drag coefficient k of k u|u|.
+    wind_drag_kg_m : float
+        c_wind of the fore-aft wind force.
+    wave_follow_per_s : float
+        Rate at which roll and pitch follow the wave slope.
+    """
+
+    turning_circle_m: float = 1.8
+    rudder_max_deg: float = 35.0
+    mass_kg: float = 2.0
+    max_thrust_n: float = 50.0
+    drag_n_s2_m2: float = 0.5
+    wind_drag_kg_m: float = 0.002
+    wave_follow_per_s: float = 1.0
+
+    def yaw_rate(self, steering: float, speed_m_s: float) -> float:
+        """Yaw rate (rad/s) at a steering in [-1, 1] and a forward speed (m/s)."""
+        s = max(-1.0, min(1.0, steering))
+        m = math.radians(self.rudder_max_deg)
+        return 2.0 * speed_m_s * math.sin(s * m) / (self.turning_circle_m * math.sin(m))
+
+
+@dataclass(frozen=True)
+class Disturbances:
+    """Water and weather (the ``[disturbances]`` of a field file, ``demo`` flags).
+
+    Directions are compass degrees the current, wind or waves come *from*.
+    The defaults are those of ArduPilot's ``motorboat.parm`` (wind 3 m/s, waves 0.5 m
+    long-period swell), with no current.
+    """
+
+    current_m_s: float = 0.0
+    current_from_deg: float = 90.0
+    wind_m_s: float = 3.0
+    wind_from_deg: float = 0.0
+    wave_amplitude_m: float = 0.5
+    wave_length_m: float = 10.0
+    wave_speed_m_s: float = 0.5
+    wave_from_deg: float = 180.0
+    yaw_disturbance_deg_s: float = 0.0
     yaw_disturbance_time_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("current_m_s", "wind_m_s", "wave_amplitude_m", "wave_speed_m_s",
+                     "yaw_disturbance_deg_s"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.wave_length_m <= 0 or self.yaw_disturbance_time_s <= 0:
+            raise ValueError("wave_length_m and yaw_disturbance_time_s must be > 0")
+
+    @classmethod
+    def calm(cls) -> Disturbances:
+        return cls(wind_m_s=0.0, wave_amplitude_m=0.0)
+
+    @staticmethod
+    def _towards(speed: float, from_deg: float) -> np.ndarray:
+        a = math.radians(from_deg + 180.0)
+        return speed * np.array([math.cos(a), math.sin(a)])
+
+    @property
+    def current_ne(self) -> np.ndarray:
+        """Velocity of the water (north, east), m/s."""
+        return self._towards(self.current_m_s, self.current_from_deg)
+
+    @property
+    def wind_ne(self) -> np.ndarray:
+        """Velocity of the air (north, east), m/s."""
+        return self._towards(self.wind_m_s, self.wind_from_deg)
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """How the EKF's reported pose differs from the truth."""
+
     position_bias_m: float = 0.005
     position_bias_time_s: float = 20.0
     heading_noise_deg: float = 0.2
-    hold_gain_per_s: float = 0.6
-    hold_radius_m: float = 0.05  # a paddy boat wants a tight LOIT_RADIUS
-    hold_max_speed_m_s: float = 0.5
+
+    @classmethod
+    def perfect(cls) -> SensorParams:
+        return cls(0.0, 20.0, 0.0)
 
 
 @dataclass
@@ -53,64 +137,84 @@ class BoatState:
     north_m: float = 0.0
     east_m: float = 0.0
     yaw_rad: float = 0.0
-    speed_m_s: float = 0.0
+    speed_m_s: float = 0.0  # forward, through the water
     yaw_rate_rad_s: float = 0.0
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
 
 
 class Boat:
-    """Integrates the boat under a speed target and a heading or yaw-rate target."""
+    """Integrates the hull under a steering and a throttle."""
 
-    def __init__(self, params: BoatParams | None = None, state: BoatState | None = None,
+    def __init__(self, hull: HullParams | None = None, state: BoatState | None = None,
+                 disturbances: Disturbances | None = None, sensors: SensorParams | None = None,
                  seed: int = 0) -> None:
-        self.p = params or BoatParams()
+        self.hull = hull or HullParams()
         self.s = state or BoatState()
+        self.env = disturbances if disturbances is not None else Disturbances()
+        self.sensors = sensors or SensorParams()
         self.rng = np.random.default_rng(seed)
         self._w = 0.0  # yaw disturbance, rad/s
         self._bias = np.zeros(2)  # reported position bias, m
+        self._wave_phase = 0.0
 
-    def step(self, dt: float, speed_target_m_s: float, heading_target_rad: float | None,
-             yaw_rate_target_rad_s: float | None) -> None:
-        """Advance ``dt`` seconds. Give a heading target or a yaw-rate target (or
-        neither: hold the current heading)."""
-        p, s = self.p, self.s
-        r_max = math.radians(p.max_yaw_rate_deg_s)
-        if heading_target_rad is not None:
-            r_t = p.heading_gain_per_s * wrap_pi(heading_target_rad - s.yaw_rad)
-        elif yaw_rate_target_rad_s is not None:
-            r_t = yaw_rate_target_rad_s
-        else:
-            r_t = 0.0
-        r_t = max(-r_max, min(r_max, r_t))
-        a = (speed_target_m_s - s.speed_m_s) / p.speed_time_constant_s
-        a = max(-p.max_accel_m_s2, min(p.max_accel_m_s2, a))
-        alpha = (r_t - s.yaw_rate_rad_s) / p.yaw_rate_time_constant_s
-        alpha_max = math.radians(p.max_yaw_accel_deg_s2)
-        alpha = max(-alpha_max, min(alpha_max, alpha))
-        # Disturbances: OU process for the yaw, random walk toward zero for the bias.
-        tw = p.yaw_disturbance_time_s
-        sig = math.radians(p.yaw_disturbance_deg_s)
-        self._w += -self._w * dt / tw + sig * math.sqrt(2 * dt / tw) * self.rng.standard_normal()
-        tb = p.position_bias_time_s
-        self._bias += -self._bias * dt / tb + p.position_bias_m * math.sqrt(2 * dt / tb) * \
-            self.rng.standard_normal(2)
-        s.speed_m_s += a * dt
-        s.yaw_rate_rad_s += alpha * dt
+    @property
+    def velocity_ne(self) -> np.ndarray:
+        """Velocity over ground (north, east), m/s."""
+        s = self.s
+        return s.speed_m_s * np.array([math.cos(s.yaw_rad), math.sin(s.yaw_rad)]) + \
+            self.env.current_ne
+
+    def step(self, dt: float, steering: float, throttle: float) -> None:
+        """Advance ``dt`` seconds at this steering and throttle (both in [-1, 1])."""
+        h, s, env = self.hull, self.s, self.env
+        s.yaw_rate_rad_s = h.yaw_rate(steering, s.speed_m_s)
+        # Fore-aft forces: motor, hull drag, wind on the apparent wind's x component.
+        c, si = math.cos(s.yaw_rad), math.sin(s.yaw_rad)
+        air = env.wind_ne - self.velocity_ne
+        air_x = air[0] * c + air[1] * si
+        force = (h.max_thrust_n * max(-1.0, min(1.0, throttle))
+                 - h.drag_n_s2_m2 * s.speed_m_s * abs(s.speed_m_s)
+                 + h.wind_drag_kg_m * air_x * float(np.hypot(*air)))
+        s.speed_m_s += force / h.mass_kg * dt
+        # Yaw disturbance: an Ornstein-Uhlenbeck process.
+        tw = env.yaw_disturbance_time_s
+        sig = math.radians(env.yaw_disturbance_deg_s)
+        if sig > 0:
+            self._w += -self._w * dt / tw + sig * math.sqrt(2 * dt / tw) * \
+                self.rng.standard_normal()
+        tb = self.sensors.position_bias_time_s
+        if self.sensors.position_bias_m > 0:
+            self._bias += -self._bias * dt / tb + self.sensors.position_bias_m * \
+                math.sqrt(2 * dt / tb) * self.rng.standard_normal(2)
         s.yaw_rad = wrap_pi(s.yaw_rad + (s.yaw_rate_rad_s + self._w) * dt)
-        s.north_m += (s.speed_m_s * math.cos(s.yaw_rad) + p.current_north_m_s) * dt
-        s.east_m += (s.speed_m_s * math.sin(s.yaw_rad) + p.current_east_m_s) * dt
+        v = self.velocity_ne
+        s.north_m += float(v[0]) * dt
+        s.east_m += float(v[1]) * dt
+        self._waves(dt)
 
-    def hold_targets(self, hold_n: float, hold_e: float) -> tuple[float, float | None]:
-        """Station keeping: (speed, heading) that steer back to the hold point."""
-        dn, de = hold_n - self.s.north_m, hold_e - self.s.east_m
-        dist = math.hypot(dn, de)
-        if dist < self.p.hold_radius_m:
-            return 0.0, None
-        return min(self.p.hold_max_speed_m_s, self.p.hold_gain_per_s * dist), math.atan2(de, dn)
+    def _waves(self, dt: float) -> None:
+        h, s, env = self.hull, self.s, self.env
+        target_roll = target_pitch = 0.0
+        if env.wave_amplitude_m > 0:
+            towards = math.radians(env.wave_from_deg + 180.0)
+            boat_along = float(self.velocity_ne @ [math.cos(towards), math.sin(towards)])
+            self._wave_phase = (self._wave_phase + 2 * math.pi * (env.wave_speed_m_s - boat_along)
+                                * dt / env.wave_length_m) % (2 * math.pi)
+            slope = env.wave_amplitude_m / 2 * 2 * math.pi / env.wave_length_m * \
+                math.cos(self._wave_phase)
+            angle = math.atan(slope)
+            rel = towards - s.yaw_rad  # waves running toward the bow's right: roll
+            target_roll, target_pitch = math.sin(rel) * angle, math.cos(rel) * angle
+        k = h.wave_follow_per_s
+        s.roll_rad += k * (target_roll - s.roll_rad) * dt
+        s.pitch_rad += k * (target_pitch - s.pitch_rad) * dt
 
     def reported(self) -> tuple[float, float, float]:
         """(north, east, yaw_rad) as the autopilot's EKF would report them."""
         n = self.s.north_m + self._bias[0]
         e = self.s.east_m + self._bias[1]
-        yaw = wrap_pi(self.s.yaw_rad + math.radians(self.p.heading_noise_deg)
-                      * self.rng.standard_normal())
+        noise = self.sensors.heading_noise_deg
+        yaw = wrap_pi(self.s.yaw_rad + (math.radians(noise) * self.rng.standard_normal()
+                                        if noise > 0 else 0.0))
         return n, e, yaw

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from paddypilot.sim.boat import Boat
 from paddypilot.sim.ground_station import GroundStation, mav
 
 #: Setpoints go out at this rate (ArduPilot stops 3 s after the last one).
@@ -276,3 +277,41 @@ def station_keeping(samples: Sequence[Sample], name: str = "hold") -> tuple[floa
     c = _segment(samples, name)
     d = np.hypot(c["north_m"] - c["north_m"][0], c["east_m"] - c["east_m"][0])
     return float(np.sqrt(np.mean(d**2))), float(d.max())
+
+
+def run_on_twin(segments: Iterable[Segment], boat: Boat | None = None,
+                physics_hz: float = 100.0, wp_speed_m_s: float = 5.0) -> list[Sample]:
+    """The protocol on the built-in autopilot, in lock step on a simulated clock, over a
+    real MAVLink socket (the same ground-station link SITL is driven through)."""
+    import socket
+
+    from paddypilot.sim.autopilot import SimAutopilot
+    from paddypilot.sim.clock import SimClock
+
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    clock = SimClock()
+    sim = SimAutopilot(f"udpin:127.0.0.1:{port}", clock, boat)
+    sim.params.values["WP_SPEED"] = wp_speed_m_s
+    gs = GroundStation(f"udpout:127.0.0.1:{port}", clock.now, stream_hz=SAMPLE_HZ)
+    dt = 1.0 / physics_hz
+
+    def advance(seconds: float) -> None:
+        for _ in range(max(1, round(seconds / dt))):
+            sim.step(dt)
+            clock.advance(dt)
+
+    try:
+        while not gs.engage():
+            gs.poll()
+            advance(0.05)
+            if clock.now() > 30.0:
+                raise RuntimeError("the built-in autopilot never took GUIDED")
+        advance(0.5)
+        gs.poll()
+        return ResponseRecorder(gs, advance, wp_speed_m_s).run(segments)
+    finally:
+        gs.close()
+        sim.close()
