@@ -533,7 +533,9 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
         "detection rate, latency, command rate); writes the telemetry log and a plot.\n\n"
         + (demo.__doc__ or "").split("\n\n", 1)[1],
         epilog="examples:\n  paddypilot demo\n  paddypilot demo --level strong --distance 20 "
-        "--json\n  paddypilot demo --autopilot tcp:127.0.0.1:5760   # ArduPilot SITL")
+        "--json\n  paddypilot demo --autopilot sitl --current 0.15   # starts ArduPilot SITL\n"
+        "  paddypilot demo --autopilot tcp:127.0.0.1:5760 --operator tcp:127.0.0.1:5762\n"
+        "                                    # an autopilot started by hand")
     p.add_argument("--level", choices=LEVELS, default="moderate")
     p.add_argument("--distance", type=float, default=40.0, help="metres of rows (default 40)")
     p.add_argument("--speed", type=float, default=0.8, help="cruise speed, m/s (default 0.8)")
@@ -546,8 +548,21 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
                    "as the machine goes; results do not depend on it)")
     p.add_argument("--camera-fps", type=float, default=10.0, help="synthetic camera rate")
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--current", type=float, default=0.0, metavar="M_S",
+                   help="a water current across the rows, m/s (default 0)")
+    p.add_argument("--current-from", choices=("right", "left"), default="right",
+                   help="the side of the boat the current comes from (default right)")
+    p.add_argument("--calm", action="store_true",
+                   help="no wind and no waves (default: motorboat.parm's wind 3 m/s and "
+                   "waves, on the twin as on SITL)")
     p.add_argument("--autopilot", metavar="CONNECTION",
-                   help="run against this external autopilot instead, in real time")
+                   help="run against an external autopilot instead, in real time: a "
+                   "pymavlink connection string, or 'sitl' to start ArduPilot Rover SITL "
+                   "(../shared/sitl or $PADDYPILOT_SITL) in a private network namespace")
+    p.add_argument("--operator", metavar="CONNECTION",
+                   help="with --autopilot CONNECTION: a second link of the autopilot (e.g. "
+                   "SITL's SERIAL1, tcp:127.0.0.1:5762) on which a simulated operator arms "
+                   "and engages GUIDED; without it the companion does so itself")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="log and plot folder")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=_cmd_demo)
@@ -561,16 +576,22 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     try:
         sc = Scenario(level=args.level, distance_m=args.distance, speed_m_s=args.speed,
                       start_offset_m=args.start_offset, start_heading_deg=args.start_heading,
-                      seed=args.seed, speedup=args.speedup, camera_fps=args.camera_fps)
+                      seed=args.seed, speedup=args.speedup, camera_fps=args.camera_fps,
+                      current_m_s=args.current, current_from=args.current_from,
+                      calm=args.calm)
     except ValueError as e:
         raise SystemExit(f"demo: {e}") from None
     if not args.json:
         print(f"demo: {sc.level}, {sc.distance_m:.0f} m of rows; building the field...",
               file=sys.stderr)
     try:
-        summary = (run_external(sc, args.autopilot, args.out) if args.autopilot
-                   else run_builtin(sc, args.out))
-    except TimeoutError as e:
+        if args.autopilot == "sitl":
+            summary = _demo_on_sitl(sc, args)
+        elif args.autopilot:
+            summary = run_external(sc, args.autopilot, args.out, operator=args.operator)
+        else:
+            summary = run_builtin(sc, args.out)
+    except (TimeoutError, RuntimeError) as e:
         raise SystemExit(f"demo: {e}") from None
     if args.json:
         print(json.dumps(summary))
@@ -578,6 +599,25 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         print(format_summary(summary))
         print(f"  log {args.out / 'run.jsonl'}, plot {args.out / 'demo.png'}")
     return 0
+
+
+def _demo_on_sitl(sc, args: argparse.Namespace) -> dict:  # type: ignore[no-untyped-def]
+    """Start ArduPilot SITL in a private network namespace, run the scenario, stop it."""
+    from paddypilot.companion.demo import run_external
+    from paddypilot.sim.sitl import SitlConfig, SitlProcess, reexec_in_private_network
+
+    reexec_in_private_network()  # returns inside the namespace (or re-executes into it)
+    # The current is on from the start, across the rows the boat will be laid on (it
+    # boots facing north); the demo aims it exactly once the field is laid.
+    params = sc.sitl_params(-sc.start_heading_deg)
+    with SitlProcess(SitlConfig(params=params)) as sitl:
+        if not args.json:
+            print(f"demo: ArduPilot SITL {sitl.binary} on {sitl.connection}; waiting for "
+                  "its EKF (about 45 s)...", file=sys.stderr)
+        summary = run_external(sc, sitl.connection, args.out,
+                               operator=sitl.connection_for(1))
+    summary["autopilot"] = "sitl"
+    return summary
 
 
 # -- sim ---------------------------------------------------------------------------------------

@@ -2,17 +2,24 @@
 
 Built-in (default): the simulated autopilot of ``sim/`` and the companion run in one
 process on one simulated clock (``sim.clock.SimClock``), in lock step: each tick the
-simulator reads its socket, moves the boat and sends its telemetry, the clock advances,
-and the companion takes its turn. They talk real MAVLink over a loopback UDP socket, and
-the synthetic camera draws every frame from the pose the autopilot *reports*, never from
-the simulator's memory; only the summary's "true" cross-track error reads the true pose.
-Because rates, timeouts and physics all run on the simulated clock, the results do not
-depend on ``--speedup`` (which only caps how fast simulated time may run).
+simulator reads its sockets, moves the boat and sends its telemetry, the clock advances,
+and the companion takes its turn. They talk real MAVLink over loopback UDP sockets, and
+the synthetic camera draws every frame from the pose (roll and pitch included) the
+autopilot *reports*, never from the simulator's memory; only the summary's "true"
+cross-track error reads the true pose. Because rates, timeouts and physics all run on
+the simulated clock, the results do not depend on ``--speedup`` (which only caps how
+fast simulated time may run). The twin has the wind and waves of ArduPilot's
+``motorboat.parm`` (``--calm`` for none) and ``--current``.
 
-With ``--autopilot CONNECTION`` the same scenario runs against an external autopilot
-(ArduPilot Rover SITL with ``--model motorboat``, or ``paddypilot sim`` in another
-terminal) in real time: the field is laid along the vehicle's current heading at its
-current position, and the cross-track figures come from its reported position.
+With ``--autopilot CONNECTION`` the same scenario runs against an external autopilot in
+real time (ArduPilot Rover SITL ``--model motorboat``, or ``paddypilot sim``); with
+``--autopilot sitl`` the demo starts ArduPilot SITL itself (``../shared/sitl`` or
+``$PADDYPILOT_SITL``) inside a private network namespace and stops it afterwards. A
+simulated operator on a ground-station link of its own (SITL's SERIAL1) arms the boat
+and engages GUIDED once the EKF allows it; until then the boat drifts with the wind and
+current. The field is laid where the boat is when the companion takes control: the
+boat sits ``start_offset`` right of the lane centre, turned ``start_heading`` to the
+right of the rows; its cross-track figures come from its reported position.
 """
 
 from __future__ import annotations
@@ -20,29 +27,36 @@ from __future__ import annotations
 import math
 import socket
 import time
-from dataclasses import asdict, dataclass, replace
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from paddypilot.companion.clock import RealClock
-from paddypilot.companion.link import ARDUPILOT_ROVER_GUIDED, LinkConfig, MavLink
-from paddypilot.companion.run import Companion, RunConfig, header
+from paddypilot.companion.link import LinkConfig, MavLink
+from paddypilot.companion.run import Companion, LinkState, RunConfig, header
 from paddypilot.companion.synthetic import SyntheticCameraSource
 from paddypilot.companion.telemetry_log import TelemetryLog
 from paddypilot.guidance import GuidanceConfig
+from paddypilot.sim.boat import Disturbances
 from paddypilot.sim.clock import SimClock
 from paddypilot.sim.world import FieldPlacement
 from paddypilot.vision import DetectorConfig
 
 #: Errors before this much travel are the acquisition transient, not tracking (issue 6).
 SETTLE_DISTANCE_M = 3.0
+#: Where the boat starts along the lane, m past the start of the rows.
+START_ALONG_M = 0.3
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """One closed-loop run (every field a ``paddypilot demo`` option)."""
+    """One closed-loop run (every field a ``paddypilot demo`` option).
+
+    ``current_m_s`` flows across the rows, from the ``current_from`` side of the boat's
+    direction of travel; ``calm`` takes away the wind and the waves."""
 
     level: str = "moderate"
     distance_m: float = 40.0
@@ -55,6 +69,9 @@ class Scenario:
     physics_hz: float = 100.0
     row_spacing_m: float = 0.30
     max_time_s: float | None = None
+    current_m_s: float = 0.0
+    current_from: Literal["left", "right"] = "right"
+    calm: bool = False
 
     def __post_init__(self) -> None:
         if self.distance_m < 2.0:
@@ -66,10 +83,33 @@ class Scenario:
                              f"(|offset| < {self.row_spacing_m / 2} m)")
         if self.speedup is not None and self.speedup <= 0:
             raise ValueError("speedup must be > 0")
+        if not 0.0 <= self.current_m_s < self.speed_m_s:
+            raise ValueError("current_m_s must be in [0, speed_m_s): a boat cannot hold a "
+                             "lane across a current faster than itself")
+        if self.current_from not in ("left", "right"):
+            raise ValueError("current_from must be left or right")
 
     @property
     def time_limit_s(self) -> float:
         return self.max_time_s or (self.distance_m / self.speed_m_s) * 2.0 + 20.0
+
+    def current_from_deg(self, row_heading_deg: float) -> float:
+        """Compass direction the current comes from, for rows running this way."""
+        return (row_heading_deg + (90.0 if self.current_from == "right" else -90.0)) % 360.0
+
+    def disturbances(self, row_heading_deg: float) -> Disturbances:
+        """The twin's water and weather: motorboat.parm's wind and waves, the current."""
+        base = Disturbances.calm() if self.calm else Disturbances()
+        return replace(base, current_m_s=self.current_m_s,
+                       current_from_deg=self.current_from_deg(row_heading_deg))
+
+    def sitl_params(self, row_heading_deg: float) -> dict[str, float]:
+        """The same on ArduPilot SITL (its SIM_TIDE_DIR is where the water comes from)."""
+        p = {"SIM_TIDE_SPEED": self.current_m_s,
+             "SIM_TIDE_DIR": self.current_from_deg(row_heading_deg)}
+        if self.calm:
+            p |= {"SIM_WIND_SPD": 0.0, "SIM_WAVE_ENABLE": 0.0}
+        return p
 
 
 def free_udp_port() -> int:
@@ -82,41 +122,86 @@ def free_udp_port() -> int:
 
 @dataclass
 class Track:
-    """Samples of the true (or reported) track for the summary."""
+    """Samples of the true (or reported) track for the summary, from guidance start:
+    position along the rows and across the lane, and the speed along the rows (a boat
+    stopped in a current still drifts across them)."""
 
-    along: list[float]
-    xte: list[float]
-    speed: list[float]
+    along: list[float] = field(default_factory=list)
+    xte: list[float] = field(default_factory=list)
+    speed: list[float] = field(default_factory=list)
+    t: list[float] = field(default_factory=list)
+    guiding: list[bool] = field(default_factory=list)
+
+    def add(self, t: float, placement: FieldPlacement, north_m: float, east_m: float,
+            vn_m_s: float, ve_m_s: float, guiding: bool) -> None:
+        self.t.append(t)
+        self.guiding.append(guiding)
+        self.along.append(placement.along_m(north_m, east_m))
+        self.xte.append(placement.lane_xte_m(north_m, east_m))
+        h = math.radians(placement.row_heading_deg)
+        self.speed.append(vn_m_s * math.cos(h) + ve_m_s * math.sin(h))
+
+    def at_rest_past_end(self, placement: FieldPlacement, since: list[float]) -> bool:
+        """Done: in the last 2 m of rows or past them, stopped along them for a second."""
+        if not self.t or self.along[-1] < placement.row_length_m - 2.0 or \
+                abs(self.speed[-1]) >= 0.05:
+            since.clear()
+            return False
+        if not since:
+            since.append(self.t[-1])
+        return self.t[-1] - since[0] > 1.0
 
 
 def summarise(track: Track, comp: Companion, placement: FieldPlacement, sc: Scenario,
               wall_s: float, sim_s: float) -> dict[str, Any]:
-    along, xte = np.asarray(track.along), np.asarray(track.xte)
-    start = along[0] if len(along) else 0.0
-    in_rows = (along >= 0) & (along <= placement.row_length_m)
-    settled = in_rows & (along - start >= SETTLE_DISTANCE_M)
+    """The run's figures. Lane keeping counts from the rows' acquisition (tracked while
+    making way: the lane the boat is in then is the one it must keep, which a boat that
+    drifted before it had steerage may have changed; ``lane_at_acquisition`` says by
+    how many lanes) until guidance first stops the boat (at the end of the rows, or
+    where it lost them: then the boat has not reached the end); RMS and max after
+    ``SETTLE_DISTANCE_M`` of that."""
+    along, xte, t = np.asarray(track.along), np.asarray(track.xte), np.asarray(track.t)
+    guiding = np.asarray(track.guiding, bool)
+    acquired = comp.acquired_at_s
+    after = t >= acquired if acquired is not None else np.zeros(len(t), bool)
+    lane = round(float(xte[after][0]) / placement.row_spacing_m) if after.any() else 0
+    xte = xte - lane * placement.row_spacing_m
+    stopped = np.flatnonzero(after & ~guiding)
+    until = t[stopped[0]] if len(stopped) else math.inf
+    window = after & (t < until) & (along >= 0) & (along <= placement.row_length_m)
+    start = along[window][0] if window.any() else 0.0
+    settled = window & (along - start >= SETTLE_DISTANCE_M)
     half_lane = placement.row_spacing_m / 2
     lat = np.asarray(comp.counters.latency_ms)
     c = comp.counters
     frames = max(c.frames, 1)
     end_speed = track.speed[-1] if track.speed else 0.0
-    max_along = float(along.max()) if len(along) else 0.0
+    guided_until = float(along[stopped[0]]) if len(stopped) else \
+        (float(along[-1]) if len(along) else 0.0)
+    final_along = float(along[-1]) if len(along) else 0.0
+    reached = guided_until >= placement.row_length_m - 1.0
     return {
         "scenario": asdict(sc),
         "rms_xte_m": float(np.sqrt(np.mean(xte[settled] ** 2))) if settled.any() else None,
         "max_xte_m": float(np.abs(xte[settled]).max()) if settled.any() else None,
-        "max_xte_all_m": float(np.abs(xte[in_rows]).max()) if in_rows.any() else None,
-        "in_lane_fraction": float(np.mean(np.abs(xte[in_rows]) < half_lane))
-        if in_rows.any() else 0.0,
+        "max_xte_all_m": float(np.abs(xte[window]).max()) if window.any() else None,
+        "in_lane_fraction": float(np.mean(np.abs(xte[window]) < half_lane))
+        if window.any() else 0.0,
+        "acquisition_s": None if acquired is None or comp.commanding_since_s is None
+        else acquired - comp.commanding_since_s,
+        "lane_at_acquisition": lane,
         "detection_rate": comp.frames_with_lane / frames,
         "latency_ms_p50": float(np.percentile(lat, 50)) if len(lat) else None,
         "latency_ms_p95": float(np.percentile(lat, 95)) if len(lat) else None,
         "command_rate_hz": (c.commands + c.stops) / max(comp.commanding_s, 1e-9),
         "frames": c.frames,
-        "reached_end": max_along >= placement.row_length_m - 1.0,
-        "stopped_at_end": abs(end_speed) < 0.05 and max_along < placement.row_length_m + 3.0
-        and max_along >= placement.row_length_m - 1.0,
-        "distance_m": max_along - float(start),
+        "guided_until_m": guided_until,
+        "reached_end": reached,
+        "stopped_at_end": abs(end_speed) < 0.05 and reached
+        and final_along <= placement.row_length_m + 0.5,
+        "stopped_past_end_m": final_along - placement.row_length_m if reached else None,
+        "distance_m": guided_until - float(start),
+        "lane_shifts": comp.guidance.lane_shifts,
         "sim_time_s": sim_s,
         "wall_time_s": wall_s,
         "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
@@ -139,12 +224,14 @@ class _Pacer:
 
 
 def _companion(sc: Scenario, placement: FieldPlacement, mavlink: str, clock, out: Path,  # type: ignore[no-untyped-def]
-               detector: DetectorConfig, status) -> Companion:
-    run = RunConfig(source="synthetic:", mavlink=mavlink, allow_mode_change=True,
+               detector: DetectorConfig, status, operate: bool = True) -> Companion:
+    """The companion of a scenario; ``operate``: it arms and engages GUIDED itself (a
+    single-link simulator without a ground station)."""
+    run = RunConfig(source="synthetic:", mavlink=mavlink, allow_mode_change=operate,
                     log_dir=str(out))
     link = MavLink(LinkConfig(connection=mavlink), clock)
-    source = SyntheticCameraSource(placement, link.vehicle.latest, fps=sc.camera_fps, clock=clock,
-                                   seed=sc.seed)
+    source = SyntheticCameraSource(placement, link.vehicle.latest, fps=sc.camera_fps,
+                                   clock=clock, seed=sc.seed)
     guidance = GuidanceConfig(row_spacing_m=placement.row_spacing_m,
                               cruise_speed_m_s=sc.speed_m_s)
     out.mkdir(parents=True, exist_ok=True)
@@ -154,52 +241,65 @@ def _companion(sc: Scenario, placement: FieldPlacement, mavlink: str, clock, out
                      status_stream=status)
 
 
+def field_at(sc: Scenario, north_m: float, east_m: float, yaw_deg: float) -> FieldPlacement:
+    """The scenario's field laid so that a boat at this pose starts it as planned:
+    ``start_offset`` right of the lane centre, ``START_ALONG_M`` in, turned
+    ``start_heading`` to the right of the rows."""
+    base = FieldPlacement(row_heading_deg=(yaw_deg - sc.start_heading_deg) % 360.0,
+                          row_spacing_m=sc.row_spacing_m, row_length_m=sc.distance_m,
+                          level=sc.level, seed=sc.seed, n_rows=13)
+    on, oe = base.to_ned(-START_ALONG_M, -sc.start_offset_m)
+    return replace(base, origin_north_m=north_m + on - base.origin_north_m,
+                   origin_east_m=east_m + oe - base.origin_east_m)
+
+
 def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
                 status=None) -> dict[str, Any]:  # type: ignore[no-untyped-def]
     """The scenario against the built-in simulated autopilot (lock step, simulated time)."""
     from paddypilot.sim.autopilot import SimAutopilot
     from paddypilot.sim.boat import Boat, BoatState
+    from paddypilot.sim.ground_station import GroundStation
 
     detector = detector or DetectorConfig()
-    placement = FieldPlacement(row_spacing_m=sc.row_spacing_m, row_length_m=sc.distance_m,
-                               level=sc.level, seed=sc.seed)
+    placement = field_at(sc, 0.0, 0.0, sc.start_heading_deg)
     clock = SimClock()
-    x0 = 0.3
-    n0, e0 = placement.to_ned(x0, sc.start_offset_m)
+    n0, e0 = placement.to_ned(START_ALONG_M, sc.start_offset_m)
     state = BoatState(n0, e0, math.radians(placement.row_heading_deg + sc.start_heading_deg))
-    port = free_udp_port()
-    sim = SimAutopilot(f"udpin:127.0.0.1:{port}", clock, Boat(state=state, seed=sc.seed))
-    comp = _companion(sc, placement, f"udpout:127.0.0.1:{port}", clock, out, detector, status)
+    port, gcs_port = free_udp_port(), free_udp_port()
+    sim = SimAutopilot([f"udpin:127.0.0.1:{port}", f"udpin:127.0.0.1:{gcs_port}"], clock,
+                       Boat(state=state, seed=sc.seed,
+                            disturbances=sc.disturbances(placement.row_heading_deg)))
+    gs = GroundStation(f"udpout:127.0.0.1:{gcs_port}", clock.now)
+    comp = _companion(sc, placement, f"udpout:127.0.0.1:{port}", clock, out, detector, status,
+                      operate=False)
     dt = 1.0 / sc.physics_hz
-    track = Track([], [], [])
+    track = Track()
     pacer = _Pacer(sc.speedup, clock)
     wall0 = time.perf_counter()
-    stopped_since: float | None = None
+    done: list[float] = []
     try:
         while clock.now() < sc.time_limit_s:
-            if comp.link_state.value != "commanding":
+            if comp.link_state is not LinkState.COMMANDING:
                 # The operator holds the boat at the start of the lane until the companion
                 # has control, so that the scenario starts where it says it does.
                 sim.boat.s = replace(state)
             sim.step(dt)
             clock.advance(dt)
+            gs.poll()
+            gs.engage()
             comp.step(frame_timeout_s=0.0)
-            s = sim.boat.s
-            track.along.append(placement.along_m(s.north_m, s.east_m))
-            track.xte.append(placement.lane_xte_m(s.north_m, s.east_m))
-            track.speed.append(s.speed_m_s)
-            # Done once the boat has run out of rows and come to rest.
-            if track.along[-1] > placement.row_length_m - 2.0 and abs(s.speed_m_s) < 0.02 \
-                    and comp.counters.stops > 0:
-                stopped_since = stopped_since if stopped_since is not None else clock.now()
-                if clock.now() - stopped_since > 1.0:
+            if comp.commanding_since_s is not None:
+                s = sim.boat.s
+                vn, ve = sim.boat.velocity_ne
+                track.add(clock.now(), placement, s.north_m, s.east_m, float(vn), float(ve),
+                          comp.guiding)
+                if track.at_rest_past_end(placement, done) and comp.counters.stops > 0:
                     break
-            else:
-                stopped_since = None
             pacer.wait()
     finally:
         wall = time.perf_counter() - wall0
         comp.shutdown()
+        gs.close()
         sim.close()
     summary = summarise(track, comp, placement, sc, wall, clock.now())
     summary["autopilot"] = "built-in"
@@ -208,72 +308,83 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
 
 
 def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorConfig | None = None,
-                 status=None, wait_s: float = 30.0) -> dict[str, Any]:  # type: ignore[no-untyped-def]
-    """The scenario against an external autopilot, in real time; the field is laid along
-    its current heading at its current position."""
+                 status=None, wait_s: float = 120.0, operator: str | None = None,  # type: ignore[no-untyped-def]
+                 on_field: Callable[[FieldPlacement], None] | None = None) -> dict[str, Any]:
+    """The scenario against an external autopilot, in real time.
+
+    ``operator``: a second link of the autopilot (SITL's SERIAL1) on which a simulated
+    operator arms and engages GUIDED, as a person at a ground station would; without it
+    the companion does that itself (``paddypilot sim`` has one link). The field is laid
+    where the vehicle is when the companion takes control (:func:`field_at`);
+    ``on_field`` is told, e.g. to set a simulator's current across it."""
+    from paddypilot.sim.ground_station import GroundStation
+
     detector = detector or DetectorConfig()
     clock = RealClock()
-    probe = MavLink(LinkConfig(connection=connection), clock)
-    end = clock.now() + wait_s
-    next_request = 0.0
-    # Act as the operator first (GUIDED, arm), then lay the field where the vehicle is:
-    # a boat waiting disarmed drifts, and the scenario must start where it says.
-    while clock.now() < end:
-        probe.poll()
-        v = probe.vehicle
-        if clock.now() >= next_request:
-            probe.send_heartbeat()
-            probe.request_streams()
-            if v.last_heartbeat_s is not None and not v.in_guidance_mode:
-                probe.set_mode(ARDUPILOT_ROVER_GUIDED)
-            elif v.last_heartbeat_s is not None and not v.armed:
-                probe.arm(True)
-            next_request = clock.now() + 0.5
-        if v.pose() is not None and v.in_guidance_mode and v.armed:
-            break
-        time.sleep(0.02)
-    pose = probe.vehicle.pose()
-    ready = probe.vehicle.in_guidance_mode and probe.vehicle.armed
-    probe.close()
-    if pose is None or not ready:
-        raise TimeoutError(f"{connection}: no armed GUIDED vehicle with attitude and local "
-                           f"position within {wait_s:.0f} s")
-    n, e, yaw = pose
-    heading = yaw - sc.start_heading_deg
-    base = FieldPlacement(row_heading_deg=heading, row_spacing_m=sc.row_spacing_m,
-                          row_length_m=sc.distance_m, level=sc.level, seed=sc.seed)
-    # Place the origin so that the vehicle sits start_offset off the lane centre, 0.3 m in.
-    on, oe = base.to_ned(-0.3, -sc.start_offset_m)
-    placement = replace(base, origin_north_m=n + on - base.origin_north_m,
-                        origin_east_m=e + oe - base.origin_east_m)
-    comp = _companion(sc, placement, connection, clock, out, detector, status)
-    track = Track([], [], [])
+    planned = field_at(sc, 0.0, 0.0, sc.start_heading_deg)
+    comp = _companion(sc, planned, connection, clock, out, detector, status,
+                      operate=operator is None)
+    source = comp.source
+    assert isinstance(source, SyntheticCameraSource)
+    source.placement = None  # nothing to see until the field is laid
+    gs = GroundStation(operator, clock.now) if operator else None
+    placement: FieldPlacement | None = None
+    track = Track()
     wall0 = time.perf_counter()
-    stopped_since = None
+    done: list[float] = []
     try:
-        while clock.now() - wall0 < sc.time_limit_s:
+        while clock.now() - wall0 < wait_s + sc.time_limit_s:
             comp.step(frame_timeout_s=0.005)
-            p = comp.link.vehicle.pose()
-            if p is None:
+            if gs is not None:
+                gs.poll()
+                gs.engage()
+            pose = comp.link.vehicle.latest()
+            if placement is None:
+                if comp.link_state is LinkState.COMMANDING and pose is not None:
+                    placement = field_at(sc, pose.north_m, pose.east_m, pose.yaw_deg)
+                    source.placement = placement
+                    comp.log_field(asdict(placement))
+                    if on_field is not None:
+                        on_field(placement)
+                    if gs is not None and sc.current_m_s > 0:
+                        gs.set_param("SIM_TIDE_DIR", sc.current_from_deg(
+                            placement.row_heading_deg))
+                elif clock.now() - wall0 > wait_s:
+                    raise TimeoutError(f"{connection}: no armed GUIDED vehicle with attitude "
+                                       f"and local position within {wait_s:.0f} s")
                 continue
-            track.along.append(placement.along_m(p[0], p[1]))
-            track.xte.append(placement.lane_xte_m(p[0], p[1]))
-            speed = comp.link.vehicle.groundspeed_m_s or 0.0
-            track.speed.append(speed)
-            if track.along[-1] > placement.row_length_m - 2.0 and speed < 0.05 and \
-                    comp.counters.stops > 0:
-                stopped_since = stopped_since or clock.now()
-                if clock.now() - stopped_since > 1.0:
-                    break
-            else:
-                stopped_since = None
+            if pose is None:
+                continue
+            track.add(clock.now(), placement, pose.north_m, pose.east_m, pose.vn_m_s,
+                      pose.ve_m_s, comp.guiding)
+            if track.at_rest_past_end(placement, done) and comp.counters.stops > 0:
+                break
+            if comp.commanding_since_s is not None and \
+                    clock.now() - comp.commanding_since_s > sc.time_limit_s:
+                break
     finally:
         wall = time.perf_counter() - wall0
         comp.shutdown()
+        telemetry = None
+        if gs is not None:
+            telemetry = _telemetry_seen(gs)
+            gs.close()
+    if placement is None:
+        raise TimeoutError(f"{connection}: guidance never started")
     summary = summarise(track, comp, placement, sc, wall, wall)
     summary["autopilot"] = connection
+    if telemetry is not None:
+        summary["ground_station"] = telemetry
     _plot(track, placement, out / "demo.png")
     return summary
+
+
+def _telemetry_seen(gs) -> dict[str, Any]:  # type: ignore[no-untyped-def]
+    """What the ground station received of the companion through the autopilot."""
+    v = gs.vehicle
+    return {"companion_heartbeat": any(t == 18 for t in v.heartbeats_from.values()),
+            "named_values": sorted(v.named_values),
+            "statustexts": [t for t in v.statustexts if t.startswith("PADDYPILOT")][:20]}
 
 
 def _plot(track: Track, placement: FieldPlacement, path: Path) -> None:

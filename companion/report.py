@@ -71,7 +71,8 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
         "time_in_state_s": {k: round(v, 3) for k, v in sorted(states.items())},
         "time_in_link_state_s": {k: round(v, 3) for k, v in sorted(links.items())},
         "rows_lost_at_s": lost_events,
-        "field": header.get("field"),
+        "field": next((r["field"] for r in reversed(records) if r.get("type") == "field"),
+                      header.get("field")),
     }
 
 

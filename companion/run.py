@@ -215,6 +215,17 @@ class Companion:
         self._fps_marks: list[float] = []
         self._lane_restores = 0
         self._at_end_of_rows = False
+        #: When the companion first commanded, and first tracked a lane while making way
+        #: along it (the lane it then keeps: ``Guidance.lane_committed``).
+        self.commanding_since_s: float | None = None
+        self.acquired_at_s: float | None = None
+
+    @property
+    def guiding(self) -> bool:
+        """Commanding, and steering along the rows (not stopping)."""
+        out = self.last_output
+        return self.link_state is LinkState.COMMANDING and out is not None and \
+            out.estimate.valid and out.command.speed_m_s > 0
 
     # -- rules ------------------------------------------------------------------------------
     def commanding_allowed(self) -> bool:
@@ -254,6 +265,8 @@ class Companion:
                      LinkState.LINK_LOST: ("PADDYPILOT AUTOPILOT LINK LOST", "warning"),
                      LinkState.WAITING: ("PADDYPILOT WAITING FOR AUTOPILOT", "info")}
             text, sev = texts[new]
+            if new is LinkState.COMMANDING and self.commanding_since_s is None:
+                self.commanding_since_s = self.clock.now()
             was_unheard = self.link_state in (LinkState.WAITING, LinkState.LINK_LOST)
             # Leaving control sends nothing: outside a guidance mode the autopilot (or
             # the operator) is in charge, and not one setpoint may go out.
@@ -377,6 +390,9 @@ class Companion:
                 self._announce("PADDYPILOT ROWS ACQUIRED")
             elif new is RowState.LOST:
                 self._announce("PADDYPILOT ROWS LOST: STOPPING", "warning")
+        if self.acquired_at_s is None and self.link_state is LinkState.COMMANDING and \
+                new is RowState.TRACKING and self.guidance.lane_committed:
+            self.acquired_at_s = self.clock.now()  # tracking, under way along a lane
         if out.end_of_rows != self._at_end_of_rows:
             self._at_end_of_rows = out.end_of_rows
             if out.end_of_rows:
@@ -469,6 +485,11 @@ class Companion:
             self._next_mode_request = now + 1.0
 
     # -- log and status -----------------------------------------------------------------------
+    def log_field(self, placement: dict[str, Any]) -> None:
+        """Record where a simulated field was laid (``paddypilot report`` draws it)."""
+        if self.log is not None:
+            self.log.write({"type": "field", "t_s": self.clock.now(), "field": placement})
+
     def _log_frame(self, frame, det: Detection | None, out: GuidanceOutput,  # type: ignore[no-untyped-def]
                    sent: dict[str, Any] | None, t0: float, err: str | None,
                    pose: VehiclePose | None) -> None:

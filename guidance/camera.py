@@ -123,7 +123,8 @@ class CameraModel:
             raise ValueError("dist_coeffs takes OpenCV's 4, 5 or 8 coefficients")
         # The hull's attitude (Z-Y-X Euler angles without the yaw, which the level
         # vehicle frame already carries) turns the mounted camera about the control point.
-        r_hull = _rot_y(math.radians(self.hull_pitch_deg)) @ _rot_x(math.radians(self.hull_roll_deg))
+        r_hull = _rot_y(math.radians(self.hull_pitch_deg)) @ \
+            _rot_x(math.radians(self.hull_roll_deg))
         r_vc = (
             r_hull
             @ _rot_z(math.radians(self.yaw_deg))

@@ -126,14 +126,23 @@ class GuidanceConfig:
         Process noise (random walk per square-root second) of the lane line tracked in
         the autopilot's local frame when the pose is known: how fast the EKF's position
         and heading may drift against the rows, and the rows may curve.
-    crab_min_speed_m_s : float
-        The drift angle (heading minus course over ground) is measured only above this
-        ground speed, where the course is well defined.
-    crab_time_constant_s : float
-        Low-pass time constant of the drift angle (a current or wind changes slowly).
+    making_way_m_s : float
+        Above this speed along its heading the vehicle counts as making way, with
+        steerage enough to hold a lane: the lane it is in then is committed to (before,
+        a boat drifting in a current follows the lane it drifts into), and the
+        cross-track integral runs only then (a boat held at rest must not wind it up).
+    current_time_constant_s : float
+        Low-pass time constant of the estimated current across the lane (a current
+        changes slowly); the boat heads into it by asin(current / speed).
     max_crab_deg : float
-        Largest drift angle allowed for.
-    control_law : {"stanley", "pure_pursuit"}
+        Largest angle the boat heads into a current.
+    control_law : {"los", "stanley", "pure_pursuit"}
+        ``los`` (line of sight, the default; see ``guidance.control`` for why it suits a
+        rudder boat), ``stanley`` or ``pure_pursuit``.
+    los_lookahead_m : float
+        Delta of the line-of-sight law: 4 zeta^2 v tau for the damping zeta wanted and
+        the autopilot's heading time constant tau at speed v (1.4 m: zeta 0.8 with
+        ArduPilot Rover's default heading loop on SITL's motorboat, tau 0.66 s at 0.8 m/s).
     stanley_gain : float
         k of the Stanley law, 1/s.
     stanley_softening_m_s : float
@@ -157,7 +166,9 @@ class GuidanceConfig:
     full_speed_confidence : float
         Confidence from which the cruise speed is allowed in full.
     min_speed_fraction : float
-        Least fraction of cruise speed while the rows are tracked.
+        Least fraction of cruise speed while the rows are tracked. A rudder boat steers
+        only as fast as it moves (half the speed, half the turn rate): slowing a boat
+        that is off its line slows its correction and makes the loop swing.
     slow_xte_m, slow_heading_deg : float
         Errors at which the speed has fallen to ``min_speed_fraction``.
     """
@@ -177,13 +188,14 @@ class GuidanceConfig:
     heading_accel_deg_s2: float = 30.0
     line_offset_walk_m: float = 0.02
     line_direction_walk_deg: float = 0.5
-    crab_min_speed_m_s: float = 0.3
-    crab_time_constant_s: float = 2.0
+    making_way_m_s: float = 0.4
+    current_time_constant_s: float = 2.0
     max_crab_deg: float = 25.0
-    control_law: Literal["stanley", "pure_pursuit"] = "stanley"
+    control_law: Literal["los", "stanley", "pure_pursuit"] = "los"
+    los_lookahead_m: float = 1.4
     stanley_gain: float = 1.5
     stanley_softening_m_s: float = 0.3
-    xte_integral_gain: float = 0.4
+    xte_integral_gain: float = 0.1
     xte_integral_limit_m: float = 0.15
     pursuit_lookahead_s: float = 1.5
     pursuit_min_lookahead_m: float = 0.8
@@ -193,15 +205,16 @@ class GuidanceConfig:
     max_yaw_accel_deg_s2: float = 90.0
     cruise_speed_m_s: float = 0.8
     full_speed_confidence: float = 0.5
-    min_speed_fraction: float = 0.3
-    slow_xte_m: float = 0.15
-    slow_heading_deg: float = 20.0
+    min_speed_fraction: float = 0.6
+    slow_xte_m: float = 1.0
+    slow_heading_deg: float = 90.0
 
     def __post_init__(self) -> None:
         positive = ("row_spacing_m", "row_spacing_tolerance", "lost_after_s", "gate_sigma",
                     "xte_noise_m", "heading_noise_deg", "xte_accel_m_s2",
                     "heading_accel_deg_s2", "line_offset_walk_m", "line_direction_walk_deg",
-                    "crab_time_constant_s", "stanley_gain", "stanley_softening_m_s",
+                    "current_time_constant_s", "los_lookahead_m", "stanley_gain",
+                    "stanley_softening_m_s",
                     "pursuit_lookahead_s", "pursuit_min_lookahead_m",
                     "heading_time_constant_s", "max_heading_change_deg",
                     "max_yaw_rate_deg_s", "max_yaw_accel_deg_s2", "slow_xte_m",
@@ -209,7 +222,7 @@ class GuidanceConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("lane_memory_s", "lane_memory_m", "crab_min_speed_m_s", "max_crab_deg"):
+        for name in ("lane_memory_s", "lane_memory_m", "making_way_m_s", "max_crab_deg"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.xte_integral_gain < 0 or self.xte_integral_limit_m < 0:
@@ -221,8 +234,8 @@ class GuidanceConfig:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if self.cruise_speed_m_s < 0:
             raise ValueError(f"cruise_speed_m_s must be >= 0, got {self.cruise_speed_m_s}")
-        if self.control_law not in ("stanley", "pure_pursuit"):
-            raise ValueError(f"control_law must be stanley or pure_pursuit, got "
+        if self.control_law not in ("los", "stanley", "pure_pursuit"):
+            raise ValueError(f"control_law must be los, stanley or pure_pursuit, got "
                              f"{self.control_law!r}")
         if self.reset_after_outliers < 1:
             raise ValueError("reset_after_outliers must be >= 1")

@@ -1,11 +1,23 @@
 """Steering laws: from heading and cross-track error to a heading change and a yaw rate.
 
-Both laws return a desired heading change delta (deg, positive = turn right) and the
+Every law returns a desired heading change delta (deg, positive = turn right) and the
 yaw rate that asks for it, saturated and rate limited by :class:`SteeringLimiter`.
 
-References: G. M. Hoffmann et al., "Autonomous Automobile Trajectory Tracking for
-Off-Road Driving", ACC 2007 (Stanley); R. C. Coulter, "Implementation of the Pure
-Pursuit Path Tracking Algorithm", CMU-RI-TR-92-01, 1992.
+The default, line of sight (LOS), is the marine path-following law: aim at the lane
+centre a fixed distance ahead. It suits a rudder boat under an autopilot's heading loop:
+that loop answers a heading step like a first-order lag of time constant tau(v), and
+because a rudder turns the boat in proportion to its speed, v tau(v) is nearly constant
+(ArduPilot SITL's motorboat: tau = 0.66 s at 0.8 m/s, 1.2 s at 0.4 m/s, 0.48 s at
+1.2 m/s). With delta ~ psi_e + e / Delta the cross-track error obeys
+tau e'' + e' + (v / Delta) e = 0, whose damping zeta = sqrt(Delta / (4 v tau)) then
+does not depend on the speed: Delta = 4 zeta^2 v tau is one number for the boat (1.4 m
+for zeta = 0.8 on SITL's boat). Stanley's gain k / (v + v0) instead grows as the boat
+slows, and the loop swings.
+
+References: T. I. Fossen, *Handbook of Marine Craft Hydrodynamics and Motion Control*,
+Wiley 2011, ch. 10 (LOS guidance); G. M. Hoffmann et al., "Autonomous Automobile
+Trajectory Tracking for Off-Road Driving", ACC 2007 (Stanley); R. C. Coulter,
+"Implementation of the Pure Pursuit Path Tracking Algorithm", CMU-RI-TR-92-01, 1992.
 """
 
 from __future__ import annotations
@@ -14,6 +26,14 @@ import math
 from dataclasses import dataclass
 
 from paddypilot.guidance.config import GuidanceConfig
+
+
+def line_of_sight(heading_err_deg: float, xte_m: float, lookahead_m: float) -> float:
+    """Line of sight: delta = psi_e + atan(e / Delta), degrees.
+
+    psi_e is the heading (or course) error and e the cross-track error, both positive
+    when the lane is to the right; Delta (m) the lookahead distance along the lane."""
+    return heading_err_deg + math.degrees(math.atan2(xte_m, lookahead_m))
 
 
 def stanley(heading_err_deg: float, xte_m: float, speed_m_s: float, gain: float,
@@ -87,7 +107,8 @@ class Controller:
     """The configured law with its limits and the cross-track integral.
 
     The law sees e + i, where i = clip(k_i * integral(e dt), +-limit) integrates the
-    cross-track error while the rows are tracked and is forgotten when they are lost."""
+    cross-track error while the rows are tracked and the vehicle makes way (a boat held
+    at rest must not wind it up), and is forgotten when the rows are lost."""
 
     def __init__(self, config: GuidanceConfig | None = None) -> None:
         self.config = config or GuidanceConfig()
@@ -101,16 +122,19 @@ class Controller:
         self._last_t = None
 
     def command(self, t_s: float, heading_err_deg: float, xte_m: float,
-                confidence: float) -> SteeringCommand:
+                confidence: float, making_way: bool = True) -> SteeringCommand:
         c = self.config
         speed = desired_speed(heading_err_deg, xte_m, confidence, c)
-        if self._last_t is not None and t_s > self._last_t:
+        if self._last_t is not None and t_s > self._last_t and making_way:
             lim = c.xte_integral_limit_m
             self.integral_m = max(-lim, min(lim, self.integral_m + c.xte_integral_gain * xte_m
                                             * (t_s - self._last_t)))
         self._last_t = t_s
         xte_m = xte_m + self.integral_m
-        if c.control_law == "stanley":
+        if c.control_law == "los":
+            delta = line_of_sight(heading_err_deg, xte_m, c.los_lookahead_m)
+            rate = delta / c.heading_time_constant_s
+        elif c.control_law == "stanley":
             delta = stanley(heading_err_deg, xte_m, speed, c.stanley_gain,
                             c.stanley_softening_m_s)
             rate = delta / c.heading_time_constant_s

@@ -190,6 +190,14 @@ class GuidanceFilter:
         e = self.model.errors(self._t, pose, self._coasting)
         return None if e is None else e[0]
 
+    def shift_lane(self, offset_m: float) -> None:
+        """Move what is tracked across the lane by ``offset_m`` (whole row spacings: the
+        vehicle is now in the neighbouring lane)."""
+        if isinstance(self.model, _LineModel):
+            self.model.f.shift(offset_m)
+        elif isinstance(self.model, _ErrorFilters):
+            self.model.xte.x[0] += offset_m
+
     def reset(self) -> None:
         self.model = None
         self._last_accept = None

@@ -22,10 +22,10 @@ from dataclasses import dataclass, replace
 
 from paddypilot.guidance.camera import CameraModel
 from paddypilot.guidance.config import GuidanceConfig
-from paddypilot.guidance.control import Controller, SteeringCommand
+from paddypilot.guidance.control import Controller, SteeringCommand, desired_speed
 from paddypilot.guidance.errors import GroundLine, Measurement, RowLike, measure, project_row
-from paddypilot.guidance.filter import Estimate, GuidanceFilter, RowState
-from paddypilot.guidance.tracker import VehiclePose, wrap_deg
+from paddypilot.guidance.filter import Estimate, GuidanceFilter
+from paddypilot.guidance.tracker import VehiclePose
 
 #: A measurement within this fraction of a row spacing of a whole lane away from the
 #: tracked one is taken for the neighbouring lane (see :meth:`Guidance.lock_lane`).
@@ -72,7 +72,7 @@ class LaneLine:
 class GuidanceOutput:
     """``rows_left_m``: how far the lane's rows were seen to go on ahead of the control
     point (None when unknown); ``crab_deg``: the drift angle (heading minus course over
-    ground) the command allows for."""
+    ground) the command allows for, heading into the current."""
 
     measurement: Measurement | None
     estimate: Estimate
@@ -97,8 +97,11 @@ class Guidance:
         self.lane_shifts = 0
         self.lane_restores = 0  # lanes re-identified from the remembered lane line
         self.lane: LaneLine | None = None  # where the tracked lane was last seen
-        self.crab_deg = 0.0
-        self._crab_t: float | None = None
+        self.lane_committed = False  # the vehicle has made way along this lane
+        self.crab_deg = 0.0  # heading minus course the command allows for
+        self.current_across_m_s = 0.0  # the water's drift across the lane (to its right)
+        self._current_t0: float | None = None
+        self._current_t: float | None = None
         self._rows_end: tuple[float, float, float] | None = None  # north, east, yaw
         self._last: GuidanceOutput | None = None
 
@@ -169,10 +172,24 @@ class Guidance:
         While nothing is tracked (the rows were lost), the reference is the remembered
         lane line seen from the vehicle's ``pose``, for ``lane_memory_s`` and within
         ``lane_memory_m`` of where it was seen: a vehicle that drifted over a row while
-        stopped finds its own lane again, not the next."""
+        stopped finds its own lane again, not the next.
+
+        The lane is committed to once the vehicle makes way under guidance (``pose``
+        faster than ``making_way_m_s`` along its heading). Before that (a boat put in
+        GUIDED while it drifts with a current has no steerage yet) the lane is the one
+        the vehicle is in: a whole-spacing jump moves the tracked lane, not the
+        measurement, so the boat does not cross a row twice to get back."""
         if m is None:
             return None
         current = self.filter.current_xte_m(pose)
+        if current is not None and not self.lane_committed:
+            if pose is not None and pose.forward_speed_m_s >= self.config.making_way_m_s:
+                self.lane_committed = True
+            else:
+                k = self._whole_lanes(m.xte_m - current)
+                if k:
+                    self.filter.shift_lane(k * self.config.row_spacing_m)
+                return m
         restoring = False
         if current is None:
             c = self.config
@@ -181,19 +198,26 @@ class Guidance:
                     abs(self.lane.along_from(pose)) > c.lane_memory_m:
                 return m
             current, restoring = self.lane.xte_from(pose), True
-        s = self.config.row_spacing_m
-        k = round((m.xte_m - current) / s)
-        if k == 0 or abs(m.xte_m - current - k * s) > LANE_LOCK_TOLERANCE * s:
+        k = self._whole_lanes(m.xte_m - current)
+        if k == 0:
             return m
         if restoring:
             self.lane_restores += 1
         else:
             self.lane_shifts += 1
-        return replace(m, xte_m=m.xte_m - k * s)
+        return replace(m, xte_m=m.xte_m - k * self.config.row_spacing_m)
+
+    def _whole_lanes(self, difference_m: float) -> int:
+        """The number of lanes a cross-track difference is, or 0 if it is not near a
+        whole number of them (within ``LANE_LOCK_TOLERANCE``)."""
+        s = self.config.row_spacing_m
+        k = round(difference_m / s)
+        return k if abs(difference_m - k * s) <= LANE_LOCK_TOLERANCE * s else 0
 
     def forget_lane(self) -> None:
         """Drop the remembered lane (the operator took over: the next lane is theirs)."""
         self.lane = None
+        self.lane_committed = False
         self._rows_end = None
 
     # -- time steps ------------------------------------------------------------------------
@@ -245,34 +269,57 @@ class Guidance:
             return None
         return -self._ahead_of(self._rows_end, (pose.north_m, pose.east_m))
 
-    def _update_crab(self, t_s: float, pose: VehiclePose | None) -> None:
-        """Low-pass the drift angle heading - course while the vehicle makes way: a cross
-        current or wind makes a boat crab, and it is the course that must follow the
-        lane."""
-        c = self.config
-        if pose is None or pose.ground_speed_m_s < c.crab_min_speed_m_s:
+    def _update_current(self, t_s: float, pose: VehiclePose | None) -> None:
+        """Estimate the water's drift across the lane, c = v . n - (v . f) sin(psi - theta):
+        the part of the vehicle's sideways motion over the lane that its heading does not
+        explain (v the velocity over ground, n and f the lane's normal and direction,
+        psi - theta the heading against the lane). At rest it is the drift itself, so the
+        boat heads into a current before it makes way. Averaged over a growing window at
+        first, then low-passed with ``current_time_constant_s``."""
+        line = self.filter.line
+        if pose is None or line is None:
             return
-        crab = wrap_deg(pose.yaw_deg - pose.course_deg)
-        if self._crab_t is None:
-            self.crab_deg, self._crab_t = 0.0, t_s
-        dt = max(t_s - self._crab_t, 0.0)
-        self._crab_t = t_s
-        a = 1.0 - math.exp(-dt / c.crab_time_constant_s)
-        lim = c.max_crab_deg
-        self.crab_deg = max(-lim, min(lim, self.crab_deg + a * (crab - self.crab_deg)))
+        theta = math.radians(line.theta_deg)
+        psi = math.radians(pose.yaw_deg)
+        v = (pose.vn_m_s, pose.ve_m_s)
+        across = -v[0] * math.sin(theta) + v[1] * math.cos(theta)
+        forward = v[0] * math.cos(psi) + v[1] * math.sin(psi)
+        sample = across - forward * math.sin(psi - theta)
+        if self._current_t0 is None:
+            self._current_t0 = self._current_t = t_s
+            self.current_across_m_s = sample
+            return
+        dt = max(t_s - (self._current_t or t_s), 0.0)
+        self._current_t = t_s
+        a = max(1.0 - math.exp(-dt / self.config.current_time_constant_s),
+                dt / max(t_s - self._current_t0, 1e-9))
+        self.current_across_m_s += min(a, 1.0) * (sample - self.current_across_m_s)
+
+    def _crab_deg(self, speed_m_s: float) -> float:
+        """Heading into the current so that the course runs along the lane:
+        psi - chi = -asin(c / u) at the speed u asked for."""
+        lim = math.radians(self.config.max_crab_deg)
+        ratio = self.current_across_m_s / max(speed_m_s, 0.1)
+        return -math.degrees(math.asin(max(-math.sin(lim), min(math.sin(lim), ratio))))
 
     def _output(self, m: Measurement | None, est: Estimate, pose: VehiclePose | None
                 ) -> GuidanceOutput:
-        self._update_crab(est.t_s, pose)
+        self._update_current(est.t_s, pose)
         left = self._rows_left(pose)
         if not est.valid or est.heading_err_deg is None or est.xte_m is None or \
                 (left is not None and left <= 0.0):
             self.controller.reset()
             out = GuidanceOutput(m, est, Controller.stop(), left, self.crab_deg)
         else:
-            conf = est.confidence if est.confidence > 0 else self.config.min_confidence
+            c = self.config
+            conf = est.confidence if est.confidence > 0 else c.min_confidence
+            moving = pose is None or pose.forward_speed_m_s >= c.making_way_m_s
+            # The heading error the law sees is the course's: the boat crabs into the
+            # current (at the speed it will go, known before it gets there).
+            speed = desired_speed(est.heading_err_deg, est.xte_m, conf, c)
+            self.crab_deg = self._crab_deg(speed)
             cmd = self.controller.command(est.t_s, est.heading_err_deg + self.crab_deg,
-                                          est.xte_m, conf)
+                                          est.xte_m, conf, moving)
             out = GuidanceOutput(m, est, cmd, left, self.crab_deg)
         self._last = out
         return out

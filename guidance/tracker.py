@@ -67,6 +67,12 @@ class VehiclePose:
         return math.hypot(self.vn_m_s, self.ve_m_s)
 
     @property
+    def forward_speed_m_s(self) -> float:
+        """Speed over ground along the heading (what makes a rudder bite)."""
+        y = math.radians(self.yaw_deg)
+        return self.vn_m_s * math.cos(y) + self.ve_m_s * math.sin(y)
+
+    @property
     def course_deg(self) -> float:
         """Direction of travel over ground (meaningless at rest)."""
         return math.degrees(math.atan2(self.ve_m_s, self.vn_m_s)) % 360.0
