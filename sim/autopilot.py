@@ -379,9 +379,11 @@ class SimAutopilot:
         speed, heading, rate = self._targets(now)
         s = self.boat.s
         if heading is not None:
-            steering = self.control.steering_for_heading(heading, s.yaw_rad, s.yaw_rate_rad_s, dt)
+            steering = self.control.steering_for_heading(heading, s.yaw_rad, s.yaw_rate_rad_s,
+                                                         s.speed_m_s, dt)
         else:
-            steering = self.control.steering_for_rate(rate or 0.0, s.yaw_rate_rad_s, dt)
+            steering = self.control.steering_for_rate(rate or 0.0, s.yaw_rate_rad_s,
+                                                      s.speed_m_s, dt)
         if speed is None:
             self.control.reset()
             throttle = 0.0

@@ -8,7 +8,8 @@ responds like it:
 * heading: r_d = clip(ATC_STR_ANG_P * wrap(psi_t - psi), +-ATC_STR_RAT_MAX), changed by at
   most ATC_STR_ACC_MAX per second;
 * turn rate: steering = clip(ATC_STR_RAT_FF * r_d + ATC_STR_RAT_P * (r_d - r), +-1) (the
-  integrator is left out: on SITL it adds under 2 % over 6 s of a steady turn);
+  integrator is left out: on SITL it adds under 2 % over 6 s of a steady turn), scaled
+  down by MOT_SPD_SCA_BASE / u above that speed;
 * speed: the target speed is ramped at ATC_ACCEL_MAX, and throttle = CRUISE_THROTTLE *
   u_d / CRUISE_SPEED + ATC_SPEED_P * (u_d - u) + ATC_SPEED_I * integral(u_d - u),
   slewed at MOT_SLEWRATE; below ATC_STOP_SPEED with a zero target the motor is off.
@@ -43,6 +44,7 @@ class RoverControlParams:
     CRUISE_SPEED: float = 5.0  # m/s
     CRUISE_THROTTLE: float = 30.0  # percent
     MOT_SLEWRATE: float = 100.0  # percent per second
+    MOT_SPD_SCA_BASE: float = 1.0  # m/s
 
 
 class RoverControl:
@@ -59,12 +61,13 @@ class RoverControl:
         self._throttle = 0.0
 
     def steering_for_heading(self, heading_rad: float, yaw_rad: float, yaw_rate_rad_s: float,
-                             dt: float) -> float:
+                             speed_m_s: float, dt: float) -> float:
         p = self.p
         rate = p.ATC_STR_ANG_P * wrap_pi(heading_rad - yaw_rad)
-        return self.steering_for_rate(rate, yaw_rate_rad_s, dt)
+        return self.steering_for_rate(rate, yaw_rate_rad_s, speed_m_s, dt)
 
-    def steering_for_rate(self, rate_rad_s: float, yaw_rate_rad_s: float, dt: float) -> float:
+    def steering_for_rate(self, rate_rad_s: float, yaw_rate_rad_s: float, speed_m_s: float,
+                          dt: float) -> float:
         p = self.p
         if self._rate_d is None:
             self._rate_d = yaw_rate_rad_s
@@ -74,7 +77,10 @@ class RoverControl:
         rate = max(-lim, min(lim, rate))
         self._rate_d = rate
         steering = p.ATC_STR_RAT_FF * rate + p.ATC_STR_RAT_P * (rate - yaw_rate_rad_s)
-        return max(-1.0, min(1.0, steering))
+        steering = max(-1.0, min(1.0, steering))
+        if p.MOT_SPD_SCA_BASE > 0 and abs(speed_m_s) > p.MOT_SPD_SCA_BASE:
+            steering *= p.MOT_SPD_SCA_BASE / abs(speed_m_s)
+        return steering
 
     def throttle_for_speed(self, speed_m_s: float, current_m_s: float, dt: float) -> float:
         p = self.p
