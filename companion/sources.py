@@ -230,6 +230,7 @@ class _PacedSource(FrameSource):
             self._next_t = now
         wait = self._next_t - now
         if wait > timeout_s:
+            self.clock.sleep(timeout_s)  # the caller's wait is spent here, not spun
             return False
         if wait > 0:
             self.clock.sleep(wait)

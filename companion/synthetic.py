@@ -45,6 +45,7 @@ class SyntheticCameraSource(_PacedSource):
         pose = self.pose_provider()
         if pose is None or self.placement is None:
             self.stats["no_pose" if pose is None else "no_field"] += 1
+            self.clock.sleep(timeout_s)  # as a camera waits for its next frame
             return None
         if not self._due(timeout_s):
             return None

@@ -98,3 +98,30 @@ def test_bad_values_raise_clear_errors():
     with pytest.raises(ValueError, match="height_m"):
         cam(height_m=0.0)
     assert pitch_from_vertical(30.0) == 60.0
+
+
+@pytest.mark.parametrize(("roll", "pitch"), [(0.0, 8.5), (0.0, -8.5), (6.0, 0.0), (-4.0, 7.0)])
+def test_camera_on_a_rolled_and_pitched_hull_round_trips(roll, pitch):
+    c = cam(forward_offset_m=0.3).with_hull_attitude(roll, pitch)
+    uv = np.array([[10.0, 470.0], [320.0, 240.0], [600.0, 300.0]])
+    xy, ok = c.pixels_to_ground(uv)
+    assert ok.all()
+    np.testing.assert_allclose(c.ground_to_pixels(xy)[0], uv, atol=1e-6)
+    h = c.ground_homography()
+    p = np.column_stack((xy, np.ones(len(xy)))) @ h.T
+    np.testing.assert_allclose(p[:, :2] / p[:, 2:], uv, atol=1e-6)
+
+
+def test_hull_pitch_moves_the_lens_and_turns_the_view():
+    c = cam(forward_offset_m=0.0)
+    up = c.with_hull_attitude(0.0, 5.0)  # bow up 5 deg: the lens swings back and looks higher
+    assert up.position_m[0] == pytest.approx(-1.5 * math.sin(math.radians(5.0)))
+    assert up.height_above_water_m == pytest.approx(1.5 * math.cos(math.radians(5.0)))
+    # The optical axis now meets the water where a camera 55 deg below the horizon at
+    # that spot would see it.
+    xy, _ = up.pixels_to_ground(np.array([[c.cx_px, c.cy_px]]))
+    expect = up.position_m[0] + up.height_above_water_m / math.tan(math.radians(55.0))
+    assert xy[0, 0] == pytest.approx(expect)
+    rolled = c.with_hull_attitude(3.0, 0.0)  # right side down: the lens moves right
+    assert rolled.position_m[1] == pytest.approx(1.5 * math.sin(math.radians(3.0)))
+    assert c.with_hull_attitude(0.0, 0.0) is c

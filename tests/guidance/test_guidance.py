@@ -217,6 +217,7 @@ def test_lane_lock_follows_the_tracked_lane_across_a_row():
     cam = SynthCamera().model(640, 480)
     g = Guidance(cam, GuidanceConfig(row_spacing_m=0.30))
     g.filter.step(0.0, Measurement(0.0, 0.14, 0.3, 0.9, {}))
+    g.lane_committed = True  # under way along this lane
     # The boat drifted onto the row: the camera now sees the next lane, 0.30 m over.
     m = g.lock_lane(Measurement(0.0, 0.145 - 0.30, 0.3, 0.9, {}))
     assert m.xte_m == pytest.approx(0.145) and g.lane_shifts == 1
@@ -324,3 +325,151 @@ def test_lattice_error_is_zero_on_the_lattice_and_grows_off_it():
     turned_centre = GroundLine(np.zeros(2), d)
     turned = [GroundLine(0.45 * n + 0.3 * d, d)]  # 1.5 spacings right, 0.3 m ahead
     assert lattice_error(turned_centre, turned, 0.30, 1.0) == pytest.approx(0.0, abs=1e-9)
+
+
+# -- a pitching, rolling hull ----------------------------------------------------------------
+@pytest.mark.parametrize(("roll", "pitch"), [(0.0, 8.5), (0.0, -8.5), (5.0, 3.0)])
+def test_rows_seen_from_a_pitched_hull_give_the_truth_only_with_its_attitude(roll, pitch):
+    # Waves pitch SITL's motorboat by +-8.5 deg. The image of the rows from the tilted
+    # camera, projected through the camera at that attitude, gives the true pose; through
+    # the level camera it does not.
+    lay = FieldLayout(n_rows=9)
+    fld = generate_field(lay, appearance_for("weak"), 2)
+    level = SynthCamera().model(640, 480)
+    tilted = level.with_hull_attitude(roll, pitch)
+    pose = FieldPose(1.0, lay.lane_centre_y_m(4) + 0.06, 3.0)
+    truth = frame_truth(fld, level, pose)  # errors of the pose, whatever the camera
+    t = frame_truth(fld, tilted, pose)
+    rows = [ImageRow(r.x_at(0.0), r.x_bottom, r.y_top, r.y_bottom, 20, 0.0) for r in t.rows]
+    g = Guidance(level, GuidanceConfig(row_spacing_m=lay.row_spacing_m))
+    on_hull = g.measure_rows(rows, None, 640, 480, VehiclePose(0, 0, 0, roll_deg=roll,
+                                                                pitch_deg=pitch))
+    assert on_hull.xte_m == pytest.approx(truth.xte_m, abs=1e-6)
+    assert on_hull.heading_err_deg == pytest.approx(truth.heading_err_deg, abs=1e-6)
+    assert on_hull.row_spacing_m == pytest.approx(lay.row_spacing_m, rel=1e-6)
+    level_view = g.measure_rows(rows, None, 640, 480)
+    # The hull turns about the control point on the water, so the cross-track error
+    # there barely moves (< 2 mm); the spacing and heading of the rows ahead do.
+    assert abs(level_view.xte_m - truth.xte_m) < 0.003
+    assert abs(level_view.row_spacing_m - lay.row_spacing_m) > 0.004
+    assert abs(level_view.heading_err_deg - truth.heading_err_deg) > 0.25
+
+
+# -- the lane line in the local frame ---------------------------------------------------------
+def _line_errors(n, e, yaw, theta_deg, d_m):
+    """(xte, heading error) of a vehicle at (n, e, yaw) to the line at distance d_m from
+    the origin along the right normal of direction theta_deg."""
+    th = math.radians(theta_deg)
+    return d_m - (-n * math.sin(th) + e * math.cos(th)), theta_deg - yaw
+
+
+def test_lane_line_filter_recovers_a_line_seen_from_a_moving_vehicle():
+    from paddypilot.guidance.tracker import LaneLineFilter
+
+    theta, d = 30.0, 0.4
+    f = LaneLineFilter(0.02, 0.5)
+    rng = np.random.default_rng(1)
+    r = np.diag([0.01**2, math.radians(0.5) ** 2])
+    for k in range(60):  # along the line at 0.8 m/s, weaving a little
+        s = 0.08 * k
+        n = s * math.cos(math.radians(theta)) + 0.05 * math.sin(k / 5)
+        e = s * math.sin(math.radians(theta)) - 0.3
+        yaw = theta + 5 * math.sin(k / 7)
+        pose = VehiclePose(n, e, yaw)
+        xte, he = _line_errors(n, e, yaw, theta, d)
+        if k == 0:
+            f.start(0.0, pose, xte, he, 0.02**2, 1.0)
+        else:
+            f.predict(0.1 * k)
+            f.update(pose, xte + rng.normal(0, 0.01), he + rng.normal(0, 0.5), r)
+    assert f.theta_deg == pytest.approx(theta, abs=0.3)
+    far = VehiclePose(10.0, 2.0, 12.0)  # anywhere: the line, not the last frame
+    want = _line_errors(10.0, 2.0, 12.0, theta, d)
+    got = f.errors(far)
+    assert got[0] == pytest.approx(want[0], abs=0.02) and got[1] == pytest.approx(want[1],
+                                                                                  abs=0.3)
+
+
+def test_between_frames_the_errors_follow_the_vehicle_s_reported_motion():
+    from paddypilot.guidance import Measurement
+
+    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
+    g.step(0.0, Measurement(0.0, 0.05, 0.3, 0.9, {}), VehiclePose(0.0, 0.0, 0.0))
+    # 0.1 s later the boat is 2 cm further right and turned 3 deg right; no new frame.
+    out = g.tick(0.1, VehiclePose(0.08, 0.02, 3.0))
+    assert out.estimate.line
+    assert out.estimate.xte_m == pytest.approx(0.03, abs=1e-9)
+    assert out.estimate.heading_err_deg == pytest.approx(-3.0, abs=1e-9)
+    assert out.command.heading_change_deg < 0 < out.command.speed_m_s  # back left
+    # Without a pose the same frames use the error filters, and say so.
+    blind = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
+    assert not blind.step(0.0, Measurement(0.0, 0.05, 0.3, 0.9, {})).estimate.line
+
+
+def test_line_of_sight_law():
+    from paddypilot.guidance.control import line_of_sight
+
+    assert line_of_sight(0.0, 0.0, 1.4) == 0.0
+    assert line_of_sight(2.0, 0.0, 1.4) == pytest.approx(2.0)
+    assert line_of_sight(0.0, 1.4, 1.4) == pytest.approx(45.0)
+    assert line_of_sight(-3.0, -0.14, 1.4) == pytest.approx(-3.0 - math.degrees(
+        math.atan(0.1)))
+
+
+def test_a_cross_current_is_measured_at_rest_and_headed_into():
+    from paddypilot.guidance import Measurement
+
+    # Lane runs north; the water carries the boat east (to the lane's right) at 0.15 m/s
+    # while it has no way on: it must head left of the lane by asin(0.15 / 0.8).
+    cfg = GuidanceConfig(cruise_speed_m_s=0.8)
+    g = Guidance(SynthCamera().model(640, 480), cfg)
+    for k in range(20):
+        pose = VehiclePose(0.0, 0.015 * k, 0.0, vn_m_s=0.0, ve_m_s=0.15)
+        out = g.step(0.1 * k, Measurement(0.0, -0.015 * k, 0.3, 0.9, {}), pose)
+    assert g.current_across_m_s == pytest.approx(0.15, abs=1e-6)
+    u = out.command.speed_m_s
+    assert out.crab_deg == pytest.approx(-math.degrees(math.asin(0.15 / u)), abs=0.2)
+    # Under way at 0.8 m/s heading 10.8 deg left, going straight north: nothing more.
+    crab = math.radians(out.crab_deg)
+    moving = VehiclePose(2.0, 0.0, out.crab_deg, vn_m_s=0.8 * math.cos(crab) + 0.0,
+                         ve_m_s=0.8 * math.sin(crab) + 0.15)
+    for k in range(40):
+        g._update_current(2.0 + 0.1 * k, moving)
+    assert g.current_across_m_s == pytest.approx(0.15, abs=0.01)
+
+
+def test_the_lane_follows_a_drifting_boat_until_it_makes_way():
+    from paddypilot.guidance import Measurement
+
+    s = 0.30
+    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig(row_spacing_m=s))
+    at_rest = VehiclePose(0.0, 0.0, 0.0)
+    g.step(0.0, Measurement(0.0, -0.12, s, 0.9, {}), at_rest)
+    # Drifted over the row before it had steerage: that lane is taken.
+    out = g.step(0.1, Measurement(0.0, -0.16 + s, s, 0.9, {}), at_rest)
+    assert 0.12 < out.estimate.xte_m < 0.19 and g.lane_shifts == 0  # not -0.16
+    moving = VehiclePose(0.0, 0.0, 0.0, vn_m_s=0.8)
+    g.step(0.2, Measurement(0.0, 0.13, s, 0.9, {}), moving)
+    assert g.lane_committed
+    # Under way, a whole-lane jump is the neighbour lane seen: it is moved back.
+    out = g.step(0.3, Measurement(0.0, 0.13 - s, s, 0.9, {}), moving)
+    assert 0.1 < out.estimate.xte_m < 0.19 and g.lane_shifts == 1  # not -0.17
+
+
+def test_it_stops_where_the_rows_were_last_seen():
+    from paddypilot.guidance import Measurement
+
+    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
+    end_m = 5.0
+    outs = []
+    for k in range(70):  # along the rows at 0.8 m/s; they end 5 m ahead of the start
+        n = 0.08 * k
+        pose = VehiclePose(n, 0.0, 0.0, vn_m_s=0.8)
+        seen = min(2.0, end_m - n)
+        m = Measurement(0.0, 0.0, 0.3, 0.9, {}, seen) if seen > 0.2 else None
+        outs.append((n, g.step(0.1 * k, m, pose)))
+    moving = [n for n, o in outs if o.command.speed_m_s > 0]
+    assert max(moving) == pytest.approx(end_m, abs=0.1)
+    stopped = [o for n, o in outs if n > end_m]
+    assert stopped and all(o.end_of_rows or not o.estimate.valid for o in stopped)
+    assert all(o.command.speed_m_s == 0.0 for o in stopped)
