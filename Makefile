@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-dev
 
-.PHONY: test demo lint bench clean venv
+.PHONY: test demo demo-sitl lint bench clean venv
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -22,6 +22,11 @@ test: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/paddypilot demo
+
+# The same scenario on the real ArduPilot Rover firmware (SITL in a private network
+# namespace; ../shared/sitl or $$PADDYPILOT_SITL).
+demo-sitl: $(STAMP)
+	$(BIN)/paddypilot demo --autopilot sitl
 
 bench: $(STAMP)
 	$(BIN)/paddypilot bench

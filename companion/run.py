@@ -12,13 +12,13 @@ Safety rules, in one place (:meth:`Companion.commanding_allowed`):
 * the mode is never changed and the vehicle never armed, unless ``allow_mode_change``
   is set (simulation only);
 * when the rows are lost (guidance coasted for ``lost_after_s`` without a usable
-  frame, or the camera delivers nothing), a zero-speed command goes out at the next
-  command slot and a STATUSTEXT says so; after ``brake_s`` of zero-speed commands, with
-  ``stop_action = "hold-position"`` (ArduPilot outputs, position known) a position
-  target on the spot where the stop began makes the boat station-keep there instead of
-  drifting with the current (ArduPilot's reached-position behaviour for boats); with
-  ``"zero-speed"``, and always for PX4, zero speed keeps being sent; the speed also falls
-  as confidence drops;
+  frame, or the camera delivers nothing) or end, a zero-speed command goes out at the
+  next command slot and a STATUSTEXT says so; with ``stop_action = "zero-speed"`` (the
+  default, and always for PX4) zero speed with the heading held keeps being sent; with
+  ``"hold-position"`` (ArduPilot outputs, position known), after ``brake_s`` a position
+  target on the spot makes the autopilot station-keep there, which suits a boat that
+  turns on the spot: a rudder boat drives loops to reach it (measured on SITL: up to
+  9.8 m from the point at 1.5 m/s); the speed also falls as confidence drops;
 * when the autopilot's heartbeat is lost, commanding stops at once (the autopilot's own
   3 s GUIDED timeout then stops a rover or makes a boat station-keep), logging goes on
   and the link keeps trying;
@@ -100,8 +100,10 @@ class RunConfig:
         Keep raw and annotated video beside the log.
     signing_key_hex : str
         MAVLink 2 signing key (64 hex digits); unsigned or wrongly signed input ignored.
-    stop_action : {"hold-position", "zero-speed"}
-        What to do after braking when the rows are lost.
+    stop_action : {"zero-speed", "hold-position"}
+        What to do after braking when the rows are lost: keep sending zero speed with
+        the heading held, or a position target on the spot (skid-steered boats only: a
+        rudder boat cannot turn on the spot and drives loops to reach it).
     brake_s : float
         Zero-speed commands for this long before holding the position.
     """
@@ -123,7 +125,7 @@ class RunConfig:
     tlog: bool = False
     record: str | None = None
     signing_key_hex: str | None = None
-    stop_action: Literal["hold-position", "zero-speed"] = "hold-position"
+    stop_action: Literal["zero-speed", "hold-position"] = "zero-speed"
     brake_s: float = 1.5
 
     def __post_init__(self) -> None:

@@ -97,6 +97,10 @@ class GuidanceConfig:
     feature_height_m : float
         Height above the water of what the detector sees of a row; image lines are
         projected onto that plane (0 = the water).
+    hull_attitude : bool
+        Project each frame's rows through the camera at the hull's roll and pitch when
+        the frame was taken (the autopilot's ATTITUDE, interpolated to the capture): a
+        boat pitching in waves otherwise misreads the rows' spacing and direction.
     min_confidence : float
         Measurements below this confidence are not used.
     lost_after_s : float
@@ -176,6 +180,7 @@ class GuidanceConfig:
     row_spacing_m: float = 0.30
     row_spacing_tolerance: float = 0.2
     feature_height_m: float = 0.0
+    hull_attitude: bool = True
     min_confidence: float = 0.25
     lost_after_s: float = 1.0
     lane_memory_s: float = 30.0

@@ -115,7 +115,9 @@ class Guidance:
             same = (width_px, height_px) == (self.camera.width_px, self.camera.height_px)
             self._sized[key] = self.camera if same else self.camera.with_size(*key)
         cam = self._sized[key]
-        return cam if pose is None else cam.with_hull_attitude(pose.roll_deg, pose.pitch_deg)
+        if pose is None or not self.config.hull_attitude:
+            return cam
+        return cam.with_hull_attitude(pose.roll_deg, pose.pitch_deg)
 
     def choose_lane(self, rows: Sequence[RowLike], cam: CameraModel
                     ) -> tuple[tuple[RowLike, RowLike], tuple[GroundLine, GroundLine],

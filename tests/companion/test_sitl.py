@@ -1,0 +1,46 @@
+"""The whole loop against the real ArduPilot Rover firmware (SITL), when it is here.
+
+Runs ``paddypilot demo --autopilot sitl`` as a user would: it starts SITL in a private
+network namespace, waits for the EKF, a simulated operator arms and engages GUIDED from
+a ground-station link, and the companion follows a short lane to its end."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from paddypilot.sim.sitl import SitlUnavailable, find_sitl
+
+pytestmark = pytest.mark.sitl
+
+
+def _sitl_or_skip() -> None:
+    try:
+        find_sitl()
+    except SitlUnavailable as e:
+        pytest.skip(str(e))
+    flags = ["-n"] if subprocess.run(["id", "-u"], capture_output=True,
+                                     text=True).stdout.strip() == "0" else ["-rn"]
+    probe = subprocess.run(["unshare", *flags, "true"], capture_output=True, text=True)
+    if probe.returncode != 0:
+        pytest.skip(f"no private network namespace for SITL here: {probe.stderr.strip()}")
+
+
+def test_a_short_lane_on_the_real_firmware(tmp_path):
+    _sitl_or_skip()
+    r = subprocess.run([sys.executable, "-m", "paddypilot", "demo", "--autopilot", "sitl",
+                        "--distance", "10", "--level", "moderate", "--json",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert s["autopilot"] == "sitl"
+    assert s["in_lane_fraction"] == 1.0, s
+    assert s["reached_end"] and s["stopped_at_end"], s
+    assert s["rms_xte_m"] <= 0.05 and s["max_xte_m"] <= 0.10, s
+    assert s["command_rate_hz"] >= 9.0, s
+    # What the companion says reached the ground station through the autopilot.
+    gcs = s["ground_station"]
+    assert gcs["companion_heartbeat"], gcs
+    assert {"xte", "hdg_err", "conf"} <= set(gcs["named_values"]), gcs
+    assert "PADDYPILOT COMMANDING" in gcs["statustexts"], gcs
