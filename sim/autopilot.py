@@ -362,14 +362,14 @@ class SimAutopilot:
         return self._hold()
 
     def _hold(self) -> tuple[float | None, float | None, float | None]:
-        """Loiter: drift inside LOIT_RADIUS, else make for the hold point."""
+        """Loiter: brake to rest inside LOIT_RADIUS, else make for the hold point."""
         s = self.boat.s
         if self.hold_point is None:
             self.hold_point = (s.north_m, s.east_m)
         dn, de = self.hold_point[0] - s.north_m, self.hold_point[1] - s.east_m
         dist = math.hypot(dn, de)
         if dist < self.params.values["LOIT_RADIUS"]:
-            return None, None, 0.0
+            return 0.0, None, 0.0
         return min(self._wp_speed(), 0.5 * dist), math.atan2(de, dn), None
 
     def step(self, dt: float) -> None:

@@ -61,7 +61,7 @@ class HullParams:
     mass_kg: float = 2.0
     max_thrust_n: float = 50.0
     drag_n_s2_m2: float = 0.5
-    wind_drag_kg_m: float = 0.002
+    wind_drag_kg_m: float = 0.0005
     wave_follow_per_s: float = 1.0
 
     def yaw_rate(self, steering: float, speed_m_s: float) -> float:

@@ -9,6 +9,9 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # builds the wheel
+
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -12,6 +12,9 @@ from paddypilot.companion.demo import Scenario, run_builtin, run_external
 from paddypilot.companion.telemetry_log import read_log
 
 
+pytestmark = pytest.mark.slow  # closed-loop runs of the whole stack
+
+
 @pytest.mark.parametrize("level", ["weak", "moderate", "strong"])
 def test_short_run_stays_in_lane_and_stops_at_the_end(level, tmp_path):
     s = run_builtin(Scenario(level=level, distance_m=5.0, seed=3), tmp_path)

@@ -38,6 +38,7 @@ def guided_and_flowing(rig):
     assert rig.peer.received["SET_ATTITUDE_TARGET"]
 
 
+@pytest.mark.slow
 def test_total_silence_stops_commanding_within_1_5_s(rig):
     guided_and_flowing(rig)
     rig.peer.alive = False
@@ -50,6 +51,7 @@ def test_total_silence_stops_commanding_within_1_5_s(rig):
     assert last - t_dead < 1.5
 
 
+@pytest.mark.slow
 def test_autopilot_restart_relearns_ids_and_waits_for_guided(rig, frames):  # noqa: F811
     guided_and_flowing(rig)
     port = rig.peer.conn.port.getsockname()[1]
@@ -71,6 +73,7 @@ def test_autopilot_restart_relearns_ids_and_waits_for_guided(rig, frames):  # no
     assert hb.get_srcSystem() == 2  # the companion speaks as part of the new system
 
 
+@pytest.mark.slow
 def test_garbage_bad_crc_and_truncated_frames_are_survived_and_counted(rig):
     guided_and_flowing(rig)
     rng = np.random.default_rng(0)
@@ -109,6 +112,7 @@ def test_flood_of_unrelated_messages_keeps_the_loop_responsive(rig):
     assert np.median(durations) < 0.05
 
 
+@pytest.mark.slow
 def test_hostile_peer_claiming_guided_is_ignored(rig):
     rig.peer.mode, rig.peer.armed = HOLD, True  # the real autopilot holds
     rig.spin(1.0)
@@ -125,6 +129,7 @@ def test_hostile_peer_claiming_guided_is_ignored(rig):
     assert rig.link.stats["foreign_heartbeats"] > 0
 
 
+@pytest.mark.slow
 def test_signing_wrong_key_and_unsigned_are_ignored(frames, tmp_path):  # noqa: F811
     key = bytes(range(32))
     for peer_key, accepted in ((key, True), (bytes(32), False), (None, False)):
@@ -219,6 +224,7 @@ EVENTS = st.lists(st.sampled_from(["guided", "hold", "arm", "disarm", "rows", "w
 
 @settings(max_examples=8, deadline=None, suppress_health_check=list(HealthCheck))
 @given(EVENTS)
+@pytest.mark.slow
 def test_never_commands_outside_guided_armed_and_stops_on_loss(frames, tmp_path_factory,  # noqa: F811
                                                                events):
     r = Rig(frames, tmp_path_factory.mktemp("prop"))

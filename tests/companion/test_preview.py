@@ -21,6 +21,9 @@ from paddypilot.sim.world import synthetic_camera
 from tests.companion.test_link_loop import frames  # noqa: F401 - fixture
 from tests.mavpeer import free_udp_port
 
+pytestmark = pytest.mark.slow  # a browser and a running loop
+
+
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                   "--no-first-run", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync"]

@@ -17,6 +17,9 @@ from paddypilot.sim.dataset import synth_frames
 from tests.mavpeer import GUIDED, AutopilotPeer, free_udp_port
 
 
+pytestmark = pytest.mark.slow  # real processes and signals
+
+
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
     root = tmp_path_factory.mktemp("imgs")

@@ -8,6 +8,9 @@ from paddypilot.companion.report import summarise_log
 from paddypilot.companion.telemetry_log import read_log
 
 
+pytestmark = pytest.mark.slow  # a closed-loop run to report on
+
+
 def test_report_of_a_closed_loop_run_matches_the_log(tmp_path, capsys):
     run_builtin(Scenario(distance_m=4.0, seed=2), tmp_path / "run")
     log = tmp_path / "run" / "run.jsonl"

@@ -97,6 +97,7 @@ def test_true_rows_project_to_the_true_pose(pose):
     assert m.factors["spacing"] == pytest.approx(1.0)
 
 
+@pytest.mark.slow
 def test_detected_rows_recover_the_pose_when_confident():
     # Render at known poses, detect, project: every measurement the confidence lets
     # through is within 1 deg and 3 cm; the confidence lets most frames through.
@@ -192,6 +193,7 @@ def test_camera_config_needs_intrinsics_and_validates():
 
 
 @pytest.mark.parametrize("level", ["weak", "strong"])
+@pytest.mark.slow
 def test_no_crop_frames_never_give_usable_guidance(level):
     # Duckweed-only water and the headland past the last plant can give the detector
     # phantom "rows"; on the ground they are not a lattice at the row spacing, so

@@ -5,7 +5,7 @@ import math
 import pytest
 
 from paddypilot.sim.autopilot import GUIDED, MODES, SimAutopilot
-from paddypilot.sim.boat import Boat, BoatParams, BoatState
+from paddypilot.sim.boat import Boat, BoatState, Disturbances, SensorParams
 from paddypilot.sim.clock import SimClock
 from tests.mavpeer import free_udp_port, mav, mavutil
 
@@ -16,9 +16,9 @@ class Bench:
     def __init__(self):
         port = free_udp_port()
         self.clock = SimClock()
-        calm = BoatParams(current_east_m_s=0.0, yaw_disturbance_deg_s=0.0,
-                          position_bias_m=0.0, heading_noise_deg=0.0)
-        self.ap = SimAutopilot(f"udpin:127.0.0.1:{port}", self.clock, Boat(calm, BoatState()))
+        boat = Boat(state=BoatState(), disturbances=Disturbances.calm(),
+                    sensors=SensorParams.perfect())
+        self.ap = SimAutopilot(f"udpin:127.0.0.1:{port}", self.clock, boat)
         self.gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
                                               source_component=191)
         self.got: list = []
@@ -86,8 +86,8 @@ def test_heartbeat_identity_and_modes(bench):
 def test_heading_setpoint_speed_is_thrust_times_wp_speed(bench):
     bench.guided_armed()
     acks_before = len(bench.of("COMMAND_ACK"))
-    bench.run(8.0, every=lambda: bench.heading(90.0, 0.4))
-    assert bench.s.speed_m_s == pytest.approx(0.8, abs=0.02)  # 0.4 x WP_SPEED 2
+    bench.run(8.0, every=lambda: bench.heading(90.0, 0.16))
+    assert bench.s.speed_m_s == pytest.approx(0.8, abs=0.02)  # 0.16 x WP_SPEED 5
     assert math.degrees(bench.s.yaw_rad) == pytest.approx(90.0, abs=1.0)
     assert len(bench.of("COMMAND_ACK")) == acks_before  # setpoints are never ACKed
 
@@ -178,7 +178,7 @@ def test_message_interval_and_params(bench):
     bench.gcs.mav.param_request_read_send(1, 1, b"WP_SPEED", -1)
     bench.run(0.1)
     p = bench.of("PARAM_VALUE")[-1]
-    assert p.param_id == "WP_SPEED" and p.param_value == 2.0
+    assert p.param_id == "WP_SPEED" and p.param_value == 5.0  # rover.parm's
     bench.gcs.mav.param_set_send(1, 1, b"WP_SPEED", 3.0, mav.MAV_PARAM_TYPE_REAL32)
     bench.run(0.1)
     assert bench.of("PARAM_VALUE")[-1].param_value == 3.0
@@ -190,9 +190,57 @@ def test_message_interval_and_params(bench):
 
 def test_reports_position_and_speed(bench):
     bench.guided_armed()
-    bench.run(6.0, every=lambda: bench.heading(0.0, 0.5))
+    bench.run(6.0, every=lambda: bench.heading(0.0, 0.2))  # 0.2 x WP_SPEED 5 = 1 m/s
     lp = bench.of("LOCAL_POSITION_NED")[-1]
     assert lp.x == pytest.approx(bench.s.north_m, abs=0.3)  # reported at 4 Hz, moving 1 m/s
     assert bench.of("VFR_HUD")[-1].groundspeed == pytest.approx(1.0, abs=0.1)
     gp = bench.of("GLOBAL_POSITION_INT")[-1]
     assert gp.lat > 0 and gp.lon > 0
+
+
+def test_two_links_route_like_ardupilot_and_guided_waits_for_the_ekf():
+    """Replies on the asking link, streams on both, untargeted messages forwarded to the
+    other link and never echoed; GUIDED refused until the EKF is ready."""
+    from paddypilot.sim.ground_station import GroundStation
+
+    clock = SimClock()
+    p1, p2 = free_udp_port(), free_udp_port()
+    ap = SimAutopilot([f"udpin:127.0.0.1:{p1}", f"udpin:127.0.0.1:{p2}"], clock,
+                      Boat(disturbances=Disturbances.calm()), ekf_delay_s=5.0)
+    companion = mavutil.mavlink_connection(f"udpout:127.0.0.1:{p1}", source_system=1,
+                                           source_component=191)
+    gcs = GroundStation(f"udpout:127.0.0.1:{p2}", clock.now)
+    got: list = []
+
+    def run(seconds):
+        for _ in range(round(seconds / 0.01)):
+            ap.step(0.01)
+            clock.advance(0.01)
+            gcs.poll()
+            while (m := companion.recv_msg()) is not None:
+                got.append(m)
+
+    try:
+        run(0.1)  # both links have spoken: the autopilot knows where its peers are
+        companion.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER,
+                                     mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        companion.mav.named_value_float_send(0, b"xte", 0.04)
+        run(1.5)
+        v = gcs.vehicle
+        assert v.heartbeats_from.get((1, 191)) == mav.MAV_TYPE_ONBOARD_CONTROLLER
+        assert v.named_values == {"xte": pytest.approx(0.04)}
+        assert not [m for m in got if m.get_type() == "NAMED_VALUE_FLOAT"]  # not echoed
+        assert [m for m in got if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 255]
+        assert [m for m in got if m.get_type() == "ATTITUDE"]  # streams reach both
+        gcs.arm()
+        gcs.set_mode(GUIDED)
+        run(0.5)
+        assert v.armed and not v.guided and "Flight mode change failed" in v.statustexts
+        assert not [m for m in got if m.get_type() == "COMMAND_ACK"]  # ACKs go to the asker
+        while not gcs.engage():
+            run(0.2)
+        assert clock.now() >= 5.0 and v.guided
+    finally:
+        companion.close()
+        gcs.close()
+        ap.close()

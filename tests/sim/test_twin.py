@@ -17,6 +17,9 @@ from paddypilot.sim.responses import (
     turn_rate_metrics,
 )
 
+pytestmark = pytest.mark.slow  # the full response protocol on the twin
+
+
 TRACE = Path(__file__).resolve().parents[1] / "data" / "sitl" / "responses.csv"
 SPEEDS = ("0.4", "0.8", "1.2")
 STEPS = [f"{d}{a}@{v}" for v in SPEEDS for a in (5, 20, 45) for d in ("step+", "back-")]

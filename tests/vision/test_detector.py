@@ -33,6 +33,7 @@ def tally_for(level: str, method: str, n: int = 16, clustering: str = "pencil") 
     ("strong", "pencil", 0.93, 0.8, 6.5),
     ("weak", "paper", 0.9, 1.3, 7.5), ("moderate", "paper", 0.9, 1.3, 7.5),
     ("strong", "paper", 0.8, 1.3, 7.5)])
+@pytest.mark.slow
 def test_accuracy_bars(level, clustering, min_recall, max_theta, max_dbar):
     s = tally_for(level, "auto", clustering=clustering)
     assert s["recall"] >= min_recall
@@ -43,6 +44,7 @@ def test_accuracy_bars(level, clustering, min_recall, max_theta, max_dbar):
 
 
 @pytest.mark.parametrize("clustering", ["pencil", "paper"])
+@pytest.mark.slow
 def test_otsu3_beats_otsu2_under_strong_interference(clustering):
     three = tally_for("strong", "otsu3", clustering=clustering)
     two = tally_for("strong", "otsu2", clustering=clustering)

@@ -75,6 +75,7 @@ def partition(img, k1, k2):
 
 @settings(max_examples=15, deadline=None)
 @given(st.integers(0, 2**32 - 1))
+@pytest.mark.slow
 def test_otsu3_maximises_eq18(seed):
     rng = np.random.default_rng(seed)
     img = (rng.random((24, 31)) ** rng.uniform(0.3, 3) * rng.integers(8, 64)).astype(np.uint8)
