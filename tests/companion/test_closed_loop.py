@@ -11,7 +11,6 @@ import pytest
 from paddypilot.companion.demo import Scenario, run_builtin, run_external
 from paddypilot.companion.telemetry_log import read_log
 
-
 pytestmark = pytest.mark.slow  # closed-loop runs of the whole stack
 
 

@@ -1,12 +1,12 @@
 """A report built from a recorded closed-loop run agrees with its log."""
 
 import numpy as np
+import pytest
 
 from paddypilot.companion.cli import main
 from paddypilot.companion.demo import Scenario, run_builtin
 from paddypilot.companion.report import summarise_log
 from paddypilot.companion.telemetry_log import read_log
-
 
 pytestmark = pytest.mark.slow  # a closed-loop run to report on
 
