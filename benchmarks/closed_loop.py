@@ -27,7 +27,7 @@ TARGETS = {"rms_xte_m": 0.05, "max_xte_m": 0.10}
 
 
 def run_case(autopilot: str, level: str, current: float, repeat: int, out: Path,
-             distance_m: float) -> dict:
+             distance_m: float, config: Path | None = None) -> dict:
     offset, heading = STARTS[repeat % len(STARTS)]
     folder = out / f"{autopilot}-{level}-current{current:+g}-{repeat}"
     cmd = [sys.executable, "-m", "paddypilot", "demo", "--json", "--level", level,
@@ -37,6 +37,8 @@ def run_case(autopilot: str, level: str, current: float, repeat: int, out: Path,
            "--current-from", "right" if current >= 0 else "left", "--out", str(folder)]
     if autopilot == "sitl":
         cmd += ["--autopilot", "sitl"]
+    if config is not None:
+        cmd += ["--config", str(config)]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         return {"error": r.stderr.strip()[-500:], "level": level, "current": current,
@@ -71,6 +73,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--distance", type=float, default=40.0)
     ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--config", type=Path, help="paddypilot.toml for the companion")
     ap.add_argument("--out", type=Path, default=Path("out/closed_loop"))
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -78,7 +81,7 @@ def main() -> int:
              for r in range(args.repeats)]
     with ThreadPoolExecutor(args.jobs) as pool:
         results = list(pool.map(lambda k: run_case(args.autopilot, *k, args.out,
-                                                   args.distance), cases))
+                                                   args.distance, args.config), cases))
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
     print(f"{args.autopilot}: worst of {args.repeats} per case")
     print("level     current  rms cm  max cm  in lane  past end m  misses")

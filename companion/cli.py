@@ -563,6 +563,9 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
                    help="with --autopilot CONNECTION: a second link of the autopilot (e.g. "
                    "SITL's SERIAL1, tcp:127.0.0.1:5762) on which a simulated operator arms "
                    "and engages GUIDED; without it the companion does so itself")
+    p.add_argument("--config", type=Path, help="paddypilot.toml whose [detector] and "
+                   "[guidance] the companion uses (the scenario's row spacing and speed go "
+                   "on top)")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="log and plot folder")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.set_defaults(func=_cmd_demo)
@@ -584,13 +587,19 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if not args.json:
         print(f"demo: {sc.level}, {sc.distance_m:.0f} m of rows; building the field...",
               file=sys.stderr)
+    from paddypilot.companion.config import load_config
+
+    cfg = load_config(args.config) if args.config else None
+    settings = {"detector": cfg.detector if cfg else None,
+                "guidance": cfg.guidance if cfg else None}
     try:
         if args.autopilot == "sitl":
-            summary = _demo_on_sitl(sc, args)
+            summary = _demo_on_sitl(sc, args, settings)
         elif args.autopilot:
-            summary = run_external(sc, args.autopilot, args.out, operator=args.operator)
+            summary = run_external(sc, args.autopilot, args.out, operator=args.operator,
+                                   **settings)
         else:
-            summary = run_builtin(sc, args.out)
+            summary = run_builtin(sc, args.out, **settings)
     except (TimeoutError, RuntimeError) as e:
         raise SystemExit(f"demo: {e}") from None
     if args.json:
@@ -601,7 +610,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _demo_on_sitl(sc, args: argparse.Namespace) -> dict:  # type: ignore[no-untyped-def]
+def _demo_on_sitl(sc, args: argparse.Namespace, settings: dict) -> dict:  # type: ignore[no-untyped-def]
     """Start ArduPilot SITL in a private network namespace, run the scenario, stop it."""
     from paddypilot.companion.demo import run_external
     from paddypilot.sim.sitl import SitlConfig, SitlProcess, reexec_in_private_network
@@ -615,7 +624,7 @@ def _demo_on_sitl(sc, args: argparse.Namespace) -> dict:  # type: ignore[no-unty
             print(f"demo: ArduPilot SITL {sitl.binary} on {sitl.connection}; waiting for "
                   "its EKF (about 45 s)...", file=sys.stderr)
         summary = run_external(sc, sitl.connection, args.out,
-                               operator=sitl.connection_for(1))
+                               operator=sitl.connection_for(1), **settings)
     summary["autopilot"] = "sitl"
     return summary
 

@@ -141,9 +141,11 @@ class Track:
         h = math.radians(placement.row_heading_deg)
         self.speed.append(vn_m_s * math.cos(h) + ve_m_s * math.sin(h))
 
-    def at_rest_past_end(self, placement: FieldPlacement, since: list[float]) -> bool:
-        """Done: in the last 2 m of rows or past them, stopped along them for a second."""
-        if not self.t or self.along[-1] < placement.row_length_m - 2.0 or \
+    def at_rest_past_end(self, placement: FieldPlacement, since: list[float],
+                         halted: bool = False) -> bool:
+        """Done: in the last 2 m of rows or past them (or wherever guidance halted the
+        boat for good), stopped along them for a second."""
+        if not self.t or (self.along[-1] < placement.row_length_m - 2.0 and not halted) or \
                 abs(self.speed[-1]) >= 0.05:
             since.clear()
             return False
@@ -224,16 +226,18 @@ class _Pacer:
 
 
 def _companion(sc: Scenario, placement: FieldPlacement, mavlink: str, clock, out: Path,  # type: ignore[no-untyped-def]
-               detector: DetectorConfig, status, operate: bool = True) -> Companion:
+               detector: DetectorConfig, status, operate: bool = True,
+               guidance: GuidanceConfig | None = None) -> Companion:
     """The companion of a scenario; ``operate``: it arms and engages GUIDED itself (a
-    single-link simulator without a ground station)."""
+    single-link simulator without a ground station); ``guidance``: its settings (the
+    scenario's row spacing and speed go on top)."""
     run = RunConfig(source="synthetic:", mavlink=mavlink, allow_mode_change=operate,
                     log_dir=str(out))
     link = MavLink(LinkConfig(connection=mavlink), clock)
     source = SyntheticCameraSource(placement, link.vehicle.latest, fps=sc.camera_fps,
                                    clock=clock, seed=sc.seed)
-    guidance = GuidanceConfig(row_spacing_m=placement.row_spacing_m,
-                              cruise_speed_m_s=sc.speed_m_s)
+    guidance = replace(guidance or GuidanceConfig(), row_spacing_m=placement.row_spacing_m,
+                       cruise_speed_m_s=sc.speed_m_s)
     out.mkdir(parents=True, exist_ok=True)
     log = TelemetryLog(out / "run.jsonl", header(run, source.camera, detector, guidance) |
                        {"scenario": asdict(sc), "field": asdict(placement)})
@@ -254,7 +258,8 @@ def field_at(sc: Scenario, north_m: float, east_m: float, yaw_deg: float) -> Fie
 
 
 def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
-                status=None) -> dict[str, Any]:  # type: ignore[no-untyped-def]
+                status=None, guidance: GuidanceConfig | None = None  # type: ignore[no-untyped-def]
+                ) -> dict[str, Any]:
     """The scenario against the built-in simulated autopilot (lock step, simulated time)."""
     from paddypilot.sim.autopilot import SimAutopilot
     from paddypilot.sim.boat import Boat, BoatState
@@ -271,7 +276,7 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
                             disturbances=sc.disturbances(placement.row_heading_deg)))
     gs = GroundStation(f"udpout:127.0.0.1:{gcs_port}", clock.now)
     comp = _companion(sc, placement, f"udpout:127.0.0.1:{port}", clock, out, detector, status,
-                      operate=False)
+                      operate=False, guidance=guidance)
     dt = 1.0 / sc.physics_hz
     track = Track()
     pacer = _Pacer(sc.speedup, clock)
@@ -293,7 +298,8 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
                 vn, ve = sim.boat.velocity_ne
                 track.add(clock.now(), placement, s.north_m, s.east_m, float(vn), float(ve),
                           comp.guiding)
-                if track.at_rest_past_end(placement, done) and comp.counters.stops > 0:
+                if track.at_rest_past_end(placement, done, comp.halted) and \
+                        comp.counters.stops > 0:
                     break
             pacer.wait()
     finally:
@@ -309,7 +315,8 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
 
 def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorConfig | None = None,
                  status=None, wait_s: float = 120.0, operator: str | None = None,  # type: ignore[no-untyped-def]
-                 on_field: Callable[[FieldPlacement], None] | None = None) -> dict[str, Any]:
+                 on_field: Callable[[FieldPlacement], None] | None = None,
+                 guidance: GuidanceConfig | None = None) -> dict[str, Any]:
     """The scenario against an external autopilot, in real time.
 
     ``operator``: a second link of the autopilot (SITL's SERIAL1) on which a simulated
@@ -323,7 +330,7 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
     clock = RealClock()
     planned = field_at(sc, 0.0, 0.0, sc.start_heading_deg)
     comp = _companion(sc, planned, connection, clock, out, detector, status,
-                      operate=operator is None)
+                      operate=operator is None, guidance=guidance)
     source = comp.source
     assert isinstance(source, SyntheticCameraSource)
     source.placement = None  # nothing to see until the field is laid
@@ -357,7 +364,8 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
                 continue
             track.add(clock.now(), placement, pose.north_m, pose.east_m, pose.vn_m_s,
                       pose.ve_m_s, comp.guiding)
-            if track.at_rest_past_end(placement, done) and comp.counters.stops > 0:
+            if track.at_rest_past_end(placement, done, comp.halted) and \
+                    comp.counters.stops > 0:
                 break
             if comp.commanding_since_s is not None and \
                     clock.now() - comp.commanding_since_s > sc.time_limit_s:

@@ -216,11 +216,16 @@ class Companion:
         self.preview = None  # companion.preview.Preview, when --preview is given
         self._fps_marks: list[float] = []
         self._lane_restores = 0
-        self._at_end_of_rows = False
+        self._halted: str | None = None
         #: When the companion first commanded, and first tracked a lane while making way
         #: along it (the lane it then keeps: ``Guidance.lane_committed``).
         self.commanding_since_s: float | None = None
         self.acquired_at_s: float | None = None
+
+    @property
+    def halted(self) -> bool:
+        """Guidance holds the vehicle stopped until the operator takes over."""
+        return self.last_output is not None and self.last_output.halted is not None
 
     @property
     def guiding(self) -> bool:
@@ -395,10 +400,11 @@ class Companion:
         if self.acquired_at_s is None and self.link_state is LinkState.COMMANDING and \
                 new is RowState.TRACKING and self.guidance.lane_committed:
             self.acquired_at_s = self.clock.now()  # tracking, under way along a lane
-        if out.end_of_rows != self._at_end_of_rows:
-            self._at_end_of_rows = out.end_of_rows
-            if out.end_of_rows:
-                self._announce("PADDYPILOT END OF ROWS: STOPPING", "notice")
+        if out.halted != self._halted:
+            self._halted = out.halted
+            if out.halted is not None:
+                self._announce(f"PADDYPILOT {out.halted.upper()}: STOPPED", "notice"
+                               if out.end_of_rows else "warning")
 
     def _command(self, latency_base: tuple[float, float] | None = None
                  ) -> dict[str, Any] | None:

@@ -106,6 +106,19 @@ class GuidanceConfig:
     lost_after_s : float
         Rows are declared lost after this long without a usable measurement (the filter
         coasts until then).
+    coast_seen_rows_s : float
+        With the lane line tracked in the local frame, the estimate coasts up to this long
+        (instead of ``lost_after_s``) while the rows seen earlier still go on ahead of the
+        vehicle: the line stays where it was seen, so a detector that falters where the
+        rows end or over a gap does not stop the boat short of them.
+    stop_decel_m_s2 : float
+        How hard the autopilot brakes (ArduPilot ATC_DECEL_MAX, or ATC_ACCEL_MAX when that
+        is 0: 1 m/s/s by default): the stop at the end of the rows is commanded v^2 / 2a
+        before it, so that the boat comes to rest there.
+    max_restore_lanes : int
+        A vehicle that finds its remembered lane more than this many lanes away (it
+        drifted while stopped) does not go back across the rows: it stays stopped until
+        the operator takes over.
     lane_memory_s : float
         How long after the rows are lost the tracked lane's centre line is remembered
         in the autopilot's local frame (from LOCAL_POSITION_NED and ATTITUDE). Rows
@@ -183,6 +196,9 @@ class GuidanceConfig:
     hull_attitude: bool = True
     min_confidence: float = 0.25
     lost_after_s: float = 1.0
+    coast_seen_rows_s: float = 4.0
+    stop_decel_m_s2: float = 1.0
+    max_restore_lanes: int = 1
     lane_memory_s: float = 30.0
     lane_memory_m: float = 3.0
     gate_sigma: float = 4.0
@@ -215,7 +231,8 @@ class GuidanceConfig:
     slow_heading_deg: float = 90.0
 
     def __post_init__(self) -> None:
-        positive = ("row_spacing_m", "row_spacing_tolerance", "lost_after_s", "gate_sigma",
+        positive = ("row_spacing_m", "row_spacing_tolerance", "lost_after_s",
+                    "coast_seen_rows_s", "stop_decel_m_s2", "gate_sigma",
                     "xte_noise_m", "heading_noise_deg", "xte_accel_m_s2",
                     "heading_accel_deg_s2", "line_offset_walk_m", "line_direction_walk_deg",
                     "current_time_constant_s", "los_lookahead_m", "stanley_gain",
@@ -242,5 +259,7 @@ class GuidanceConfig:
         if self.control_law not in ("los", "stanley", "pure_pursuit"):
             raise ValueError(f"control_law must be los, stanley or pure_pursuit, got "
                              f"{self.control_law!r}")
+        if self.max_restore_lanes < 0:
+            raise ValueError("max_restore_lanes must be >= 0")
         if self.reset_after_outliers < 1:
             raise ValueError("reset_after_outliers must be >= 1")

@@ -20,7 +20,9 @@ as an outlier; ``reset_after_outliers`` rejections in a row mean the filter, not
 measurement, is wrong, and it restarts on the measurement. Without accepted
 measurements the estimate coasts (the line stays where it was seen; the error filters
 coast on their prediction with their rates decaying, time constant
-``COAST_RATE_DECAY_S``); after ``lost_after_s`` the rows are declared lost.
+``COAST_RATE_DECAY_S``); after ``lost_after_s`` the rows are declared lost, or after
+``coast_limit_s`` when the caller allows a tracked line to coast longer (the rows seen
+earlier still go on ahead of the vehicle).
 """
 
 from __future__ import annotations
@@ -176,6 +178,16 @@ class GuidanceFilter:
         self._ever = False
         self.rejected_outliers = 0
         self.out_of_order = 0
+        #: When set, a tracked line is declared lost only after this long without an
+        #: accepted measurement (instead of ``lost_after_s``).
+        self.coast_limit_s: float | None = None
+
+    def _lost(self, t_s: float) -> bool:
+        assert self._last_accept is not None
+        limit = self.config.lost_after_s
+        if self.coast_limit_s is not None and isinstance(self.model, _LineModel):
+            limit = max(limit, self.coast_limit_s)
+        return t_s - self._last_accept >= limit - 1e-9  # float sums of frame steps
 
     @property
     def line(self) -> LaneLineFilter | None:
@@ -266,7 +278,7 @@ class GuidanceFilter:
             self._coasting = False
             return self._estimate(t_s, pose, RowState.TRACKING, conf, True, False)
         self._coasting = True
-        if t_s - self._last_accept >= c.lost_after_s - 1e-9:  # float sums of frame steps
+        if self._lost(t_s):
             self.reset()
             return self._estimate(t_s, pose, RowState.LOST, 0.0, False, outlier)
         return self._estimate(t_s, pose, RowState.COASTING, conf, False, outlier)
@@ -274,11 +286,12 @@ class GuidanceFilter:
     def tick(self, t_s: float, pose: VehiclePose | None = None,
              confidence: float = 0.0) -> Estimate:
         """The estimate at ``t_s`` (no new frame), for a vehicle at ``pose``; the rows are
-        declared lost once ``lost_after_s`` passed without an accepted measurement."""
+        declared lost once ``lost_after_s`` (or ``coast_limit_s``) passed without an
+        accepted measurement."""
         if self.model is None or self._last_accept is None:
             state = RowState.LOST if self._ever else RowState.SEARCHING
             return self._estimate(t_s, pose, state, 0.0, False, False)
-        if t_s - self._last_accept >= self.config.lost_after_s - 1e-9:
+        if self._lost(t_s):
             self.reset()
             return self._estimate(t_s, pose, RowState.LOST, 0.0, False, False)
         state = RowState.COASTING if self._coasting else RowState.TRACKING

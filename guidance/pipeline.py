@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -30,6 +31,8 @@ from paddypilot.guidance.tracker import VehiclePose
 #: A measurement within this fraction of a row spacing of a whole lane away from the
 #: tracked one is taken for the neighbouring lane (see :meth:`Guidance.lock_lane`).
 LANE_LOCK_TOLERANCE = 0.3
+#: Where the rows end is the median of what this many of the last frames saw.
+ROWS_END_FRAMES = 9
 
 
 @dataclass(frozen=True)
@@ -72,17 +75,20 @@ class LaneLine:
 class GuidanceOutput:
     """``rows_left_m``: how far the lane's rows were seen to go on ahead of the control
     point (None when unknown); ``crab_deg``: the drift angle (heading minus course over
-    ground) the command allows for, heading into the current."""
+    ground) the command allows for, heading into the current; ``halted``: why guidance
+    holds the vehicle stopped until the operator takes over (``"end of rows"``, or
+    ``"lane lost"`` when the remembered lane is too many rows away), else None."""
 
     measurement: Measurement | None
     estimate: Estimate
     command: SteeringCommand  # zero speed whenever the estimate is not valid
     rows_left_m: float | None = None
     crab_deg: float = 0.0
+    halted: str | None = None
 
     @property
     def end_of_rows(self) -> bool:
-        return self.rows_left_m is not None and self.rows_left_m <= 0.0
+        return self.halted == "end of rows"
 
 
 class Guidance:
@@ -98,11 +104,14 @@ class Guidance:
         self.lane_restores = 0  # lanes re-identified from the remembered lane line
         self.lane: LaneLine | None = None  # where the tracked lane was last seen
         self.lane_committed = False  # the vehicle has made way along this lane
+        self.lane_lost = False  # its lane is too many rows away to go back to
+        self.finished = False  # it came to the end of the rows
         self.crab_deg = 0.0  # heading minus course the command allows for
         self.current_across_m_s = 0.0  # the water's drift across the lane (to its right)
         self._current_t0: float | None = None
         self._current_t: float | None = None
-        self._rows_end: tuple[float, float, float] | None = None  # north, east, yaw
+        self._rows_ends: deque[tuple[float, float]] = deque(maxlen=ROWS_END_FRAMES)
+        self._rows_direction_deg = 0.0
         self._last: GuidanceOutput | None = None
 
     # -- measuring -----------------------------------------------------------------------
@@ -204,6 +213,9 @@ class Guidance:
         if k == 0:
             return m
         if restoring:
+            if abs(k) > self.config.max_restore_lanes:
+                self.lane_lost = True  # not back across that many rows: stop, and stay
+                return None
             self.lane_restores += 1
         else:
             self.lane_shifts += 1
@@ -220,7 +232,9 @@ class Guidance:
         """Drop the remembered lane (the operator took over: the next lane is theirs)."""
         self.lane = None
         self.lane_committed = False
-        self._rows_end = None
+        self.lane_lost = False
+        self.finished = False
+        self._rows_ends.clear()
 
     # -- time steps ------------------------------------------------------------------------
     def step(self, t_s: float, m: Measurement | None, pose: VehiclePose | None = None
@@ -228,6 +242,7 @@ class Guidance:
         """A frame's measurement ``m`` (None: no lane) at its capture time, with the
         vehicle's ``pose`` at that moment: lock it to the tracked lane, filter, command."""
         m = self.lock_lane(m, t_s, pose)
+        self._allow_coasting(pose)
         est = self.filter.step(t_s, m, pose)
         if est.accepted and pose is not None and m is not None and \
                 est.heading_err_deg is not None and est.xte_m is not None:
@@ -240,6 +255,7 @@ class Guidance:
         """The estimate and command at ``t_s`` without a new frame, for a vehicle at
         ``pose`` (the latest the autopilot reported)."""
         conf = self._last.estimate.confidence if self._last is not None else 0.0
+        self._allow_coasting(pose)
         return self._output(None, self.filter.tick(t_s, pose, conf), pose)
 
     def update_from_rows(self, t_s: float, rows: Sequence[RowLike],
@@ -252,24 +268,36 @@ class Guidance:
     # -- inside ----------------------------------------------------------------------------
     def _note_rows_end(self, pose: VehiclePose, heading_err_deg: float, ahead_m: float
                        ) -> None:
-        """Keep the farthest point along the lane where its rows were seen."""
+        """Keep where the lane's rows were seen to end in the last frames (local frame)."""
         if not math.isfinite(ahead_m):
             return
         yaw = pose.yaw_deg + heading_err_deg
         r = math.radians(yaw)
-        end = (pose.north_m + ahead_m * math.cos(r), pose.east_m + ahead_m * math.sin(r), yaw)
-        if self._rows_end is None or self._ahead_of(self._rows_end, end) > 0:
-            self._rows_end = end
+        self._rows_ends.append((pose.north_m + ahead_m * math.cos(r),
+                                pose.east_m + ahead_m * math.sin(r)))
+        self._rows_direction_deg = yaw
 
-    @staticmethod
-    def _ahead_of(ref: tuple[float, float, float], p: tuple[float, ...]) -> float:
-        r = math.radians(ref[2])
-        return (p[0] - ref[0]) * math.cos(r) + (p[1] - ref[1]) * math.sin(r)
+    def _stopping_m(self, pose: VehiclePose | None) -> float:
+        """How far the vehicle runs on once told to stop: v^2 / (2 a)."""
+        v = max(pose.forward_speed_m_s, 0.0) if pose is not None else 0.0
+        return v * v / (2.0 * self.config.stop_decel_m_s2)
+
+    def _allow_coasting(self, pose: VehiclePose | None) -> None:
+        """A tracked line may coast longer while the rows seen earlier go on ahead."""
+        left = self._rows_left(pose)
+        self.filter.coast_limit_s = self.config.coast_seen_rows_s \
+            if left is not None and left > 0 else None
 
     def _rows_left(self, pose: VehiclePose | None) -> float | None:
-        if self._rows_end is None or pose is None:
+        """How far along the lane the rows go on past the vehicle: the median of where
+        the last ``ROWS_END_FRAMES`` frames saw them end (one frame's stray far point,
+        a weed past the end, does not carry the boat on)."""
+        if not self._rows_ends or pose is None:
             return None
-        return -self._ahead_of(self._rows_end, (pose.north_m, pose.east_m))
+        r = math.radians(self._rows_direction_deg)
+        along = sorted((n - pose.north_m) * math.cos(r) + (e - pose.east_m) * math.sin(r)
+                       for n, e in self._rows_ends)
+        return along[len(along) // 2]
 
     def _update_current(self, t_s: float, pose: VehiclePose | None) -> None:
         """Estimate the water's drift across the lane, c = v . n - (v . f) sin(psi - theta):
@@ -308,10 +336,13 @@ class Guidance:
                 ) -> GuidanceOutput:
         self._update_current(est.t_s, pose)
         left = self._rows_left(pose)
+        if left is not None and self.lane_committed and left <= self._stopping_m(pose):
+            self.finished = True  # stays stopped here until the operator takes over
         if not est.valid or est.heading_err_deg is None or est.xte_m is None or \
-                (left is not None and left <= 0.0):
+                self.finished or self.lane_lost:
             self.controller.reset()
-            out = GuidanceOutput(m, est, Controller.stop(), left, self.crab_deg)
+            halted = "end of rows" if self.finished else "lane lost" if self.lane_lost else None
+            out = GuidanceOutput(m, est, Controller.stop(), left, self.crab_deg, halted)
         else:
             c = self.config
             conf = est.confidence if est.confidence > 0 else c.min_confidence

@@ -471,7 +471,8 @@ def test_it_stops_where_the_rows_were_last_seen():
         m = Measurement(0.0, 0.0, 0.3, 0.9, {}, seen) if seen > 0.2 else None
         outs.append((n, g.step(0.1 * k, m, pose)))
     moving = [n for n, o in outs if o.command.speed_m_s > 0]
-    assert max(moving) == pytest.approx(end_m, abs=0.1)
+    # Told to stop the braking distance before the end (0.8^2 / 2 at 1 m/s/s).
+    assert max(moving) == pytest.approx(end_m - 0.32, abs=0.1)
     stopped = [o for n, o in outs if n > end_m]
     assert stopped and all(o.end_of_rows or not o.estimate.valid for o in stopped)
     assert all(o.command.speed_m_s == 0.0 for o in stopped)
