@@ -31,37 +31,27 @@ from __future__ import annotations
 
 import bisect
 import math
-import os
 from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from paddypilot.companion.clock import Clock, RealClock
 from paddypilot.guidance import VehiclePose
-
-os.environ["MAVLINK20"] = "1"  # before pymavlink is imported anywhere through us
-
-from pymavlink import mavutil
-
-mavutil.set_dialect("ardupilotmega")  # re-read MAVLINK20: MAVLink 2 even if imported before
-mav = mavutil.mavlink
+from paddypilot.mavlink import (
+    MASK_ATTITUDE_THRUST,
+    MASK_POSITION,
+    MASK_VEL_YAW,
+    MASK_VEL_YAW_RATE,
+    MASK_YAW_RATE_THRUST,
+    NOT_AUTOPILOT_TYPES,
+    PX4_MAIN_MODE_OFFBOARD,
+    ROVER_GUIDED,
+    mav,
+    mavutil,
+)
 
 COMPANION_COMPONENT_ID = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
-ARDUPILOT_ROVER_GUIDED = 15
-ARDUPILOT_ROVER_HOLD = 4
-PX4_MAIN_MODE_OFFBOARD = 6
 OUTPUTS = ("attitude", "turn-rate", "velocity", "px4")
-
-#: type_mask values, MAVLink ATTITUDE_TARGET_TYPEMASK / POSITION_TARGET_TYPEMASK.
-MASK_ATTITUDE_THRUST = 0x07  # ignore body roll, pitch, yaw rates
-MASK_YAW_RATE_THRUST = 0x83  # ignore attitude, body roll and pitch rates
-MASK_LOCAL_VEL_YAW = 0x09C7  # use vx, vy, vz (vz ignored by Rover) and yaw
-MASK_BODY_VEL_YAW_RATE = 0x05C7  # use vx, vy, vz and yaw rate
-MASK_POSITION = 0x0DF8  # use x, y, z only
-
-#: Heartbeats from these vehicle types are not the autopilot (pymavlink's rule too).
-NOT_AUTOPILOT_TYPES = frozenset({mav.MAV_TYPE_GCS, mav.MAV_TYPE_GIMBAL, mav.MAV_TYPE_ADSB,
-                                 mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_TYPE_CAMERA})
 
 #: Telemetry the loop needs, with the rate asked of the autopilot (Hz).
 STREAMS_HZ = {
@@ -191,7 +181,7 @@ class VehicleState:
             return False
         if self.autopilot == mav.MAV_AUTOPILOT_PX4:
             return (self.custom_mode >> 16) & 0xFF == PX4_MAIN_MODE_OFFBOARD
-        return self.custom_mode == ARDUPILOT_ROVER_GUIDED
+        return self.custom_mode == ROVER_GUIDED
 
     def pose(self) -> tuple[float, float, float] | None:
         """(north_m, east_m, yaw_deg) once position and attitude are known."""
@@ -497,12 +487,12 @@ class MavLink:
         if output == "velocity":
             yaw = math.radians((v.yaw_deg or 0.0) + heading_change_deg)
             return self._send("set_position_target_local_ned_send", t_ms, ts, tc,
-                              mav.MAV_FRAME_LOCAL_NED, MASK_LOCAL_VEL_YAW, 0.0, 0.0, 0.0,
+                              mav.MAV_FRAME_LOCAL_NED, MASK_VEL_YAW, 0.0, 0.0, 0.0,
                               speed_m_s * math.cos(yaw), speed_m_s * math.sin(yaw), 0.0,
                               0.0, 0.0, 0.0, yaw, 0.0)
         if output == "px4":
             return self._send("set_position_target_local_ned_send", t_ms, ts, tc,
-                              mav.MAV_FRAME_BODY_NED, MASK_BODY_VEL_YAW_RATE, 0.0, 0.0, 0.0,
+                              mav.MAV_FRAME_BODY_NED, MASK_VEL_YAW_RATE, 0.0, 0.0, 0.0,
                               speed_m_s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                               math.radians(yaw_rate_deg_s))
         raise ValueError(f"unknown output {output!r}; choose one of {OUTPUTS}")

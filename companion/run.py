@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any, Literal, TextIO
 
 from paddypilot.companion.clock import Clock, RealClock
-from paddypilot.companion.link import ARDUPILOT_ROVER_GUIDED, OUTPUTS, LinkConfig, MavLink
+from paddypilot.companion.link import OUTPUTS, LinkConfig, MavLink
 from paddypilot.companion.sources import FrameSource
 from paddypilot.companion.telemetry_log import TelemetryLog
 from paddypilot.guidance import (
@@ -47,6 +47,7 @@ from paddypilot.guidance import (
     RowState,
     VehiclePose,
 )
+from paddypilot.mavlink import ROVER_GUIDED
 from paddypilot.vision import CropRowDetector, Detection, DetectorConfig
 
 #: A live source that delivers nothing for this long counts as a failed camera.
@@ -486,7 +487,7 @@ class Companion:
         if v.last_heartbeat_s is None or now < self._next_mode_request:
             return
         if not v.in_guidance_mode:
-            self.link.set_mode(ARDUPILOT_ROVER_GUIDED)
+            self.link.set_mode(ROVER_GUIDED)
             self._next_mode_request = now + 1.0
         elif not v.armed:
             self.link.arm(True)

@@ -38,30 +38,28 @@ The boat is steered as Rover steers it: heading -> turn rate -> rudder, speed ->
 from __future__ import annotations
 
 import math
-import os
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-os.environ["MAVLINK20"] = "1"
-
-from pymavlink import mavutil
-
+from paddypilot.mavlink import (
+    ACC_IGNORE,
+    MASK_ATTITUDE_THRUST,
+    POS_IGNORE,
+    ROVER_MODES,
+    VEL_IGNORE,
+    YAW_IGNORE,
+    YAW_RATE_IGNORE,
+    mav,
+    mavutil,
+)
 from paddypilot.sim.boat import Boat, wrap_pi
 from paddypilot.sim.rover_control import RoverControl, RoverControlParams
 
-mavutil.set_dialect("ardupilotmega")
-mav = mavutil.mavlink
-
-MODES = {"MANUAL": 0, "ACRO": 1, "STEERING": 3, "HOLD": 4, "LOITER": 5, "AUTO": 10,
-         "RTL": 11, "SMART_RTL": 12, "GUIDED": 15}
+MODES = {name: ROVER_MODES[name] for name in ("MANUAL", "ACRO", "STEERING", "HOLD", "LOITER",
+                                              "AUTO", "RTL", "SMART_RTL", "GUIDED")}
 GUIDED = MODES["GUIDED"]
 SETPOINT_TIMEOUT_S = 3.0
-ACC_IGNORE = 0x1C0
-POS_IGNORE = 0x007
-VEL_IGNORE = 0x038
-YAW_IGNORE = 0x400
-YAW_RATE_IGNORE = 0x800
 EARTH_RADIUS_M = 6378137.0
 
 DEFAULT_STREAMS_HZ = {"HEARTBEAT": 1.0, "ATTITUDE": 4.0, "LOCAL_POSITION_NED": 4.0,
@@ -272,7 +270,7 @@ class SimAutopilot:
             return
         speed = self._clamp_speed(max(-1.0, min(1.0, m.thrust)) * self._wp_speed())
         now = self.clock.now()
-        rates_ignored = (m.type_mask & 0x07) == 0x07
+        rates_ignored = (m.type_mask & MASK_ATTITUDE_THRUST) == MASK_ATTITUDE_THRUST
         if rates_ignored and not m.type_mask & mav.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
             w, x, y, z = m.q
             yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))

@@ -10,24 +10,15 @@ built-in autopilot's links), heartbeating as a ground station (``MAV_TYPE_GCS``,
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-os.environ["MAVLINK20"] = "1"
-
-from pymavlink import mavutil
-
-mavutil.set_dialect("ardupilotmega")
-mav = mavutil.mavlink
+from paddypilot.mavlink import ROVER_GUIDED, mav, mavutil
 
 #: MAVLink's ground-station system id (ArduPilot's MAV_GCS_SYSID default).
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = mav.MAV_COMP_ID_MISSIONPLANNER  # 190
-#: ArduPilot Rover's custom mode numbers by name (pymavlink's table).
-ROVER_MODES = {name: number for number, name in mavutil.mode_mapping_rover.items()}
-ROVER_GUIDED = ROVER_MODES["GUIDED"]
 
 
 @dataclass

@@ -21,8 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from paddypilot.mavlink import MASK_ATTITUDE_THRUST, MASK_POSITION, MASK_YAW_RATE_THRUST, mav
 from paddypilot.sim.boat import Boat
-from paddypilot.sim.ground_station import GroundStation, mav
+from paddypilot.sim.ground_station import GroundStation
 
 #: Setpoints go out at this rate (ArduPilot stops 3 s after the last one).
 SETPOINT_HZ = 10.0
@@ -110,14 +111,14 @@ class ResponseRecorder:
         thrust = max(-1.0, min(1.0, seg.speed_m_s / self.wp_speed_m_s))
         if seg.hold and hold_point is not None:
             conn.set_position_target_local_ned_send(
-                0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0x0DF8, hold_point[0], hold_point[1], 0.0,
+                0, 1, 1, mav.MAV_FRAME_LOCAL_NED, MASK_POSITION, hold_point[0], hold_point[1], 0.0,
                 0, 0, 0, 0, 0, 0, 0, 0)
         elif seg.yaw_rate_deg_s is not None:
-            conn.set_attitude_target_send(0, 1, 1, 0x83, [1.0, 0, 0, 0], 0, 0,
+            conn.set_attitude_target_send(0, 1, 1, MASK_YAW_RATE_THRUST, [1.0, 0, 0, 0], 0, 0,
                                           math.radians(seg.yaw_rate_deg_s), thrust)
         else:
             yaw = math.radians(base_heading_deg + (seg.heading_offset_deg or 0.0))
-            conn.set_attitude_target_send(0, 1, 1, 0x07, [math.cos(yaw / 2), 0, 0,
+            conn.set_attitude_target_send(0, 1, 1, MASK_ATTITUDE_THRUST, [math.cos(yaw / 2), 0, 0,
                                                           math.sin(yaw / 2)], 0, 0, 0, thrust)
         del v
 

@@ -5,20 +5,13 @@ every message the companion sends."""
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections import defaultdict
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil
-
-mavutil.set_dialect("ardupilotmega")
-mav = mavutil.mavlink
-
-GUIDED, HOLD = 15, 4
-
-
-from paddypilot.companion.demo import free_udp_port  # noqa: E402, F401 - one helper for tests and demo
+from paddypilot.companion.demo import free_udp_port  # noqa: F401 - one helper for tests and demo
+from paddypilot.mavlink import ROVER_GUIDED as GUIDED  # noqa: F401 - re-exported for tests
+from paddypilot.mavlink import ROVER_HOLD as HOLD
+from paddypilot.mavlink import mav, mavutil
 
 
 class AutopilotPeer:

@@ -11,6 +11,13 @@ from paddypilot.companion.run import Companion, RunConfig
 from paddypilot.companion.sources import ImageFolderSource
 from paddypilot.companion.telemetry_log import TelemetryLog, read_log
 from paddypilot.guidance import GuidanceConfig
+from paddypilot.mavlink import (
+    ACC_IGNORE,
+    MASK_ATTITUDE_THRUST,
+    MASK_VEL_YAW,
+    MASK_VEL_YAW_RATE,
+    MASK_YAW_RATE_THRUST,
+)
 from paddypilot.sim.field import FieldLayout, generate_field
 from paddypilot.sim.levels import appearance_for
 from paddypilot.sim.render import FieldPose, render_frame
@@ -100,7 +107,7 @@ def test_guided_and_armed_commands_at_rate_with_right_fields(rig):
     for m in msgs:
         assert (m.target_system, m.target_component) == (1, 1)
         assert (m.get_srcSystem(), m.get_srcComponent()) == (1, 191)
-        assert m.type_mask == 0x07
+        assert m.type_mask == MASK_ATTITUDE_THRUST
         assert 0.0 <= m.thrust <= 0.8 / 2.0 + 1e-6  # cruise 0.8 m/s over WP_SPEED 2
         assert abs(sum(q * q for q in m.q) - 1.0) < 1e-4
     assert max(m.thrust for m in msgs) > 0.1  # it is actually driving
@@ -163,9 +170,9 @@ def test_dry_run_sends_no_guidance_at_all(frames, tmp_path):
 
 
 @pytest.mark.parametrize(("output", "kind", "mask", "frame"),
-                         [("turn-rate", "SET_ATTITUDE_TARGET", 0x83, None),
-                          ("velocity", "SET_POSITION_TARGET_LOCAL_NED", 0x09C7, 1),
-                          ("px4", "SET_POSITION_TARGET_LOCAL_NED", 0x05C7, 8)])
+                         [("turn-rate", "SET_ATTITUDE_TARGET", MASK_YAW_RATE_THRUST, None),
+                          ("velocity", "SET_POSITION_TARGET_LOCAL_NED", MASK_VEL_YAW, 1),
+                          ("px4", "SET_POSITION_TARGET_LOCAL_NED", MASK_VEL_YAW_RATE, 8)])
 def test_other_outputs(frames, tmp_path, output, kind, mask, frame):
     r = Rig(frames, tmp_path, output=output)
     try:
@@ -177,7 +184,7 @@ def test_other_outputs(frames, tmp_path, output, kind, mask, frame):
         if frame is not None:
             assert all(m.coordinate_frame == frame for m in msgs)
             # Acceleration always ignored (ArduPilot rejects the message otherwise).
-            assert all(m.type_mask & 0x1C0 == 0x1C0 for m in msgs)
+            assert all(m.type_mask & ACC_IGNORE == ACC_IGNORE for m in msgs)
     finally:
         r.close()
 

@@ -4,6 +4,7 @@ import math
 
 import pytest
 
+from paddypilot.mavlink import MASK_ATTITUDE_THRUST, MASK_VEL_YAW
 from paddypilot.sim.autopilot import GUIDED, MODES, SimAutopilot
 from paddypilot.sim.boat import Boat, BoatState, Disturbances, SensorParams
 from paddypilot.sim.clock import SimClock
@@ -48,7 +49,7 @@ class Bench:
         assert self.command(mav.MAV_CMD_DO_SET_MODE, 1, GUIDED).result == mav.MAV_RESULT_ACCEPTED
         assert self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
 
-    def heading(self, yaw_deg, thrust, mask=0x07):
+    def heading(self, yaw_deg, thrust, mask=MASK_ATTITUDE_THRUST):
         h = math.radians(yaw_deg) / 2
         self.gcs.mav.set_attitude_target_send(0, 1, 1, mask, [math.cos(h), 0, 0, math.sin(h)],
                                               0, 0, 0, thrust)
@@ -138,7 +139,7 @@ def test_local_velocity_with_yaw_yaw_wins(bench):
     bench.guided_armed()
 
     def sp():  # velocity north, yaw east: ArduPilot turns to the yaw
-        bench.gcs.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0x09C7, 0, 0, 0, 1.0, 0,
+        bench.gcs.mav.set_position_target_local_ned_send(0, 1, 1, 1, MASK_VEL_YAW, 0, 0, 0, 1.0, 0,
                                                          0, 0, 0, 0, math.radians(90), 0)
     bench.run(8.0, every=sp)
     assert math.degrees(bench.s.yaw_rad) == pytest.approx(90.0, abs=1.5)
@@ -149,7 +150,7 @@ def test_body_frame_relative_yaw_is_a_runaway_turn(bench):
     bench.guided_armed()
 
     def sp():  # BODY_NED yaw -10 deg, re-applied on every message
-        bench.gcs.mav.set_position_target_local_ned_send(0, 1, 1, 8, 0x09C7, 0, 0, 0, 1.0, 0,
+        bench.gcs.mav.set_position_target_local_ned_send(0, 1, 1, 8, MASK_VEL_YAW, 0, 0, 0, 1.0, 0,
                                                          0, 0, 0, 0, math.radians(-10), 0)
     bench.run(10.0, every=sp)
     turned = math.degrees(bench.ap.boat.s.yaw_rad)
