@@ -3,9 +3,9 @@
     .venv/bin/python benchmarks/soak.py --minutes 30
 
 The boat runs laps of a 40 m field (once it has stopped at the end of the rows for 3 s
-the operator lifts it back to the start: the companion has seen the rows lost and
-stopped, and acquires them again). Lane keeping is counted while the companion guides. Every
-minute of simulated time one fault is injected in turn: a burst of garbage bytes on the
+the operator, a ground station on a link of its own, puts it in HOLD, lifts it back to
+the start and engages GUIDED again: the companion acquires the rows again). Lane keeping
+is counted while the companion guides. Every minute of simulated time one fault is injected in turn: a burst of garbage bytes on the
 link, a camera stall (2 s without frames), an autopilot silence (2 s), a flood of
 unrelated messages. Reports resident memory (RSS) at the start and end, lane keeping
 and counts; exits non-zero if the boat ever left the lane.
@@ -24,9 +24,11 @@ from pathlib import Path
 import numpy as np
 
 from paddypilot.companion.demo import Scenario, _companion, free_udp_port
+from paddypilot.mavlink import ROVER_HOLD
 from paddypilot.sim.autopilot import SimAutopilot
 from paddypilot.sim.boat import Boat, BoatState
 from paddypilot.sim.clock import SimClock
+from paddypilot.sim.ground_station import GroundStation
 from paddypilot.sim.world import FieldPlacement
 from paddypilot.vision import DetectorConfig
 
@@ -50,8 +52,10 @@ def main() -> int:
     clock = SimClock()
     n0, e0 = placement.to_ned(0.3, sc.start_offset_m)
     start = BoatState(n0, e0, math.radians(sc.start_heading_deg))
-    port = free_udp_port()
-    sim = SimAutopilot(f"udpin:127.0.0.1:{port}", clock, Boat(state=replace(start)))
+    port, gcs_port = free_udp_port(), free_udp_port()
+    sim = SimAutopilot([f"udpin:127.0.0.1:{port}", f"udpin:127.0.0.1:{gcs_port}"], clock,
+                       Boat(state=replace(start)))
+    operator = GroundStation(f"udpout:127.0.0.1:{gcs_port}", clock.now)
     comp = _companion(sc, placement, f"udpout:127.0.0.1:{port}", clock, args.out,
                       DetectorConfig(), None)
     dt = 1.0 / sc.physics_hz
@@ -89,8 +93,10 @@ def main() -> int:
         if now >= silent_until:
             sim.step(dt)
         else:
-            sim.boat.step(dt, 0.0, None, 0.0)  # the autopilot process hangs: no I/O
+            sim.boat.step(dt, 0.0, 0.0)  # the autopilot process hangs: no I/O
         clock.advance(dt)
+        operator.poll()
+        operator.engage()
         comp.step(frame_timeout_s=0.0)
         s = sim.boat.s
         along = placement.along_m(s.north_m, s.east_m)
@@ -100,11 +106,12 @@ def main() -> int:
             worst = max(worst, xte)
             out_of_lane += xte >= placement.row_spacing_m / 2
         parked = along > placement.row_length_m - 1.0 and abs(s.speed_m_s) < 0.05 and \
-            comp.row_state.value == "lost"
+            (comp.row_state.value == "lost" or comp.halted)
         parked_since = (parked_since or now) if parked else None
         if parked_since is not None and now - parked_since > 3.0:
             parked_since = None
-            laps += 1  # lift the boat back to the start of the lane
+            laps += 1  # the operator takes the boat back to the start of the lane
+            operator.set_mode(ROVER_HOLD)
             sim.boat.s = replace(start)
             sim.target = type(sim.target)()
             sim.hold_point = None
@@ -112,6 +119,7 @@ def main() -> int:
             rss_after_warmup = rss_mb()
     wall = time.perf_counter() - wall0
     comp.shutdown()
+    operator.close()
     sim.close()
     result = {"simulated_min": args.minutes, "wall_min": round(wall / 60, 2),
               "realtime_factor": round(end_s / wall, 2), "laps": laps,

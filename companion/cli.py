@@ -289,10 +289,11 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         "armed and in GUIDED (PX4: OFFBOARD); otherwise, and always with --dry-run, the "
         "companion runs in advisory mode (detects, logs, telemeters, sends no setpoint). "
         "When the rows are lost it commands zero speed; when the autopilot's heartbeat is "
-        "lost it stops commanding. The mode is never changed unless --allow-mode-change "
-        "(simulation only).\n\nSet on the autopilot (ArduPilot Rover/boat): the companion's "
-        "TELEM port SERIALn_PROTOCOL = 2 (MAVLink 2) and SERIALn_BAUD to match; a rover stops "
-        "(a boat station-keeps) 3 s after the last setpoint, which is the only autopilot-side "
+        "lost it stops commanding. It never changes the mode and never arms: the operator "
+        "does, from the ground station.\n\nSet on the autopilot (ArduPilot Rover/boat): the "
+        "companion's TELEM port SERIALn_PROTOCOL = 2 (MAVLink 2) and SERIALn_BAUD to match; "
+        "a rover stops (a boat station-keeps) 3 s after the last setpoint, which is the only "
+        "autopilot-side "
         "guard when no ground station is connected: the GCS failsafe ignores companion "
         "heartbeats unless MAV_GCS_SYSID (SYSID_MYGCS on older firmware) names the "
         "companion's system.",
@@ -310,8 +311,6 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rate", type=float, dest="command_rate_hz", help="command rate, Hz")
     p.add_argument("--dry-run", action="store_true", default=None,
                    help="never send a guidance message")
-    p.add_argument("--allow-mode-change", action="store_true", default=None,
-                   help="set GUIDED and arm (simulation only)")
     p.add_argument("--fps", type=float, dest="source_fps", help="replay rate of files/folders")
     p.add_argument("--loop", action="store_true", default=None, dest="loop_source",
                    help="loop a file or folder (soak runs)")
@@ -348,8 +347,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config) if args.config else Config(DetectorConfig(), None,
                                                               GuidanceConfig(), RunConfig())
-    keys = ("source", "mavlink", "output", "command_rate_hz", "dry_run", "allow_mode_change",
-            "source_fps", "loop_source", "log_dir", "tlog")
+    keys = ("source", "mavlink", "output", "command_rate_hz", "dry_run", "source_fps",
+            "loop_source", "log_dir", "tlog")
     overrides = {k: getattr(args, k) for k in keys if getattr(args, k) is not None}
     try:
         run = replace(cfg.run, **overrides)
@@ -371,24 +370,28 @@ def _cmd_run(args: argparse.Namespace) -> int:
                              "its intrinsics ('paddypilot calibrate') and the measured "
                              "height_m and pitch_deg to the --config file")
         camera = cfg.camera.model()
-    log = TelemetryLog(log_path, header(run, camera, cfg.detector, cfg.guidance),
-                       max_bytes=int(run.log_max_mb * (1 << 20)))
-    comp = Companion(run, source, link, camera, cfg.detector, cfg.guidance, log=log,
-                     status_stream=None if args.quiet else sys.stderr)
-    if args.record or run.record:
-        from paddypilot.companion.record import VideoRecorder
-
-        comp.recorder = VideoRecorder(log_path, fps=run.source_fps or 10.0)
+    preview = None
     if args.preview:
         from paddypilot.companion.preview import Preview, parse_address
 
         try:
             host, port = parse_address(args.preview)
-            comp.preview = Preview(host, port)
+            preview = Preview(host, port)
         except (ValueError, OSError) as e:
-            comp.shutdown()
+            source.close()
+            link.close()
             raise SystemExit(f"run: --preview: {e}") from None
         print(f"paddypilot run: preview on http://{host}:{port}/", file=sys.stderr)
+    recorder = None
+    if args.record or run.record:
+        from paddypilot.companion.record import VideoRecorder
+
+        recorder = VideoRecorder(log_path, fps=run.source_fps or 10.0)
+    log = TelemetryLog(log_path, header(run, camera, cfg.detector, cfg.guidance),
+                       max_bytes=int(run.log_max_mb * (1 << 20)))
+    comp = Companion(run, source, link, camera, cfg.detector, cfg.guidance, log=log,
+                     status_stream=None if args.quiet else sys.stderr, recorder=recorder,
+                     preview=preview)
     install_signal_handlers(comp)
     print(f"paddypilot run: source {run.source}, autopilot {run.mavlink}, output "
           f"{run.output}{' (dry run)' if run.dry_run else ''}; log {log_path}", file=sys.stderr)
@@ -562,7 +565,8 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--operator", metavar="CONNECTION",
                    help="with --autopilot CONNECTION: a second link of the autopilot (e.g. "
                    "SITL's SERIAL1, tcp:127.0.0.1:5762) on which a simulated operator arms "
-                   "and engages GUIDED; without it the companion does so itself")
+                   "and engages GUIDED; without it, engage GUIDED from your ground station "
+                   "(the companion never does)")
     p.add_argument("--config", type=Path, help="paddypilot.toml whose [detector] and "
                    "[guidance] the companion uses (the scenario's row spacing and speed go "
                    "on top)")
@@ -638,13 +642,22 @@ def _add_sim(sub: argparse._SubParsersAction) -> None:
         "synthetic:FIELD.toml --mavlink ...' from another terminal; it starts at the lane "
         "entrance of the field, disarmed in MANUAL.",
         epilog="example: paddypilot sim --field field.toml --mavlink udpin:127.0.0.1:14551")
-    p.add_argument("--field", type=Path, help="field TOML ([field] of sim.world)")
+    p.add_argument("--field", type=Path, help="field TOML: [field] and [disturbances] "
+                   "(wind, waves, current) of paddypilot.sim.world")
     p.add_argument("--mavlink", default="udpin:127.0.0.1:14551",
                    help="where to listen (default udpin:127.0.0.1:14551)")
     p.add_argument("--speedup", type=float, default=1.0)
     p.add_argument("--start-offset", type=float, default=0.10)
     p.add_argument("--start-heading", type=float, default=8.0)
     p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.add_argument("--engage", action="store_true",
+                   help="a simulated operator arms the boat and engages GUIDED, from a ground "
+                   "station on a link of its own (otherwise do it from yours)")
+    p.add_argument("--gcs", metavar="CONNECTION",
+                   help="a second link for a ground station (e.g. udpin:127.0.0.1:14552)")
+    p.add_argument("--calm", action="store_true", help="no wind and no waves")
+    p.add_argument("--current", type=float, default=0.0, metavar="M_S",
+                   help="a water current across the rows from their right, m/s")
     p.set_defaults(func=_cmd_sim)
 
 
@@ -652,20 +665,35 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     import math
     import signal
     import time
+    from dataclasses import replace
 
+    from paddypilot.companion.demo import free_udp_port as _free_udp_port
     from paddypilot.sim.autopilot import SimAutopilot
     from paddypilot.sim.boat import Boat, BoatState
     from paddypilot.sim.clock import SimClock
-    from paddypilot.sim.world import load_field
+    from paddypilot.sim.ground_station import GroundStation
+    from paddypilot.sim.world import load_disturbances, load_field
 
     try:
         placement = load_field(args.field)
+        env = load_disturbances(args.field)
     except (OSError, ValueError) as e:
         raise SystemExit(f"sim: {e}") from None
     n0, e0 = placement.to_ned(0.3, args.start_offset)
     state = BoatState(n0, e0, math.radians(placement.row_heading_deg + args.start_heading))
     clock = SimClock()
-    ap = SimAutopilot(args.mavlink, clock, Boat(state=state, seed=placement.seed))
+    if args.calm:
+        env = replace(env, wind_m_s=0.0, wave_amplitude_m=0.0)
+    if args.current:
+        env = replace(env, current_m_s=args.current,
+                      current_from_deg=(placement.row_heading_deg + 90.0) % 360.0)
+    links = [args.mavlink] + ([args.gcs] if args.gcs else [])
+    operator = None
+    if args.engage:
+        port = _free_udp_port()
+        links.append(f"udpin:127.0.0.1:{port}")
+        operator = GroundStation(f"udpout:127.0.0.1:{port}", clock.now)
+    ap = SimAutopilot(links, clock, Boat(state=state, seed=placement.seed, disturbances=env))
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(1))
@@ -675,10 +703,15 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     while not stop and (args.duration is None or clock.now() < args.duration):
         ap.step(dt)
         clock.advance(dt)
+        if operator is not None:
+            operator.poll()
+            operator.engage()
         ahead = clock.now() / args.speedup - (time.perf_counter() - wall0)
         if ahead > 0:
             time.sleep(ahead)
     ap.close()
+    if operator is not None:
+        operator.close()
     return 0
 
 

@@ -226,13 +226,11 @@ class _Pacer:
 
 
 def _companion(sc: Scenario, placement: FieldPlacement, mavlink: str, clock, out: Path,  # type: ignore[no-untyped-def]
-               detector: DetectorConfig, status, operate: bool = True,
+               detector: DetectorConfig, status,
                guidance: GuidanceConfig | None = None) -> Companion:
-    """The companion of a scenario; ``operate``: it arms and engages GUIDED itself (a
-    single-link simulator without a ground station); ``guidance``: its settings (the
-    scenario's row spacing and speed go on top)."""
-    run = RunConfig(source="synthetic:", mavlink=mavlink, allow_mode_change=operate,
-                    log_dir=str(out))
+    """The companion of a scenario, as ``paddypilot run`` builds it; ``guidance``: its
+    settings (the scenario's row spacing and speed go on top)."""
+    run = RunConfig(source="synthetic:", mavlink=mavlink, log_dir=str(out))
     link = MavLink(LinkConfig(connection=mavlink), clock)
     source = SyntheticCameraSource(placement, link.vehicle.latest, fps=sc.camera_fps,
                                    clock=clock, seed=sc.seed)
@@ -276,7 +274,7 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
                             disturbances=sc.disturbances(placement.row_heading_deg)))
     gs = GroundStation(f"udpout:127.0.0.1:{gcs_port}", clock.now)
     comp = _companion(sc, placement, f"udpout:127.0.0.1:{port}", clock, out, detector, status,
-                      operate=False, guidance=guidance)
+                      guidance=guidance)
     dt = 1.0 / sc.physics_hz
     track = Track()
     pacer = _Pacer(sc.speedup, clock)
@@ -321,7 +319,8 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
 
     ``operator``: a second link of the autopilot (SITL's SERIAL1) on which a simulated
     operator arms and engages GUIDED, as a person at a ground station would; without it
-    the companion does that itself (``paddypilot sim`` has one link). The field is laid
+    somebody else must (a person at a ground station, or ``paddypilot sim --engage``):
+    the companion never does. The field is laid
     where the vehicle is when the companion takes control (:func:`field_at`);
     ``on_field`` is told, e.g. to set a simulator's current across it."""
     from paddypilot.sim.ground_station import GroundStation
@@ -330,7 +329,7 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
     clock = RealClock()
     planned = field_at(sc, 0.0, 0.0, sc.start_heading_deg)
     comp = _companion(sc, planned, connection, clock, out, detector, status,
-                      operate=operator is None, guidance=guidance)
+                      guidance=guidance)
     source = comp.source
     assert isinstance(source, SyntheticCameraSource)
     source.placement = None  # nothing to see until the field is laid

@@ -124,20 +124,24 @@ def score_frame(tally: Tally, det, label: Label) -> None:  # type: ignore[no-unt
 
 def score_pose(tally: Tally, det, label: Label) -> None:  # type: ignore[no-untyped-def]
     """Heading and cross-track error of the frame's measurement against the true pose,
-    for labels that carry both (synthetic sets)."""
+    for labels that carry both (synthetic sets): the measurement the loop makes, of the
+    lane around the vehicle among the detected rows (``Guidance.measure_rows``)."""
     truth, cam = label.truth, label.camera
     if truth.get("xte_m") is None or not cam:
         return
-    from paddypilot.guidance import CameraModel, measure
+    from paddypilot.guidance import CameraModel, Guidance, GuidanceConfig
 
     tally.pose_frames += 1
-    if det.lane is None:
-        return
-    m = measure(det.lane[0], det.lane[1], CameraModel.from_dict(cam),
-                row_spacing_m=float(truth.get("row_spacing_m", 0.3)))
+    camera = CameraModel.from_dict(cam)
+    spacing = float(truth.get("row_spacing_m", 0.3))
+    g = Guidance(camera, GuidanceConfig(row_spacing_m=spacing))
+    m = g.measure_rows(det.lane_rows, det.lane, camera.width_px, camera.height_px)
     if m is not None:
+        # The label's error is to the lane of the image's bottom-centre pixel; the boat's
+        # own lane is the one whose centre is nearest.
+        own = truth["xte_m"] - spacing * round(truth["xte_m"] / spacing)
         tally.heading_abs_err.append(abs(m.heading_err_deg - truth["heading_err_deg"]))
-        tally.xte_abs_err.append(abs(m.xte_m - truth["xte_m"]))
+        tally.xte_abs_err.append(abs(m.xte_m - own))
 
 
 def evaluate(root: str | Path, methods: list[str], base: DetectorConfig | None = None

@@ -15,8 +15,9 @@ from pathlib import Path
 
 import cv2
 
+from paddypilot.companion.frame_path import process_frame
 from paddypilot.companion.record import annotate
-from paddypilot.companion.run import frame_record
+from paddypilot.companion.sinks import frame_record
 from paddypilot.companion.sources import Frame, ImageFolderSource, VideoFileSource
 from paddypilot.companion.telemetry_log import TelemetryLog
 from paddypilot.guidance import CameraModel, Guidance, GuidanceConfig
@@ -68,12 +69,15 @@ def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None
     try:
         for frame in frames:
             t0 = time.perf_counter()
-            d = det.detect(frame.image)
+            result = process_frame(det, gd, frame.image, frame.t_capture_s)
+            d, out = result.detection, result.output
             h, w = frame.image.shape[:2]
-            out = gd.update_from_rows(frame.t_capture_s, d.lane_rows, d.lane, w, h)
-            log.write(frame_record(frame, d, out, (time.perf_counter() - t0) * 1e3,
-                                   frame.t_capture_s))
-            if overlay is not None:
+            record = frame_record(frame, d, out, (time.perf_counter() - t0) * 1e3,
+                                  frame.t_capture_s)
+            if result.error:
+                record["error"] = result.error
+            log.write(record)
+            if overlay is not None and d is not None:
                 if writer is None:
                     writer = cv2.VideoWriter(str(overlay), cv2.VideoWriter_fourcc(*"mp4v"),
                                              rate, (w, h))

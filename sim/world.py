@@ -14,6 +14,13 @@ the synthetic camera: both see the same rows from the same pose.
     level = "moderate"       # weak | moderate | strong
     seed = 1
 
+    [disturbances]           # sim.boat.Disturbances: directions the water/air come from
+    current_m_s = 0.15
+    current_from_deg = 90.0
+    wind_m_s = 3.0           # the defaults are ArduPilot's motorboat.parm
+    wind_from_deg = 0.0
+    wave_amplitude_m = 0.5
+
 The field frame has x along the rows from their start and y to their right; the lane
 whose centre passes through the origin is the one between the two middle rows (with an
 even row count) or just right of the middle row (odd count).
@@ -27,6 +34,7 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 from paddypilot.guidance.camera import CameraModel
+from paddypilot.sim.boat import Disturbances
 from paddypilot.sim.field import FieldLayout, PaddyField, generate_field
 from paddypilot.sim.levels import LEVELS, appearance_for
 from paddypilot.sim.render import FieldPose
@@ -96,17 +104,29 @@ class FieldPlacement:
         return self.to_field(north_m, east_m, self.row_heading_deg).x_m
 
 
+def _table(path: str | Path, name: str, cls: type, default: object) -> object:
+    data = tomllib.loads(Path(path).read_text())
+    table = data.get(name, data if name == "field" and "disturbances" not in data else {})
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise ValueError(f"{path}: unknown [{name}] key(s) {unknown}; known: {sorted(known)}")
+    return replace(default, **table)  # type: ignore[type-var]
+
+
 def load_field(path: str | Path | None) -> FieldPlacement:
     """FieldPlacement from a TOML file's [field] table (defaults when ``path`` is None)."""
     if path is None:
         return FieldPlacement()
-    data = tomllib.loads(Path(path).read_text())
-    table = data.get("field", data)
-    known = {f.name for f in fields(FieldPlacement)}
-    unknown = sorted(set(table) - known)
-    if unknown:
-        raise ValueError(f"{path}: unknown [field] key(s) {unknown}; known: {sorted(known)}")
-    return replace(FieldPlacement(), **table)
+    return _table(path, "field", FieldPlacement, FieldPlacement())  # type: ignore[return-value]
+
+
+def load_disturbances(path: str | Path | None) -> Disturbances:
+    """The [disturbances] table of a field file (motorboat.parm's wind and waves, no
+    current, when absent)."""
+    if path is None:
+        return Disturbances()
+    return _table(path, "disturbances", Disturbances, Disturbances())  # type: ignore[return-value]
 
 
 def synthetic_camera(width_px: int = 640, height_px: int = 480) -> CameraModel:

@@ -3,12 +3,11 @@
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
-from paddypilot.companion.demo import Scenario, run_builtin, run_external
+from paddypilot.companion.demo import Scenario, free_udp_port, run_builtin, run_external
 from paddypilot.companion.telemetry_log import read_log
 
 pytestmark = pytest.mark.slow  # closed-loop runs of the whole stack
@@ -36,14 +35,16 @@ def test_results_do_not_depend_on_the_speedup(tmp_path):
 
 
 def test_demo_against_an_external_autopilot_process(tmp_path):
-    """``paddypilot sim`` in its own process, driven by ``demo --autopilot`` in real time."""
+    """``paddypilot sim`` in its own process (its simulated operator engages GUIDED from a
+    ground-station link of its own), driven by ``demo --autopilot`` in real time."""
     root = Path(__file__).resolve().parents[2]
-    port = 15000 + (int(time.time() * 1000) % 2000)
+    port = free_udp_port()
     field = tmp_path / "field.toml"
-    field.write_text("[field]\nrow_length_m = 60.0\nlevel = \"weak\"\n")
+    field.write_text("[field]\nrow_length_m = 60.0\nlevel = \"weak\"\n"
+                     "[disturbances]\nwind_m_s = 0.0\nwave_amplitude_m = 0.0\n")
     sim = subprocess.Popen([sys.executable, "-m", "paddypilot", "sim", "--field", str(field),
-                            "--mavlink", f"udpin:127.0.0.1:{port}", "--duration", "120"],
-                           cwd=root, stderr=subprocess.PIPE)
+                            "--mavlink", f"udpin:127.0.0.1:{port}", "--duration", "120",
+                            "--engage"], cwd=root, stderr=subprocess.PIPE)
     try:
         s = run_external(Scenario(level="weak", distance_m=3.0, speed_m_s=1.0),
                          f"udpout:127.0.0.1:{port}", tmp_path / "ext", wait_s=20)

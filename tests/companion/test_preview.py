@@ -58,8 +58,7 @@ def running(frames, tmp_path):  # noqa: F811
     comp = Companion(RunConfig(mavlink=f"udpout:127.0.0.1:{port}", dry_run=True),
                      ImageFolderSource(frames / "rows", fps=20, loop=True),
                      MavLink(LinkConfig(connection=f"udpout:127.0.0.1:{port}")),
-                     synthetic_camera())
-    comp.preview = Preview("127.0.0.1", free_tcp_port())
+                     synthetic_camera(), preview=Preview("127.0.0.1", free_tcp_port()))
     stop = threading.Event()
 
     def loop():
@@ -83,7 +82,7 @@ def dump_dom(chromium, url, tmp_path, budget_ms=3000) -> str:
 
 
 def test_page_loads_stream_shows_frames_and_numbers_update(chromium, running, tmp_path):
-    host, port = running.preview.address
+    host, port = running.sinks.preview.address
     url = f"http://{host}:{port}/"
     time.sleep(1.0)
     # The stream: real JPEG frames of the camera's size.
@@ -105,7 +104,7 @@ def test_page_loads_stream_shows_frames_and_numbers_update(chromium, running, tm
 
 
 def test_preview_is_read_only_and_local(running):
-    host, port = running.preview.address
+    host, port = running.sinks.preview.address
     assert host == "127.0.0.1"
     req = urllib.request.Request(f"http://{host}:{port}/", method="POST", data=b"x")
     with pytest.raises(urllib.error.HTTPError) as e:

@@ -1,0 +1,112 @@
+"""The commander: which setpoint goes to the autopilot, and when.
+
+* Commands follow fresh frames, at most at ``command_rate_hz`` (10 % slack, so that a
+  camera at exactly the command rate triggers every frame); only a gap of
+  ``KEEPALIVE_PERIODS`` command periods without one is filled, with a command from the
+  pose now, so that a camera near the command rate is never phase-locked behind a timer
+  and the autopilot's 3 s GUIDED timeout never fires while guidance holds.
+* Guidance that holds the rows sends its steering; otherwise the vehicle is stopped:
+  zero speed with the heading held (``stop_action = "zero-speed"``), or, after
+  ``brake_s``, a position target where the vehicle came to rest
+  (``"hold-position"``; ArduPilot outputs with a known position only).
+* The latency from a frame's capture to its command leaving the socket is measured in
+  wall time, so that it is real even on the simulated clock.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from paddypilot.companion.clock import Clock
+from paddypilot.companion.link import MavLink
+from paddypilot.guidance import GuidanceOutput
+
+KEEPALIVE_PERIODS = 1.5
+#: A fresh frame's command may go this fraction of a period early.
+FRESH_SLACK = 0.9
+#: Latencies kept for the summary.
+LATENCY_SAMPLES = 10000
+
+
+@dataclass
+class CommandCounts:
+    commands: int = 0
+    stops: int = 0
+    latency_ms: list[float] = field(default_factory=list)
+
+
+class Commander:
+    """Sends guidance or stop setpoints through ``link``; see the module docstring."""
+
+    def __init__(self, link: MavLink, clock: Clock, output: str, command_rate_hz: float,
+                 stop_action: str = "zero-speed", brake_s: float = 1.5) -> None:
+        self.link = link
+        self.clock = clock
+        self.output = output
+        self.period_s = 1.0 / command_rate_hz
+        self.stop_action = stop_action
+        self.brake_s = brake_s
+        self.counts = CommandCounts()
+        self._last_t = -float("inf")
+        self._stop_since: float | None = None
+        self._hold_point: tuple[float, float] | None = None
+
+    def due(self, fresh: bool) -> bool:
+        """A command is due: for a fresh frame, or to fill a gap between frames."""
+        waited = self.clock.now() - self._last_t
+        return waited >= (FRESH_SLACK if fresh else KEEPALIVE_PERIODS) * self.period_s
+
+    def send(self, out: GuidanceOutput, allowed: bool,
+             latency_base: tuple[float, float] | None = None) -> dict[str, Any] | None:
+        """Send ``out``'s command if ``allowed``; returns what went out (for the log).
+
+        ``latency_base``: (wall time the frame was read, its age then)."""
+        self._last_t = self.clock.now()
+        if not allowed:
+            return None
+        cmd = out.command
+        if out.estimate.valid and out.halted is None:
+            self._stop_since = None
+            ok = self.link.send_guidance(self.output, heading_change_deg=cmd.heading_change_deg,
+                                         yaw_rate_deg_s=cmd.yaw_rate_deg_s,
+                                         speed_m_s=cmd.speed_m_s)
+            kind = "guidance"
+            self.counts.commands += ok
+        else:
+            ok, kind = self._stop()
+            self.counts.stops += ok
+        if not ok:
+            return None
+        sent: dict[str, Any] = {"kind": kind, "output": self.output,
+                                "heading_change_deg": round(cmd.heading_change_deg, 3),
+                                "yaw_rate_deg_s": round(cmd.yaw_rate_deg_s, 3),
+                                "speed_m_s": round(cmd.speed_m_s, 3)}
+        if latency_base is not None:
+            lat = ((time.perf_counter() - latency_base[0]) + latency_base[1]) * 1e3
+            sent["latency_ms"] = round(lat, 3)
+            self.counts.latency_ms.append(lat)
+            del self.counts.latency_ms[:-LATENCY_SAMPLES]
+        return sent
+
+    def _stop(self) -> tuple[bool, str]:
+        """One stop setpoint: zero speed, then (hold-position) a position target."""
+        now = self.clock.now()
+        v = self.link.vehicle
+        if self._stop_since is None:
+            self._stop_since = now
+            self._hold_point = None
+        braked = now - self._stop_since >= self.brake_s
+        if self.stop_action == "hold-position" and self.output != "px4" and braked:
+            if self._hold_point is None and v.north_m is not None and v.east_m is not None:
+                # Where the boat came to rest, not where braking began: a point left
+                # behind would make the autopilot turn round to reach it.
+                self._hold_point = (v.north_m, v.east_m)
+            if self._hold_point is not None:
+                return self.link.send_hold_position(*self._hold_point), "hold"
+        return self.link.send_stop(self.output), "stop"
+
+    def final_stop(self) -> None:
+        """The last word when the companion shuts down while commanding."""
+        self.link.send_stop(self.output)

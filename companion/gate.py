@@ -1,0 +1,81 @@
+"""The command gate: when the companion may command the vehicle, in one place.
+
+Guidance messages go out only while the autopilot heartbeats (and streams), reports
+itself armed, and is in a guidance mode (ArduPilot GUIDED, PX4 OFFBOARD), and never in
+a dry run. Otherwise the companion is *advisory*: it detects, logs and telemeters, and
+sends no setpoint at all. It never changes the mode and never arms: the operator does.
+"""
+
+from __future__ import annotations
+
+import enum
+
+from paddypilot.companion.link import MavLink
+
+
+class LinkState(enum.Enum):
+    WAITING = "waiting"  # no autopilot heartbeat yet
+    ADVISORY = "advisory"  # autopilot there, not (armed and in a guidance mode), or dry run
+    COMMANDING = "commanding"
+    LINK_LOST = "link_lost"
+
+
+class CommandGate:
+    """The link state and the one rule that lets setpoints out.
+
+    Parameters
+    ----------
+    link : MavLink
+        What the autopilot last said (heartbeat, mode, armed).
+    dry_run : bool
+        Never command.
+    """
+
+    def __init__(self, link: MavLink, dry_run: bool = False) -> None:
+        self.link = link
+        self.dry_run = dry_run
+        self.state = LinkState.WAITING
+
+    def allowed(self) -> bool:
+        """A setpoint may go out now."""
+        v = self.link.vehicle
+        return (not self.dry_run and self.link.heartbeat_fresh() and v.armed
+                and v.in_guidance_mode)
+
+    def operator_has_vehicle(self) -> bool:
+        """The autopilot is heard and not armed in a guidance mode: the operator (or the
+        autopilot itself) is in charge, and where it is brought back into guidance is
+        theirs to choose."""
+        v = self.link.vehicle
+        return v.last_heartbeat_s is not None and not (v.armed and v.in_guidance_mode)
+
+    def why_advisory(self) -> str:
+        v = self.link.vehicle
+        if self.dry_run:
+            return "dry run"
+        if not v.armed:
+            return "disarmed"
+        return f"mode {v.mode}"
+
+    def update(self) -> LinkState | None:
+        """Re-evaluate the state; returns the old state when it changed, else None."""
+        v = self.link.vehicle
+        if v.last_heartbeat_s is None:
+            new = LinkState.WAITING
+        elif not self.link.heartbeat_fresh():
+            new = LinkState.LINK_LOST
+        elif self.allowed():
+            new = LinkState.COMMANDING
+        else:
+            new = LinkState.ADVISORY
+        if new is self.state:
+            return None
+        old, self.state = self.state, new
+        return old
+
+    def announcement(self) -> tuple[str, str]:
+        """(STATUSTEXT, severity) of the current state."""
+        return {LinkState.COMMANDING: ("PADDYPILOT COMMANDING", "notice"),
+                LinkState.ADVISORY: (f"PADDYPILOT ADVISORY ({self.why_advisory()})", "notice"),
+                LinkState.LINK_LOST: ("PADDYPILOT AUTOPILOT LINK LOST", "warning"),
+                LinkState.WAITING: ("PADDYPILOT WAITING FOR AUTOPILOT", "info")}[self.state]
