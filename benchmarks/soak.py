@@ -4,11 +4,12 @@
 
 The boat runs laps of a 40 m field (once it has stopped at the end of the rows for 3 s
 the operator, a ground station on a link of its own, puts it in HOLD, lifts it back to
-the start and engages GUIDED again: the companion acquires the rows again). Lane keeping
-is counted while the companion guides. Every minute of simulated time one fault is
-injected in turn: a burst of garbage bytes on the link, a camera stall (2 s without frames), an autopilot silence (2 s), a flood of
-unrelated messages. Reports resident memory (RSS) at the start and end, lane keeping
-and counts; exits non-zero if the boat ever left the lane.
+the start and engages GUIDED again: the companion acquires the rows again). Lane
+keeping is counted while the companion guides. Every minute of simulated time one
+fault is injected in turn: a burst of garbage bytes on the link, a camera stall (2 s
+without frames), an autopilot silence (2 s), a flood of unrelated messages. Reports
+resident memory (RSS) at the start and end, lane keeping and counts; exits non-zero if
+the boat ever left the lane.
 """
 
 from __future__ import annotations
