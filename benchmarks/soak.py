@@ -24,12 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from paddypilot.companion.demo import Scenario, _companion, free_udp_port
+from paddypilot.companion.demo import Scenario, _companion
 from paddypilot.mavlink import ROVER_HOLD
 from paddypilot.sim.autopilot import SimAutopilot
 from paddypilot.sim.boat import Boat, BoatState
 from paddypilot.sim.clock import SimClock
 from paddypilot.sim.ground_station import GroundStation
+from paddypilot.sim.loopback import free_udp_port
 from paddypilot.sim.world import FieldPlacement
 from paddypilot.vision import DetectorConfig
 

@@ -667,11 +667,11 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     import time
     from dataclasses import replace
 
-    from paddypilot.companion.demo import free_udp_port as _free_udp_port
     from paddypilot.sim.autopilot import SimAutopilot
     from paddypilot.sim.boat import Boat, BoatState
     from paddypilot.sim.clock import SimClock
     from paddypilot.sim.ground_station import GroundStation
+    from paddypilot.sim.loopback import free_udp_port
     from paddypilot.sim.world import load_disturbances, load_field
 
     try:
@@ -690,7 +690,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     links = [args.mavlink] + ([args.gcs] if args.gcs else [])
     operator = None
     if args.engage:
-        port = _free_udp_port()
+        port = free_udp_port()
         links.append(f"udpin:127.0.0.1:{port}")
         operator = GroundStation(f"udpout:127.0.0.1:{port}", clock.now)
     ap = SimAutopilot(links, clock, Boat(state=state, seed=placement.seed, disturbances=env))

@@ -25,7 +25,6 @@ right of the rows; its cross-track figures come from its reported position.
 from __future__ import annotations
 
 import math
-import socket
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
@@ -42,6 +41,7 @@ from paddypilot.companion.telemetry_log import TelemetryLog
 from paddypilot.guidance import GuidanceConfig
 from paddypilot.sim.boat import Disturbances
 from paddypilot.sim.clock import SimClock
+from paddypilot.sim.loopback import free_udp_port
 from paddypilot.sim.world import FieldPlacement
 from paddypilot.vision import DetectorConfig
 
@@ -110,14 +110,6 @@ class Scenario:
         if self.calm:
             p |= {"SIM_WIND_SPD": 0.0, "SIM_WAVE_ENABLE": 0.0}
         return p
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = int(s.getsockname()[1])
-    s.close()
-    return port
 
 
 @dataclass

@@ -284,15 +284,11 @@ def run_on_twin(segments: Iterable[Segment], boat: Boat | None = None,
                 physics_hz: float = 100.0, wp_speed_m_s: float = 5.0) -> list[Sample]:
     """The protocol on the built-in autopilot, in lock step on a simulated clock, over a
     real MAVLink socket (the same ground-station link SITL is driven through)."""
-    import socket
-
     from paddypilot.sim.autopilot import SimAutopilot
     from paddypilot.sim.clock import SimClock
+    from paddypilot.sim.loopback import free_udp_port
 
-    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    probe.bind(("127.0.0.1", 0))
-    port = probe.getsockname()[1]
-    probe.close()
+    port = free_udp_port()
     clock = SimClock()
     sim = SimAutopilot(f"udpin:127.0.0.1:{port}", clock, boat)
     sim.params.values["WP_SPEED"] = wp_speed_m_s

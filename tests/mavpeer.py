@@ -8,10 +8,10 @@ import math
 import time
 from collections import defaultdict
 
-from paddypilot.companion.demo import free_udp_port  # noqa: F401 - one helper for tests and demo
 from paddypilot.mavlink import ROVER_GUIDED as GUIDED  # noqa: F401 - re-exported for tests
 from paddypilot.mavlink import ROVER_HOLD as HOLD
 from paddypilot.mavlink import mav, mavutil
+from paddypilot.sim.loopback import free_udp_port  # noqa: F401 - one helper for all
 
 
 class AutopilotPeer:

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from paddypilot.companion.demo import Scenario, free_udp_port, run_builtin, run_external
+from paddypilot.companion.demo import Scenario, run_builtin, run_external
 from paddypilot.companion.telemetry_log import read_log
+from paddypilot.sim.loopback import free_udp_port
 
 pytestmark = pytest.mark.slow  # closed-loop runs of the whole stack
 

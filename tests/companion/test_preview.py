@@ -3,7 +3,6 @@
 import os
 import re
 import shutil
-import socket
 import subprocess
 import threading
 import time
@@ -17,6 +16,7 @@ from paddypilot.companion.link import LinkConfig, MavLink
 from paddypilot.companion.preview import Preview
 from paddypilot.companion.run import Companion, RunConfig
 from paddypilot.companion.sources import ImageFolderSource
+from paddypilot.sim.loopback import free_tcp_port
 from paddypilot.sim.world import synthetic_camera
 from tests.companion.test_link_loop import frames  # noqa: F401 - fixture
 from tests.mavpeer import free_udp_port
@@ -42,14 +42,6 @@ def chromium():
     if path is None:
         pytest.skip("chromium is not installed and cannot be installed here")
     return path
-
-
-def free_tcp_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 @pytest.fixture
