@@ -23,6 +23,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
+from paddypilot.companion.run import RunConfig
+from paddypilot.guidance.config import CameraConfig, GuidanceConfig
+from paddypilot.vision import DetectorConfig
+
 
 class ConfigError(ValueError):
     """A configuration value that cannot be used; the message names key and value."""
@@ -105,35 +109,21 @@ class Config:
     """The whole configuration; sections not in the file keep their defaults (the
     camera has none: it is None until configured)."""
 
-    detector: Any
-    camera: Any = None
-    guidance: Any = None
-    run: Any = None
+    detector: DetectorConfig
+    camera: CameraConfig | None
+    guidance: GuidanceConfig
+    run: RunConfig
     source: Path | None = None
 
 
-def _section_types() -> dict[str, type]:
-    from paddypilot.vision import DetectorConfig
-
-    types_: dict[str, type] = {"detector": DetectorConfig}
-    try:
-        from paddypilot.guidance.config import CameraConfig, GuidanceConfig
-
-        types_ |= {"camera": CameraConfig, "guidance": GuidanceConfig}
-    except ImportError:  # pragma: no cover - during bootstrap of the package
-        pass
-    try:
-        from paddypilot.companion.run import RunConfig
-
-        types_["run"] = RunConfig
-    except ImportError:  # pragma: no cover
-        pass
-    return types_
+#: The sections of paddypilot.toml and the dataclass each is.
+SECTIONS: dict[str, type] = {"detector": DetectorConfig, "camera": CameraConfig,
+                             "guidance": GuidanceConfig, "run": RunConfig}
 
 
 def parse_config(data: dict[str, Any], source: Path | None = None) -> Config:
     """Config from a parsed TOML document."""
-    sections = _section_types()
+    sections = SECTIONS
     unknown = sorted(set(data) - set(sections))
     if unknown:
         raise ConfigError(f"unknown section(s) {unknown}; known sections: {sorted(sections)}")

@@ -12,8 +12,8 @@ from paddypilot.guidance.control import (
     pure_pursuit,
     stanley,
 )
-from paddypilot.guidance.errors import ImageRow, Measurement, measure, project_row
 from paddypilot.guidance.filter import Estimate, GuidanceFilter, RowState
+from paddypilot.guidance.measurement import ImageRow, Measurement, measure, project_row
 from paddypilot.guidance.pipeline import Guidance, GuidanceOutput
 from paddypilot.guidance.tracker import VehiclePose
 

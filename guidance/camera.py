@@ -19,7 +19,7 @@ Hull attitude
     the frame's capture, as the autopilot reports them (ATTITUDE): the mounting turns
     with the hull about the control point, while the vehicle frame above stays level
     (x forward along the heading, z down to the water). 0 = an even keel.
-Guidance errors (see ``guidance.errors``)
+Guidance errors (see ``guidance.measurement``)
     Positive heading error and positive cross-track error both mean "the lane is to the
     right: steer right"; positive yaw rate is a right (clockwise seen from above) turn, as
     in MAVLink's NED frames.

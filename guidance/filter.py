@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from paddypilot.guidance.config import GuidanceConfig
-from paddypilot.guidance.errors import Measurement
+from paddypilot.guidance.measurement import Measurement
 from paddypilot.guidance.tracker import LaneLineFilter, VehiclePose
 
 #: While coasting, the rates of the error filters decay with this time constant (s).

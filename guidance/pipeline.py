@@ -24,8 +24,8 @@ from dataclasses import dataclass, replace
 from paddypilot.guidance.camera import CameraModel
 from paddypilot.guidance.config import GuidanceConfig
 from paddypilot.guidance.control import Controller, SteeringCommand, desired_speed
-from paddypilot.guidance.errors import GroundLine, Measurement, RowLike, measure, project_row
 from paddypilot.guidance.filter import Estimate, GuidanceFilter
+from paddypilot.guidance.measurement import GroundLine, Measurement, RowLike, measure, project_row
 from paddypilot.guidance.tracker import VehiclePose
 
 #: A measurement within this fraction of a row spacing of a whole lane away from the
@@ -65,7 +65,7 @@ class LaneLine:
 
     def xte_from(self, pose: VehiclePose) -> float:
         """Cross-track error of a vehicle at ``pose`` to this line (positive = the line
-        lies to the right, the sign convention of ``guidance.errors``)."""
+        lies to the right, the sign convention of ``guidance.measurement``)."""
         r = math.radians(self.yaw_deg)
         return (self.north_m - pose.north_m) * -math.sin(r) + \
             (self.east_m - pose.east_m) * math.cos(r)

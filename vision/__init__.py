@@ -7,14 +7,14 @@ from paddypilot.vision.detector import (
     DetectorConfig,
     choose_classes,
 )
-from paddypilot.vision.rows import GuidanceLine, RowLine, central_line
+from paddypilot.vision.rows import CentreLine, RowLine, central_line
 
 __all__ = [
     "METHODS",
+    "CentreLine",
     "CropRowDetector",
     "Detection",
     "DetectorConfig",
-    "GuidanceLine",
     "RowLine",
     "central_line",
     "choose_classes",

@@ -42,7 +42,7 @@ from paddypilot.vision.pencil import (
     pencil_clusters,
     pencil_row_lines,
 )
-from paddypilot.vision.rows import GuidanceLine, RowLine, central_line, fit_row, infer_missing_rows
+from paddypilot.vision.rows import CentreLine, RowLine, central_line, fit_row, infer_missing_rows
 from paddypilot.vision.threshold import OtsuResult, histogram, otsu2, otsu3
 from paddypilot.vision.vanishing import consistent_rows
 
@@ -196,7 +196,7 @@ class Detection:
     width_px: int
     height_px: int
     rows: list[RowLine]
-    guidance: GuidanceLine | None
+    guidance: CentreLine | None
     lane: tuple[RowLine, RowLine] | None
     lane_rows: list[RowLine]
     method: str

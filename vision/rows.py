@@ -46,7 +46,7 @@ class RowLine:
 
 
 @dataclass(frozen=True)
-class GuidanceLine:
+class CentreLine:
     """The central guidance line: the midline of the two rows enclosing the bottom-centre
     pixel, and the indices of those rows in the sorted row list."""
 
@@ -85,7 +85,7 @@ def fit_row(cluster: RowCluster, height_px: int, outlier_px: float | None = None
 
 
 def central_line(x_top: np.ndarray, x_bottom: np.ndarray, width_px: int, height_px: int,
-                 max_gap_ratio: float = 1.6) -> GuidanceLine | None:
+                 max_gap_ratio: float = 1.6) -> CentreLine | None:
     """The midline of the two adjacent rows that enclose the bottom-centre pixel.
 
     Parameters
@@ -98,7 +98,7 @@ def central_line(x_top: np.ndarray, x_bottom: np.ndarray, width_px: int, height_
 
     Returns
     -------
-    GuidanceLine or None
+    CentreLine or None
         None when no pair of rows encloses x = (W - 1) / 2 at y = H - 1.
 
     Notes
@@ -120,7 +120,7 @@ def central_line(x_top: np.ndarray, x_bottom: np.ndarray, width_px: int, height_
         others = np.delete(gaps, left)
         if gaps[left] > max_gap_ratio * np.median(others):
             return None
-    return GuidanceLine((xt[left] + xt[right]) / 2, (xb[left] + xb[right]) / 2, height_px,
+    return CentreLine((xt[left] + xt[right]) / 2, (xb[left] + xb[right]) / 2, height_px,
                         left, right)
 
 

@@ -11,12 +11,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from paddypilot.companion.config import ConfigError, _section_types, parse_config
+from paddypilot.companion.config import SECTIONS, ConfigError, parse_config
 
 #: The camera section needs these to exist at all.
 CAMERA_REQUIRED = {"height_m": 1.2, "pitch_deg": 35.0, "hfov_deg": 70.0}
 
-SECTIONS = _section_types()
 FIELDS = [(section, f.name, typing.get_type_hints(cls)[f.name])
           for section, cls in SECTIONS.items() for f in dataclasses.fields(cls) if f.init]
 

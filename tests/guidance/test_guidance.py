@@ -308,7 +308,7 @@ def test_lane_memory_finds_the_own_lane_after_drifting_over_a_row():
 
 
 def test_lattice_error_is_zero_on_the_lattice_and_grows_off_it():
-    from paddypilot.guidance.errors import GroundLine, lattice_error
+    from paddypilot.guidance.measurement import GroundLine, lattice_error
 
     fwd = np.array([1.0, 0.0])
     centre = GroundLine(np.array([0.0, 0.05]), fwd)  # lane centre 5 cm to the right
