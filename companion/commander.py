@@ -9,12 +9,18 @@
   zero speed with the heading held (``stop_action = "zero-speed"``), or, after
   ``brake_s``, a position target where the vehicle came to rest
   (``"hold-position"``; ArduPilot outputs with a known position only).
+* Stopping brakes actively: ArduPilot cuts the motor once the speed falls below
+  ATC_STOP_SPEED (0.1 m/s), and a hull with little drag at low speed then coasts on
+  (SITL's boat crept 2-4 m past the end of the rows at 0.09 m/s); so while the vehicle
+  still makes way along its heading the stop asks for v = -BRAKE_GAIN * v_forward astern
+  (at most ``BRAKE_MAX_M_S``), and plain zero once it is within ``STILL_M_S`` of rest.
 * The latency from a frame's capture to its command leaving the socket is measured in
   wall time, so that it is real even on the simulated clock.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -24,6 +30,11 @@ from paddypilot.companion.link import MavLink
 from paddypilot.guidance import GuidanceOutput
 
 KEEPALIVE_PERIODS = 1.5
+#: Active braking: astern speed per m/s of headway (1/s), its limit, and the speed
+#: below which the vehicle counts as at rest (m/s).
+BRAKE_GAIN = 1.0
+BRAKE_MAX_M_S = 0.2
+STILL_M_S = 0.03
 #: A fresh frame's command may go this fraction of a period early.
 FRESH_SLACK = 0.9
 #: Latencies kept for the summary.
@@ -105,7 +116,18 @@ class Commander:
                 self._hold_point = (v.north_m, v.east_m)
             if self._hold_point is not None:
                 return self.link.send_hold_position(*self._hold_point), "hold"
-        return self.link.send_stop(self.output), "stop"
+        return self.link.send_stop(self.output, self._braking_speed()), "stop"
+
+    def _braking_speed(self) -> float:
+        """Astern speed that takes the remaining headway off (0 once at rest)."""
+        v = self.link.vehicle
+        if v.yaw_deg is None or v.position_t_s is None:
+            return 0.0
+        y = math.radians(v.yaw_deg)
+        forward = v.vn_m_s * math.cos(y) + v.ve_m_s * math.sin(y)
+        if abs(forward) < STILL_M_S:
+            return 0.0
+        return max(-BRAKE_MAX_M_S, min(BRAKE_MAX_M_S, -BRAKE_GAIN * forward))
 
     def final_stop(self) -> None:
         """The last word when the companion shuts down while commanding."""

@@ -53,8 +53,12 @@ from paddypilot.mavlink import (
 COMPANION_COMPONENT_ID = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 OUTPUTS = ("attitude", "turn-rate", "velocity", "px4")
 
-#: Telemetry the loop needs, with the rate asked of the autopilot (Hz).
+#: Telemetry the loop needs, with the rate asked of the autopilot (Hz). HEARTBEAT too:
+#: it carries the mode and the armed flag, and at ArduPilot's own 1 Hz a companion would
+#: go on commanding for up to a second after the operator took the vehicle (ArduPilot
+#: honours 5 Hz: a mode change is seen within 0.2 s).
 STREAMS_HZ = {
+    mav.MAVLINK_MSG_ID_HEARTBEAT: 5.0,
     mav.MAVLINK_MSG_ID_ATTITUDE: 20.0,
     mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 20.0,
     mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
@@ -505,13 +509,14 @@ class MavLink:
                           mav.MAV_FRAME_LOCAL_NED, MASK_POSITION, north_m, east_m, 0.0,
                           0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
-    def send_stop(self, output: str) -> bool:
-        """Zero speed, holding the current heading (zero yaw rate). The heading outputs
-        need the current yaw; before ATTITUDE has arrived the stop goes as a turn rate."""
+    def send_stop(self, output: str, speed_m_s: float = 0.0) -> bool:
+        """Zero speed (or a small braking speed, negative = astern), holding the current
+        heading (zero yaw rate). The heading outputs need the current yaw; before ATTITUDE
+        has arrived the stop goes as a turn rate."""
         if output in ("attitude", "velocity") and self.vehicle.yaw_deg is None:
             output = "turn-rate"
         return self.send_guidance(output, heading_change_deg=0.0, yaw_rate_deg_s=0.0,
-                                  speed_m_s=0.0)
+                                  speed_m_s=speed_m_s)
 
     def send_named_floats(self, values: dict[str, float]) -> None:
         """NAMED_VALUE_FLOAT per value (names up to 10 characters)."""

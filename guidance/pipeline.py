@@ -189,13 +189,22 @@ class Guidance:
         faster than ``making_way_m_s`` along its heading). Before that (a boat put in
         GUIDED while it drifts with a current has no steerage yet) the lane is the one
         the vehicle is in: a whole-spacing jump moves the tracked lane, not the
-        measurement, so the boat does not cross a row twice to get back."""
+        measurement, so the boat does not cross a row twice to get back; and the lane it
+        commits to is the one it is in then (a tracked centre more than half a spacing
+        away is the neighbour's)."""
         if m is None:
             return None
         current = self.filter.current_xte_m(pose)
         if current is not None and not self.lane_committed:
             if pose is not None and pose.forward_speed_m_s >= self.config.making_way_m_s:
                 self.lane_committed = True
+                # Committed to the lane it is in: pushed past a row before it had
+                # steerage, it keeps the lane it is in rather than crossing back.
+                s = self.config.row_spacing_m
+                k = round(current / s)
+                if k:
+                    self.filter.shift_lane(-k * s)
+                    return replace(m, xte_m=m.xte_m - k * s)
             else:
                 k = self._whole_lanes(m.xte_m - current)
                 if k:

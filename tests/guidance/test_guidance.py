@@ -448,14 +448,14 @@ def test_the_lane_follows_a_drifting_boat_until_it_makes_way():
     at_rest = VehiclePose(0.0, 0.0, 0.0)
     g.step(0.0, Measurement(0.0, -0.12, s, 0.9, {}), at_rest)
     # Drifted over the row before it had steerage: that lane is taken.
-    out = g.step(0.1, Measurement(0.0, -0.16 + s, s, 0.9, {}), at_rest)
-    assert 0.12 < out.estimate.xte_m < 0.19 and g.lane_shifts == 0  # not -0.16
+    out = g.step(0.1, Measurement(0.0, -0.20 + s, s, 0.9, {}), at_rest)
+    assert 0.08 < out.estimate.xte_m < 0.15 and g.lane_shifts == 0  # not -0.20
     moving = VehiclePose(0.0, 0.0, 0.0, vn_m_s=0.8)
-    g.step(0.2, Measurement(0.0, 0.13, s, 0.9, {}), moving)
+    g.step(0.2, Measurement(0.0, 0.10, s, 0.9, {}), moving)
     assert g.lane_committed
     # Under way, a whole-lane jump is the neighbour lane seen: it is moved back.
-    out = g.step(0.3, Measurement(0.0, 0.13 - s, s, 0.9, {}), moving)
-    assert 0.1 < out.estimate.xte_m < 0.19 and g.lane_shifts == 1  # not -0.17
+    out = g.step(0.3, Measurement(0.0, 0.10 - s, s, 0.9, {}), moving)
+    assert 0.06 < out.estimate.xte_m < 0.15 and g.lane_shifts == 1  # not -0.20
 
 
 def test_it_stops_where_the_rows_were_last_seen():
@@ -476,3 +476,17 @@ def test_it_stops_where_the_rows_were_last_seen():
     stopped = [o for n, o in outs if n > end_m]
     assert stopped and all(o.end_of_rows or not o.estimate.valid for o in stopped)
     assert all(o.command.speed_m_s == 0.0 for o in stopped)
+
+
+def test_it_commits_to_the_lane_it_is_in_when_it_makes_way():
+    from paddypilot.guidance import Measurement
+
+    s = 0.30
+    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig(row_spacing_m=s))
+    # Drifting at rest, the tracked lane's centre slid to 16 cm left: the boat is past
+    # the row, in the next lane, when it gets steerage.
+    g.step(0.0, Measurement(0.0, -0.16, s, 0.9, {}), VehiclePose(0.0, 0.0, 0.0))
+    out = g.step(0.1, Measurement(0.0, -0.165, s, 0.9, {}), VehiclePose(0.0, 0.0, 0.0,
+                                                                         vn_m_s=0.8))
+    assert g.lane_committed and out.estimate.xte_m == pytest.approx(0.135, abs=0.01)
+    assert g.lane_shifts == 0
