@@ -27,7 +27,8 @@ TARGETS = {"rms_xte_m": 0.05, "max_xte_m": 0.10}
 
 
 def run_case(autopilot: str, level: str, current: float, repeat: int, out: Path,
-             distance_m: float, config: Path | None = None) -> dict:
+             distance_m: float, config: Path | None = None, extra: list[str] | None = None,
+             speed_m_s: float = 0.8) -> dict:
     offset, heading = STARTS[repeat % len(STARTS)]
     folder = out / f"{autopilot}-{level}-current{current:+g}-{repeat}"
     cmd = [sys.executable, "-m", "paddypilot", "demo", "--json", "--level", level,
@@ -39,6 +40,7 @@ def run_case(autopilot: str, level: str, current: float, repeat: int, out: Path,
         cmd += ["--autopilot", "sitl"]
     if config is not None:
         cmd += ["--config", str(config)]
+    cmd += ["--speed", f"{speed_m_s:g}", *(extra or [])]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         return {"error": r.stderr.strip()[-500:], "level": level, "current": current,
@@ -74,14 +76,19 @@ def main() -> int:
     ap.add_argument("--distance", type=float, default=40.0)
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--config", type=Path, help="paddypilot.toml for the companion")
+    ap.add_argument("--speed", type=float, default=0.8, help="cruise speed, m/s")
+    ap.add_argument("--sitl-param", action="append", default=[],
+                    help="SIM_NAME=VALUE for SITL's world (repeat)")
     ap.add_argument("--out", type=Path, default=Path("out/closed_loop"))
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     cases = [(lv, c, r) for lv in args.levels for c in args.currents
              for r in range(args.repeats)]
     with ThreadPoolExecutor(args.jobs) as pool:
+        extra = [f"--sitl-param={p}" for p in args.sitl_param]
         results = list(pool.map(lambda k: run_case(args.autopilot, *k, args.out,
-                                                   args.distance, args.config), cases))
+                                                   args.distance, args.config, extra,
+                                                   args.speed), cases))
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
     print(f"{args.autopilot}: worst of {args.repeats} per case")
     print("level     current  rms cm  max cm  in lane  past end m  misses")

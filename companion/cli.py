@@ -562,6 +562,9 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
                    help="run against an external autopilot instead, in real time: a "
                    "pymavlink connection string, or 'sitl' to start ArduPilot Rover SITL "
                    "(../shared/sitl or $PADDYPILOT_SITL) in a private network namespace")
+    p.add_argument("--sitl-param", action="append", default=[], metavar="SIM_NAME=VALUE",
+                   help="with --autopilot sitl: a simulator parameter of the world (SIM_*, "
+                   "e.g. SIM_GPS1_NOISE=0.5, SIM_WIND_DIR=90); repeat for more")
     p.add_argument("--operator", metavar="CONNECTION",
                    help="with --autopilot CONNECTION: a second link of the autopilot (e.g. "
                    "SITL's SERIAL1, tcp:127.0.0.1:5762) on which a simulated operator arms "
@@ -619,10 +622,19 @@ def _demo_on_sitl(sc, args: argparse.Namespace, settings: dict) -> dict:  # type
     from paddypilot.companion.demo import run_external
     from paddypilot.sim.sitl import SitlConfig, SitlProcess, reexec_in_private_network
 
+    params = sc.sitl_params(-sc.start_heading_deg)
+    for item in args.sitl_param:
+        name, _, value = item.partition("=")
+        if not name.startswith("SIM_") or not value:
+            raise SystemExit(f"demo: --sitl-param takes SIM_NAME=VALUE (the simulated world, "
+                             f"never the vehicle's settings), got {item!r}")
+        try:
+            params[name] = float(value)
+        except ValueError:
+            raise SystemExit(f"demo: --sitl-param {item!r}: not a number") from None
     reexec_in_private_network()  # returns inside the namespace (or re-executes into it)
     # The current is on from the start, across the rows the boat will be laid on (it
     # boots facing north); the demo aims it exactly once the field is laid.
-    params = sc.sitl_params(-sc.start_heading_deg)
     with SitlProcess(SitlConfig(params=params)) as sitl:
         if not args.json:
             print(f"demo: ArduPilot SITL {sitl.binary} on {sitl.connection}; waiting for "
