@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-dev
 
-.PHONY: test test-fast demo demo-sitl lint bench clean venv
+.PHONY: test test-fast demo demo-sitl lint bench browser clean venv
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -16,9 +16,18 @@ $(STAMP): pyproject.toml | $(BIN)/python
 
 venv: $(STAMP)
 
-test: $(STAMP)
+test: $(STAMP) browser
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
+
+# Chromium for the preview page's browser test: Debian's package where apt is there to
+# use (as root); elsewhere nothing is installed and that test skips, saying why.
+browser:
+	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null 2>&1 || \
+	  { DEBIAN_FRONTEND=noninteractive apt-get update -qq >/dev/null 2>&1 && \
+	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null 2>&1; } || \
+	  echo "make browser: chromium not installed; the browser test will skip"; } || true
 
 # Pure functions and small integration: the tests to run while working (under a minute).
 test-fast: $(STAMP)

@@ -1,6 +1,6 @@
 """A test autopilot endpoint: a real pymavlink connection on a loopback socket that
 heartbeats as ArduPilot Rover, streams attitude/position, answers WP_SPEED, and records
-every message the companion sends."""
+every message the companion sends; and ``Rig``, a companion wired to one."""
 
 from __future__ import annotations
 
@@ -8,10 +8,16 @@ import math
 import time
 from collections import defaultdict
 
+from paddypilot.companion.link import LinkConfig, MavLink
+from paddypilot.companion.run import Companion, RunConfig
+from paddypilot.companion.sources import ImageFolderSource
+from paddypilot.companion.telemetry_log import TelemetryLog
+from paddypilot.guidance import GuidanceConfig
 from paddypilot.mavlink import ROVER_GUIDED as GUIDED  # noqa: F401 - re-exported for tests
 from paddypilot.mavlink import ROVER_HOLD as HOLD
 from paddypilot.mavlink import mav, mavutil
-from paddypilot.sim.loopback import free_udp_port  # noqa: F401 - one helper for all
+from paddypilot.sim.loopback import free_udp_port
+from paddypilot.sim.world import synthetic_camera
 
 
 class AutopilotPeer:
@@ -64,3 +70,28 @@ class AutopilotPeer:
 
     def close(self) -> None:
         self.conn.close()
+
+
+class Rig:
+    """A companion on a folder of lane frames, its link to an ``AutopilotPeer``."""
+
+    def __init__(self, frames, tmp_path, **run_kw):
+        port = free_udp_port()
+        self.peer = AutopilotPeer(port)
+        self.run = RunConfig(mavlink=f"udpout:127.0.0.1:{port}", **run_kw)
+        self.link = MavLink(LinkConfig(connection=self.run.mavlink))
+        self.log_path = tmp_path / "run.jsonl"
+        self.log = TelemetryLog(self.log_path, {"test": True})
+        self.comp = Companion(self.run, ImageFolderSource(frames / "rows", fps=30, loop=True),
+                              self.link, synthetic_camera(),
+                              guidance=GuidanceConfig(lost_after_s=0.5), log=self.log)
+
+    def spin(self, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.comp.step(frame_timeout_s=0.002)
+            self.peer.pump()
+
+    def close(self):
+        self.comp.shutdown()
+        self.peer.close()

@@ -17,12 +17,11 @@ from paddypilot.companion.sources import FrameError, ImageFolderSource, normalis
 from paddypilot.companion.telemetry_log import TelemetryLog, read_log
 from paddypilot.guidance import GuidanceConfig
 from paddypilot.sim.world import synthetic_camera
-from tests.companion.test_link_loop import Rig, frames  # noqa: F401 - fixture
-from tests.mavpeer import GUIDED, HOLD, AutopilotPeer, free_udp_port, mav, mavutil
+from tests.mavpeer import GUIDED, HOLD, AutopilotPeer, Rig, free_udp_port, mav, mavutil
 
 
 @pytest.fixture
-def rig(frames, tmp_path):  # noqa: F811
+def rig(frames, tmp_path):
     r = Rig(frames, tmp_path)
     yield r
     r.close()
@@ -52,7 +51,7 @@ def test_total_silence_stops_commanding_within_1_5_s(rig):
 
 
 @pytest.mark.slow
-def test_autopilot_restart_relearns_ids_and_waits_for_guided(rig, frames):  # noqa: F811
+def test_autopilot_restart_relearns_ids_and_waits_for_guided(rig, frames):
     guided_and_flowing(rig)
     port = rig.peer.conn.port.getsockname()[1]
     rig.peer.close()
@@ -130,7 +129,7 @@ def test_hostile_peer_claiming_guided_is_ignored(rig):
 
 
 @pytest.mark.slow
-def test_signing_wrong_key_and_unsigned_are_ignored(frames, tmp_path):  # noqa: F811
+def test_signing_wrong_key_and_unsigned_are_ignored(frames, tmp_path):
     key = bytes(range(32))
     for peer_key, accepted in ((key, True), (bytes(32), False), (None, False)):
         port = free_udp_port()
@@ -184,7 +183,7 @@ def test_wrong_size_against_the_camera(tmp_path):
         normalise_frame(np.zeros((10, 10, 3), np.uint8), (640, 480))
 
 
-def test_frames_of_another_shape_and_reversed_time_are_counted(frames, tmp_path):  # noqa: F811
+def test_frames_of_another_shape_and_reversed_time_are_counted(frames, tmp_path):
     import cv2
 
     odd = tmp_path / "odd"
@@ -225,7 +224,7 @@ EVENTS = st.lists(st.sampled_from(["guided", "hold", "arm", "disarm", "rows", "w
 @settings(max_examples=8, deadline=None, suppress_health_check=list(HealthCheck))
 @given(EVENTS)
 @pytest.mark.slow
-def test_never_commands_outside_guided_armed_and_stops_on_loss(frames, tmp_path_factory,  # noqa: F811
+def test_never_commands_outside_guided_armed_and_stops_on_loss(frames, tmp_path_factory,
                                                                events):
     r = Rig(frames, tmp_path_factory.mktemp("prop"))
     timeline = []  # (time, allowed, how long the companion may take to notice)

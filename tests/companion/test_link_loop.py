@@ -2,15 +2,10 @@
 
 import time
 
-import cv2
-import numpy as np
 import pytest
 
-from paddypilot.companion.link import LinkConfig, MavLink
-from paddypilot.companion.run import Companion, RunConfig
 from paddypilot.companion.sources import ImageFolderSource
-from paddypilot.companion.telemetry_log import TelemetryLog, read_log
-from paddypilot.guidance import GuidanceConfig
+from paddypilot.companion.telemetry_log import read_log
 from paddypilot.mavlink import (
     ACC_IGNORE,
     MASK_ATTITUDE_THRUST,
@@ -18,52 +13,7 @@ from paddypilot.mavlink import (
     MASK_VEL_YAW_RATE,
     MASK_YAW_RATE_THRUST,
 )
-from paddypilot.sim.field import FieldLayout, generate_field
-from paddypilot.sim.levels import appearance_for
-from paddypilot.sim.render import FieldPose, render_frame
-from paddypilot.sim.world import synthetic_camera
-from tests.mavpeer import GUIDED, HOLD, AutopilotPeer, free_udp_port, mav
-
-
-@pytest.fixture(scope="module")
-def frames(tmp_path_factory):
-    """A folder of lane frames and a folder of bare water."""
-    root = tmp_path_factory.mktemp("frames")
-    cam = synthetic_camera()
-    lay = FieldLayout(n_rows=9, row_length_m=6.0, headland_m=4.0)
-    fld = generate_field(lay, appearance_for("weak"), 1)
-    (root / "rows").mkdir()
-    (root / "water").mkdir()
-    for i in range(6):
-        pose = FieldPose(1.0 + 0.1 * i, lay.lane_centre_y_m(4) + 0.04, 2.0)
-        cv2.imwrite(str(root / "rows" / f"{i}.jpg"),
-                    render_frame(fld, cam, pose, np.random.default_rng(i)))
-        cv2.imwrite(str(root / "water" / f"{i}.jpg"),
-                    render_frame(fld, cam, FieldPose(7.0, 0.0, 0.0), np.random.default_rng(i)))
-    return root
-
-
-class Rig:
-    def __init__(self, frames, tmp_path, **run_kw):
-        port = free_udp_port()
-        self.peer = AutopilotPeer(port)
-        self.run = RunConfig(mavlink=f"udpout:127.0.0.1:{port}", **run_kw)
-        self.link = MavLink(LinkConfig(connection=self.run.mavlink))
-        self.log_path = tmp_path / "run.jsonl"
-        self.log = TelemetryLog(self.log_path, {"test": True})
-        self.comp = Companion(self.run, ImageFolderSource(frames / "rows", fps=30, loop=True),
-                              self.link, synthetic_camera(),
-                              guidance=GuidanceConfig(lost_after_s=0.5), log=self.log)
-
-    def spin(self, seconds):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.comp.step(frame_timeout_s=0.002)
-            self.peer.pump()
-
-    def close(self):
-        self.comp.shutdown()
-        self.peer.close()
+from tests.mavpeer import GUIDED, HOLD, Rig, mav
 
 
 @pytest.fixture

@@ -1,6 +1,5 @@
 """The live preview page, end to end in a real headless Chromium."""
 
-import os
 import re
 import shutil
 import subprocess
@@ -18,7 +17,6 @@ from paddypilot.companion.run import Companion, RunConfig
 from paddypilot.companion.sources import ImageFolderSource
 from paddypilot.sim.loopback import free_tcp_port
 from paddypilot.sim.world import synthetic_camera
-from tests.companion.test_link_loop import frames  # noqa: F401 - fixture
 from tests.mavpeer import free_udp_port
 
 pytestmark = pytest.mark.slow  # a browser and a running loop
@@ -31,21 +29,16 @@ CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic
 
 @pytest.fixture(scope="module")
 def chromium():
-    """Debian's chromium, installed here when missing (as root; else the test skips)."""
+    """Debian's chromium (``make browser`` installs it where apt can; else this skips)."""
     path = shutil.which("chromium")
-    if path is None and os.geteuid() == 0 and shutil.which("apt-get"):
-        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
-        subprocess.run(["apt-get", "update", "-qq"], env=env, capture_output=True, timeout=600)
-        subprocess.run(["apt-get", "install", "-y", "-qq", "chromium"], env=env,
-                       capture_output=True, timeout=900)
-        path = shutil.which("chromium")
     if path is None:
-        pytest.skip("chromium is not installed and cannot be installed here")
+        pytest.skip("no chromium on this machine: 'make browser' installs it (Debian's "
+                    "package, as root)")
     return path
 
 
 @pytest.fixture
-def running(frames, tmp_path):  # noqa: F811
+def running(frames, tmp_path):
     port = free_udp_port()
     comp = Companion(RunConfig(mavlink=f"udpout:127.0.0.1:{port}", dry_run=True),
                      ImageFolderSource(frames / "rows", fps=20, loop=True),
@@ -73,6 +66,7 @@ def dump_dom(chromium, url, tmp_path, budget_ms=3000) -> str:
     return r.stdout
 
 
+@pytest.mark.browser
 def test_page_loads_stream_shows_frames_and_numbers_update(chromium, running, tmp_path):
     host, port = running.sinks.preview.address
     url = f"http://{host}:{port}/"
