@@ -281,6 +281,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 # -- run ------------------------------------------------------------------------------------
 def _add_run(sub: argparse._SubParsersAction) -> None:
+    from paddypilot.companion.link import OUTPUTS
+
     p = sub.add_parser(
         "run", help="the companion: camera in, MAVLink guidance out",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -307,7 +309,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    "udpout:HOST:PORT, tcp:HOST:PORT or /dev/ttyX,BAUD")
     p.add_argument("--config", type=Path, help="paddypilot.toml ([run], [camera], "
                    "[detector], [guidance]); options given here override it")
-    p.add_argument("--output", choices=("attitude", "turn-rate", "velocity", "px4"))
+    p.add_argument("--output", choices=OUTPUTS,
+                   help="guidance message kind (default attitude: SET_ATTITUDE_TARGET heading "
+                   "+ thrust)")
     p.add_argument("--rate", type=float, dest="command_rate_hz", help="command rate, Hz")
     p.add_argument("--dry-run", action="store_true", default=None,
                    help="never send a guidance message")
