@@ -16,23 +16,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import resource
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from paddypilot.companion.demo import Scenario, _companion
+from paddypilot.companion.demo import BuiltinWorld, Scenario
 from paddypilot.mavlink import ROVER_HOLD
-from paddypilot.sim.autopilot import SimAutopilot
-from paddypilot.sim.boat import Boat, BoatState
-from paddypilot.sim.clock import SimClock
-from paddypilot.sim.ground_station import GroundStation
-from paddypilot.sim.loopback import free_udp_port
-from paddypilot.sim.world import FieldPlacement
-from paddypilot.vision import DetectorConfig
 
 
 def rss_mb() -> float:
@@ -50,17 +41,8 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=Path("out/soak"))
     args = ap.parse_args()
     sc = Scenario(level=args.level, distance_m=40.0, seed=4)
-    placement = FieldPlacement(row_length_m=sc.distance_m, level=sc.level, seed=sc.seed)
-    clock = SimClock()
-    n0, e0 = placement.to_ned(0.3, sc.start_offset_m)
-    start = BoatState(n0, e0, math.radians(sc.start_heading_deg))
-    port, gcs_port = free_udp_port(), free_udp_port()
-    sim = SimAutopilot([f"udpin:127.0.0.1:{port}", f"udpin:127.0.0.1:{gcs_port}"], clock,
-                       Boat(state=replace(start)))
-    operator = GroundStation(f"udpout:127.0.0.1:{gcs_port}", clock.now)
-    comp = _companion(sc, placement, f"udpout:127.0.0.1:{port}", clock, args.out,
-                      DetectorConfig(), None)
-    dt = 1.0 / sc.physics_hz
+    world = BuiltinWorld(sc, args.out)
+    sim, comp, clock, placement = world.sim, world.comp, world.clock, world.placement
     end_s = args.minutes * 60.0
     rss0 = rss_mb()
     rss_after_warmup = None
@@ -68,10 +50,7 @@ def main() -> int:
     worst, out_of_lane, laps, faults = 0.0, 0, 0, []
     next_fault, fault_no = 60.0, 0
     parked_since: float | None = None
-    camera_blind_until = silent_until = -1.0
-    real_read = comp.source.read
-    comp.source.read = lambda timeout_s=0.0: None if clock.now() < camera_blind_until \
-        else real_read(timeout_s)
+    silent_until = -1.0
     while clock.now() < end_s:
         now = clock.now()
         if now >= next_fault:
@@ -80,26 +59,19 @@ def main() -> int:
             if kind == "garbage":
                 rng = np.random.default_rng(fault_no)
                 for _ in range(100):
-                    sim.conn.write(rng.integers(0, 256, 120).astype(np.uint8).tobytes())
+                    sim.links[0].write(rng.integers(0, 256, 120).astype(np.uint8).tobytes())
             elif kind == "camera_stall":
-                camera_blind_until = now + 2.0
+                world.camera.stall(2.0)
             elif kind == "autopilot_silence":
                 silent_until = now + 2.0
             else:
                 for _ in range(3000):
-                    sim.conn.mav.debug_send(0, 1, 0.0)
+                    sim.links[0].mav.debug_send(0, 1, 0.0)
             fault_no += 1
             next_fault += 60.0
         if comp.link_state.value != "commanding" and laps == 0 and comp.counters.commands == 0:
-            sim.boat.s = replace(start)  # held at the start until the companion has control
-        if now >= silent_until:
-            sim.step(dt)
-        else:
-            sim.boat.step(dt, 0.0, 0.0)  # the autopilot process hangs: no I/O
-        clock.advance(dt)
-        operator.poll()
-        operator.engage()
-        comp.step(frame_timeout_s=0.0)
+            world.hold_at_start()  # held at the start until the companion has control
+        world.tick(silent=now < silent_until)  # silent: the autopilot process hangs
         s = sim.boat.s
         along = placement.along_m(s.north_m, s.east_m)
         guiding = comp.last_output is not None and comp.last_output.estimate.valid
@@ -113,16 +85,14 @@ def main() -> int:
         if parked_since is not None and now - parked_since > 3.0:
             parked_since = None
             laps += 1  # the operator takes the boat back to the start of the lane
-            operator.set_mode(ROVER_HOLD)
-            sim.boat.s = replace(start)
+            world.operator.set_mode(ROVER_HOLD)
+            world.hold_at_start()
             sim.target = type(sim.target)()
             sim.hold_point = None
         if rss_after_warmup is None and now > 120.0:
             rss_after_warmup = rss_mb()
     wall = time.perf_counter() - wall0
-    comp.shutdown()
-    operator.close()
-    sim.close()
+    world.close()
     result = {"simulated_min": args.minutes, "wall_min": round(wall / 60, 2),
               "realtime_factor": round(end_s / wall, 2), "laps": laps,
               "rss_mb_start": round(rss0, 1), "rss_mb_after_2min": rss_after_warmup and

@@ -247,27 +247,64 @@ def field_at(sc: Scenario, north_m: float, east_m: float, yaw_deg: float) -> Fie
                    origin_east_m=east_m + oe - base.origin_east_m)
 
 
+class BuiltinWorld:
+    """The built-in twin, its simulated operator (a ground station on a link of its own)
+    and the companion, in lock step on one simulated clock: what ``run_builtin`` and the
+    soak both drive. :meth:`tick` is one physics step of every part; ``silent`` stops
+    the autopilot's I/O for that step (a hung autopilot process), and the camera is
+    stalled with ``camera.stall``."""
+
+    def __init__(self, sc: Scenario, out: Path, detector: DetectorConfig | None = None,
+                 status: Any = None, guidance: GuidanceConfig | None = None) -> None:
+        from paddypilot.sim.autopilot import SimAutopilot
+        from paddypilot.sim.boat import Boat, BoatState
+        from paddypilot.sim.ground_station import GroundStation
+
+        self.sc = sc
+        self.placement = field_at(sc, 0.0, 0.0, sc.start_heading_deg)
+        self.clock = SimClock()
+        n0, e0 = self.placement.to_ned(START_ALONG_M, sc.start_offset_m)
+        self.start = BoatState(n0, e0, math.radians(self.placement.row_heading_deg
+                                                    + sc.start_heading_deg))
+        port, gcs_port = free_udp_port(), free_udp_port()
+        self.sim = SimAutopilot([f"udpin:127.0.0.1:{port}", f"udpin:127.0.0.1:{gcs_port}"],
+                                self.clock, Boat(state=replace(self.start), seed=sc.seed,
+                                                 disturbances=sc.disturbances(
+                                                     self.placement.row_heading_deg)))
+        self.operator = GroundStation(f"udpout:127.0.0.1:{gcs_port}", self.clock.now)
+        self.engage = True  # the operator keeps the boat armed in GUIDED
+        self.comp = _companion(sc, self.placement, f"udpout:127.0.0.1:{port}", self.clock,
+                               out, detector or DetectorConfig(), status, guidance=guidance)
+        self.camera = self.comp.source
+        self.dt = 1.0 / sc.physics_hz
+
+    def hold_at_start(self) -> None:
+        """The operator holds the boat at the start of the lane."""
+        self.sim.boat.s = replace(self.start)
+
+    def tick(self, silent: bool = False) -> None:
+        if silent:
+            self.sim.boat.step(self.dt, 0.0, 0.0)
+        else:
+            self.sim.step(self.dt)
+        self.clock.advance(self.dt)
+        self.operator.poll()
+        if self.engage:
+            self.operator.engage()
+        self.comp.step(frame_timeout_s=0.0)
+
+    def close(self) -> None:
+        self.comp.shutdown()
+        self.operator.close()
+        self.sim.close()
+
+
 def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
                 status=None, guidance: GuidanceConfig | None = None  # type: ignore[no-untyped-def]
                 ) -> dict[str, Any]:
     """The scenario against the built-in simulated autopilot (lock step, simulated time)."""
-    from paddypilot.sim.autopilot import SimAutopilot
-    from paddypilot.sim.boat import Boat, BoatState
-    from paddypilot.sim.ground_station import GroundStation
-
-    detector = detector or DetectorConfig()
-    placement = field_at(sc, 0.0, 0.0, sc.start_heading_deg)
-    clock = SimClock()
-    n0, e0 = placement.to_ned(START_ALONG_M, sc.start_offset_m)
-    state = BoatState(n0, e0, math.radians(placement.row_heading_deg + sc.start_heading_deg))
-    port, gcs_port = free_udp_port(), free_udp_port()
-    sim = SimAutopilot([f"udpin:127.0.0.1:{port}", f"udpin:127.0.0.1:{gcs_port}"], clock,
-                       Boat(state=state, seed=sc.seed,
-                            disturbances=sc.disturbances(placement.row_heading_deg)))
-    gs = GroundStation(f"udpout:127.0.0.1:{gcs_port}", clock.now)
-    comp = _companion(sc, placement, f"udpout:127.0.0.1:{port}", clock, out, detector, status,
-                      guidance=guidance)
-    dt = 1.0 / sc.physics_hz
+    world = BuiltinWorld(sc, out, detector, status, guidance)
+    comp, clock, placement = world.comp, world.clock, world.placement
     track = Track()
     pacer = _Pacer(sc.speedup, clock)
     wall0 = time.perf_counter()
@@ -277,15 +314,11 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
             if comp.link_state is not LinkState.COMMANDING:
                 # The operator holds the boat at the start of the lane until the companion
                 # has control, so that the scenario starts where it says it does.
-                sim.boat.s = replace(state)
-            sim.step(dt)
-            clock.advance(dt)
-            gs.poll()
-            gs.engage()
-            comp.step(frame_timeout_s=0.0)
+                world.hold_at_start()
+            world.tick()
             if comp.commanding_since_s is not None:
-                s = sim.boat.s
-                vn, ve = sim.boat.velocity_ne
+                s = world.sim.boat.s
+                vn, ve = world.sim.boat.velocity_ne
                 track.add(clock.now(), placement, s.north_m, s.east_m, float(vn), float(ve),
                           comp.guiding)
                 if track.at_rest_past_end(placement, done, comp.halted) and \
@@ -294,9 +327,7 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
             pacer.wait()
     finally:
         wall = time.perf_counter() - wall0
-        comp.shutdown()
-        gs.close()
-        sim.close()
+        world.close()
     summary = summarise(track, comp, placement, sc, wall, clock.now())
     summary["autopilot"] = "built-in"
     _plot(track, placement, out / "demo.png")

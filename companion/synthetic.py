@@ -40,9 +40,18 @@ class SyntheticCameraSource(_PacedSource):
         self.pose_provider = pose_provider
         self.jpeg_quality = jpeg_quality
         self._rng = np.random.default_rng(seed)
+        self._stalled_until = -float("inf")
+
+    def stall(self, seconds: float) -> None:
+        """Deliver nothing for ``seconds`` (a camera that freezes), as a fault to test."""
+        self._stalled_until = self.clock.now() + seconds
 
     def read(self, timeout_s: float = 0.0) -> Frame | None:
         pose = self.pose_provider()
+        if self.clock.now() < self._stalled_until:
+            self.stats["stalled"] += 1
+            self.clock.sleep(timeout_s)
+            return None
         if pose is None or self.placement is None:
             self.stats["no_pose" if pose is None else "no_field"] += 1
             self.clock.sleep(timeout_s)  # as a camera waits for its next frame
