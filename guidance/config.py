@@ -109,8 +109,9 @@ class GuidanceConfig:
     coast_seen_rows_s : float
         With the lane line tracked in the local frame, the estimate coasts up to this long
         (instead of ``lost_after_s``) while the rows seen earlier still go on ahead of the
-        vehicle: the line stays where it was seen, so a detector that falters where the
-        rows end or over a gap does not stop the boat short of them.
+        vehicle and frames keep coming: the line stays where it was seen, so a detector
+        that falters where the rows end or over a gap does not stop the boat short of
+        them. A camera that delivers nothing still stops the boat after ``lost_after_s``.
     stop_decel_m_s2 : float
         How hard the autopilot brakes (ArduPilot ATC_DECEL_MAX, or ATC_ACCEL_MAX when that
         is 0: 1 m/s/s by default): the stop at the end of the rows is commanded v^2 / 2a

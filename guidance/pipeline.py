@@ -113,6 +113,7 @@ class Guidance:
         self._rows_ends: deque[tuple[float, float]] = deque(maxlen=ROWS_END_FRAMES)
         self._rows_direction_deg = 0.0
         self._last: GuidanceOutput | None = None
+        self._last_frame_t: float | None = None
 
     # -- measuring -----------------------------------------------------------------------
     def camera_for(self, width_px: int, height_px: int, pose: VehiclePose | None = None
@@ -251,7 +252,8 @@ class Guidance:
         """A frame's measurement ``m`` (None: no lane) at its capture time, with the
         vehicle's ``pose`` at that moment: lock it to the tracked lane, filter, command."""
         m = self.lock_lane(m, t_s, pose)
-        self._allow_coasting(pose)
+        self._last_frame_t = t_s
+        self._allow_coasting(t_s, pose)
         est = self.filter.step(t_s, m, pose)
         if est.accepted and pose is not None and m is not None and \
                 est.heading_err_deg is not None and est.xte_m is not None:
@@ -264,7 +266,7 @@ class Guidance:
         """The estimate and command at ``t_s`` without a new frame, for a vehicle at
         ``pose`` (the latest the autopilot reported)."""
         conf = self._last.estimate.confidence if self._last is not None else 0.0
-        self._allow_coasting(pose)
+        self._allow_coasting(t_s, pose)
         return self._output(None, self.filter.tick(t_s, pose, conf), pose)
 
     def update_from_rows(self, t_s: float, rows: Sequence[RowLike],
@@ -291,11 +293,14 @@ class Guidance:
         v = max(pose.forward_speed_m_s, 0.0) if pose is not None else 0.0
         return v * v / (2.0 * self.config.stop_decel_m_s2)
 
-    def _allow_coasting(self, pose: VehiclePose | None) -> None:
-        """A tracked line may coast longer while the rows seen earlier go on ahead."""
+    def _allow_coasting(self, t_s: float, pose: VehiclePose | None) -> None:
+        """A tracked line may coast longer while the rows seen earlier go on ahead and
+        frames keep coming (a detector that falters, not a camera that went dark)."""
         left = self._rows_left(pose)
+        frames_coming = self._last_frame_t is not None and \
+            t_s - self._last_frame_t <= self.config.lost_after_s
         self.filter.coast_limit_s = self.config.coast_seen_rows_s \
-            if left is not None and left > 0 else None
+            if left is not None and left > 0 and frames_coming else None
 
     def _rows_left(self, pose: VehiclePose | None) -> float | None:
         """How far along the lane the rows go on past the vehicle: the median of where

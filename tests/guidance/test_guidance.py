@@ -490,3 +490,28 @@ def test_it_commits_to_the_lane_it_is_in_when_it_makes_way():
                                                                          vn_m_s=0.8))
     assert g.lane_committed and out.estimate.xte_m == pytest.approx(0.135, abs=0.01)
     assert g.lane_shifts == 0
+
+
+def test_a_dark_camera_stops_the_boat_but_a_faltering_detector_coasts_on():
+    from paddypilot.guidance import Measurement
+
+    cfg = GuidanceConfig(lost_after_s=1.0, coast_seen_rows_s=4.0)
+
+    def run(frames_keep_coming: bool):
+        g = Guidance(SynthCamera().model(640, 480), cfg)
+        out = None
+        for k in range(40):  # 0.8 m/s; the rows go on 2 m ahead, tracked for 1 s
+            pose = VehiclePose(0.08 * k, 0.0, 0.0, vn_m_s=0.8)
+            t = 0.1 * k
+            if k < 10:
+                out = g.step(t, Measurement(0.0, 0.0, 0.3, 0.9, {}, 20.0), pose)
+            elif frames_keep_coming:
+                out = g.step(t, None, pose)  # frames, but no rows in them
+            else:
+                out = g.tick(t, pose)  # no frames at all
+            if k == 25:
+                return out
+        return out
+
+    assert run(frames_keep_coming=True).estimate.valid  # 1.6 s without rows: coasting
+    assert not run(frames_keep_coming=False).estimate.valid  # 1.6 s without frames: lost
