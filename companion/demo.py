@@ -334,10 +334,24 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
     return summary
 
 
+@dataclass
+class RunControl:
+    """What a fault hook of :func:`run_external` sees at each turn, and may change:
+    ``t_s`` since the companion took control, the companion, the operator's ground
+    station, and whether the operator keeps the vehicle armed in GUIDED (``engage``)."""
+
+    t_s: float
+    comp: Companion
+    operator: Any
+    track: Track
+    engage: bool = True
+
+
 def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorConfig | None = None,
                  status=None, wait_s: float = 120.0, operator: str | None = None,  # type: ignore[no-untyped-def]
                  on_field: Callable[[FieldPlacement], None] | None = None,
-                 guidance: GuidanceConfig | None = None) -> dict[str, Any]:
+                 guidance: GuidanceConfig | None = None,
+                 hook: Callable[[RunControl], None] | None = None) -> dict[str, Any]:
     """The scenario against an external autopilot, in real time.
 
     ``operator``: a second link of the autopilot (SITL's SERIAL1) on which a simulated
@@ -345,7 +359,8 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
     somebody else must (a person at a ground station, or ``paddypilot sim --engage``):
     the companion never does. The field is laid
     where the vehicle is when the companion takes control (:func:`field_at`);
-    ``on_field`` is told, e.g. to set a simulator's current across it."""
+    ``on_field`` is told, e.g. to set a simulator's current across it; ``hook`` is
+    called at every turn once the field is laid (to inject faults)."""
     from paddypilot.sim.ground_station import GroundStation
 
     detector = detector or DetectorConfig()
@@ -359,6 +374,7 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
     gs = GroundStation(operator, clock.now) if operator else None
     placement: FieldPlacement | None = None
     track = Track()
+    control = RunControl(0.0, comp, gs, track)
     wall0 = time.perf_counter()
     done: list[float] = []
     try:
@@ -366,7 +382,8 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
             comp.step(frame_timeout_s=0.005)
             if gs is not None:
                 gs.poll()
-                gs.engage()
+                if control.engage:
+                    gs.engage()
             pose = comp.link.vehicle.latest()
             if placement is None:
                 if comp.link_state is LinkState.COMMANDING and pose is not None:
@@ -382,6 +399,9 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
                     raise TimeoutError(f"{connection}: no armed GUIDED vehicle with attitude "
                                        f"and local position within {wait_s:.0f} s")
                 continue
+            if hook is not None and comp.commanding_since_s is not None:
+                control.t_s = clock.now() - comp.commanding_since_s
+                hook(control)
             if pose is None:
                 continue
             track.add(clock.now(), placement, pose.north_m, pose.east_m, pose.vn_m_s,

@@ -27,6 +27,7 @@ class Telemetry:
         self.console = console
         self.sent = 0  # telemetry rounds sent
         self.announced = 0  # state changes announced
+        self.history: list[tuple[float, str]] = []  # (time, text) of recent announcements
         now = clock.now()
         self._next = now
         self._next_console = now + 1.0
@@ -34,6 +35,8 @@ class Telemetry:
     def announce(self, text: str, severity: str = "info") -> None:
         """A state change: STATUSTEXT (once the autopilot is heard) and a console line."""
         self.announced += 1
+        self.history.append((self.clock.now(), text))
+        del self.history[:-200]
         if self.link.vehicle.last_heartbeat_s is not None:
             self.link.send_statustext(text, self.link.severity(severity))
         if self.console is not None:

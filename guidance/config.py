@@ -116,6 +116,10 @@ class GuidanceConfig:
         How hard the autopilot brakes (ArduPilot ATC_DECEL_MAX, or ATC_ACCEL_MAX when that
         is 0: 1 m/s/s by default): the stop at the end of the rows is commanded v^2 / 2a
         before it, so that the boat comes to rest there.
+    position_jump_m : float
+        A change of the reported position this much beyond what the reported velocity
+        explains, between two of the autopilot's samples, is the EKF resetting its
+        position (a GPS glitch): the tracked lane is moved with it.
     max_restore_lanes : int
         A vehicle that finds its remembered lane more than this many lanes away (it
         drifted while stopped) does not go back across the rows: it stays stopped until
@@ -199,6 +203,7 @@ class GuidanceConfig:
     lost_after_s: float = 1.0
     coast_seen_rows_s: float = 4.0
     stop_decel_m_s2: float = 1.0
+    position_jump_m: float = 0.2
     max_restore_lanes: int = 1
     lane_memory_s: float = 30.0
     lane_memory_m: float = 3.0
@@ -233,7 +238,7 @@ class GuidanceConfig:
 
     def __post_init__(self) -> None:
         positive = ("row_spacing_m", "row_spacing_tolerance", "lost_after_s",
-                    "coast_seen_rows_s", "stop_decel_m_s2", "gate_sigma",
+                    "coast_seen_rows_s", "stop_decel_m_s2", "position_jump_m", "gate_sigma",
                     "xte_noise_m", "heading_noise_deg", "xte_accel_m_s2",
                     "heading_accel_deg_s2", "line_offset_walk_m", "line_direction_walk_deg",
                     "current_time_constant_s", "los_lookahead_m", "stanley_gain",

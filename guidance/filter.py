@@ -202,6 +202,11 @@ class GuidanceFilter:
         e = self.model.errors(self._t, pose, self._coasting)
         return None if e is None else e[0]
 
+    def translate(self, dn_m: float, de_m: float) -> None:
+        """The local frame jumped by (dn, de): the tracked line goes with it."""
+        if isinstance(self.model, _LineModel):
+            self.model.f.translate(dn_m, de_m)
+
     def shift_lane(self, offset_m: float) -> None:
         """Move what is tracked across the lane by ``offset_m`` (whole row spacings: the
         vehicle is now in the neighbouring lane)."""

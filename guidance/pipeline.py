@@ -33,6 +33,8 @@ from paddypilot.guidance.tracker import VehiclePose
 LANE_LOCK_TOLERANCE = 0.3
 #: Where the rows end is the median of what this many of the last frames saw.
 ROWS_END_FRAMES = 9
+#: Consecutive poses further apart than this (s) are not compared for a position jump.
+POSE_JUMP_WINDOW_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -114,6 +116,8 @@ class Guidance:
         self._rows_direction_deg = 0.0
         self._last: GuidanceOutput | None = None
         self._last_frame_t: float | None = None
+        self._last_pose: tuple[float, VehiclePose] | None = None
+        self.position_jumps = 0  # jumps of the local frame followed
 
     # -- measuring -----------------------------------------------------------------------
     def camera_for(self, width_px: int, height_px: int, pose: VehiclePose | None = None
@@ -266,6 +270,7 @@ class Guidance:
         """The estimate and command at ``t_s`` without a new frame, for a vehicle at
         ``pose`` (the latest the autopilot reported)."""
         conf = self._last.estimate.confidence if self._last is not None else 0.0
+        self._follow_position_jumps(t_s, pose)
         self._allow_coasting(t_s, pose)
         return self._output(None, self.filter.tick(t_s, pose, conf), pose)
 
@@ -292,6 +297,30 @@ class Guidance:
         """How far the vehicle runs on once told to stop: v^2 / (2 a)."""
         v = max(pose.forward_speed_m_s, 0.0) if pose is not None else 0.0
         return v * v / (2.0 * self.config.stop_decel_m_s2)
+
+    def _follow_position_jumps(self, t_s: float, pose: VehiclePose | None) -> None:
+        """An EKF that resets its position (a GPS glitch, a new GPS fix) moves the whole
+        local frame under the rows: a jump of the reported position that its velocity
+        does not explain moves the tracked line, the lane memory and the rows' end with
+        it, so that it never turns into a steer across the rows or a lane change."""
+        last, self._last_pose = self._last_pose, (t_s, pose) if pose is not None else None
+        if pose is None or last is None:
+            return
+        t0, p0 = last
+        dt = t_s - t0
+        if not 0 < dt <= POSE_JUMP_WINDOW_S:
+            return
+        dn = pose.north_m - p0.north_m - 0.5 * (pose.vn_m_s + p0.vn_m_s) * dt
+        de = pose.east_m - p0.east_m - 0.5 * (pose.ve_m_s + p0.ve_m_s) * dt
+        if math.hypot(dn, de) < self.config.position_jump_m:
+            return
+        self.position_jumps += 1
+        self.filter.translate(dn, de)
+        if self.lane is not None:
+            self.lane = replace(self.lane, north_m=self.lane.north_m + dn,
+                                east_m=self.lane.east_m + de)
+        self._rows_ends = deque(((n + dn, e + de) for n, e in self._rows_ends),
+                                maxlen=ROWS_END_FRAMES)
 
     def _allow_coasting(self, t_s: float, pose: VehiclePose | None) -> None:
         """A tracked line may coast longer while the rows seen earlier go on ahead and

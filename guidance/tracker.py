@@ -151,6 +151,10 @@ class LaneLineFilter:
         self.p = (np.eye(2) - k @ h) @ self.p
         self._reanchor(pose)
 
+    def translate(self, dn_m: float, de_m: float) -> None:
+        """Move the line with the local frame (the EKF's position jumped by this)."""
+        self.anchor = self.anchor + np.array([dn_m, de_m])
+
     def shift(self, offset_m: float) -> None:
         """Move the line across itself (to the neighbouring lane: whole row spacings)."""
         self.x[0] += offset_m

@@ -515,3 +515,21 @@ def test_a_dark_camera_stops_the_boat_but_a_faltering_detector_coasts_on():
 
     assert run(frames_keep_coming=True).estimate.valid  # 1.6 s without rows: coasting
     assert not run(frames_keep_coming=False).estimate.valid  # 1.6 s without frames: lost
+
+
+def test_a_jump_of_the_reported_position_moves_the_lane_not_the_boat():
+    from paddypilot.guidance import Measurement
+
+    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
+    for k in range(10):  # along the lane at 0.8 m/s, 2 cm left of its centre
+        pose = VehiclePose(0.08 * k, -0.02, 0.0, vn_m_s=0.8)
+        g.step(0.1 * k, Measurement(0.0, 0.02, 0.3, 0.9, {}), pose)
+        g.tick(0.1 * k + 0.05, VehiclePose(0.08 * k + 0.04, -0.02, 0.0, vn_m_s=0.8))
+    # The EKF takes a GPS glitch: the reported position leaps 0.5 m east (across the rows).
+    out = g.tick(1.0, VehiclePose(0.8, 0.48, 0.0, vn_m_s=0.8))
+    assert g.position_jumps == 1
+    assert out.estimate.xte_m == pytest.approx(0.02, abs=0.005)  # not -0.48: no dash
+    assert abs(out.command.heading_change_deg) < 2.0
+    # Ordinary motion, even brisk, is not a jump.
+    g.tick(1.05, VehiclePose(0.85, 0.49, 3.0, vn_m_s=0.8, ve_m_s=0.2))
+    assert g.position_jumps == 1

@@ -1,0 +1,156 @@
+"""A tap on the companion's link: a TCP relay between the companion and an autopilot's
+TCP serial port (ArduPilot SITL's SERIAL0) that reads every MAVLink message crossing it,
+and can be cut for a while to drop the companion's link while the autopilot runs on.
+
+It answers what a fault test must know from outside the companion: which setpoints went
+out, and what the autopilot had last told the companion (its mode and armed flag) when
+each did.
+"""
+
+from __future__ import annotations
+
+import selectors
+import socket
+import threading
+import time
+from dataclasses import dataclass
+
+from paddypilot.mavlink import ROVER_GUIDED, mav
+
+SETPOINTS = frozenset({"SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED",
+                       "SET_POSITION_TARGET_GLOBAL_INT"})
+
+
+@dataclass(frozen=True)
+class Relayed:
+    """A setpoint the companion sent, what the autopilot had last told it when it did,
+    and how long before (s) it had been told so."""
+
+    t_s: float
+    kind: str
+    guided: bool
+    armed: bool
+    told_s_ago: float
+
+
+class LinkTap:
+    """Relay ``tcp:127.0.0.1:<port>`` (the companion connects here) to ``upstream``.
+
+    Call :meth:`start`; :meth:`cut` drops the companion side for a while; :attr:`setpoints`
+    lists every setpoint relayed; :meth:`close` ends it."""
+
+    def __init__(self, upstream: tuple[str, int]) -> None:
+        self.upstream = upstream
+        self._listen = socket.create_server(("127.0.0.1", 0))
+        self.port = self._listen.getsockname()[1]
+        self._up: socket.socket | None = None
+        self._down: socket.socket | None = None
+        self._refuse_until = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="link-tap", daemon=True)
+        self._from_autopilot = mav.MAVLink(None)
+        self._from_companion = mav.MAVLink(None)
+        self._from_autopilot.robust_parsing = self._from_companion.robust_parsing = True
+        self._lock = threading.Lock()
+        self.guided = self.armed = False  # as the companion was last told
+        self._told_t = 0.0  # when that last changed
+        self.setpoints: list[Relayed] = []
+        self.cuts: list[tuple[float, float]] = []
+
+    @property
+    def connection(self) -> str:
+        return f"tcp:127.0.0.1:{self.port}"
+
+    def start(self) -> LinkTap:
+        self._up = socket.create_connection(self.upstream, timeout=10)
+        self._thread.start()
+        return self
+
+    def cut(self, seconds: float) -> None:
+        """Drop the companion's connection and refuse it for ``seconds``."""
+        with self._lock:
+            now = time.monotonic()
+            self._refuse_until = now + seconds
+            self.cuts.append((now, self._refuse_until))
+            if self._down is not None:
+                self._down.close()
+                self._down = None
+
+    def forbidden(self, grace_s: float = 0.05) -> list[Relayed]:
+        """Setpoints relayed while the autopilot had told the companion it was not armed
+        in GUIDED; the first ``grace_s`` after the news are the companion's reading time
+        (one turn of its loop), not a choice to command."""
+        return [r for r in self.setpoints
+                if not (r.guided and r.armed) and r.told_s_ago > grace_s]
+
+    def _run(self) -> None:
+        sel = selectors.DefaultSelector()
+        sel.register(self._listen, selectors.EVENT_READ, "listen")
+        assert self._up is not None
+        sel.register(self._up, selectors.EVENT_READ, "up")
+        while not self._stop.is_set():
+            for key, _ in sel.select(timeout=0.05):
+                if key.data == "listen":
+                    conn, _ = self._listen.accept()
+                    with self._lock:
+                        if time.monotonic() < self._refuse_until or self._down is not None:
+                            conn.close()
+                            continue
+                        self._down = conn
+                    sel.register(conn, selectors.EVENT_READ, "down")
+                elif key.data == "up":
+                    data = self._up.recv(65536)
+                    if not data:
+                        self._stop.set()
+                        break
+                    self._note_autopilot(data)
+                    with self._lock:
+                        down = self._down
+                    if down is not None:
+                        try:
+                            down.sendall(data)
+                        except OSError:
+                            pass
+                else:  # the companion's side
+                    sock = key.fileobj
+                    try:
+                        data = sock.recv(65536)  # type: ignore[union-attr]
+                    except OSError:
+                        data = b""
+                    with self._lock:
+                        current = sock is self._down
+                    if not data or not current:
+                        sel.unregister(sock)
+                        sock.close()  # type: ignore[union-attr]
+                        with self._lock:
+                            if current:
+                                self._down = None
+                        continue
+                    self._note_companion(data)
+                    self._up.sendall(data)
+        sel.close()
+
+    def _note_autopilot(self, data: bytes) -> None:
+        for m in self._from_autopilot.parse_buffer(data) or []:
+            if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
+                guided = m.custom_mode == ROVER_GUIDED
+                armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+                if (guided, armed) != (self.guided, self.armed):
+                    self._told_t = time.monotonic()
+                self.guided, self.armed = guided, armed
+
+    def _note_companion(self, data: bytes) -> None:
+        now = time.monotonic()
+        for m in self._from_companion.parse_buffer(data) or []:
+            kind = m.get_type()
+            if kind in SETPOINTS:
+                self.setpoints.append(Relayed(now, kind, self.guided, self.armed,
+                                              now - self._told_t))
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(2)
+        for s in (self._down, self._up, self._listen):
+            if s is not None:
+                s.close()
