@@ -40,6 +40,7 @@ class SeenVehicle:
     groundspeed_m_s: float | None = None
     ekf_uses_gps: bool = False
     statustexts: list[str] = field(default_factory=list)
+    statustext_times: list[float] = field(default_factory=list)
     named_values: dict[str, float] = field(default_factory=dict)
     #: (system, component) of every heartbeat heard, with its MAV_TYPE.
     heartbeats_from: dict[tuple[int, int], int] = field(default_factory=dict)
@@ -118,6 +119,7 @@ class GroundStation:
         elif kind == "STATUSTEXT":
             text = str(msg.text)
             v.statustexts.append(text)
+            v.statustext_times.append(now)
             if "is using GPS" in text:
                 v.ekf_uses_gps = True
         elif kind == "NAMED_VALUE_FLOAT":

@@ -16,6 +16,7 @@ pytestmark = pytest.mark.sitl
 
 
 def _sitl_or_skip() -> None:
+    """Skip, saying why, unless SITL and a private network namespace are to be had."""
     try:
         find_sitl()
     except SitlUnavailable as e:

@@ -1,0 +1,205 @@
+"""Faults on the real firmware: one 40 m lane on ArduPilot Rover SITL at 0.8 m/s, with
+faults injected one after another mid-lane, and what the boat did.
+
+    python benchmarks/sitl_faults.py [--json] [--out out/sitl_faults]
+
+SITL is started in a private network namespace (the script re-executes itself under
+``unshare -n``). The companion reaches SITL's SERIAL0 through a tap
+(``sim.link_tap``) that sees every setpoint and what the autopilot had last told the
+companion, and can cut the link; a simulated operator works from SERIAL1.
+
+| fault | injected | what must happen |
+|---|---|---|
+| operator takes over | HOLD from the ground station for 3 s, then GUIDED | not one setpoint while not in GUIDED; on return the lane in view is taken |
+| camera freezes | no frames for 3 s | the boat stops (at rest within a few seconds), resumes in its lane |
+| companion link drops | the companion's TCP link cut for 5 s | the autopilot's 3 s timeout stops the boat; the companion reconnects and commands only after a fresh GUIDED + armed heartbeat |
+| GPS glitch | SITL's GPS jumps 0.5 m across the rows for 5 s | no lane change, no dash across the rows |
+
+Per fault: when it was injected (s after the companion took control), the companion's
+first reaction (its STATUSTEXT and how long after), the worst cross-track error and the
+speed then (the autopilot's reported state), setpoints sent while forbidden, the lane
+before and after. Then the log lines that do not parse (must be 0). Exit 1 on a miss.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from paddypilot.companion.demo import RunControl, Scenario, run_external
+from paddypilot.mavlink import ROVER_HOLD
+from paddypilot.sim.link_tap import LinkTap
+from paddypilot.sim.sitl import SitlConfig, SitlProcess, reexec_in_private_network
+
+#: A GPS glitch of about 0.5 m to the east at the SITL home's latitude (deg of longitude).
+GLITCH_EAST_DEG = 5.2e-6
+
+
+@dataclass
+class Fault:
+    name: str
+    at_s: float
+    duration_s: float
+    started: bool = False
+    ended: bool = False
+    result: dict[str, Any] = field(default_factory=dict)
+
+
+class FaultHook:
+    """Injects the faults in turn from ``run_external``'s hook."""
+
+    def __init__(self, tap: LinkTap) -> None:
+        self.tap = tap
+        self.faults = [Fault("operator takes over", 8.0, 3.0),
+                       Fault("camera freezes", 18.0, 3.0),
+                       Fault("companion link drops", 28.0, 5.0),
+                       Fault("GPS glitch", 40.0, 5.0)]
+        self.t0_wall: float | None = None
+
+    def __call__(self, c: RunControl) -> None:
+        if self.t0_wall is None and c.comp.commanding_since_s is not None:
+            self.t0_wall = c.comp.commanding_since_s
+        for f in self.faults:
+            if not f.started and c.t_s >= f.at_s:
+                f.started = True
+                self._start(f, c)
+            elif f.started and not f.ended and c.t_s >= f.at_s + f.duration_s:
+                f.ended = True
+                self._end(f, c)
+
+    def _start(self, f: Fault, c: RunControl) -> None:
+        if f.name == "operator takes over":
+            c.engage = False
+            c.operator.set_mode(ROVER_HOLD)
+        elif f.name == "camera freezes":
+            c.comp.source.stall(f.duration_s)
+        elif f.name == "companion link drops":
+            self.tap.cut(f.duration_s)
+        elif f.name == "GPS glitch":
+            c.operator.set_param("SIM_GPS1_GLTCH_Y", GLITCH_EAST_DEG)
+
+    def _end(self, f: Fault, c: RunControl) -> None:
+        if f.name == "operator takes over":
+            c.engage = True  # the operator engages GUIDED again
+        elif f.name == "GPS glitch":
+            c.operator.set_param("SIM_GPS1_GLTCH_Y", 0.0)
+
+
+def _lane(xte_m: float, spacing: float) -> int:
+    return round(xte_m / spacing)
+
+
+def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict[str, Any],
+           track: Any, log_path: Path, gcs_texts: list[tuple[float, str]]) -> dict[str, Any]:
+    """The table of the module docstring, from the run's records."""
+    t0 = hook.t0_wall or 0.0
+    spacing = summary["scenario"]["row_spacing_m"]
+    t = [x - t0 for x in track.t]
+    rows = []
+    for i, f in enumerate(hook.faults):
+        nxt = hook.faults[i + 1].at_s if i + 1 < len(hook.faults) else f.at_s + 15.0
+        window = [k for k, tk in enumerate(t) if f.at_s <= tk < nxt]
+        before = [k for k, tk in enumerate(t) if f.at_s - 2.0 <= tk < f.at_s]
+        after = [k for k, tk in enumerate(t) if nxt - 2.0 <= tk < nxt]
+        reaction = next(((tt - t0 - f.at_s, text) for tt, text in comp_history
+                         if tt - t0 >= f.at_s and text.startswith("PADDYPILOT")), None)
+        worst = max(window, key=lambda k: abs(track.xte[k])) if window else None
+        at_rest = next((t[k] - f.at_s for k in window if abs(track.speed[k]) < 0.1), None)
+        lo, hi = t0 + f.at_s, t0 + nxt
+        forbidden = [r for r in hook.tap.forbidden() if lo <= r.t_s < hi]
+        sent_while_not_guided = [r for r in hook.tap.setpoints
+                                 if lo <= r.t_s < hi and not (r.guided and r.armed)]
+        autopilot = [(round(tt - t0 - f.at_s, 2), text) for tt, text in gcs_texts
+                     if lo <= tt < hi and not text.startswith("PADDYPILOT")]
+        rows.append({
+            "fault": f.name, "injected_at_s": f.at_s, "lasted_s": f.duration_s,
+            "first_reaction": None if reaction is None else
+            {"after_s": round(reaction[0], 2), "statustext": reaction[1]},
+            "autopilot_said": autopilot[:4],
+            "worst_xte_m": None if worst is None else round(track.xte[worst], 3),
+            "speed_then_m_s": None if worst is None else round(track.speed[worst], 2),
+            "at_rest_after_s": None if at_rest is None else round(at_rest, 2),
+            "setpoints_while_forbidden": len(forbidden),
+            "setpoints_in_the_news_window": len(sent_while_not_guided) - len(forbidden),
+            "lane_before": _lane(sum(track.xte[k] for k in before) / len(before), spacing)
+            if before else None,
+            "lane_after": _lane(sum(track.xte[k] for k in after) / len(after), spacing)
+            if after else None,
+        })
+    lines = log_path.read_text().splitlines()
+    torn = 0
+    for line in lines:
+        try:
+            json.loads(line)
+        except json.JSONDecodeError:
+            torn += 1
+    return {"faults": rows, "log_lines": len(lines), "log_lines_torn": torn,
+            "setpoints_while_forbidden": len(hook.tap.forbidden()),
+            "setpoints": len(hook.tap.setpoints), "run": summary}
+
+
+def misses(r: dict[str, Any]) -> list[str]:
+    out = []
+    if r["setpoints_while_forbidden"]:
+        out.append(f"{r['setpoints_while_forbidden']} setpoints while forbidden")
+    if r["log_lines_torn"]:
+        out.append(f"{r['log_lines_torn']} torn log lines")
+    for f in r["faults"]:
+        if f["first_reaction"] is None:
+            out.append(f"{f['fault']}: no reaction")
+        if f["worst_xte_m"] is not None and abs(f["worst_xte_m"]) >= 0.15 and \
+                f["fault"] != "GPS glitch":
+            out.append(f"{f['fault']}: out of the lane ({f['worst_xte_m']} m)")
+        if f["lane_before"] != f["lane_after"]:
+            out.append(f"{f['fault']}: lane {f['lane_before']} -> {f['lane_after']}")
+        if f["fault"] in ("camera freezes", "companion link drops") and \
+                (f["at_rest_after_s"] is None or f["at_rest_after_s"] > 5.0):
+            out.append(f"{f['fault']}: not at rest within 5 s")
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=Path("out/sitl_faults"))
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    reexec_in_private_network()
+    sc = Scenario(level="moderate", distance_m=40.0, start_offset_m=0.05,
+                  start_heading_deg=5.0, max_time_s=90.0)
+    with SitlProcess(SitlConfig()) as sitl:
+        tap = LinkTap(("127.0.0.1", sitl.config.port(0))).start()
+        hook = FaultHook(tap)
+        seen: dict[str, Any] = {}
+
+        def capture(c: RunControl) -> None:
+            seen["comp"], seen["track"], seen["operator"] = c.comp, c.track, c.operator
+            hook(c)
+
+        try:
+            summary = run_external(sc, tap.connection, args.out,
+                                   operator=sitl.connection_for(1), hook=capture)
+        finally:
+            tap.close()
+    gcs = seen["operator"].vehicle
+    r = report(hook, seen["comp"].telemetry.history, summary, seen["track"],
+               args.out / "run.jsonl", list(zip(gcs.statustext_times, gcs.statustexts,
+                                                strict=True)))
+    r["misses"] = misses(r)
+    if args.json:
+        print(json.dumps(r))
+    else:
+        for f in r["faults"]:
+            print(json.dumps(f))
+        print(f"setpoints {r['setpoints']}, while forbidden {r['setpoints_while_forbidden']}; "
+              f"log lines {r['log_lines']}, torn {r['log_lines_torn']}")
+        print("misses:", r["misses"] or "none", file=sys.stderr)
+    return 1 if r["misses"] else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,39 @@
+"""Faults on the real firmware (``benchmarks/sitl_faults.py``): one lane on ArduPilot SITL
+with an operator takeover, a camera freeze, a dropped companion link and a GPS glitch."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.companion.test_sitl import _sitl_or_skip
+
+pytestmark = pytest.mark.sitl
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_faults_on_the_real_firmware(tmp_path):
+    _sitl_or_skip()
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "sitl_faults.py"), "--json",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert r.stdout.strip(), r.stderr[-2000:]
+    report = json.loads(r.stdout.strip().splitlines()[-1])
+    faults = {f["fault"]: f for f in report["faults"]}
+    # Not one setpoint once the autopilot had said it was not armed in GUIDED.
+    assert report["setpoints_while_forbidden"] == 0, report
+    assert report["setpoints"] > 100
+    assert report["log_lines_torn"] == 0
+    takeover = faults["operator takes over"]
+    assert takeover["first_reaction"]["statustext"].startswith("PADDYPILOT ADVISORY")
+    assert takeover["first_reaction"]["after_s"] < 0.5, takeover
+    for name in ("camera freezes", "companion link drops"):
+        assert faults[name]["at_rest_after_s"] is not None and \
+            faults[name]["at_rest_after_s"] < 5.0, faults[name]
+    drop = faults["companion link drops"]
+    assert any("target not received" in text for _, text in drop["autopilot_said"]), drop
+    for f in report["faults"]:
+        assert f["lane_before"] == f["lane_after"], f
+    assert r.returncode == 0, report["misses"]
