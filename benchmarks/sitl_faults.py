@@ -8,12 +8,15 @@ SITL is started in a private network namespace (the script re-executes itself un
 (``sim.link_tap``) that sees every setpoint and what the autopilot had last told the
 companion, and can cut the link; a simulated operator works from SERIAL1.
 
-| fault | injected | what must happen |
-|---|---|---|
-| operator takes over | HOLD from the ground station for 3 s, then GUIDED | not one setpoint while not in GUIDED; on return the lane in view is taken |
-| camera freezes | no frames for 3 s | the boat stops (at rest within a few seconds), resumes in its lane |
-| companion link drops | the companion's TCP link cut for 5 s | the autopilot's 3 s timeout stops the boat; the companion reconnects and commands only after a fresh GUIDED + armed heartbeat |
-| GPS glitch | SITL's GPS jumps 0.5 m across the rows for 5 s | no lane change, no dash across the rows |
+* operator takes over (HOLD from the ground station for 3 s, then GUIDED): not one
+  setpoint while not in GUIDED; on return the lane in view is taken;
+* camera freezes (no frames for 3 s): the boat stops, at rest within seconds, and
+  resumes in its lane;
+* companion link drops (its TCP link cut for 5 s): the autopilot's 3 s timeout stops
+  the boat; the companion reconnects and commands only after a fresh GUIDED + armed
+  heartbeat;
+* GPS glitch (SITL's GPS jumps 0.5 m across the rows for 5 s): no lane change, no dash
+  across the rows.
 
 Per fault: when it was injected (s after the companion took control), the companion's
 first reaction (its STATUSTEXT and how long after), the worst cross-track error and the
