@@ -13,8 +13,8 @@ companion, and can cut the link; a simulated operator works from SERIAL1.
 * camera freezes (no frames for 3 s): the boat stops, at rest within seconds, and
   resumes in its lane;
 * companion link drops (its TCP link cut for 5 s): the autopilot's 3 s timeout stops
-  the boat; the companion reconnects and commands only after a fresh GUIDED + armed
-  heartbeat;
+  the boat (it says so; a boat then loiters and coasts); the companion reconnects and
+  commands only after a fresh GUIDED + armed heartbeat;
 * GPS glitch (SITL's GPS jumps 0.5 m across the rows for 5 s): no lane change, no dash
   across the rows.
 
@@ -97,7 +97,8 @@ def _lane(xte_m: float, spacing: float) -> int:
 
 
 def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict[str, Any],
-           track: Any, log_path: Path, gcs_texts: list[tuple[float, str]]) -> dict[str, Any]:
+           track: Any, log_path: Path, gcs_texts: list[tuple[float, str]],
+           jumps: int) -> dict[str, Any]:
     """The table of the module docstring, from the run's records."""
     t0 = hook.t0_wall or 0.0
     spacing = summary["scenario"]["row_spacing_m"]
@@ -112,6 +113,9 @@ def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict
                          if tt - t0 >= f.at_s and text.startswith("PADDYPILOT")), None)
         worst = max(window, key=lambda k: abs(track.xte[k])) if window else None
         at_rest = next((t[k] - f.at_s for k in window if abs(track.speed[k]) < 0.1), None)
+        speeds = {f"+{d}s": round(track.speed[k], 2) for d in (1, 2, 3, 4, 6, 8)
+                  for k in [next((k for k in window if t[k] >= f.at_s + d), None)]
+                  if k is not None}
         lo, hi = t0 + f.at_s, t0 + nxt
         forbidden = [r for r in hook.tap.forbidden() if lo <= r.t_s < hi]
         sent_while_not_guided = [r for r in hook.tap.setpoints
@@ -126,6 +130,7 @@ def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict
             "worst_xte_m": None if worst is None else round(track.xte[worst], 3),
             "speed_then_m_s": None if worst is None else round(track.speed[worst], 2),
             "at_rest_after_s": None if at_rest is None else round(at_rest, 2),
+            "speed_along_m_s": speeds,
             "setpoints_while_forbidden": len(forbidden),
             "setpoints_in_the_news_window": len(sent_while_not_guided) - len(forbidden),
             "lane_before": _lane(sum(track.xte[k] for k in before) / len(before), spacing)
@@ -141,6 +146,7 @@ def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict
         except json.JSONDecodeError:
             torn += 1
     return {"faults": rows, "log_lines": len(lines), "log_lines_torn": torn,
+            "position_jumps_followed": jumps,
             "setpoints_while_forbidden": len(hook.tap.forbidden()),
             "setpoints": len(hook.tap.setpoints), "run": summary}
 
@@ -159,9 +165,12 @@ def misses(r: dict[str, Any]) -> list[str]:
             out.append(f"{f['fault']}: out of the lane ({f['worst_xte_m']} m)")
         if f["lane_before"] != f["lane_after"]:
             out.append(f"{f['fault']}: lane {f['lane_before']} -> {f['lane_after']}")
-        if f["fault"] in ("camera freezes", "companion link drops") and \
+        if f["fault"] == "camera freezes" and \
                 (f["at_rest_after_s"] is None or f["at_rest_after_s"] > 5.0):
             out.append(f"{f['fault']}: not at rest within 5 s")
+        if f["fault"] == "companion link drops" and not any(
+                "target not received" in text and t < 3.5 for t, text in f["autopilot_said"]):
+            out.append(f"{f['fault']}: the autopilot's 3 s timeout did not stop the boat")
     return out
 
 
@@ -191,7 +200,8 @@ def main() -> int:
     gcs = seen["operator"].vehicle
     r = report(hook, seen["comp"].telemetry.history, summary, seen["track"],
                args.out / "run.jsonl", list(zip(gcs.statustext_times, gcs.statustexts,
-                                                strict=True)))
+                                                strict=True)),
+               seen["comp"].guidance.position_jumps)
     r["misses"] = misses(r)
     if args.json:
         print(json.dumps(r))

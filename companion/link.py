@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import socket
 from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -254,9 +255,11 @@ class MavLink:
         self.close()
         c = self.config
         try:
+            # The link reconnects itself, with backoff, without blocking the loop:
+            # pymavlink's own reconnection sleeps in the loop and prints on every try.
             conn = mavutil.mavlink_connection(
                 c.connection, baud=c.baud, source_system=c.system_id or 1,
-                source_component=COMPANION_COMPONENT_ID, autoreconnect=True,
+                source_component=COMPANION_COMPONENT_ID, autoreconnect=False, retries=0,
                 robust_parsing=True, dialect="ardupilotmega")
         except (OSError, ValueError) as e:  # serial port absent, TCP refused, ...
             self.stats["connect_failed"] += 1
@@ -325,6 +328,10 @@ class MavLink:
                 break
             n += 1
             self._handle(msg)
+        if self._conn is not None and _peer_closed(self._conn):
+            self.stats["peer_closed"] += 1  # a TCP autopilot link that the far end closed
+            self.close()
+            self._next_connect_s = self.clock() + 0.5
         self.stats["bad_data"] = getattr(self._conn.mav, "total_receive_errors", 0) \
             if self._conn is not None else self.stats["bad_data"]
         return n
@@ -537,6 +544,19 @@ class MavLink:
     @staticmethod
     def severity(name: str) -> int:
         return int(getattr(mav, f"MAV_SEVERITY_{name.upper()}"))
+
+
+def _peer_closed(conn: mavutil.mavfile) -> bool:
+    """A TCP connection whose far end has closed (reads give end-of-file)."""
+    port = getattr(conn, "port", None)
+    if not isinstance(conn, mavutil.mavtcp) or port is None:
+        return False
+    try:
+        return port.recv(1, socket.MSG_PEEK) == b""
+    except (BlockingIOError, InterruptedError):
+        return False  # open, nothing waiting
+    except OSError:
+        return True
 
 
 def tlog_path_for(log_path: Path) -> str:

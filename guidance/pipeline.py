@@ -114,6 +114,7 @@ class Guidance:
         self._current_t: float | None = None
         self._rows_ends: deque[tuple[float, float]] = deque(maxlen=ROWS_END_FRAMES)
         self._rows_direction_deg = 0.0
+        self._rows_end_t = -math.inf
         self._last: GuidanceOutput | None = None
         self._last_frame_t: float | None = None
         self._last_pose: tuple[float, VehiclePose] | None = None
@@ -263,7 +264,7 @@ class Guidance:
                 est.heading_err_deg is not None and est.xte_m is not None:
             if self.config.lane_memory_s > 0:
                 self.lane = LaneLine.from_estimate(pose, est.heading_err_deg, est.xte_m, t_s)
-            self._note_rows_end(pose, est.heading_err_deg, m.seen_ahead_m)
+            self._note_rows_end(t_s, pose, est.heading_err_deg, m.seen_ahead_m)
         return self._output(m, est, pose)
 
     def tick(self, t_s: float, pose: VehiclePose | None = None) -> GuidanceOutput:
@@ -282,8 +283,8 @@ class Guidance:
                          pose)
 
     # -- inside ----------------------------------------------------------------------------
-    def _note_rows_end(self, pose: VehiclePose, heading_err_deg: float, ahead_m: float
-                       ) -> None:
+    def _note_rows_end(self, t_s: float, pose: VehiclePose, heading_err_deg: float,
+                       ahead_m: float) -> None:
         """Keep where the lane's rows were seen to end in the last frames (local frame)."""
         if not math.isfinite(ahead_m):
             return
@@ -292,6 +293,7 @@ class Guidance:
         self._rows_ends.append((pose.north_m + ahead_m * math.cos(r),
                                 pose.east_m + ahead_m * math.sin(r)))
         self._rows_direction_deg = yaw
+        self._rows_end_t = t_s
 
     def _stopping_m(self, pose: VehiclePose | None) -> float:
         """How far the vehicle runs on once told to stop: v^2 / (2 a)."""
@@ -325,17 +327,20 @@ class Guidance:
     def _allow_coasting(self, t_s: float, pose: VehiclePose | None) -> None:
         """A tracked line may coast longer while the rows seen earlier go on ahead and
         frames keep coming (a detector that falters, not a camera that went dark)."""
-        left = self._rows_left(pose)
+        left = self._rows_left(t_s, pose)
         frames_coming = self._last_frame_t is not None and \
             t_s - self._last_frame_t <= self.config.lost_after_s
         self.filter.coast_limit_s = self.config.coast_seen_rows_s \
             if left is not None and left > 0 and frames_coming else None
 
-    def _rows_left(self, pose: VehiclePose | None) -> float | None:
+    def _rows_left(self, t_s: float, pose: VehiclePose | None) -> float | None:
         """How far along the lane the rows go on past the vehicle: the median of where
         the last ``ROWS_END_FRAMES`` frames saw them end (one frame's stray far point,
-        a weed past the end, does not carry the boat on)."""
-        if not self._rows_ends or pose is None:
+        a weed past the end, does not carry the boat on). Unknown once no frame has
+        shown the rows for longer than the line may coast (the boat may have gone on
+        blind, over a dropped link: where the rows were seen to end is then no news)."""
+        if not self._rows_ends or pose is None or \
+                t_s - self._rows_end_t > self.config.coast_seen_rows_s:
             return None
         r = math.radians(self._rows_direction_deg)
         along = sorted((n - pose.north_m) * math.cos(r) + (e - pose.east_m) * math.sin(r)
@@ -378,7 +383,7 @@ class Guidance:
     def _output(self, m: Measurement | None, est: Estimate, pose: VehiclePose | None
                 ) -> GuidanceOutput:
         self._update_current(est.t_s, pose)
-        left = self._rows_left(pose)
+        left = self._rows_left(est.t_s, pose)
         if left is not None and self.lane_committed and left <= self._stopping_m(pose):
             self.finished = True  # stays stopped here until the operator takes over
         if not est.valid or est.heading_err_deg is None or est.xte_m is None or \

@@ -73,8 +73,7 @@ class LinkTap:
             self._refuse_until = now + seconds
             self.cuts.append((now, self._refuse_until))
             if self._down is not None:
-                self._down.close()
-                self._down = None
+                self._down.shutdown(socket.SHUT_RDWR)  # the relay loop unregisters it
 
     def forbidden(self, grace_s: float = 0.05) -> list[Relayed]:
         """Setpoints relayed while the autopilot had told the companion it was not armed

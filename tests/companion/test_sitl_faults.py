@@ -29,11 +29,11 @@ def test_faults_on_the_real_firmware(tmp_path):
     takeover = faults["operator takes over"]
     assert takeover["first_reaction"]["statustext"].startswith("PADDYPILOT ADVISORY")
     assert takeover["first_reaction"]["after_s"] < 0.5, takeover
-    for name in ("camera freezes", "companion link drops"):
-        assert faults[name]["at_rest_after_s"] is not None and \
-            faults[name]["at_rest_after_s"] < 5.0, faults[name]
+    freeze = faults["camera freezes"]
+    assert freeze["at_rest_after_s"] is not None and freeze["at_rest_after_s"] < 5.0, freeze
     drop = faults["companion link drops"]
-    assert any("target not received" in text for _, text in drop["autopilot_said"]), drop
+    assert any("target not received" in text and t < 3.5
+               for t, text in drop["autopilot_said"]), drop
     for f in report["faults"]:
         assert f["lane_before"] == f["lane_after"], f
     assert r.returncode == 0, report["misses"]

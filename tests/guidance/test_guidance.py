@@ -533,3 +533,16 @@ def test_a_jump_of_the_reported_position_moves_the_lane_not_the_boat():
     # Ordinary motion, even brisk, is not a jump.
     g.tick(1.05, VehiclePose(0.85, 0.49, 3.0, vn_m_s=0.8, ve_m_s=0.2))
     assert g.position_jumps == 1
+
+
+def test_where_the_rows_ended_is_no_news_after_a_blind_spell():
+    from paddypilot.guidance import Measurement
+
+    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
+    for k in range(10):  # rows seen 2 m ahead, all along
+        pose = VehiclePose(0.08 * k, 0.0, 0.0, vn_m_s=0.8)
+        g.step(0.1 * k, Measurement(0.0, 0.0, 0.3, 0.9, {}, 2.0), pose)
+    # Blind for 6 s (the link dropped: no pose), the boat went on 4.7 m; rows again.
+    out = g.step(6.9, Measurement(0.0, 0.0, 0.3, 0.9, {}, 2.0),
+                 VehiclePose(5.5, 0.0, 0.0, vn_m_s=0.8))
+    assert out.halted is None and out.command.speed_m_s > 0
