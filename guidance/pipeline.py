@@ -290,6 +290,8 @@ class Guidance:
             return
         yaw = pose.yaw_deg + heading_err_deg
         r = math.radians(yaw)
+        if t_s - self._rows_end_t > self.config.coast_seen_rows_s:
+            self._rows_ends.clear()  # seen long ago, from somewhere else: start afresh
         self._rows_ends.append((pose.north_m + ahead_m * math.cos(r),
                                 pose.east_m + ahead_m * math.sin(r)))
         self._rows_direction_deg = yaw
