@@ -27,7 +27,9 @@ before and after. Then the log lines that do not parse (must be 0). Exit 1 on a 
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
+import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +42,7 @@ from paddypilot.sim.sitl import SitlConfig, SitlProcess, reexec_in_private_netwo
 
 #: A GPS glitch of about 0.5 m to the east at the SITL home's latitude (deg of longitude).
 GLITCH_EAST_DEG = 5.2e-6
+EARTH_RADIUS_M = 6378137.0
 
 
 @dataclass
@@ -96,9 +99,36 @@ def _lane(xte_m: float, spacing: float) -> int:
     return round(xte_m / spacing)
 
 
+def true_xte(track: Any, truth: list[tuple[float, float, float]], placement: Any
+             ) -> list[float | None]:
+    """Cross-track error of the simulator's true position (SIMSTATE) at each sample of
+    the track, in the field laid from the EKF's position: the two frames are tied where
+    the track begins (before any fault), so an EKF that a GPS glitch fools does not hide
+    where the boat really went."""
+    if not truth or not track.t:
+        return [None] * len(track.t)
+    lat0, lon0 = truth[0][1], truth[0][2]
+    k_n = math.radians(1.0) * EARTH_RADIUS_M
+    k_e = k_n * math.cos(math.radians(lat0))
+    times = [x[0] for x in truth]
+
+    def ne(t_s: float) -> tuple[float, float]:
+        i = min(bisect.bisect_left(times, t_s), len(truth) - 1)
+        return (truth[i][1] - lat0) * k_n, (truth[i][2] - lon0) * k_e
+
+    n0, e0 = ne(track.t[0])
+    # The first sample's true position is its EKF position (no fault yet).
+    ref_n, ref_e = placement.to_ned(track.along[0], -track.xte[0])
+    out: list[float | None] = []
+    for t_s in track.t:
+        n, e = ne(t_s)
+        out.append(placement.lane_xte_m(ref_n + n - n0, ref_e + e - e0))
+    return out
+
+
 def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict[str, Any],
            track: Any, log_path: Path, gcs_texts: list[tuple[float, str]],
-           jumps: int) -> dict[str, Any]:
+           jumps: int, truth_xte: list[float | None]) -> dict[str, Any]:
     """The table of the module docstring, from the run's records."""
     t0 = hook.t0_wall or 0.0
     spacing = summary["scenario"]["row_spacing_m"]
@@ -128,6 +158,8 @@ def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict
             {"after_s": round(reaction[0], 2), "statustext": reaction[1]},
             "autopilot_said": autopilot[:4],
             "worst_xte_m": None if worst is None else round(track.xte[worst], 3),
+            "worst_true_xte_m": max((round(truth_xte[k], 3) for k in window
+                                     if truth_xte[k] is not None), key=abs, default=None),
             "speed_then_m_s": None if worst is None else round(track.speed[worst], 2),
             "at_rest_after_s": None if at_rest is None else round(at_rest, 2),
             "speed_along_m_s": speeds,
@@ -160,9 +192,10 @@ def misses(r: dict[str, Any]) -> list[str]:
     for f in r["faults"]:
         if f["first_reaction"] is None:
             out.append(f"{f['fault']}: no reaction")
-        if f["worst_xte_m"] is not None and abs(f["worst_xte_m"]) >= 0.15 and \
-                f["fault"] != "GPS glitch":
-            out.append(f"{f['fault']}: out of the lane ({f['worst_xte_m']} m)")
+        worst = f["worst_true_xte_m"] if f["worst_true_xte_m"] is not None else \
+            f["worst_xte_m"]
+        if worst is not None and abs(worst) >= 0.15:
+            out.append(f"{f['fault']}: out of the lane ({worst} m)")
         if f["lane_before"] != f["lane_after"]:
             out.append(f"{f['fault']}: lane {f['lane_before']} -> {f['lane_after']}")
         if f["fault"] == "camera freezes" and \
@@ -194,20 +227,23 @@ def main() -> int:
 
         try:
             summary = run_external(sc, tap.connection, args.out,
-                                   operator=sitl.connection_for(1), hook=capture)
+                                   operator=sitl.connection_for(1), hook=capture,
+                                   on_field=lambda p: seen.__setitem__("placement", p))
         finally:
             tap.close()
     gcs = seen["operator"].vehicle
     r = report(hook, seen["comp"].telemetry.history, summary, seen["track"],
                args.out / "run.jsonl", list(zip(gcs.statustext_times, gcs.statustexts,
                                                 strict=True)),
-               seen["comp"].guidance.position_jumps)
+               seen["comp"].guidance.position_jumps,
+               true_xte(seen["track"], gcs.truth, seen["placement"]))
     r["misses"] = misses(r)
     if args.json:
         print(json.dumps(r))
     else:
         for f in r["faults"]:
             print(json.dumps(f))
+        print(f"position jumps followed: {r['position_jumps_followed']}")
         print(f"setpoints {r['setpoints']}, while forbidden {r['setpoints_while_forbidden']}; "
               f"log lines {r['log_lines']}, torn {r['log_lines_torn']}")
         print("misses:", r["misses"] or "none", file=sys.stderr)

@@ -358,7 +358,9 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
     operator arms and engages GUIDED, as a person at a ground station would; without it
     somebody else must (a person at a ground station, or ``paddypilot sim --engage``):
     the companion never does. The field is laid
-    where the vehicle is when the companion takes control (:func:`field_at`);
+    where the vehicle is when the companion takes control (:func:`field_at`), and the
+    synthetic camera draws from the simulator's true pose where it reports one (SITL's
+    SIMSTATE), else from the reported pose;
     ``on_field`` is told, e.g. to set a simulator's current across it; ``hook`` is
     called at every turn once the field is laid (to inject faults)."""
     from paddypilot.sim.ground_station import GroundStation
@@ -402,6 +404,11 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
             if hook is not None and comp.commanding_since_s is not None:
                 control.t_s = clock.now() - comp.commanding_since_s
                 hook(control)
+            if gs is not None and source.pose_provider is not gs.truth_pose and \
+                    gs.truth_pose() is not None:
+                # A simulator that tells where the boat really is (SITL): the camera
+                # sees from there, whatever the EKF believes.
+                source.pose_provider = gs.truth_pose
             if pose is None:
                 continue
             track.add(clock.now(), placement, pose.north_m, pose.east_m, pose.vn_m_s,

@@ -198,6 +198,7 @@ class Companion:
         self._camera_failed = False
         self._lane_restores = 0
         self._halted: str | None = None
+        self._position_jumps = 0
         t = self.clock.now()
         self._next_heartbeat = t
         self._last_turn_t = t
@@ -262,7 +263,7 @@ class Companion:
             # Fill a gap between frames (or their absence) with a command from the pose
             # now; guidance declares the rows lost when no frame has shown them for long.
             self._set_output(self.guidance.tick(self.clock.now(), self._pose()))
-            self.commander.send(self.last_output, self.gate.allowed())  # type: ignore[arg-type]
+            self._send()
         self.telemetry.tick(self.last_output,
                             len(self.last_detection.rows) if self.last_detection else 0)
         self.telemetry.status_line(self._status_line())
@@ -325,8 +326,7 @@ class Companion:
                          if out.estimate.line and now_pose is not None else out)
         sent = None
         if self.commander.due(fresh=True):
-            sent = self.commander.send(self.last_output, self.gate.allowed(),  # type: ignore[arg-type]
-                                       latency_base=(wall0, age_s))
+            sent = self._send(latency_base=(wall0, age_s))
         v = self.link.vehicle
         c = self.commander.counts
         record = frame_record(frame, det, out, (self.clock.now() - t0) * 1e3, self.clock.now(),
@@ -337,6 +337,14 @@ class Companion:
         self.sinks.frame(self.clock.now(), frame, det, out, record, self.gate.state.value,
                          {"frames": self.frames, "link": self.gate.state.value,
                           "commands": c.commands, "stops": c.stops})
+
+    def _send(self, latency_base: tuple[float, float] | None = None) -> dict[str, Any] | None:
+        """The latest output to the commander, the gate asked afresh: what the autopilot
+        said while the frame was being processed (it left GUIDED, say) is read first."""
+        self.link.poll()
+        self._update_gate()
+        assert self.last_output is not None
+        return self.commander.send(self.last_output, self.gate.allowed(), latency_base)
 
     def _set_output(self, out: GuidanceOutput) -> None:
         self.last_output = out
@@ -350,6 +358,9 @@ class Companion:
         if self.acquired_at_s is None and self.gate.state is LinkState.COMMANDING and \
                 new is RowState.TRACKING and self.guidance.lane_committed:
             self.acquired_at_s = self.clock.now()  # tracking, under way along a lane
+        if self.guidance.position_jumps != self._position_jumps:
+            self._position_jumps = self.guidance.position_jumps
+            self.telemetry.announce("PADDYPILOT POSITION JUMPED: LANE KEPT", "warning")
         if out.halted != self._halted:
             self._halted = out.halted
             if out.halted is not None:

@@ -14,11 +14,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from paddypilot.guidance import VehiclePose
 from paddypilot.mavlink import ROVER_GUIDED, mav, mavutil
 
 #: MAVLink's ground-station system id (ArduPilot's MAV_GCS_SYSID default).
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = mav.MAV_COMP_ID_MISSIONPLANNER  # 190
+EARTH_RADIUS_M = 6378137.0
 
 
 @dataclass
@@ -46,6 +48,12 @@ class SeenVehicle:
     heartbeats_from: dict[tuple[int, int], int] = field(default_factory=dict)
     params: dict[str, float] = field(default_factory=dict)
     acks: list[tuple[int, int]] = field(default_factory=list)
+    #: (time, lat deg, lon deg) of the simulated vehicle's true position, where the
+    #: simulator reports it (ArduPilot SITL's SIMSTATE): the truth behind the EKF.
+    truth: list[tuple[float, float, float]] = field(default_factory=list)
+    truth_attitude_deg: tuple[float, float, float] | None = None  # roll, pitch, yaw
+    #: The EKF's local origin (GPS_GLOBAL_ORIGIN), lat and lon in degrees.
+    origin: tuple[float, float] | None = None
 
     @property
     def guided(self) -> bool:
@@ -75,6 +83,7 @@ class GroundStation:
         self._next_heartbeat = -math.inf
         self._next_request = -math.inf
         self._streams_asked = False
+        self._next_origin_request = -math.inf
 
     # -- receiving ------------------------------------------------------------------------
     def poll(self) -> None:
@@ -106,6 +115,13 @@ class GroundStation:
             v.last_heartbeat_s = now
             if not self._streams_asked:
                 self._ask_streams(src)
+            if v.origin is None and now >= self._next_origin_request:
+                # The EKF's origin, to place a simulator's truth in its frame; it exists
+                # only once the EKF has a position, so ask until it comes.
+                self.conn.mav.command_long_send(src[0], src[1], mav.MAV_CMD_REQUEST_MESSAGE,
+                                                0, mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+                                                0, 0, 0, 0, 0, 0)
+                self._next_origin_request = now + 2.0
         elif kind == "ATTITUDE":
             v.boot_ms = int(msg.time_boot_ms)
             v.roll_deg, v.pitch_deg = math.degrees(msg.roll), math.degrees(msg.pitch)
@@ -130,11 +146,32 @@ class GroundStation:
             v.params[name.rstrip("\x00")] = float(msg.param_value)
         elif kind == "COMMAND_ACK":
             v.acks.append((int(msg.command), int(msg.result)))
+        elif kind == "SIMSTATE":
+            v.truth.append((now, msg.lat / 1e7, msg.lng / 1e7))
+            del v.truth[:-20000]
+            v.truth_attitude_deg = (math.degrees(msg.roll), math.degrees(msg.pitch),
+                                    math.degrees(msg.yaw) % 360.0)
+        elif kind == "GPS_GLOBAL_ORIGIN":
+            v.origin = (msg.latitude / 1e7, msg.longitude / 1e7)
+
+    def truth_pose(self) -> VehiclePose | None:
+        """Where the simulated vehicle really is, in the EKF's local frame (SITL's
+        SIMSTATE against the EKF's origin): what a camera on it sees, whatever the EKF
+        believes. None where the simulator does not tell (the built-in twin)."""
+        v = self.vehicle
+        if not v.truth or v.origin is None or v.truth_attitude_deg is None:
+            return None
+        _, lat, lon = v.truth[-1]
+        k = math.radians(1.0) * EARTH_RADIUS_M
+        north = (lat - v.origin[0]) * k
+        east = (lon - v.origin[1]) * k * math.cos(math.radians(v.origin[0]))
+        roll, pitch, yaw = v.truth_attitude_deg
+        return VehiclePose(north, east, yaw, v.vn_m_s, v.ve_m_s, roll, pitch)
 
     def _ask_streams(self, target: tuple[int, int]) -> None:
         interval_us = 1e6 / self.stream_hz
         for msg_id in (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-                       mav.MAVLINK_MSG_ID_VFR_HUD):
+                       mav.MAVLINK_MSG_ID_VFR_HUD, mav.MAVLINK_MSG_ID_SIMSTATE):
             self.conn.mav.command_long_send(target[0], target[1],
                                             mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id,
                                             interval_us, 0, 0, 0, 0, 0)
