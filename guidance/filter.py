@@ -258,6 +258,12 @@ class GuidanceFilter:
             return self._estimate(t_s, pose, state, 0.0, False, False)
         if self.model.line and pose is None:
             usable = False
+        if not self.model.line and pose is not None and usable:
+            # The pose has come (the first frames may precede it): track the line from
+            # here on, started on this measurement.
+            assert m is not None
+            self._start(m, t_s, pose)
+            return self._estimate(t_s, pose, RowState.TRACKING, m.confidence, True, False)
         assert self._last_accept is not None
         self._coasting = t_s - self._last_accept > 0.0 and not usable
         self.model.predict(t_s, self._coasting)

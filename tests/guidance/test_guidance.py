@@ -546,3 +546,12 @@ def test_where_the_rows_ended_is_no_news_after_a_blind_spell():
     out = g.step(6.9, Measurement(0.0, 0.0, 0.3, 0.9, {}, 2.0),
                  VehiclePose(5.5, 0.0, 0.0, vn_m_s=0.8))
     assert out.halted is None and out.command.speed_m_s > 0
+
+
+def test_the_line_is_tracked_once_the_pose_comes_even_if_the_first_frames_lacked_it():
+    from paddypilot.guidance import Measurement
+
+    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
+    assert not g.step(0.0, Measurement(0.0, 0.05, 0.3, 0.9, {})).estimate.line
+    out = g.step(0.1, Measurement(0.0, 0.05, 0.3, 0.9, {}), VehiclePose(0.0, 0.0, 0.0))
+    assert out.estimate.line and g.filter.line is not None
