@@ -169,10 +169,13 @@ def summarise(track: Track, comp: Companion, placement: FieldPlacement, sc: Scen
     lat = np.asarray(comp.counters.latency_ms)
     c = comp.counters
     frames = max(c.frames, 1)
-    end_speed = track.speed[-1] if track.speed else 0.0
+    speed = np.asarray(track.speed)
+    # Where the boat first came to rest once guidance had stopped it (a stopped boat in a
+    # current drifts on slowly: that is not how far it ran).
+    rest = np.flatnonzero((t >= until) & (np.abs(speed) < 0.05)) if len(stopped) else []
+    rest_along = float(along[rest[0]]) if len(rest) else None
     guided_until = float(along[stopped[0]]) if len(stopped) else \
         (float(along[-1]) if len(along) else 0.0)
-    final_along = float(along[-1]) if len(along) else 0.0
     reached = guided_until >= placement.row_length_m - 1.0
     return {
         "scenario": asdict(sc),
@@ -191,9 +194,10 @@ def summarise(track: Track, comp: Companion, placement: FieldPlacement, sc: Scen
         "frames": c.frames,
         "guided_until_m": guided_until,
         "reached_end": reached,
-        "stopped_at_end": abs(end_speed) < 0.05 and reached
-        and final_along <= placement.row_length_m + 0.5,
-        "stopped_past_end_m": final_along - placement.row_length_m if reached else None,
+        "stopped_at_end": reached and rest_along is not None
+        and rest_along <= placement.row_length_m + 0.5,
+        "stopped_past_end_m": rest_along - placement.row_length_m
+        if reached and rest_along is not None else None,
         "distance_m": guided_until - float(start),
         "lane_shifts": comp.guidance.lane_shifts,
         "sim_time_s": sim_s,
