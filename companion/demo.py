@@ -69,6 +69,9 @@ class Scenario:
     physics_hz: float = 100.0
     row_spacing_m: float = 0.30
     max_time_s: float | None = None
+    #: On the simulated clock: from a frame's exposure to the companion having it (the
+    #: camera pipeline and the rendering; ~40 ms measured against SITL in real time).
+    camera_latency_s: float = 0.04
     current_m_s: float = 0.0
     current_from: Literal["left", "right"] = "right"
     calm: bool = False
@@ -223,13 +226,16 @@ class _Pacer:
 
 def _companion(sc: Scenario, placement: FieldPlacement, mavlink: str, clock, out: Path,  # type: ignore[no-untyped-def]
                detector: DetectorConfig, status,
-               guidance: GuidanceConfig | None = None) -> Companion:
+               guidance: GuidanceConfig | None = None, simulated: bool = False) -> Companion:
     """The companion of a scenario, as ``paddypilot run`` builds it; ``guidance``: its
-    settings (the scenario's row spacing and speed go on top)."""
+    settings (the scenario's row spacing and speed go on top); ``simulated``: on the
+    simulated clock, where the camera's latency must be put in (in real time it is
+    the real one)."""
     run = RunConfig(source="synthetic:", mavlink=mavlink, log_dir=str(out))
     link = MavLink(LinkConfig(connection=mavlink), clock)
     source = SyntheticCameraSource(placement, link.vehicle.latest, fps=sc.camera_fps,
-                                   clock=clock, seed=sc.seed)
+                                   clock=clock, seed=sc.seed,
+                                   latency_s=sc.camera_latency_s if simulated else 0.0)
     guidance = replace(guidance or GuidanceConfig(), row_spacing_m=placement.row_spacing_m,
                        cruise_speed_m_s=sc.speed_m_s)
     out.mkdir(parents=True, exist_ok=True)
@@ -278,7 +284,8 @@ class BuiltinWorld:
         self.operator = GroundStation(f"udpout:127.0.0.1:{gcs_port}", self.clock.now)
         self.engage = True  # the operator keeps the boat armed in GUIDED
         self.comp = _companion(sc, self.placement, f"udpout:127.0.0.1:{port}", self.clock,
-                               out, detector or DetectorConfig(), status, guidance=guidance)
+                               out, detector or DetectorConfig(), status, guidance=guidance,
+                               simulated=True)
         self.camera = self.comp.source
         self.dt = 1.0 / sc.physics_hz
 

@@ -27,11 +27,14 @@ class SyntheticCameraSource(_PacedSource):
     ``jpeg_quality`` > 0 passes every frame through a real JPEG encode/decode, as a
     compressed camera stream would. ``placement`` may be changed while running (the
     demo lays the field where the vehicle is when guidance starts); with None, no frame
-    is drawn."""
+    is drawn. ``latency_s``: a frame is handed over this long after its exposure, as a
+    real camera's pipeline and a real computer's rendering take time (on a simulated
+    clock that would otherwise be none at all)."""
 
     def __init__(self, field: str | Path | FieldPlacement | None, pose_provider: PoseProvider,
                  fps: float = 30.0, clock: Clock | None = None, width_px: int = 640,
-                 height_px: int = 480, jpeg_quality: int = 90, seed: int = 0) -> None:
+                 height_px: int = 480, jpeg_quality: int = 90, seed: int = 0,
+                 latency_s: float = 0.0) -> None:
         super().__init__(fps, False, clock)
         self.placement: FieldPlacement | None = (
             field if isinstance(field, FieldPlacement) else load_field(field))
@@ -41,12 +44,19 @@ class SyntheticCameraSource(_PacedSource):
         self.jpeg_quality = jpeg_quality
         self._rng = np.random.default_rng(seed)
         self._stalled_until = -float("inf")
+        self.latency_s = latency_s
+        self._pending: tuple[float, Frame] | None = None
 
     def stall(self, seconds: float) -> None:
         """Deliver nothing for ``seconds`` (a camera that freezes), as a fault to test."""
         self._stalled_until = self.clock.now() + seconds
 
     def read(self, timeout_s: float = 0.0) -> Frame | None:
+        if self._pending is not None:
+            if self.clock.now() < self._pending[0]:
+                return None  # still in the camera's pipeline
+            frame, self._pending = self._pending[1], None
+            return frame
         pose = self.pose_provider()
         if self.clock.now() < self._stalled_until:
             self.stats["stalled"] += 1
@@ -68,5 +78,10 @@ class SyntheticCameraSource(_PacedSource):
         if self.jpeg_quality > 0:
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
             img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if ok else img
-        return self._frame(img, "synthetic", exposure_s)
+        frame = self._frame(img, "synthetic", exposure_s)
+        ready_s = exposure_s + self.latency_s
+        if self.clock.now() >= ready_s:
+            return frame
+        self._pending = (ready_s, frame)
+        return None
 
