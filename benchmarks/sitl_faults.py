@@ -1,4 +1,4 @@
-"""Faults on the real firmware: one 40 m lane on ArduPilot Rover SITL at 0.8 m/s, with
+"""Faults on the real firmware: one 60 m lane on ArduPilot Rover SITL at 0.8 m/s, with
 faults injected one after another mid-lane, and what the boat did.
 
     python benchmarks/sitl_faults.py [--json] [--out out/sitl_faults]
@@ -16,7 +16,9 @@ companion, and can cut the link; a simulated operator works from SERIAL1.
   the boat (it says so; a boat then loiters and coasts); the companion reconnects and
   commands only after a fresh GUIDED + armed heartbeat;
 * GPS glitch (SITL's GPS jumps 0.5 m across the rows for 5 s): no lane change, no dash
-  across the rows.
+  across the rows;
+* GPS lost (SITL's GPS off for 10 s): the EKF dead-reckons; the boat keeps its lane by
+  vision (or stops, if the autopilot's EKF failsafe takes it out of GUIDED).
 
 Per fault: when it was injected (s after the companion took control), the companion's
 first reaction (its STATUSTEXT and how long after), the worst cross-track error and the
@@ -63,7 +65,8 @@ class FaultHook:
         self.faults = [Fault("operator takes over", 8.0, 3.0),
                        Fault("camera freezes", 18.0, 3.0),
                        Fault("companion link drops", 28.0, 5.0),
-                       Fault("GPS glitch", 40.0, 5.0)]
+                       Fault("GPS glitch", 40.0, 5.0),
+                       Fault("GPS lost", 52.0, 10.0)]
         self.t0_wall: float | None = None
 
     def __call__(self, c: RunControl) -> None:
@@ -87,12 +90,16 @@ class FaultHook:
             self.tap.cut(f.duration_s)
         elif f.name == "GPS glitch":
             c.operator.set_param("SIM_GPS1_GLTCH_Y", GLITCH_EAST_DEG)
+        elif f.name == "GPS lost":
+            c.operator.set_param("SIM_GPS1_ENABLE", 0.0)
 
     def _end(self, f: Fault, c: RunControl) -> None:
         if f.name == "operator takes over":
             c.engage = True  # the operator engages GUIDED again
         elif f.name == "GPS glitch":
             c.operator.set_param("SIM_GPS1_GLTCH_Y", 0.0)
+        elif f.name == "GPS lost":
+            c.operator.set_param("SIM_GPS1_ENABLE", 1.0)
 
 
 def _lane(xte_m: float, spacing: float) -> int:
@@ -214,8 +221,8 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     reexec_in_private_network()
-    sc = Scenario(level="moderate", distance_m=40.0, start_offset_m=0.05,
-                  start_heading_deg=5.0, max_time_s=90.0)
+    sc = Scenario(level="moderate", distance_m=60.0, start_offset_m=0.05,
+                  start_heading_deg=5.0, max_time_s=110.0)
     with SitlProcess(SitlConfig()) as sitl:
         tap = LinkTap(("127.0.0.1", sitl.config.port(0))).start()
         hook = FaultHook(tap)

@@ -60,6 +60,8 @@ OUTPUTS = ("attitude", "turn-rate", "velocity", "px4")
 #: honours 5 Hz: a mode change is seen within 0.2 s).
 STREAMS_HZ = {
     mav.MAVLINK_MSG_ID_HEARTBEAT: 5.0,
+    mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 5.0,
+    mav.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
     mav.MAVLINK_MSG_ID_ATTITUDE: 20.0,
     mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 20.0,
     mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
@@ -164,6 +166,11 @@ class VehicleState:
     ve_m_s: float = 0.0
     position_t_s: float | None = None
     groundspeed_m_s: float | None = None
+    #: What the autopilot says of its position estimate: EKF_STATUS_REPORT flags and
+    #: GPS_RAW_INT fix type (None until reported; a vehicle that reports neither is
+    #: taken at its word).
+    ekf_flags: int | None = None
+    gps_fix_type: int | None = None
     wp_speed_m_s: float | None = None
     boot_ms: int | None = None
     last_message_s: float | None = None
@@ -187,6 +194,19 @@ class VehicleState:
         if self.autopilot == mav.MAV_AUTOPILOT_PX4:
             return (self.custom_mode >> 16) & 0xFF == PX4_MAIN_MODE_OFFBOARD
         return self.custom_mode == ROVER_GUIDED
+
+    @property
+    def position_trusted(self) -> bool:
+        """The local position can be believed: the EKF has an absolute horizontal
+        position and velocity, is not holding a constant position nor flagging a GPS
+        glitch, and the GPS has a 3D fix. A GPS that drops out makes the EKF dead-reckon
+        and, on ArduPilot, fall back to DCM: the position then drifts metres."""
+        good = mav.ESTIMATOR_POS_HORIZ_ABS | mav.ESTIMATOR_VELOCITY_HORIZ
+        bad = mav.ESTIMATOR_CONST_POS_MODE | mav.ESTIMATOR_GPS_GLITCH
+        ekf_ok = self.ekf_flags is None or (self.ekf_flags & good == good
+                                            and not self.ekf_flags & bad)
+        gps_ok = self.gps_fix_type is None or self.gps_fix_type >= mav.GPS_FIX_TYPE_3D_FIX
+        return ekf_ok and gps_ok
 
     def pose(self) -> tuple[float, float, float] | None:
         """(north_m, east_m, yaw_deg) once position and attitude are known."""
@@ -407,6 +427,10 @@ class MavLink:
                             (v.north_m, v.east_m, v.vn_m_s, v.ve_m_s))
         elif kind == "VFR_HUD":
             v.groundspeed_m_s = float(msg.groundspeed)
+        elif kind == "EKF_STATUS_REPORT":
+            v.ekf_flags = int(msg.flags)
+        elif kind == "GPS_RAW_INT":
+            v.gps_fix_type = int(msg.fix_type)
         elif kind == "PARAM_VALUE":
             name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
             name = name.rstrip("\x00")

@@ -199,6 +199,7 @@ class Companion:
         self._lane_restores = 0
         self._halted: str | None = None
         self._position_jumps = 0
+        self._position_trusted = True
         t = self.clock.now()
         self._next_heartbeat = t
         self._last_turn_t = t
@@ -231,10 +232,16 @@ class Companion:
 
     def _pose(self, at_s: float | None = None) -> VehiclePose | None:
         """The vehicle's pose at ``at_s`` (a frame's capture; None = the newest), if the
-        autopilot reported its attitude and position just now."""
+        autopilot reported its attitude and position just now and says its position can
+        be believed (else guidance steers by vision alone)."""
         v = self.link.vehicle
         now = self.clock.now()
-        if v.position_t_s is None or v.attitude_t_s is None or \
+        if v.position_trusted != self._position_trusted:
+            self._position_trusted = v.position_trusted
+            self.telemetry.announce("PADDYPILOT POSITION OK: TRACKING THE LANE LINE"
+                                    if v.position_trusted else
+                                    "PADDYPILOT POSITION UNTRUSTED: VISION ONLY", "warning")
+        if v.position_t_s is None or v.attitude_t_s is None or not v.position_trusted or \
                 now - min(v.position_t_s, v.attitude_t_s) > POSE_FRESH_S:
             return None
         return v.latest() if at_s is None else v.pose_at(at_s)

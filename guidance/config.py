@@ -147,7 +147,10 @@ class GuidanceConfig:
     line_offset_walk_m, line_direction_walk_deg : float
         Process noise (random walk per square-root second) of the lane line tracked in
         the autopilot's local frame when the pose is known: how fast the EKF's position
-        and heading may drift against the rows, and the rows may curve.
+        and heading may drift against the rows, and the rows may curve. The EKF is
+        trusted for the motion between frames, vision for where the lane is: an EKF
+        that a GPS glitch drags sideways at 0.2-0.3 m/s (measured on SITL) must not
+        carry the line with it, so vision re-places it within a couple of frames.
     making_way_m_s : float
         Above this speed along its heading the vehicle counts as making way, with
         steerage enough to hold a lane: the lane it is in then is committed to (before,
@@ -213,7 +216,7 @@ class GuidanceConfig:
     heading_noise_deg: float = 1.0
     xte_accel_m_s2: float = 0.3
     heading_accel_deg_s2: float = 30.0
-    line_offset_walk_m: float = 0.02
+    line_offset_walk_m: float = 0.1
     line_direction_walk_deg: float = 0.5
     making_way_m_s: float = 0.4
     current_time_constant_s: float = 2.0

@@ -256,11 +256,10 @@ class GuidanceFilter:
                 return self._estimate(t_s, pose, RowState.TRACKING, m.confidence, True, False)
             state = RowState.LOST if self._ever else RowState.SEARCHING
             return self._estimate(t_s, pose, state, 0.0, False, False)
-        if self.model.line and pose is None:
-            usable = False
-        if not self.model.line and pose is not None and usable:
-            # The pose has come (the first frames may precede it): track the line from
-            # here on, started on this measurement.
+        if self.model.line != (pose is not None) and usable:
+            # The pose came (the first frames may precede it), or went (the autopilot no
+            # longer trusts its position): track with what there is, from this
+            # measurement on. Without a pose that is vision alone.
             assert m is not None
             self._start(m, t_s, pose)
             return self._estimate(t_s, pose, RowState.TRACKING, m.confidence, True, False)

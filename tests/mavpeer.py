@@ -84,7 +84,8 @@ class Rig:
         self.log = TelemetryLog(self.log_path, {"test": True})
         self.comp = Companion(self.run, ImageFolderSource(frames / "rows", fps=30, loop=True),
                               self.link, synthetic_camera(),
-                              guidance=GuidanceConfig(lost_after_s=0.5), log=self.log)
+                              guidance=GuidanceConfig(lost_after_s=0.5, coast_seen_rows_s=0.5),
+                              log=self.log)
 
     def spin(self, seconds):
         end = time.monotonic() + seconds
