@@ -21,6 +21,8 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
+import numpy as np
+
 from paddypilot.guidance.camera import CameraModel
 from paddypilot.guidance.config import GuidanceConfig
 from paddypilot.guidance.control import Controller, SteeringCommand, desired_speed
@@ -35,6 +37,10 @@ LANE_LOCK_TOLERANCE = 0.3
 ROWS_END_FRAMES = 9
 #: Consecutive poses further apart than this (s) are not compared for a position jump.
 POSE_JUMP_WINDOW_S = 0.5
+#: The current across the lane is estimated from the rate of the cross-track error over
+#: this long a window of measurements (s): long enough to average the detector's noise,
+#: short enough to follow the boat's own swing.
+CURRENT_WINDOW_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -112,6 +118,7 @@ class Guidance:
         self.current_across_m_s = 0.0  # the water's drift across the lane (to its right)
         self._current_t0: float | None = None
         self._current_t: float | None = None
+        self._current_window: deque[tuple[float, float]] = deque()
         self._rows_ends: deque[tuple[float, float]] = deque(maxlen=ROWS_END_FRAMES)
         self._rows_direction_deg = 0.0
         self._rows_end_t = -math.inf
@@ -265,6 +272,8 @@ class Guidance:
             if self.config.lane_memory_s > 0:
                 self.lane = LaneLine.from_estimate(pose, est.heading_err_deg, est.xte_m, t_s)
             self._note_rows_end(t_s, pose, est.heading_err_deg, m.seen_ahead_m)
+        if est.accepted and m is not None:
+            self._update_current(t_s, m, pose)
         return self._output(m, est, pose)
 
     def tick(self, t_s: float, pose: VehiclePose | None = None) -> GuidanceOutput:
@@ -349,22 +358,33 @@ class Guidance:
                        for n, e in self._rows_ends)
         return along[len(along) // 2]
 
-    def _update_current(self, t_s: float, pose: VehiclePose | None) -> None:
-        """Estimate the water's drift across the lane, c = v . n - (v . f) sin(psi - theta):
-        the part of the vehicle's sideways motion over the lane that its heading does not
-        explain (v the velocity over ground, n and f the lane's normal and direction,
-        psi - theta the heading against the lane). At rest it is the drift itself, so the
-        boat heads into a current before it makes way. Averaged over a growing window at
-        first, then low-passed with ``current_time_constant_s``."""
-        line = self.filter.line
-        if pose is None or line is None:
+    def _update_current(self, t_s: float, m: Measurement, pose: VehiclePose | None) -> None:
+        """Estimate the water's drift across the lane from what the camera sees,
+        c = -de/dt + u sin(h): the part of the vehicle's sideways motion over the lane
+        (minus the rate of the cross-track error e) that its heading error h at speed u
+        does not explain. At rest it is the drift itself, so the boat heads into a
+        current before it makes way. The rate is the least-squares slope of the last
+        ``CURRENT_WINDOW_S`` of accepted measurements: vision, not the EKF's velocity,
+        which a GPS glitch drags across the lane (the boat then crabbed over a row).
+        Averaged over a growing window at first, then low-passed with
+        ``current_time_constant_s``."""
+        w = self._current_window
+        s = self.config.row_spacing_m
+        if w and abs(m.xte_m - w[-1][1]) > 0.5 * s:
+            w.clear()  # another lane's centre: the rate across the jump is no drift
+        w.append((t_s, m.xte_m))
+        while w and t_s - w[0][0] > CURRENT_WINDOW_S:
+            w.popleft()
+        if len(w) < 3 or t_s - w[0][0] < 0.3 * CURRENT_WINDOW_S:
             return
-        theta = math.radians(line.theta_deg)
-        psi = math.radians(pose.yaw_deg)
-        v = (pose.vn_m_s, pose.ve_m_s)
-        across = -v[0] * math.sin(theta) + v[1] * math.cos(theta)
-        forward = v[0] * math.cos(psi) + v[1] * math.sin(psi)
-        sample = across - forward * math.sin(psi - theta)
+        t = np.array([p[0] for p in w])
+        e = np.array([p[1] for p in w])
+        t -= t.mean()
+        rate = float(t @ (e - e.mean()) / (t @ t))
+        # Without a pose the speed it was told to go stands in for the speed it goes.
+        u = pose.forward_speed_m_s if pose is not None else \
+            self._last.command.speed_m_s if self._last is not None else 0.0
+        sample = -rate + u * math.sin(math.radians(m.heading_err_deg))
         if self._current_t0 is None:
             self._current_t0 = self._current_t = t_s
             self.current_across_m_s = sample
@@ -384,7 +404,6 @@ class Guidance:
 
     def _output(self, m: Measurement | None, est: Estimate, pose: VehiclePose | None
                 ) -> GuidanceOutput:
-        self._update_current(est.t_s, pose)
         left = self._rows_left(est.t_s, pose)
         if left is not None and self.lane_committed and left <= self._stopping_m(pose):
             self.finished = True  # stays stopped here until the operator takes over

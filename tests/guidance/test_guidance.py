@@ -432,12 +432,17 @@ def test_a_cross_current_is_measured_at_rest_and_headed_into():
     u = out.command.speed_m_s
     assert out.crab_deg == pytest.approx(-math.degrees(math.asin(0.15 / u)), abs=0.2)
     # Under way at 0.8 m/s heading 10.8 deg left, going straight north: nothing more.
-    crab = math.radians(out.crab_deg)
-    moving = VehiclePose(2.0, 0.0, out.crab_deg, vn_m_s=0.8 * math.cos(crab) + 0.0,
-                         ve_m_s=0.8 * math.sin(crab) + 0.15)
+    # The camera sees the lane still; the EKF's velocity, dragged by a GPS glitch, says
+    # it slides east at 0.5 m/s more: vision decides the current (from the EKF's
+    # velocity it would be 0.65 m/s); only the speed along the heading, u, is the EKF's.
+    he = math.degrees(math.asin(0.15 / 0.8))
+    glitching = VehiclePose(2.0, 0.0, -he, vn_m_s=0.8 * math.cos(math.radians(he)),
+                            ve_m_s=0.0 + 0.5)
     for k in range(40):
-        g._update_current(2.0 + 0.1 * k, moving)
-    assert g.current_across_m_s == pytest.approx(0.15, abs=0.01)
+        g.step(2.0 + 0.1 * k, Measurement(he, 0.0, 0.3, 0.9, {}), glitching)
+    u = glitching.forward_speed_m_s
+    assert g.current_across_m_s == pytest.approx(u * math.sin(math.radians(he)), abs=0.005)
+    assert g.current_across_m_s == pytest.approx(0.15, abs=0.03)
 
 
 def test_the_lane_follows_a_drifting_boat_until_it_makes_way():
