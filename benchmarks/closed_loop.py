@@ -80,21 +80,33 @@ def main() -> int:
     ap.add_argument("--sitl-param", action="append", default=[],
                     help="SIM_NAME=VALUE for SITL's world (repeat)")
     ap.add_argument("--out", type=Path, default=Path("out/closed_loop"))
+    ap.add_argument("--from-results", type=Path, metavar="RESULTS_JSON",
+                    help="print the table of an earlier run's results.json, run nothing")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     cases = [(lv, c, r) for lv in args.levels for c in args.currents
              for r in range(args.repeats)]
-    with ThreadPoolExecutor(args.jobs) as pool:
-        extra = [f"--sitl-param={p}" for p in args.sitl_param]
-        results = list(pool.map(lambda k: run_case(args.autopilot, *k, args.out,
-                                                   args.distance, args.config, extra,
-                                                   args.speed), cases))
-    (args.out / "results.json").write_text(json.dumps(results, indent=1))
-    print(f"{args.autopilot}: worst of {args.repeats} per case")
+    if args.from_results is not None:
+        results = json.loads(args.from_results.read_text())
+    else:
+        with ThreadPoolExecutor(args.jobs) as pool:
+            extra = [f"--sitl-param={p}" for p in args.sitl_param]
+            results = list(pool.map(lambda k: run_case(args.autopilot, *k, args.out,
+                                                       args.distance, args.config, extra,
+                                                       args.speed), cases))
+        (args.out / "results.json").write_text(json.dumps(results, indent=1))
+    return 1 if print_table(results, args.autopilot, args.repeats) else 0
+
+
+def print_table(results: list[dict], autopilot: str, repeats: int) -> int:
+    """The worst of the repeats per case; returns how many cases missed a target."""
+    print(f"{autopilot}: worst of {repeats} per case")
     print("level     current  rms cm  max cm  in lane  past end m  misses")
     failed = 0
-    for lv in args.levels:
-        for c in args.currents:
+    levels = list(dict.fromkeys(s["level"] for s in results))
+    currents = list(dict.fromkeys(s["current"] for s in results))
+    for lv in levels:
+        for c in currents:
             runs = [s for s in results if s["level"] == lv and s["current"] == c]
             ok = [s for s in runs if "error" not in s]
             misses = sorted({m for s in runs for m in verdict(s)})
@@ -108,8 +120,7 @@ def main() -> int:
             print(f"{lv:<9} {c:+5.2f}  {100 * worst('rms_xte_m'):6.1f}  "
                   f"{100 * worst('max_xte_m'):6.1f}  {100 * lane:6.1f} %  "
                   f"{worst('stopped_past_end_m'):9.2f}   {','.join(misses) or '-'}")
-    return 1 if failed else 0
-
+    return failed
 
 if __name__ == "__main__":
     raise SystemExit(main())

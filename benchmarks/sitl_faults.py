@@ -140,6 +140,8 @@ def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict
     t0 = hook.t0_wall or 0.0
     spacing = summary["scenario"]["row_spacing_m"]
     t = [x - t0 for x in track.t]
+    # Where the boat really was (SIMSTATE) decides its lane; the EKF's view where not.
+    xte = [tx if tx is not None else ex for tx, ex in zip(truth_xte, track.xte, strict=True)]
     rows = []
     for i, f in enumerate(hook.faults):
         nxt = hook.faults[i + 1].at_s if i + 1 < len(hook.faults) else f.at_s + 15.0
@@ -172,9 +174,9 @@ def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict
             "speed_along_m_s": speeds,
             "setpoints_while_forbidden": len(forbidden),
             "setpoints_in_the_news_window": len(sent_while_not_guided) - len(forbidden),
-            "lane_before": _lane(sum(track.xte[k] for k in before) / len(before), spacing)
+            "lane_before": _lane(sum(xte[k] for k in before) / len(before), spacing)
             if before else None,
-            "lane_after": _lane(sum(track.xte[k] for k in after) / len(after), spacing)
+            "lane_after": _lane(sum(xte[k] for k in after) / len(after), spacing)
             if after else None,
         })
     lines = log_path.read_text().splitlines()
@@ -201,7 +203,10 @@ def misses(r: dict[str, Any]) -> list[str]:
             out.append(f"{f['fault']}: no reaction")
         worst = f["worst_true_xte_m"] if f["worst_true_xte_m"] is not None else \
             f["worst_xte_m"]
-        if worst is not None and abs(worst) >= 0.15:
+        # Out of the lane it was in before the fault (half a spacing from its centre).
+        spacing = r["run"]["scenario"]["row_spacing_m"]
+        lane_centre = (f["lane_before"] or 0) * spacing
+        if worst is not None and abs(worst - lane_centre) >= 0.5 * spacing:
             out.append(f"{f['fault']}: out of the lane ({worst} m)")
         if f["lane_before"] != f["lane_after"]:
             out.append(f"{f['fault']}: lane {f['lane_before']} -> {f['lane_after']}")
