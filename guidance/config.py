@@ -156,9 +156,12 @@ class GuidanceConfig:
         steerage enough to hold a lane: the lane it is in then is committed to (before,
         a boat drifting in a current follows the lane it drifts into), and the
         cross-track integral runs only then (a boat held at rest must not wind it up).
-    current_time_constant_s : float
-        Low-pass time constant of the estimated current across the lane (a current
-        changes slowly); the boat heads into it by asin(current / speed).
+    current_walk_m_s, sway_noise_m_s : float
+        The current across the lane is observed from the camera (``guidance.current``):
+        how fast it may change (random walk, m/s per square-root second: a boat at rest
+        drifts with the wind more than under way), and the sideways velocity its model
+        does not explain (sideslip, gusts; white, m/s per square-root hertz). The boat
+        heads into it by asin(current / speed).
     max_crab_deg : float
         Largest angle the boat heads into a current.
     control_law : {"los", "stanley", "pure_pursuit"}
@@ -219,7 +222,8 @@ class GuidanceConfig:
     line_offset_walk_m: float = 0.1
     line_direction_walk_deg: float = 0.5
     making_way_m_s: float = 0.4
-    current_time_constant_s: float = 2.0
+    current_walk_m_s: float = 0.02
+    sway_noise_m_s: float = 0.03
     max_crab_deg: float = 25.0
     control_law: Literal["los", "stanley", "pure_pursuit"] = "los"
     los_lookahead_m: float = 1.4
@@ -244,7 +248,7 @@ class GuidanceConfig:
                     "coast_seen_rows_s", "stop_decel_m_s2", "position_jump_m", "gate_sigma",
                     "xte_noise_m", "heading_noise_deg", "xte_accel_m_s2",
                     "heading_accel_deg_s2", "line_offset_walk_m", "line_direction_walk_deg",
-                    "current_time_constant_s", "los_lookahead_m", "stanley_gain",
+                    "current_walk_m_s", "sway_noise_m_s", "los_lookahead_m", "stanley_gain",
                     "stanley_softening_m_s",
                     "pursuit_lookahead_s", "pursuit_min_lookahead_m",
                     "heading_time_constant_s", "max_heading_change_deg",

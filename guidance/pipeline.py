@@ -21,11 +21,10 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
-import numpy as np
-
 from paddypilot.guidance.camera import CameraModel
 from paddypilot.guidance.config import GuidanceConfig
 from paddypilot.guidance.control import Controller, SteeringCommand, desired_speed
+from paddypilot.guidance.current import CurrentObserver
 from paddypilot.guidance.filter import Estimate, GuidanceFilter
 from paddypilot.guidance.measurement import GroundLine, Measurement, RowLike, measure, project_row
 from paddypilot.guidance.tracker import VehiclePose
@@ -37,10 +36,6 @@ LANE_LOCK_TOLERANCE = 0.3
 ROWS_END_FRAMES = 9
 #: Consecutive poses further apart than this (s) are not compared for a position jump.
 POSE_JUMP_WINDOW_S = 0.5
-#: The current across the lane is estimated from the rate of the cross-track error over
-#: this long a window of measurements (s): long enough to average the detector's noise,
-#: short enough to follow the boat's own swing.
-CURRENT_WINDOW_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -116,9 +111,9 @@ class Guidance:
         self.finished = False  # it came to the end of the rows
         self.crab_deg = 0.0  # heading minus course the command allows for
         self.current_across_m_s = 0.0  # the water's drift across the lane (to its right)
-        self._current_t0: float | None = None
-        self._current_t: float | None = None
-        self._current_window: deque[tuple[float, float]] = deque()
+        c = self.config
+        self._current = CurrentObserver(c.xte_noise_m, c.sway_noise_m_s, c.current_walk_m_s,
+                                        lane_jump_m=0.5 * c.row_spacing_m)
         self._rows_ends: deque[tuple[float, float]] = deque(maxlen=ROWS_END_FRAMES)
         self._rows_direction_deg = 0.0
         self._rows_end_t = -math.inf
@@ -359,41 +354,11 @@ class Guidance:
         return along[len(along) // 2]
 
     def _update_current(self, t_s: float, m: Measurement, pose: VehiclePose | None) -> None:
-        """Estimate the water's drift across the lane from what the camera sees,
-        c = -de/dt + u sin(h): the part of the vehicle's sideways motion over the lane
-        (minus the rate of the cross-track error e) that its heading error h at speed u
-        does not explain. At rest it is the drift itself, so the boat heads into a
-        current before it makes way. The rate is the least-squares slope of the last
-        ``CURRENT_WINDOW_S`` of accepted measurements: vision, not the EKF's velocity,
-        which a GPS glitch drags across the lane (the boat then crabbed over a row).
-        Averaged over a growing window at first, then low-passed with
-        ``current_time_constant_s``."""
-        w = self._current_window
-        s = self.config.row_spacing_m
-        if w and abs(m.xte_m - w[-1][1]) > 0.5 * s:
-            w.clear()  # another lane's centre: the rate across the jump is no drift
-        w.append((t_s, m.xte_m))
-        while w and t_s - w[0][0] > CURRENT_WINDOW_S:
-            w.popleft()
-        if len(w) < 3 or t_s - w[0][0] < 0.3 * CURRENT_WINDOW_S:
-            return
-        t = np.array([p[0] for p in w])
-        e = np.array([p[1] for p in w])
-        t -= t.mean()
-        rate = float(t @ (e - e.mean()) / (t @ t))
+        """Feed the current observer an accepted measurement (see ``guidance.current``)."""
         # Without a pose the speed it was told to go stands in for the speed it goes.
         u = pose.forward_speed_m_s if pose is not None else \
             self._last.command.speed_m_s if self._last is not None else 0.0
-        sample = -rate + u * math.sin(math.radians(m.heading_err_deg))
-        if self._current_t0 is None:
-            self._current_t0 = self._current_t = t_s
-            self.current_across_m_s = sample
-            return
-        dt = max(t_s - (self._current_t or t_s), 0.0)
-        self._current_t = t_s
-        a = max(1.0 - math.exp(-dt / self.config.current_time_constant_s),
-                dt / max(t_s - self._current_t0, 1e-9))
-        self.current_across_m_s += min(a, 1.0) * (sample - self.current_across_m_s)
+        self.current_across_m_s = self._current.update(t_s, m.xte_m, m.heading_err_deg, u)
 
     def _crab_deg(self, speed_m_s: float) -> float:
         """Heading into the current so that the course runs along the lane:

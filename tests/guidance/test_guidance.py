@@ -425,10 +425,11 @@ def test_a_cross_current_is_measured_at_rest_and_headed_into():
     # while it has no way on: it must head left of the lane by asin(0.15 / 0.8).
     cfg = GuidanceConfig(cruise_speed_m_s=0.8)
     g = Guidance(SynthCamera().model(640, 480), cfg)
-    for k in range(20):
+    for k in range(30):
         pose = VehiclePose(0.0, 0.015 * k, 0.0, vn_m_s=0.0, ve_m_s=0.15)
-        out = g.step(0.1 * k, Measurement(0.0, -0.015 * k, 0.3, 0.9, {}), pose)
-    assert g.current_across_m_s == pytest.approx(0.15, abs=1e-6)
+        out = g.step(0.1 * k, Measurement(0.0, -0.015 * k + 0.3 * (k > 15), 0.3, 0.9, {}),
+                     pose)  # drifting over a row after 1.5 s: the same water
+    assert g.current_across_m_s == pytest.approx(0.15, abs=0.005)
     u = out.command.speed_m_s
     assert out.crab_deg == pytest.approx(-math.degrees(math.asin(0.15 / u)), abs=0.2)
     # Under way at 0.8 m/s heading 10.8 deg left, going straight north: nothing more.
@@ -439,7 +440,7 @@ def test_a_cross_current_is_measured_at_rest_and_headed_into():
     glitching = VehiclePose(2.0, 0.0, -he, vn_m_s=0.8 * math.cos(math.radians(he)),
                             ve_m_s=0.0 + 0.5)
     for k in range(40):
-        g.step(2.0 + 0.1 * k, Measurement(he, 0.0, 0.3, 0.9, {}), glitching)
+        g.step(3.0 + 0.1 * k, Measurement(he, 0.0, 0.3, 0.9, {}), glitching)
     u = glitching.forward_speed_m_s
     assert g.current_across_m_s == pytest.approx(u * math.sin(math.radians(he)), abs=0.005)
     assert g.current_across_m_s == pytest.approx(0.15, abs=0.03)

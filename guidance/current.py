@@ -1,0 +1,84 @@
+"""The water's current across the lane, observed from what the camera sees.
+
+A boat in a cross current moves sideways over the lane faster or slower than its heading
+explains. With ``e`` the cross-track error (positive: the lane centre to the right of
+the boat), ``h`` the heading error (positive: the lane points right of the bow), ``u``
+the speed along the heading and ``c`` the current across the lane (to its right)::
+
+    de/dt = u sin(h) - c
+
+A two-state Kalman filter on x = (e, c) takes u sin(h) as its input and the measured
+``e`` as its observation, with ``c`` a random walk. The rate and the input are thus
+compared at the same instant (a slope fitted over a window lags the boat's own swing
+and read a turn as a current), and neither the EKF's position nor its velocity enters:
+a GPS glitch that drags both across the lane (measured on SITL) is no current.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class CurrentObserver:
+    """Kalman filter of the cross-track error and the current across the lane.
+
+    Parameters
+    ----------
+    xte_noise_m : float
+        Standard deviation of a measured cross-track error, m.
+    sway_noise_m_s : float
+        Sideways velocity the model does not explain (sideslip in a turn, gusts, the
+        heading error's noise), as white noise: m/s per square-root hertz.
+    current_walk_m_s : float
+        How fast the current may change (random walk), m/s per square-root second. A boat
+        at rest drifts with the wind more than under way: it must follow that change
+        over a few seconds.
+    lane_jump_m : float
+        A measurement this far from the prediction is another lane's centre: the
+        cross-track state jumps to it and the current is kept.
+    """
+
+    xte_noise_m: float
+    sway_noise_m_s: float
+    current_walk_m_s: float
+    lane_jump_m: float
+    current_m_s: float = 0.0
+    _x: np.ndarray | None = field(default=None, repr=False)
+    _p: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)), repr=False)
+    _t_s: float = field(default=0.0, repr=False)
+    _input_m_s: float = field(default=0.0, repr=False)
+
+    #: Initial uncertainty of the current, m/s: nothing is known of the water at first.
+    INITIAL_CURRENT_SD_M_S = 0.3
+
+    def update(self, t_s: float, xte_m: float, heading_err_deg: float,
+               speed_m_s: float) -> float:
+        """Take one measurement (time s, cross-track error m, heading error deg, speed
+        along the heading m/s); return the current across the lane, m/s."""
+        u_sin_h = speed_m_s * math.sin(math.radians(heading_err_deg))
+        r = self.xte_noise_m ** 2
+        if self._x is None:
+            self._x = np.array([xte_m, 0.0])
+            self._p = np.diag([r, self.INITIAL_CURRENT_SD_M_S ** 2])
+            self._t_s, self._input_m_s = t_s, u_sin_h
+            return self.current_m_s
+        dt = max(t_s - self._t_s, 0.0)
+        # Predict: the input held over the interval since the last measurement.
+        f = np.array([[1.0, -dt], [0.0, 1.0]])
+        x = f @ self._x + np.array([self._input_m_s * dt, 0.0])
+        q = np.diag([self.sway_noise_m_s ** 2 * dt, self.current_walk_m_s ** 2 * dt])
+        p = f @ self._p @ f.T + q
+        if abs(xte_m - x[0]) > self.lane_jump_m:
+            x[0] = xte_m  # the neighbouring lane's centre: same water, new reference
+        # Correct with the measured cross-track error (observation matrix [1, 0]).
+        s = p[0, 0] + r
+        k = p[:, 0] / s
+        x = x + k * (xte_m - x[0])
+        p = p - np.outer(k, p[0, :])
+        self._x, self._p, self._t_s, self._input_m_s = x, p, t_s, u_sin_h
+        self.current_m_s = float(x[1])
+        return self.current_m_s
