@@ -101,7 +101,7 @@ def main() -> int:
 def print_table(results: list[dict], autopilot: str, repeats: int) -> int:
     """The worst of the repeats per case; returns how many cases missed a target."""
     print(f"{autopilot}: worst of {repeats} per case")
-    print("level     current  rms cm  max cm  in lane  past end m  misses")
+    print("level     current  rms cm  max cm  in lane  past end m  lanes  misses")
     failed = 0
     levels = list(dict.fromkeys(s["level"] for s in results))
     currents = list(dict.fromkeys(s["current"] for s in results))
@@ -117,9 +117,12 @@ def print_table(results: list[dict], autopilot: str, repeats: int) -> int:
                 return max(vals) if vals else float("nan")
 
             lane = min((s["in_lane_fraction"] for s in ok), default=float("nan"))
+            # The lanes followed, from the one it started in (a boat carried over a row
+            # before it had steerage keeps the lane it is in then).
+            lanes = ",".join(f"{k:+d}" for k in sorted({s.get("lane_followed", 0) for s in ok}))
             print(f"{lv:<9} {c:+5.2f}  {100 * worst('rms_xte_m'):6.1f}  "
                   f"{100 * worst('max_xte_m'):6.1f}  {100 * lane:6.1f} %  "
-                  f"{worst('stopped_past_end_m'):9.2f}   {','.join(misses) or '-'}")
+                  f"{worst('stopped_past_end_m'):9.2f}  {lanes:>5}  {','.join(misses) or '-'}")
     return failed
 
 if __name__ == "__main__":

@@ -151,23 +151,29 @@ class Track:
 
 def summarise(track: Track, comp: Companion, placement: FieldPlacement, sc: Scenario,
               wall_s: float, sim_s: float) -> dict[str, Any]:
-    """The run's figures. Lane keeping counts from the rows' acquisition (tracked while
-    making way: the lane the boat is in then is the one it must keep, which a boat that
-    drifted before it had steerage may have changed; ``lane_at_acquisition`` says by
-    how many lanes) until guidance first stops the boat (at the end of the rows, or
-    where it lost them: then the boat has not reached the end); RMS and max after
-    ``SETTLE_DISTANCE_M`` of that."""
+    """The run's figures, from the rows' acquisition until guidance first stops the
+    boat (at the end of the rows, or where it lost them: then the boat has not reached
+    the end); RMS and max after ``SETTLE_DISTANCE_M`` of that.
+
+    Lane keeping is judged against the lane the boat followed (where it was once
+    settled): a boat that drifted over a row before it had steerage keeps the lane it
+    is in then (see ``Guidance.lock_lane``). ``lane_at_acquisition`` and
+    ``lane_followed`` say how many lanes from the one it started in; a boat carried over
+    a row and back during the acquisition shows in ``in_lane_fraction``."""
     along, xte, t = np.asarray(track.along), np.asarray(track.xte), np.asarray(track.t)
     guiding = np.asarray(track.guiding, bool)
+    spacing = placement.row_spacing_m
     acquired = comp.acquired_at_s
     after = t >= acquired if acquired is not None else np.zeros(len(t), bool)
-    lane = round(float(xte[after][0]) / placement.row_spacing_m) if after.any() else 0
-    xte = xte - lane * placement.row_spacing_m
     stopped = np.flatnonzero(after & ~guiding)
     until = t[stopped[0]] if len(stopped) else math.inf
     window = after & (t < until) & (along >= 0) & (along <= placement.row_length_m)
     start = along[window][0] if window.any() else 0.0
     settled = window & (along - start >= SETTLE_DISTANCE_M)
+    lane_acquired = round(float(xte[after][0]) / spacing) if after.any() else 0
+    lane = round(float(np.median(xte[settled])) / spacing) if settled.any() \
+        else lane_acquired
+    xte = xte - lane * spacing
     half_lane = placement.row_spacing_m / 2
     lat = np.asarray(comp.counters.latency_ms)
     c = comp.counters
@@ -189,7 +195,8 @@ def summarise(track: Track, comp: Companion, placement: FieldPlacement, sc: Scen
         if window.any() else 0.0,
         "acquisition_s": None if acquired is None or comp.commanding_since_s is None
         else acquired - comp.commanding_since_s,
-        "lane_at_acquisition": lane,
+        "lane_at_acquisition": lane_acquired,
+        "lane_followed": lane,
         "detection_rate": comp.frames_with_lane / frames,
         "latency_ms_p50": float(np.percentile(lat, 50)) if len(lat) else None,
         "latency_ms_p95": float(np.percentile(lat, 95)) if len(lat) else None,
