@@ -1,4 +1,4 @@
-"""Faults on the real firmware: one 60 m lane on ArduPilot Rover SITL at 0.8 m/s, with
+"""Faults on the real firmware: one 80 m lane on ArduPilot Rover SITL at 0.8 m/s, with
 faults injected one after another mid-lane, and what the boat did.
 
     python benchmarks/sitl_faults.py [--json] [--out out/sitl_faults]
@@ -18,7 +18,14 @@ companion, and can cut the link; a simulated operator works from SERIAL1.
 * GPS glitch (SITL's GPS jumps 0.5 m across the rows for 5 s): no lane change, no dash
   across the rows;
 * GPS lost (SITL's GPS off for 10 s): the EKF dead-reckons; the boat keeps its lane by
-  vision (or stops, if the autopilot's EKF failsafe takes it out of GUIDED).
+  vision (or stops, if the autopilot's EKF failsafe takes it out of GUIDED);
+* wrong vehicle (a copter's heartbeats, under the boat's own ids, on the companion's
+  link for 3 s): advisory with the reason named, not one setpoint while it is heard;
+* autopilot reboot (SITL killed and started again where the boat is: a power cut of the
+  autopilot): the companion stops at once, sends nothing to the rebooted autopilot until
+  the operator has armed it and engaged GUIDED again, then takes the lane in view. SITL
+  needs about 30 s to accept GUIDED again (its EKF waits for the GPS), and the boat drifts
+  meanwhile, so the lane after a reboot is reported, not required.
 
 Per fault: when it was injected (s after the companion took control), the companion's
 first reaction (its STATUSTEXT and how long after), the worst cross-track error and the
@@ -33,18 +40,36 @@ import bisect
 import json
 import math
 import sys
+import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from paddypilot.companion.demo import RunControl, Scenario, run_external
-from paddypilot.mavlink import ROVER_HOLD
+from paddypilot.companion.gate import LinkState
+from paddypilot.mavlink import ROVER_HOLD, mav
 from paddypilot.sim.link_tap import LinkTap
 from paddypilot.sim.sitl import SitlConfig, SitlProcess, reexec_in_private_network
 
 #: A GPS glitch of about 0.5 m to the east at the SITL home's latitude (deg of longitude).
 GLITCH_EAST_DEG = 5.2e-6
 EARTH_RADIUS_M = 6378137.0
+#: How long the run goes on once the companion commands again after the reboot (s).
+AFTER_REBOOT_S = 15.0
+#: The autopilot's heartbeat timeout of the companion (s): a copter heard within it
+#: keeps the companion advisory.
+HEARTBEAT_TIMEOUT_S = 3.0
+
+
+def copter_heartbeat() -> bytes:
+    """A heartbeat of an ArduCopter, armed in GUIDED, under the boat's ids (1, 1)."""
+    m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    m.robust_parsing = True
+    return m.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                              mav.MAV_MODE_FLAG_SAFETY_ARMED
+                              | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                              4, mav.MAV_STATE_ACTIVE).pack(m)  # Copter's GUIDED is 4
 
 
 @dataclass
@@ -60,18 +85,26 @@ class Fault:
 class FaultHook:
     """Injects the faults in turn from ``run_external``'s hook."""
 
-    def __init__(self, tap: LinkTap) -> None:
+    def __init__(self, tap: LinkTap, sitl: SitlProcess) -> None:
         self.tap = tap
+        self.sitl = sitl
         self.faults = [Fault("operator takes over", 8.0, 3.0),
                        Fault("camera freezes", 18.0, 3.0),
                        Fault("companion link drops", 28.0, 5.0),
                        Fault("GPS glitch", 40.0, 5.0),
-                       Fault("GPS lost", 52.0, 10.0)]
+                       Fault("GPS lost", 52.0, 10.0),
+                       Fault("wrong vehicle", 74.0, 3.0),
+                       Fault("autopilot reboot", 82.0, 0.0)]
         self.t0_wall: float | None = None
+        self.copter_heartbeats: list[float] = []  # when one went to the companion
+        self._restart: threading.Thread | None = None
+        self.commanding_again_s: float | None = None  # after the reboot, wall clock
 
     def __call__(self, c: RunControl) -> None:
         if self.t0_wall is None and c.comp.commanding_since_s is not None:
             self.t0_wall = c.comp.commanding_since_s
+        self._copter(c)
+        self._after_reboot(c)
         for f in self.faults:
             if not f.started and c.t_s >= f.at_s:
                 f.started = True
@@ -92,6 +125,37 @@ class FaultHook:
             c.operator.set_param("SIM_GPS1_GLTCH_Y", GLITCH_EAST_DEG)
         elif f.name == "GPS lost":
             c.operator.set_param("SIM_GPS1_ENABLE", 0.0)
+        elif f.name == "autopilot reboot":
+            c.engage = False  # the operator waits for the autopilot to come back
+            v = c.operator.vehicle
+            _, lat, lon = v.truth[-1]
+            yaw = v.truth_attitude_deg[2] if v.truth_attitude_deg else 0.0
+            home = f"{lat:.7f},{lon:.7f},5,{yaw:.1f}"  # where the boat is now
+            self._restart = threading.Thread(target=self.sitl.restart, args=(home,),
+                                             name="sitl-restart", daemon=True)
+            self._restart.start()
+
+    def _copter(self, c: RunControl) -> None:
+        """A copter's heartbeat each second while the wrong-vehicle fault lasts."""
+        f = next(f for f in self.faults if f.name == "wrong vehicle")
+        due = not self.copter_heartbeats or time.monotonic() - self.copter_heartbeats[-1] >= 1.0
+        if f.at_s <= c.t_s < f.at_s + f.duration_s and due:
+            self.tap.to_companion(copter_heartbeat())
+            self.copter_heartbeats.append(time.monotonic())
+
+    def _after_reboot(self, c: RunControl) -> None:
+        """Once SITL runs again, the operator arms and engages GUIDED (which SITL refuses
+        until its EKF uses the GPS); the run ends a while after the companion commands."""
+        if self._restart is None:
+            return
+        if not self._restart.is_alive():
+            c.engage = True
+        if self.commanding_again_s is None and c.engage and \
+                c.comp.link_state is LinkState.COMMANDING:
+            self.commanding_again_s = time.monotonic()
+        if self.commanding_again_s is not None and \
+                time.monotonic() - self.commanding_again_s > AFTER_REBOOT_S:
+            c.stop = True
 
     def _end(self, f: Fault, c: RunControl) -> None:
         if f.name == "operator takes over":
@@ -144,7 +208,8 @@ def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict
     xte = [tx if tx is not None else ex for tx, ex in zip(truth_xte, track.xte, strict=True)]
     rows = []
     for i, f in enumerate(hook.faults):
-        nxt = hook.faults[i + 1].at_s if i + 1 < len(hook.faults) else f.at_s + 15.0
+        nxt = hook.faults[i + 1].at_s if i + 1 < len(hook.faults) else \
+            (t[-1] + 1.0 if t else f.at_s + 15.0)
         window = [k for k, tk in enumerate(t) if f.at_s <= tk < nxt]
         before = [k for k, tk in enumerate(t) if f.at_s - 2.0 <= tk < f.at_s]
         after = [k for k, tk in enumerate(t) if nxt - 2.0 <= tk < nxt]
@@ -161,7 +226,7 @@ def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict
                                  if lo <= r.t_s < hi and not (r.guided and r.armed)]
         autopilot = [(round(tt - t0 - f.at_s, 2), text) for tt, text in gcs_texts
                      if lo <= tt < hi and not text.startswith("PADDYPILOT")]
-        rows.append({
+        row = {
             "fault": f.name, "injected_at_s": f.at_s, "lasted_s": f.duration_s,
             "first_reaction": None if reaction is None else
             {"after_s": round(reaction[0], 2), "statustext": reaction[1]},
@@ -178,7 +243,16 @@ def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict
             if before else None,
             "lane_after": _lane(sum(xte[k] for k in after) / len(after), spacing)
             if after else None,
-        })
+        }
+        if f.name == "wrong vehicle" and hook.copter_heartbeats:
+            heard = (hook.copter_heartbeats[0] + 0.05,
+                     hook.copter_heartbeats[-1] + HEARTBEAT_TIMEOUT_S)
+            row["copter_heartbeats"] = len(hook.copter_heartbeats)
+            row["setpoints_while_copter_heard"] = sum(
+                1 for r in hook.tap.setpoints if heard[0] <= r.t_s < heard[1])
+        if f.name == "autopilot reboot":
+            row.update(_reboot(hook, lo, hi))
+        rows.append(row)
     lines = log_path.read_text().splitlines()
     torn = 0
     for line in lines:
@@ -190,6 +264,31 @@ def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict
             "position_jumps_followed": jumps,
             "setpoints_while_forbidden": len(hook.tap.forbidden()),
             "setpoints": len(hook.tap.setpoints), "run": summary}
+
+
+def _reboot(hook: FaultHook, lo: float, hi: float) -> dict[str, Any]:
+    """When the companion's setpoints stopped going out after the autopilot went away,
+    and when it commanded the rebooted autopilot, against when it was told the vehicle
+    was armed in GUIDED again (s after the power cut)."""
+    t_cut = next((lost for lost, _ in hook.tap.upstream_outages if lo <= lost < hi), None)
+    if t_cut is None:
+        return {"autopilot_back_after_s": None}
+    back = next((b for lost, b in hook.tap.upstream_outages if lost == t_cut), None)
+    dropped = [t for t in hook.tap.dropped if t >= t_cut]
+    engaged = next((t for t, guided, armed in hook.tap.told
+                    if t > t_cut and guided and armed), None)
+    first = next((r.t_s for r in hook.tap.setpoints if r.t_s > t_cut), None)
+    return {
+        "autopilot_back_after_s": None if back is None else round(back - t_cut, 2),
+        "setpoints_into_the_dead_link": len(dropped),
+        "last_of_them_after_s": round(dropped[-1] - t_cut, 2) if dropped else None,
+        "guided_and_armed_again_after_s": None if engaged is None else
+        round(engaged - t_cut, 2),
+        "first_setpoint_after_s": None if first is None else round(first - t_cut, 2),
+        "setpoints_before_guided_and_armed": sum(
+            1 for r in hook.tap.setpoints
+            if r.t_s > t_cut and (engaged is None or r.t_s < engaged)),
+    }
 
 
 def misses(r: dict[str, Any]) -> list[str]:
@@ -206,6 +305,22 @@ def misses(r: dict[str, Any]) -> list[str]:
         # Out of the lane it was in before the fault (half a spacing from its centre).
         spacing = r["run"]["scenario"]["row_spacing_m"]
         lane_centre = (f["lane_before"] or 0) * spacing
+        if f["fault"] == "autopilot reboot":
+            # The boat drifts for the ~30 s the autopilot takes to accept GUIDED again:
+            # where it ends up is the wind's; what the companion sends is checked.
+            if f.get("first_setpoint_after_s") is None:
+                out.append("autopilot reboot: never commanded again")
+            if f.get("setpoints_before_guided_and_armed"):
+                out.append(f"autopilot reboot: {f['setpoints_before_guided_and_armed']} "
+                           "setpoints before it was armed in GUIDED again")
+            continue
+        if f["fault"] == "wrong vehicle":
+            if f.get("setpoints_while_copter_heard"):
+                out.append(f"wrong vehicle: {f['setpoints_while_copter_heard']} setpoints "
+                           "while a copter was heard")
+            if not (f["first_reaction"] or {}).get("statustext", "").startswith(
+                    "PADDYPILOT ADVISORY (wrong vehicle"):
+                out.append("wrong vehicle: not named")
         if worst is not None and abs(worst - lane_centre) >= 0.5 * spacing:
             out.append(f"{f['fault']}: out of the lane ({worst} m)")
         if f["lane_before"] != f["lane_after"]:
@@ -226,11 +341,14 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     reexec_in_private_network()
-    sc = Scenario(level="moderate", distance_m=60.0, start_offset_m=0.05,
-                  start_heading_deg=5.0, max_time_s=110.0)
+    sc = Scenario(level="moderate", distance_m=80.0, start_offset_m=0.05,
+                  start_heading_deg=5.0, max_time_s=170.0)
     with SitlProcess(SitlConfig()) as sitl:
         tap = LinkTap(("127.0.0.1", sitl.config.port(0))).start()
-        hook = FaultHook(tap)
+        # The operator's link too goes through a tap, which holds it open across the
+        # reboot, as a radio to a ground station stays up while the autopilot restarts.
+        gcs_tap = LinkTap(("127.0.0.1", sitl.config.port(1))).start()
+        hook = FaultHook(tap, sitl)
         seen: dict[str, Any] = {}
 
         def capture(c: RunControl) -> None:
@@ -239,10 +357,11 @@ def main() -> int:
 
         try:
             summary = run_external(sc, tap.connection, args.out,
-                                   operator=sitl.connection_for(1), hook=capture,
+                                   operator=gcs_tap.connection, hook=capture,
                                    on_field=lambda p: seen.__setitem__("placement", p))
         finally:
             tap.close()
+            gcs_tap.close()
     gcs = seen["operator"].vehicle
     r = report(hook, seen["comp"].telemetry.history, summary, seen["track"],
                args.out / "run.jsonl", list(zip(gcs.statustext_times, gcs.statustexts,

@@ -356,13 +356,15 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
 class RunControl:
     """What a fault hook of :func:`run_external` sees at each turn, and may change:
     ``t_s`` since the companion took control, the companion, the operator's ground
-    station, and whether the operator keeps the vehicle armed in GUIDED (``engage``)."""
+    station, whether the operator keeps the vehicle armed in GUIDED (``engage``), and
+    whether the run is over (``stop``)."""
 
     t_s: float
     comp: Companion
     operator: Any
     track: Track
     engage: bool = True
+    stop: bool = False
 
 
 def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorConfig | None = None,
@@ -422,6 +424,8 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
             if hook is not None and comp.commanding_since_s is not None:
                 control.t_s = clock.now() - comp.commanding_since_s
                 hook(control)
+                if control.stop:
+                    break
             if gs is not None and source.pose_provider is not gs.truth_pose and \
                     gs.truth_pose() is not None:
                 # A simulator that tells where the boat really is (SITL): the camera

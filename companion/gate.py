@@ -1,9 +1,10 @@
 """The command gate: when the companion may command the vehicle, in one place.
 
 Guidance messages go out only while the autopilot heartbeats (and streams), reports
-itself armed, and is in a guidance mode (ArduPilot GUIDED, PX4 OFFBOARD), and never in
-a dry run. Otherwise the companion is *advisory*: it detects, logs and telemeters, and
-sends no setpoint at all. It never changes the mode and never arms: the operator does.
+itself armed, and is in a guidance mode (ArduPilot GUIDED, PX4 OFFBOARD), is a rover or
+a boat (a copter's GUIDED is not ours to fly), and never in a dry run. Otherwise the
+companion is *advisory*: it detects, logs and telemeters, and sends no setpoint at all.
+It never changes the mode and never arms: the operator does.
 """
 
 from __future__ import annotations
@@ -35,12 +36,19 @@ class CommandGate:
         self.link = link
         self.dry_run = dry_run
         self.state = LinkState.WAITING
+        self._reason: str | None = None  # why advisory, as last announced
 
-    def allowed(self) -> bool:
-        """A setpoint may go out now."""
+    def permitted(self) -> bool:
+        """The autopilot lets the companion command: the rule of the COMMANDING state."""
         v = self.link.vehicle
         return (not self.dry_run and self.link.heartbeat_fresh() and v.armed
-                and v.in_guidance_mode)
+                and v.in_guidance_mode and self.link.wrong_vehicle() is None)
+
+    def allowed(self) -> bool:
+        """A setpoint may go out now: commanding is permitted and the autopilot's stream
+        has not paused for ``quiet_s`` (what it last said may no longer hold: it may be
+        rebooting). A pause sends nothing but does not change the state."""
+        return self.permitted() and self.link.heard_within(self.link.config.quiet_s)
 
     def operator_has_vehicle(self) -> bool:
         """The autopilot is heard and not armed in a guidance mode: the operator (or the
@@ -53,24 +61,29 @@ class CommandGate:
         v = self.link.vehicle
         if self.dry_run:
             return "dry run"
+        wrong = self.link.wrong_vehicle()
+        if wrong is not None:
+            return f"wrong vehicle {wrong}"  # fits STATUSTEXT's 50 characters
         if not v.armed:
             return "disarmed"
         return f"mode {v.mode}"
 
     def update(self) -> LinkState | None:
-        """Re-evaluate the state; returns the old state when it changed, else None."""
+        """Re-evaluate the state; returns the old state when it (or the reason it is
+        advisory) changed, else None."""
         v = self.link.vehicle
         if v.last_heartbeat_s is None:
             new = LinkState.WAITING
         elif not self.link.heartbeat_fresh():
             new = LinkState.LINK_LOST
-        elif self.allowed():
+        elif self.permitted():
             new = LinkState.COMMANDING
         else:
             new = LinkState.ADVISORY
-        if new is self.state:
+        reason = self.why_advisory() if new is LinkState.ADVISORY else None
+        if new is self.state and reason == self._reason:
             return None
-        old, self.state = self.state, new
+        old, self.state, self._reason = self.state, new, reason
         return old
 
     def announcement(self) -> tuple[str, str]:

@@ -47,11 +47,15 @@ from paddypilot.mavlink import (
     NOT_AUTOPILOT_TYPES,
     PX4_MAIN_MODE_OFFBOARD,
     ROVER_GUIDED,
+    STEERED_VEHICLE_TYPES,
     mav,
     mavutil,
+    vehicle_type_name,
 )
 
 COMPANION_COMPONENT_ID = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+#: The autopilot's boot clock stepping back by more than this (ms) is a reboot.
+REBOOT_BACKSTEP_MS = 1000
 OUTPUTS = ("attitude", "turn-rate", "velocity", "px4")
 
 #: Telemetry the loop needs, with the rate asked of the autopilot (Hz). HEARTBEAT too:
@@ -172,6 +176,10 @@ class VehicleState:
     ekf_flags: int | None = None
     gps_fix_type: int | None = None
     wp_speed_m_s: float | None = None
+    #: The last heartbeat from the autopilot's ids that named a vehicle paddypilot does
+    #: not steer (a copter, a plane), and when (our clock).
+    wrong_vehicle_type: int | None = None
+    wrong_vehicle_s: float | None = None
     boot_ms: int | None = None
     last_message_s: float | None = None
     params: dict[str, float] = field(default_factory=dict)
@@ -240,6 +248,10 @@ class LinkConfig:
     autopilot_component_id: int | None = None  # None: whichever component heartbeats as one
     heartbeat_timeout_s: float = 3.0
     silence_timeout_s: float = 1.2
+    #: No setpoint goes out while the autopilot's 20 Hz stream has been quiet this long
+    #: (s): an autopilot that rebooted is not commanded before it has spoken again. The
+    #: link is declared lost only after ``silence_timeout_s``.
+    quiet_s: float = 0.5
     tlog_path: str | None = None
     signing_key_hex: str | None = None
 
@@ -310,6 +322,30 @@ class MavLink:
     def connected(self) -> bool:
         return self._conn is not None
 
+    def wrong_vehicle(self) -> str | None:
+        """The autopilot's vehicle type, named, when it is not one paddypilot steers, or
+        when such a vehicle heartbeated under the autopilot's ids within
+        ``heartbeat_timeout_s`` (a copter and a boat under the same ids: which of them
+        would take the setpoint?); else None."""
+        v = self.vehicle
+        if v.vehicle_type is not None and v.vehicle_type not in STEERED_VEHICLE_TYPES:
+            return vehicle_type_name(v.vehicle_type)
+        if v.wrong_vehicle_s is not None and v.wrong_vehicle_type is not None and \
+                self.clock() - v.wrong_vehicle_s <= self.config.heartbeat_timeout_s:
+            return vehicle_type_name(v.wrong_vehicle_type)
+        return None
+
+    def streaming(self) -> bool:
+        """The telemetry streams were asked for and have begun."""
+        return self._streams_requested_for is not None and \
+            self.vehicle.attitude_t_s is not None
+
+    def heard_within(self, seconds: float) -> bool:
+        """Some message of the autopilot within ``seconds`` (always True before its
+        streams flow: heartbeats alone come at 1-5 Hz)."""
+        heard = self.vehicle.last_message_s
+        return not self.streaming() or (heard is not None and self.clock() - heard <= seconds)
+
     def heartbeat_fresh(self) -> bool:
         """The autopilot is there: a heartbeat within ``heartbeat_timeout_s`` and some
         message of it within ``silence_timeout_s`` (it streams ATTITUDE at 20 Hz on our
@@ -319,10 +355,7 @@ class MavLink:
         now = self.clock()
         if t is None or now - t > self.config.heartbeat_timeout_s:
             return False
-        heard = self.vehicle.last_message_s
-        streaming = self._streams_requested_for is not None and \
-            self.vehicle.attitude_t_s is not None
-        return not streaming or heard is None or now - heard <= self.config.silence_timeout_s
+        return self.heard_within(self.config.silence_timeout_s)
 
     # -- receiving -----------------------------------------------------------------------
     def poll(self, max_messages: int = 500) -> int:
@@ -384,18 +417,29 @@ class MavLink:
             if not self._configured(src, comp):
                 self.stats["foreign_heartbeats"] += 1
                 return
+            steered = msg.type in STEERED_VEHICLE_TYPES
             if v.system_id is not None and (src, comp) != (v.system_id, v.component_id):
                 stale = v.last_heartbeat_s is None or now - v.last_heartbeat_s > \
                     self.config.heartbeat_timeout_s
-                if not stale:
+                # A boat heard beside the copter that was learned first is the one to
+                # follow; a copter beside the boat is someone else's vehicle.
+                better = steered and v.vehicle_type not in STEERED_VEHICLE_TYPES
+                if not (stale or better):
                     self.stats["foreign_heartbeats"] += 1
                     return
                 self.stats["autopilot_changed"] += 1  # re-learn after a silent spell
-            if v.system_id != src:
+            silent = v.last_heartbeat_s is not None and \
+                now - v.last_heartbeat_s > self.config.heartbeat_timeout_s
+            if v.system_id != src or silent:
+                # Another autopilot, or the same one back after a silence in which it may
+                # have rebooted and forgotten the message intervals: ask again.
                 self._streams_requested_for = None
             v.system_id, v.component_id = src, comp
             if self._conn is not None and self.config.system_id is None:
                 self._conn.mav.srcSystem = src  # speak as part of the vehicle's system
+            if not steered:
+                self.stats["wrong_vehicle_heartbeats"] += 1
+                v.wrong_vehicle_type, v.wrong_vehicle_s = int(msg.type), now
             v.autopilot, v.vehicle_type = msg.autopilot, msg.type
             v.custom_mode = msg.custom_mode
             v.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -416,6 +460,9 @@ class MavLink:
             v.yaw_rate_deg_s = math.degrees(msg.yawspeed)
             v.roll_deg, v.pitch_deg = math.degrees(msg.roll), math.degrees(msg.pitch)
             v.attitude_t_s = now
+            if v.boot_ms is not None and msg.time_boot_ms < v.boot_ms - REBOOT_BACKSTEP_MS:
+                self.stats["autopilot_rebooted"] += 1
+                self._streams_requested_for = None  # a rebooted autopilot forgot them
             v.boot_ms = msg.time_boot_ms
             v.attitudes.add(self._autopilot_time.local(msg.time_boot_ms, now),
                             (v.roll_deg, v.pitch_deg, yaw))

@@ -256,8 +256,8 @@ class Companion:
         self._last_turn_t = now
         if now >= self._next_heartbeat:
             self.link.send_heartbeat(active=True)
-            self.link.request_streams()
             self._next_heartbeat = now + 1.0
+        self.link.request_streams()  # at once for an autopilot new or rebooted (else no-op)
         self._update_gate()
         frame = self.source.read(frame_timeout_s)
         if frame is not None:

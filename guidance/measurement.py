@@ -77,7 +77,10 @@ class Measurement:
     """One frame's guidance measurement.
 
     ``seen_ahead_m``: how far ahead of the control point, along the lane, the lane's rows
-    were seen (where a row ends, this stops growing as the vehicle comes on)."""
+    were seen (where a row ends, this stops growing as the vehicle comes on);
+    ``rows_leave_view``: a lane row was seen up to the far edge of the image, so the
+    rows go on past what the camera sees and ``seen_ahead_m`` is the view's reach, not
+    where they end."""
 
     heading_err_deg: float
     xte_m: float
@@ -85,6 +88,7 @@ class Measurement:
     confidence: float
     factors: dict[str, float]
     seen_ahead_m: float = math.inf
+    rows_leave_view: bool = False
 
 
 def project_row(row: RowLike, cam: CameraModel, image_height_px: int,
@@ -110,6 +114,9 @@ def project_row(row: RowLike, cam: CameraModel, image_height_px: int,
     return GroundLine(pts[1], d, n)
 
 
+#: A row supported this close to the top of the image (fraction of its height: about
+#: two of the paper's 20 px strips of a 480 px frame) runs out of the view there.
+VIEW_EDGE_FRAC = 0.08
 #: Angle between the two lane rows on the ground at which that factor is exp(-1).
 PARALLEL_TOLERANCE_DEG = 5.0
 #: RMS distance of the other rows from the lattice of row positions, in row spacings,
@@ -215,5 +222,6 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
     }
     confidence = float(np.prod(list(factors.values())))
     seen_ahead = max(float(g.far_point_m @ d) for g in (gl, gr))
+    leave_view = min(left.y_min_px, right.y_min_px) <= VIEW_EDGE_FRAC * cam.height_px
     return Measurement(centre.heading_deg, centre.lateral_offset_m(), spacing, confidence,
-                       factors, seen_ahead)
+                       factors, seen_ahead, leave_view)

@@ -20,6 +20,7 @@ import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 from paddypilot.guidance.camera import CameraModel
 from paddypilot.guidance.config import GuidanceConfig
@@ -32,8 +33,24 @@ from paddypilot.guidance.tracker import VehiclePose
 #: A measurement within this fraction of a row spacing of a whole lane away from the
 #: tracked one is taken for the neighbouring lane (see :meth:`Guidance.lock_lane`).
 LANE_LOCK_TOLERANCE = 0.3
-#: Where the rows end is the median of what this many of the last frames saw.
+#: Where the rows end is the median of what the frames of the last
+#: ``ROWS_END_WINDOW_S`` saw (at most ``ROWS_END_FRAMES``, at least the last
+#: ``ROWS_END_MIN_FRAMES``): a count of frames alone would span seconds at a few frames
+#: a second, and the end comes into a 1.7 m view only two seconds before the boat is on it.
 ROWS_END_FRAMES = 9
+ROWS_END_MIN_FRAMES = 3
+ROWS_END_WINDOW_S = 0.6
+
+
+class _RowsEnd(NamedTuple):
+    """One frame's sight of the lane's rows ahead: their farthest point in the local
+    frame, and, where they ran out of the image there (``open_ahead_m``, how far ahead
+    that was), no end at all: the rows go on past the view."""
+
+    t_s: float
+    north_m: float
+    east_m: float
+    open_ahead_m: float | None
 #: Consecutive poses further apart than this (s) are not compared for a position jump.
 POSE_JUMP_WINDOW_S = 0.5
 
@@ -114,7 +131,7 @@ class Guidance:
         c = self.config
         self._current = CurrentObserver(c.xte_noise_m, c.sway_noise_m_s, c.current_walk_m_s,
                                         lane_jump_m=0.5 * c.row_spacing_m)
-        self._rows_ends: deque[tuple[float, float]] = deque(maxlen=ROWS_END_FRAMES)
+        self._rows_ends: deque[_RowsEnd] = deque(maxlen=ROWS_END_FRAMES)
         self._rows_direction_deg = 0.0
         self._rows_end_t = -math.inf
         self._last: GuidanceOutput | None = None
@@ -266,7 +283,8 @@ class Guidance:
                 est.heading_err_deg is not None and est.xte_m is not None:
             if self.config.lane_memory_s > 0:
                 self.lane = LaneLine.from_estimate(pose, est.heading_err_deg, est.xte_m, t_s)
-            self._note_rows_end(t_s, pose, est.heading_err_deg, m.seen_ahead_m)
+            self._note_rows_end(t_s, pose, est.heading_err_deg, m.seen_ahead_m,
+                                m.rows_leave_view)
         if est.accepted and m is not None:
             self._update_current(t_s, m, pose)
         return self._output(m, est, pose)
@@ -288,16 +306,18 @@ class Guidance:
 
     # -- inside ----------------------------------------------------------------------------
     def _note_rows_end(self, t_s: float, pose: VehiclePose, heading_err_deg: float,
-                       ahead_m: float) -> None:
-        """Keep where the lane's rows were seen to end in the last frames (local frame)."""
+                       ahead_m: float, leave_view: bool) -> None:
+        """Keep where the lane's rows were seen to end in the last frames (local frame),
+        or that they went on out of the view."""
         if not math.isfinite(ahead_m):
             return
         yaw = pose.yaw_deg + heading_err_deg
         r = math.radians(yaw)
         if t_s - self._rows_end_t > self.config.coast_seen_rows_s:
             self._rows_ends.clear()  # seen long ago, from somewhere else: start afresh
-        self._rows_ends.append((pose.north_m + ahead_m * math.cos(r),
-                                pose.east_m + ahead_m * math.sin(r)))
+        self._rows_ends.append(_RowsEnd(t_s, pose.north_m + ahead_m * math.cos(r),
+                                        pose.east_m + ahead_m * math.sin(r),
+                                        ahead_m if leave_view else None))
         self._rows_direction_deg = yaw
         self._rows_end_t = t_s
 
@@ -327,8 +347,9 @@ class Guidance:
         if self.lane is not None:
             self.lane = replace(self.lane, north_m=self.lane.north_m + dn,
                                 east_m=self.lane.east_m + de)
-        self._rows_ends = deque(((n + dn, e + de) for n, e in self._rows_ends),
-                                maxlen=ROWS_END_FRAMES)
+        self._rows_ends = deque((end._replace(north_m=end.north_m + dn,
+                                              east_m=end.east_m + de)
+                                 for end in self._rows_ends), maxlen=ROWS_END_FRAMES)
 
     def _allow_coasting(self, t_s: float, pose: VehiclePose | None) -> None:
         """A tracked line may coast longer while the rows seen earlier go on ahead and
@@ -341,16 +362,26 @@ class Guidance:
 
     def _rows_left(self, t_s: float, pose: VehiclePose | None) -> float | None:
         """How far along the lane the rows go on past the vehicle: the median of where
-        the last ``ROWS_END_FRAMES`` frames saw them end (one frame's stray far point,
-        a weed past the end, does not carry the boat on). Unknown once no frame has
-        shown the rows for longer than the line may coast (the boat may have gone on
-        blind, over a dropped link: where the rows were seen to end is then no news)."""
+        the last frames saw them end (one frame's stray far point,
+        a weed past the end, does not carry the boat on). A frame whose rows ran out of
+        the image saw no end: it counts with the view's reach ahead of the vehicle, not
+        as a point left behind (a median of such points trails the boat by half the
+        window's travel, and at a few frames a second stopped it mid-lane on SITL).
+        Unknown once no frame has shown the rows for longer than the line may coast (the
+        boat may have gone on blind, over a dropped link: where the rows were seen to end
+        is then no news)."""
         if not self._rows_ends or pose is None or \
                 t_s - self._rows_end_t > self.config.coast_seen_rows_s:
             return None
         r = math.radians(self._rows_direction_deg)
-        along = sorted((n - pose.north_m) * math.cos(r) + (e - pose.east_m) * math.sin(r)
-                       for n, e in self._rows_ends)
+        newest = self._rows_ends[-1].t_s
+        ends = [e for e in self._rows_ends if newest - e.t_s <= ROWS_END_WINDOW_S]
+        if len(ends) < ROWS_END_MIN_FRAMES:
+            ends = list(self._rows_ends)[-ROWS_END_MIN_FRAMES:]
+        along = sorted(end.open_ahead_m if end.open_ahead_m is not None else
+                       (end.north_m - pose.north_m) * math.cos(r)
+                       + (end.east_m - pose.east_m) * math.sin(r)
+                       for end in ends)
         return along[len(along) // 2]
 
     def _update_current(self, t_s: float, m: Measurement, pose: VehiclePose | None) -> None:

@@ -21,6 +21,8 @@ from paddypilot.mavlink import ROVER_GUIDED, mav, mavutil
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = mav.MAV_COMP_ID_MISSIONPLANNER  # 190
 EARTH_RADIUS_M = 6378137.0
+#: An autopilot silent this long (s) may have rebooted: its streams are asked for again.
+HEARTBEAT_TIMEOUT_S = 3.0
 
 
 @dataclass
@@ -110,6 +112,9 @@ class GroundStation:
             v.heartbeats_from[src] = int(msg.type)
             if msg.autopilot == mav.MAV_AUTOPILOT_INVALID or msg.type == mav.MAV_TYPE_GCS:
                 return
+            if v.last_heartbeat_s is not None and now - v.last_heartbeat_s > \
+                    HEARTBEAT_TIMEOUT_S:
+                self._streams_asked = False  # back after a silence: it may have rebooted
             v.custom_mode = int(msg.custom_mode)
             v.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
             v.last_heartbeat_s = now

@@ -5,6 +5,12 @@ and can be cut for a while to drop the companion's link while the autopilot runs
 It answers what a fault test must know from outside the companion: which setpoints went
 out, and what the autopilot had last told the companion (its mode and armed flag) when
 each did.
+
+When the autopilot's side closes (SITL killed and restarted: an autopilot reboot) the
+tap keeps the companion's side open and silent, as a serial link to a rebooting
+autopilot is, and connects again once the autopilot listens; what the companion sends
+meanwhile goes nowhere and is counted. It can also put bytes on the companion's side
+(heartbeats of another vehicle, say) as if the autopilot's link carried them.
 """
 
 from __future__ import annotations
@@ -39,6 +45,9 @@ class LinkTap:
     Call :meth:`start`; :meth:`cut` drops the companion side for a while; :attr:`setpoints`
     lists every setpoint relayed; :meth:`close` ends it."""
 
+    #: Seconds between attempts to reach a restarting autopilot.
+    RECONNECT_S = 0.2
+
     def __init__(self, upstream: tuple[str, int]) -> None:
         self.upstream = upstream
         self._listen = socket.create_server(("127.0.0.1", 0))
@@ -56,13 +65,31 @@ class LinkTap:
         self._told_t = 0.0  # when that last changed
         self.setpoints: list[Relayed] = []
         self.cuts: list[tuple[float, float]] = []
+        #: (lost, back) monotonic times of the autopilot's side going away; back is None
+        #: while it is away.
+        self.upstream_outages: list[tuple[float, float | None]] = []
+        #: When the companion sent a setpoint while the autopilot was away (it went
+        #: nowhere), and every change of what the companion was told: (t, guided, armed).
+        self.dropped: list[float] = []
+        self.told: list[tuple[float, bool, bool]] = []
+        self._inject: list[bytes] = []
 
     @property
     def connection(self) -> str:
         return f"tcp:127.0.0.1:{self.port}"
 
-    def start(self) -> LinkTap:
-        self._up = socket.create_connection(self.upstream, timeout=10)
+    def start(self, timeout_s: float = 20.0) -> LinkTap:
+        """Connect to the autopilot (waiting for it to listen: SITL opens its other
+        serial ports only once SERIAL0 has a client) and start relaying."""
+        end = time.monotonic() + timeout_s
+        while True:
+            try:
+                self._up = socket.create_connection(self.upstream, timeout=10)
+                break
+            except OSError:
+                if time.monotonic() > end:
+                    raise
+                time.sleep(self.RECONNECT_S)
         self._thread.start()
         return self
 
@@ -74,6 +101,11 @@ class LinkTap:
             self.cuts.append((now, self._refuse_until))
             if self._down is not None:
                 self._down.shutdown(socket.SHUT_RDWR)  # the relay loop unregisters it
+
+    def to_companion(self, data: bytes) -> None:
+        """Deliver ``data`` to the companion as if the autopilot's link had carried it."""
+        with self._lock:
+            self._inject.append(data)
 
     def forbidden(self, grace_s: float = 0.05) -> list[Relayed]:
         """Setpoints relayed while the autopilot had told the companion it was not armed
@@ -87,7 +119,21 @@ class LinkTap:
         sel.register(self._listen, selectors.EVENT_READ, "listen")
         assert self._up is not None
         sel.register(self._up, selectors.EVENT_READ, "up")
+        next_try = 0.0
         while not self._stop.is_set():
+            if self._up is None and time.monotonic() >= next_try:
+                self._up = self._reconnect()
+                next_try = time.monotonic() + self.RECONNECT_S
+                if self._up is not None:
+                    sel.register(self._up, selectors.EVENT_READ, "up")
+            with self._lock:
+                inject, self._inject = self._inject, []
+                down = self._down
+            if inject and down is not None:
+                try:
+                    down.sendall(b"".join(inject))
+                except OSError:
+                    pass
             for key, _ in sel.select(timeout=0.05):
                 if key.data == "listen":
                     conn, _ = self._listen.accept()
@@ -98,9 +144,16 @@ class LinkTap:
                         self._down = conn
                     sel.register(conn, selectors.EVENT_READ, "down")
                 elif key.data == "up":
-                    data = self._up.recv(65536)
-                    if not data:
-                        self._stop.set()
+                    assert self._up is not None
+                    try:
+                        data = self._up.recv(65536)
+                    except OSError:
+                        data = b""
+                    if not data:  # the autopilot went away: wait for it, link kept
+                        sel.unregister(self._up)
+                        self._up.close()
+                        self._up = None
+                        self.upstream_outages.append((time.monotonic(), None))
                         break
                     self._note_autopilot(data)
                     with self._lock:
@@ -126,8 +179,30 @@ class LinkTap:
                                 self._down = None
                         continue
                     self._note_companion(data)
-                    self._up.sendall(data)
+                    if self._up is None:
+                        continue
+                    try:
+                        self._up.sendall(data)
+                    except OSError:
+                        pass  # the autopilot going away shows on its side's read
         sel.close()
+
+    def _reconnect(self) -> socket.socket | None:
+        """The autopilot's side again, once it listens; what the companion was told is
+        forgotten (a rebooted autopilot has said nothing yet)."""
+        try:
+            up = socket.create_connection(self.upstream, timeout=1.0)
+        except OSError:
+            return None
+        with self._lock:
+            self.guided = self.armed = False
+            self._told_t = time.monotonic()
+            self.told.append((self._told_t, False, False))
+            lost, _ = self.upstream_outages[-1]
+            self.upstream_outages[-1] = (lost, time.monotonic())
+        self._from_autopilot = mav.MAVLink(None)
+        self._from_autopilot.robust_parsing = True
+        return up
 
     def _note_autopilot(self, data: bytes) -> None:
         for m in self._from_autopilot.parse_buffer(data) or []:
@@ -136,6 +211,7 @@ class LinkTap:
                 armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
                 if (guided, armed) != (self.guided, self.armed):
                     self._told_t = time.monotonic()
+                    self.told.append((self._told_t, guided, armed))
                 self.guided, self.armed = guided, armed
 
     def _note_companion(self, data: bytes) -> None:
@@ -143,6 +219,9 @@ class LinkTap:
         for m in self._from_companion.parse_buffer(data) or []:
             kind = m.get_type()
             if kind in SETPOINTS:
+                if self._up is None:
+                    self.dropped.append(now)
+                    continue
                 self.setpoints.append(Relayed(now, kind, self.guided, self.armed,
                                               now - self._told_t))
 

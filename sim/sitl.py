@@ -198,7 +198,9 @@ class SitlProcess:
     def log_path(self) -> Path | None:
         return None if self.workdir is None else self.workdir / "sitl.log"
 
-    def start(self, timeout_s: float = 20.0) -> SitlProcess:
+    def start(self, timeout_s: float = 20.0, home: str | None = None) -> SitlProcess:
+        """Start the firmware (at ``home``, ``lat,lon,alt,heading``, instead of the
+        configured one, for a restart where the vehicle is)."""
         require_private_network()
         c = self.config
         if self.workdir is None:
@@ -210,9 +212,10 @@ class SitlProcess:
             extra.write_text("".join(f"{k} {v:g}\n" for k, v in c.params.items()))
             defaults.append(str(extra))
         cmd = [str(self.binary), "--model", c.model, "--speedup", f"{c.speedup:g}",
-               f"-I{c.instance}", "-w", "--home", c.home, "--defaults", ",".join(defaults)]
+               f"-I{c.instance}", "-w", "--home", home or c.home,
+               "--defaults", ",".join(defaults)]
         assert self.log_path is not None
-        with open(self.log_path, "wb") as log:
+        with open(self.log_path, "ab") as log:
             self.process = subprocess.Popen(cmd, cwd=self.workdir, stdout=log,
                                             stderr=subprocess.STDOUT,
                                             start_new_session=True)
@@ -243,6 +246,23 @@ class SitlProcess:
         if self.log_path is None or not self.log_path.exists():
             return ""
         return self.log_path.read_text(errors="replace")[-400:].strip()
+
+    def restart(self, home: str, down_s: float = 2.0, timeout_s: float = 20.0) -> None:
+        """Kill the firmware at once (a power cut: no goodbye on its links) and start it
+        again ``down_s`` later (a flight controller's bootloader and start-up take
+        seconds before its first message; SITL's take a fraction of one) at ``home``
+        (``lat,lon,alt,heading``): an autopilot rebooting on a boat that stays where it
+        was. Parameters are the defaults again, as after a reboot with ``-w``; its TCP
+        ports close and open again."""
+        p, self.process = self.process, None
+        if p is not None and p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.wait(5)
+        time.sleep(down_s)
+        self.start(timeout_s, home=home)
 
     def stop(self) -> None:
         """SIGTERM, then SIGKILL after 5 s; the scratch folder goes with it."""

@@ -22,14 +22,17 @@ from paddypilot.sim.world import synthetic_camera
 
 class AutopilotPeer:
     def __init__(self, port: int, system_id: int = 1, wp_speed: float = 2.0,
-                 signing_key: bytes | None = None) -> None:
+                 signing_key: bytes | None = None,
+                 vehicle_type: int = mav.MAV_TYPE_SURFACE_BOAT) -> None:
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}",
                                                source_system=system_id, source_component=1)
         if signing_key:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.mode, self.armed, self.alive = HOLD, False, True
         self.wp_speed = wp_speed
+        self.vehicle_type = vehicle_type
         self.yaw_deg = 0.0
+        self.booted_s = 0.0  # monotonic time of its boot: set it to now to reboot it
         self.received: dict[str, list] = defaultdict(list)
         self.t_received: dict[str, list[float]] = defaultdict(list)
         self._next_hb = 0.0
@@ -41,12 +44,13 @@ class AutopilotPeer:
             if self.alive and now >= self._next_hb and self._known():
                 base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
                     mav.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-                self.conn.mav.heartbeat_send(mav.MAV_TYPE_SURFACE_BOAT,
+                self.conn.mav.heartbeat_send(self.vehicle_type,
                                              mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode,
                                              mav.MAV_STATE_ACTIVE)
-                self.conn.mav.attitude_send(int(now * 1000) & 0xFFFFFFFF, 0, 0,
+                boot_ms = int((now - self.booted_s) * 1000) & 0xFFFFFFFF
+                self.conn.mav.attitude_send(boot_ms, 0, 0,
                                             math.radians(self.yaw_deg), 0, 0, 0)
-                self.conn.mav.local_position_ned_send(int(now * 1000) & 0xFFFFFFFF,
+                self.conn.mav.local_position_ned_send(boot_ms,
                                                       1.0, 2.0, 0, 0, 0, 0)
                 self._next_hb = now + 0.2
             while (m := self.conn.recv_msg()) is not None:
@@ -75,9 +79,10 @@ class AutopilotPeer:
 class Rig:
     """A companion on a folder of lane frames, its link to an ``AutopilotPeer``."""
 
-    def __init__(self, frames, tmp_path, **run_kw):
+    def __init__(self, frames, tmp_path, vehicle_type: int = mav.MAV_TYPE_SURFACE_BOAT,
+                 **run_kw):
         port = free_udp_port()
-        self.peer = AutopilotPeer(port)
+        self.peer = AutopilotPeer(port, vehicle_type=vehicle_type)
         self.run = RunConfig(mavlink=f"udpout:127.0.0.1:{port}", **run_kw)
         self.link = MavLink(LinkConfig(connection=self.run.mavlink))
         self.log_path = tmp_path / "run.jsonl"

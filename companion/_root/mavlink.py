@@ -55,3 +55,12 @@ MASK_POSITION = VEL_IGNORE | ACC_IGNORE | YAW_IGNORE | YAW_RATE_IGNORE
 #: Heartbeats from these vehicle types are not an autopilot (pymavlink's rule too).
 NOT_AUTOPILOT_TYPES = frozenset({mav.MAV_TYPE_GCS, mav.MAV_TYPE_GIMBAL, mav.MAV_TYPE_ADSB,
                                  mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_TYPE_CAMERA})
+#: The vehicles paddypilot steers: anything else (a copter, a plane) that heartbeats as
+#: the autopilot is never sent a setpoint, whatever mode it reports.
+STEERED_VEHICLE_TYPES = frozenset({mav.MAV_TYPE_GROUND_ROVER, mav.MAV_TYPE_SURFACE_BOAT})
+
+
+def vehicle_type_name(vehicle_type: int) -> str:
+    """``MAV_TYPE_QUADROTOR`` -> ``quadrotor``; the number where pymavlink has no name."""
+    entry = mav.enums["MAV_TYPE"].get(vehicle_type)
+    return entry.name.removeprefix("MAV_TYPE_").lower() if entry else f"type {vehicle_type}"

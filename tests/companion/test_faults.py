@@ -31,6 +31,10 @@ def companion_address(rig) -> tuple[str, int]:
     return rig.link._conn.port.getsockname()
 
 
+def _statustexts(peer) -> list[str]:
+    return [m.text for m in peer.received["STATUSTEXT"]]
+
+
 def guided_and_flowing(rig):
     rig.peer.mode, rig.peer.armed = GUIDED, True
     rig.spin(1.0)
@@ -48,6 +52,23 @@ def test_total_silence_stops_commanding_within_1_5_s(rig):
         if rig.peer.count("SET_ATTITUDE_TARGET", last) > 0:
             last = rig.peer.t_received["SET_ATTITUDE_TARGET"][-1]
     assert last - t_dead < 1.5
+
+
+def test_a_pause_of_the_autopilots_stream_sends_nothing_into_the_gap(rig):
+    """An autopilot that reboots goes quiet first: setpoints stop after ``quiet_s``
+    (0.5 s), long before the link is declared lost, and resume when it speaks again."""
+    guided_and_flowing(rig)
+    rig.peer.alive = False
+    t_quiet = time.monotonic()
+    rig.spin(0.9)  # under silence_timeout_s (1.2 s): the link is not lost yet
+    assert rig.comp.link_state.value == "commanding"
+    sent = rig.peer.t_received["SET_ATTITUDE_TARGET"]
+    assert sent[-1] - t_quiet < 0.5 + 0.1  # quiet_s and a turn of the loop
+    rig.peer.alive = True
+    t_back = time.monotonic()
+    rig.spin(0.5)
+    assert rig.peer.count("SET_ATTITUDE_TARGET", t_back) > 0
+    assert not any("LINK LOST" in t for t in _statustexts(rig.peer))
 
 
 @pytest.mark.slow
@@ -70,6 +91,23 @@ def test_autopilot_restart_relearns_ids_and_waits_for_guided(rig, frames):
     assert msgs and all(m.target_system == 2 for m in msgs)
     hb = rig.peer.received["HEARTBEAT"][-1]
     assert hb.get_srcSystem() == 2  # the companion speaks as part of the new system
+
+
+def _interval_requests(peer) -> int:
+    return sum(1 for m in peer.received["COMMAND_LONG"]
+               if m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL)
+
+
+def test_a_rebooted_autopilot_is_asked_for_its_streams_again(rig):
+    guided_and_flowing(rig)
+    asked = _interval_requests(rig.peer)
+    assert asked > 0
+    rig.spin(0.5)
+    assert _interval_requests(rig.peer) == asked  # once per autopilot, not every turn
+    rig.peer.booted_s = time.monotonic()  # its boot clock starts again from zero
+    rig.spin(0.5)
+    assert _interval_requests(rig.peer) >= 2 * asked
+    assert rig.link.stats["autopilot_rebooted"] == 1
 
 
 @pytest.mark.slow
@@ -126,6 +164,74 @@ def test_hostile_peer_claiming_guided_is_ignored(rig):
     assert not rig.peer.received["SET_ATTITUDE_TARGET"]
     assert rig.link.vehicle.system_id == 1
     assert rig.link.stats["foreign_heartbeats"] > 0
+
+
+@pytest.mark.parametrize("vehicle_type, custom_mode", [
+    (mav.MAV_TYPE_QUADROTOR, GUIDED),  # Rover's GUIDED number is Copter's AUTOTUNE
+    (mav.MAV_TYPE_QUADROTOR, 4),  # Copter's own GUIDED
+    (mav.MAV_TYPE_FIXED_WING, GUIDED)])
+def test_a_copter_or_plane_autopilot_is_never_commanded(frames, tmp_path, vehicle_type,
+                                                         custom_mode):
+    rig = Rig(frames, tmp_path, vehicle_type=vehicle_type)
+    try:
+        rig.peer.mode, rig.peer.armed = custom_mode, True
+        rig.spin(1.5)
+        assert rig.link.vehicle.heartbeats > 2
+        assert not rig.peer.received["SET_ATTITUDE_TARGET"]
+        assert rig.comp.link_state.value == "advisory"
+        name = "quadrotor" if vehicle_type == mav.MAV_TYPE_QUADROTOR else "fixed_wing"
+        assert f"PADDYPILOT ADVISORY (wrong vehicle {name})" in \
+            _statustexts(rig.peer)
+    finally:
+        rig.close()
+
+
+@pytest.mark.slow
+def test_copter_heartbeats_under_the_boats_ids_stop_commanding_until_they_end(rig):
+    guided_and_flowing(rig)
+    impostor = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    mavlink = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = mavlink.heartbeat_encode(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                  mav.MAV_MODE_FLAG_SAFETY_ARMED | 1, GUIDED, 4).pack(mavlink)
+    impostor.sendto(hb, companion_address(rig))
+    t_hb = time.monotonic()
+    rig.spin(0.3)
+    stopped = time.monotonic()
+    for _ in range(20):  # one copter heartbeat a second among the boat's, for 2 s
+        if time.monotonic() - t_hb >= 1.0:
+            impostor.sendto(hb, companion_address(rig))
+            t_hb = time.monotonic()
+        rig.spin(0.1)
+    impostor.close()
+    assert rig.peer.count("SET_ATTITUDE_TARGET", stopped) == 0
+    assert any("wrong vehicle quadrotor" in t for t in _statustexts(rig.peer))
+    assert rig.link.stats["wrong_vehicle_heartbeats"] >= 2
+    quiet = time.monotonic()
+    rig.spin(4.0)  # the copter silent for the heartbeat timeout: the boat alone again
+    assert rig.peer.count("SET_ATTITUDE_TARGET", quiet) > 0
+    assert rig.peer.received["SET_ATTITUDE_TARGET"][-1].target_system == 1
+
+
+@pytest.mark.slow
+def test_a_boat_heard_beside_a_copter_learned_first_is_the_one_followed(frames, tmp_path):
+    rig = Rig(frames, tmp_path, vehicle_type=mav.MAV_TYPE_QUADROTOR)
+    try:
+        rig.peer.mode, rig.peer.armed = GUIDED, True
+        rig.spin(0.6)
+        assert rig.link.vehicle.vehicle_type == mav.MAV_TYPE_QUADROTOR
+        boat = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        mavlink = mavutil.mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+        hb = mavlink.heartbeat_encode(mav.MAV_TYPE_SURFACE_BOAT,
+                                      mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 1, HOLD, 4).pack(mavlink)
+        for _ in range(5):
+            boat.sendto(hb, companion_address(rig))
+            rig.spin(0.2)
+        boat.close()
+        assert rig.link.vehicle.system_id == 7
+        assert rig.link.vehicle.vehicle_type == mav.MAV_TYPE_SURFACE_BOAT
+        assert not rig.peer.received["SET_ATTITUDE_TARGET"]  # the copter: never
+    finally:
+        rig.close()
 
 
 @pytest.mark.slow

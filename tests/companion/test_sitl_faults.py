@@ -1,5 +1,6 @@
 """Faults on the real firmware (``benchmarks/sitl_faults.py``): one lane on ArduPilot SITL
-with an operator takeover, a camera freeze, a dropped companion link and a GPS glitch."""
+with an operator takeover, a camera freeze, a dropped companion link, a GPS glitch, the
+GPS lost, a copter's heartbeats on the link and an autopilot reboot."""
 
 import json
 import subprocess
@@ -18,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_faults_on_the_real_firmware(tmp_path):
     _sitl_or_skip()
     r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "sitl_faults.py"), "--json",
-                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=420)
     assert r.stdout.strip(), r.stderr[-2000:]
     report = json.loads(r.stdout.strip().splitlines()[-1])
     faults = {f["fault"]: f for f in report["faults"]}
@@ -34,6 +35,20 @@ def test_faults_on_the_real_firmware(tmp_path):
     drop = faults["companion link drops"]
     assert any("target not received" in text and t < 3.5
                for t, text in drop["autopilot_said"]), drop
+    wrong = faults["wrong vehicle"]
+    assert wrong["copter_heartbeats"] >= 3
+    assert wrong["setpoints_while_copter_heard"] == 0, wrong
+    assert wrong["first_reaction"]["statustext"] == \
+        "PADDYPILOT ADVISORY (wrong vehicle quadrotor)", wrong
+    reboot = faults["autopilot reboot"]
+    assert reboot["first_reaction"]["statustext"] == "PADDYPILOT AUTOPILOT LINK LOST"
+    assert reboot["first_reaction"]["after_s"] < 1.5, reboot
+    # Not one setpoint to the rebooted autopilot before the operator armed it in GUIDED;
+    # then the companion commands it again.
+    assert reboot["setpoints_before_guided_and_armed"] == 0, reboot
+    assert reboot["first_setpoint_after_s"] is not None, reboot
+    assert reboot["first_setpoint_after_s"] >= reboot["guided_and_armed_again_after_s"]
     for f in report["faults"]:
-        assert f["lane_before"] == f["lane_after"], f
+        if f["fault"] != "autopilot reboot":  # the boat drifts while the autopilot boots
+            assert f["lane_before"] == f["lane_after"], f
     assert r.returncode == 0, report["misses"]

@@ -484,6 +484,31 @@ def test_it_stops_where_the_rows_were_last_seen():
     assert all(o.command.speed_m_s == 0.0 for o in stopped)
 
 
+def test_rows_that_run_out_of_the_view_are_no_end_at_a_few_frames_a_second():
+    """At 2 frames a second (a loaded companion on SITL) the median of where the last
+    frames' view ended trails the boat by 1.6 m: with a 1.7 m view that stopped it
+    mid-lane. Rows seen to the image's edge say the rows go on."""
+    from paddypilot.guidance import Measurement
+
+    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
+    end_m, view_m, dt = 12.0, 1.7, 0.5
+    outs = []
+    for k in range(40):
+        n = 0.8 * dt * k
+        pose = VehiclePose(n, 0.0, 0.0, vn_m_s=0.8)
+        seen = min(view_m, end_m - n)
+        m = Measurement(0.0, 0.0, 0.3, 0.9, {}, seen, seen == view_m) if seen > 0.2 else None
+        outs.append((n, g.step(dt * k, m, pose)))
+        for j in range(1, 5):  # commands at 10 Hz between the frames, from the pose
+            n_j = n + 0.8 * 0.1 * j
+            outs.append((n_j, g.tick(dt * k + 0.1 * j, VehiclePose(n_j, 0.0, 0.0,
+                                                                   vn_m_s=0.8))))
+    moving = [n for n, o in outs if o.command.speed_m_s > 0]
+    # Told to stop the braking distance before the end, within a command's travel.
+    assert max(moving) == pytest.approx(end_m - 0.32, abs=0.1)
+    assert all(o.command.speed_m_s == 0.0 for n, o in outs if n > end_m)
+
+
 def test_it_commits_to_the_lane_it_is_in_when_it_makes_way():
     from paddypilot.guidance import Measurement
 
