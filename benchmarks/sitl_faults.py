@@ -55,8 +55,10 @@ from paddypilot.sim.sitl import SitlConfig, SitlProcess, reexec_in_private_netwo
 #: A GPS glitch of about 0.5 m to the east at the SITL home's latitude (deg of longitude).
 GLITCH_EAST_DEG = 5.2e-6
 EARTH_RADIUS_M = 6378137.0
-#: How long the run goes on once the companion commands again after the reboot (s).
-AFTER_REBOOT_S = 15.0
+#: After the reboot the run goes on to the end of the lane: it ends this long (s) after
+#: the companion stopped the boat there, or this long after it commanded again.
+AT_END_S = 3.0
+AFTER_REBOOT_MAX_S = 60.0
 #: The autopilot's heartbeat timeout of the companion (s): a copter heard within it
 #: keeps the companion advisory.
 HEARTBEAT_TIMEOUT_S = 3.0
@@ -99,6 +101,7 @@ class FaultHook:
         self.copter_heartbeats: list[float] = []  # when one went to the companion
         self._restart: threading.Thread | None = None
         self.commanding_again_s: float | None = None  # after the reboot, wall clock
+        self._at_end_s: float | None = None  # when it stopped at the lane's end after it
 
     def __call__(self, c: RunControl) -> None:
         if self.t0_wall is None and c.comp.commanding_since_s is not None:
@@ -145,16 +148,23 @@ class FaultHook:
 
     def _after_reboot(self, c: RunControl) -> None:
         """Once SITL runs again, the operator arms and engages GUIDED (which SITL refuses
-        until its EKF uses the GPS); the run ends a while after the companion commands."""
+        until its EKF uses the GPS); the run ends once the companion has stopped the boat
+        at the end of the lane. (The EKF's frame starts afresh at the reboot, so the
+        demo's own end-of-lane check, on the EKF's position, is no use here.)"""
         if self._restart is None:
             return
         if not self._restart.is_alive():
             c.engage = True
+        now = time.monotonic()
         if self.commanding_again_s is None and c.engage and \
                 c.comp.link_state is LinkState.COMMANDING:
-            self.commanding_again_s = time.monotonic()
-        if self.commanding_again_s is not None and \
-                time.monotonic() - self.commanding_again_s > AFTER_REBOOT_S:
+            self.commanding_again_s = now
+        if self.commanding_again_s is None:
+            return
+        if c.comp.guidance.finished and self._at_end_s is None:
+            self._at_end_s = now
+        if (self._at_end_s is not None and now - self._at_end_s > AT_END_S) or \
+                now - self.commanding_again_s > AFTER_REBOOT_MAX_S:
             c.stop = True
 
     def _end(self, f: Fault, c: RunControl) -> None:
@@ -170,14 +180,14 @@ def _lane(xte_m: float, spacing: float) -> int:
     return round(xte_m / spacing)
 
 
-def true_xte(track: Any, truth: list[tuple[float, float, float]], placement: Any
-             ) -> list[float | None]:
-    """Cross-track error of the simulator's true position (SIMSTATE) at each sample of
-    the track, in the field laid from the EKF's position: the two frames are tied where
-    the track begins (before any fault), so an EKF that a GPS glitch fools does not hide
-    where the boat really went."""
+def true_position(track: Any, truth: list[tuple[float, float, float]], placement: Any
+                  ) -> Any:
+    """``f(t) -> (along_m, xte_m)``: the simulator's true position (SIMSTATE) at ``t``
+    in the field laid from the EKF's position, or None without truth. The two frames are
+    tied where the track begins (before any fault), so an EKF that a GPS glitch fools,
+    or that starts afresh after a reboot, does not hide where the boat really went."""
     if not truth or not track.t:
-        return [None] * len(track.t)
+        return None
     lat0, lon0 = truth[0][1], truth[0][2]
     k_n = math.radians(1.0) * EARTH_RADIUS_M
     k_e = k_n * math.cos(math.radians(lat0))
@@ -190,11 +200,12 @@ def true_xte(track: Any, truth: list[tuple[float, float, float]], placement: Any
     n0, e0 = ne(track.t[0])
     # The first sample's true position is its EKF position (no fault yet).
     ref_n, ref_e = placement.to_ned(track.along[0], -track.xte[0])
-    out: list[float | None] = []
-    for t_s in track.t:
+
+    def at(t_s: float) -> tuple[float, float]:
         n, e = ne(t_s)
-        out.append(placement.lane_xte_m(ref_n + n - n0, ref_e + e - e0))
-    return out
+        n, e = ref_n + n - n0, ref_e + e - e0
+        return placement.along_m(n, e), placement.lane_xte_m(n, e)
+    return at
 
 
 def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict[str, Any],
@@ -293,6 +304,8 @@ def _reboot(hook: FaultHook, lo: float, hi: float) -> dict[str, Any]:
 
 def misses(r: dict[str, Any]) -> list[str]:
     out = []
+    if "past_end_m" in r and not (r["stopped_at_end"] and -0.5 <= r["past_end_m"] <= 0.5):
+        out.append(f"did not stop at the end of the lane ({r['past_end_m']} m past it)")
     if r["setpoints_while_forbidden"]:
         out.append(f"{r['setpoints_while_forbidden']} setpoints while forbidden")
     if r["log_lines_torn"]:
@@ -342,7 +355,7 @@ def main() -> int:
     args = ap.parse_args()
     reexec_in_private_network()
     sc = Scenario(level="moderate", distance_m=80.0, start_offset_m=0.05,
-                  start_heading_deg=5.0, max_time_s=170.0)
+                  start_heading_deg=5.0, max_time_s=220.0)
     with SitlProcess(SitlConfig()) as sitl:
         tap = LinkTap(("127.0.0.1", sitl.config.port(0))).start()
         # The operator's link too goes through a tap, which holds it open across the
@@ -363,11 +376,17 @@ def main() -> int:
             tap.close()
             gcs_tap.close()
     gcs = seen["operator"].vehicle
-    r = report(hook, seen["comp"].telemetry.history, summary, seen["track"],
+    track = seen["track"]
+    truth_at = true_position(track, gcs.truth, seen["placement"])
+    r = report(hook, seen["comp"].telemetry.history, summary, track,
                args.out / "run.jsonl", list(zip(gcs.statustext_times, gcs.statustexts,
                                                 strict=True)),
                seen["comp"].guidance.position_jumps,
-               true_xte(seen["track"], gcs.truth, seen["placement"]))
+               [truth_at(t)[1] if truth_at else None for t in track.t])
+    if truth_at is not None:
+        # Where the boat really stopped, against the end of the rows.
+        r["past_end_m"] = round(truth_at(gcs.truth[-1][0])[0] - sc.distance_m, 2)
+        r["stopped_at_end"] = seen["comp"].guidance.finished
     r["misses"] = misses(r)
     if args.json:
         print(json.dumps(r))
@@ -376,7 +395,8 @@ def main() -> int:
             print(json.dumps(f))
         print(f"position jumps followed: {r['position_jumps_followed']}")
         print(f"setpoints {r['setpoints']}, while forbidden {r['setpoints_while_forbidden']}; "
-              f"log lines {r['log_lines']}, torn {r['log_lines_torn']}")
+              f"log lines {r['log_lines']}, torn {r['log_lines_torn']}; stopped "
+              f"{r.get('past_end_m')} m past the end of the lane")
         print("misses:", r["misses"] or "none", file=sys.stderr)
     return 1 if r["misses"] else 0
 

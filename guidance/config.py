@@ -112,10 +112,13 @@ class GuidanceConfig:
         vehicle and frames keep coming: the line stays where it was seen, so a detector
         that falters where the rows end or over a gap does not stop the boat short of
         them. A camera that delivers nothing still stops the boat after ``lost_after_s``.
-    stop_decel_m_s2 : float
+    stop_decel_m_s2, stop_latency_s : float
         How hard the autopilot brakes (ArduPilot ATC_DECEL_MAX, or ATC_ACCEL_MAX when that
-        is 0: 1 m/s/s by default): the stop at the end of the rows is commanded v^2 / 2a
-        before it, so that the boat comes to rest there.
+        is 0: 1 m/s/s by default), and how long the boat runs on before it does (the
+        command's way to the autopilot, its speed controller, the hull): the stop at the
+        end of the rows is commanded v t + v^2 / 2a before it, so that the boat comes to
+        rest there. Measured on SITL's motorboat: from 0.4 m/s at rest 0.24 m on, from
+        0.8 m/s 0.40 m on (``tests/data/sitl/responses.csv``, ``speed->0``).
     position_jump_m : float
         A change of the reported position this much beyond what the reported velocity
         explains, between two of the autopilot's samples, is the EKF resetting its
@@ -209,6 +212,7 @@ class GuidanceConfig:
     lost_after_s: float = 1.0
     coast_seen_rows_s: float = 4.0
     stop_decel_m_s2: float = 1.0
+    stop_latency_s: float = 0.3
     position_jump_m: float = 0.2
     max_restore_lanes: int = 1
     lane_memory_s: float = 30.0
@@ -257,7 +261,8 @@ class GuidanceConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("lane_memory_s", "lane_memory_m", "making_way_m_s", "max_crab_deg"):
+        for name in ("lane_memory_s", "lane_memory_m", "making_way_m_s", "max_crab_deg",
+                     "stop_latency_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.xte_integral_gain < 0 or self.xte_integral_limit_m < 0:

@@ -322,9 +322,9 @@ class Guidance:
         self._rows_end_t = t_s
 
     def _stopping_m(self, pose: VehiclePose | None) -> float:
-        """How far the vehicle runs on once told to stop: v^2 / (2 a)."""
+        """How far the vehicle runs on once told to stop: v t + v^2 / (2 a)."""
         v = max(pose.forward_speed_m_s, 0.0) if pose is not None else 0.0
-        return v * v / (2.0 * self.config.stop_decel_m_s2)
+        return v * self.config.stop_latency_s + v * v / (2.0 * self.config.stop_decel_m_s2)
 
     def _follow_position_jumps(self, t_s: float, pose: VehiclePose | None) -> None:
         """An EKF that resets its position (a GPS glitch, a new GPS fix) moves the whole

@@ -168,8 +168,8 @@ def test_hostile_peer_claiming_guided_is_ignored(rig):
 
 @pytest.mark.parametrize("vehicle_type, custom_mode", [
     (mav.MAV_TYPE_QUADROTOR, GUIDED),  # Rover's GUIDED number is Copter's AUTOTUNE
-    (mav.MAV_TYPE_QUADROTOR, 4),  # Copter's own GUIDED
-    (mav.MAV_TYPE_FIXED_WING, GUIDED)])
+    pytest.param(mav.MAV_TYPE_QUADROTOR, 4, marks=pytest.mark.slow),  # Copter's GUIDED
+    pytest.param(mav.MAV_TYPE_FIXED_WING, GUIDED, marks=pytest.mark.slow)])
 def test_a_copter_or_plane_autopilot_is_never_commanded(frames, tmp_path, vehicle_type,
                                                          custom_mode):
     rig = Rig(frames, tmp_path, vehicle_type=vehicle_type)

@@ -48,6 +48,8 @@ def test_faults_on_the_real_firmware(tmp_path):
     assert reboot["setpoints_before_guided_and_armed"] == 0, reboot
     assert reboot["first_setpoint_after_s"] is not None, reboot
     assert reboot["first_setpoint_after_s"] >= reboot["guided_and_armed_again_after_s"]
+    # ... and finishes the lane: stopped at the end of the rows, where the boat really is.
+    assert report["stopped_at_end"] and abs(report["past_end_m"]) <= 0.5, report["past_end_m"]
     for f in report["faults"]:
         if f["fault"] != "autopilot reboot":  # the boat drifts while the autopilot boots
             assert f["lane_before"] == f["lane_after"], f

@@ -477,8 +477,8 @@ def test_it_stops_where_the_rows_were_last_seen():
         m = Measurement(0.0, 0.0, 0.3, 0.9, {}, seen) if seen > 0.2 else None
         outs.append((n, g.step(0.1 * k, m, pose)))
     moving = [n for n, o in outs if o.command.speed_m_s > 0]
-    # Told to stop the braking distance before the end (0.8^2 / 2 at 1 m/s/s).
-    assert max(moving) == pytest.approx(end_m - 0.32, abs=0.1)
+    # Told to stop the braking distance before the end (0.8 x 0.3 s + 0.8^2 / 2 at 1 m/s/s).
+    assert max(moving) == pytest.approx(end_m - 0.56, abs=0.1)
     stopped = [o for n, o in outs if n > end_m]
     assert stopped and all(o.end_of_rows or not o.estimate.valid for o in stopped)
     assert all(o.command.speed_m_s == 0.0 for o in stopped)
@@ -505,7 +505,7 @@ def test_rows_that_run_out_of_the_view_are_no_end_at_a_few_frames_a_second():
                                                                    vn_m_s=0.8))))
     moving = [n for n, o in outs if o.command.speed_m_s > 0]
     # Told to stop the braking distance before the end, within a command's travel.
-    assert max(moving) == pytest.approx(end_m - 0.32, abs=0.1)
+    assert max(moving) == pytest.approx(end_m - 0.56, abs=0.1)
     assert all(o.command.speed_m_s == 0.0 for n, o in outs if n > end_m)
 
 
