@@ -136,17 +136,25 @@ def test_garbage_bad_crc_and_truncated_frames_are_survived_and_counted(rig):
 
 
 def test_flood_of_unrelated_messages_keeps_the_loop_responsive(rig):
+    """300 unrelated messages a turn cost the loop little beside the same turns without
+    them (measured in the same run: the turn's own cost is the machine's)."""
     guided_and_flowing(rig)
-    durations = []
-    for _ in range(40):
-        for _ in range(300):
-            rig.peer.conn.mav.debug_send(0, 1, 1.0)
-        t = time.perf_counter()
-        rig.comp.step(0.0)
-        durations.append(time.perf_counter() - t)
-        rig.peer.pump()
-    assert max(durations) < 0.25
-    assert np.median(durations) < 0.05
+
+    def turns(flood: int) -> list[float]:
+        durations = []
+        for _ in range(40):
+            time.sleep(0.04)  # a frame of the 30 fps folder is due at every turn
+            for _ in range(flood):
+                rig.peer.conn.mav.debug_send(0, 1, 1.0)
+            t = time.perf_counter()
+            rig.comp.step(0.0)
+            durations.append(time.perf_counter() - t)
+            rig.peer.pump()
+        return durations
+
+    quiet, flooded = turns(0), turns(300)
+    assert max(flooded) < 0.25
+    assert np.median(flooded) < np.median(quiet) + 0.02, (np.median(quiet), np.median(flooded))
 
 
 @pytest.mark.slow
