@@ -284,7 +284,8 @@ def _reboot(hook: FaultHook, lo: float, hi: float) -> dict[str, Any]:
     t_cut = next((lost for lost, _ in hook.tap.upstream_outages if lo <= lost < hi), None)
     if t_cut is None:
         return {"autopilot_back_after_s": None}
-    back = next((b for lost, b in hook.tap.upstream_outages if lost == t_cut), None)
+    # The last reconnection in the window: the first may reach the dying process.
+    back = [b for lost, b in hook.tap.upstream_outages if lo <= lost < hi][-1]
     dropped = [t for t in hook.tap.dropped if t >= t_cut]
     engaged = next((t for t, guided, armed in hook.tap.told
                     if t > t_cut and guided and armed), None)

@@ -156,7 +156,10 @@ class GroundStation:
             del v.truth[:-20000]
             v.truth_attitude_deg = (math.degrees(msg.roll), math.degrees(msg.pitch),
                                     math.degrees(msg.yaw) % 360.0)
-        elif kind == "GPS_GLOBAL_ORIGIN":
+        elif kind == "GPS_GLOBAL_ORIGIN" and v.origin is None:
+            # The first origin only: the field was laid in that frame. An EKF that starts
+            # afresh (an autopilot reboot) announces another, which would move the world
+            # under the simulated camera.
             v.origin = (msg.latitude / 1e7, msg.longitude / 1e7)
 
     def truth_pose(self) -> VehiclePose | None:
