@@ -1,8 +1,11 @@
 """The commander: which setpoint goes to the autopilot, and when.
 
-* Commands follow fresh frames, at most at ``command_rate_hz`` (10 % slack, so that a
-  camera at exactly the command rate triggers every frame); only a gap of
-  ``KEEPALIVE_PERIODS`` command periods without one is filled, with a command from the
+* Commands follow fresh frames on the schedule of ``command_rate_hz``: a frame's command
+  goes out from 10 % of a period before its slot (so that a camera at exactly the
+  command rate triggers every frame), and the slots advance a period at a time (at most
+  half a period behind), so that a camera a little faster than the rate, or a loop that is late
+  now and then, still commands at the rate, not every other frame. Only a gap of
+  ``KEEPALIVE_PERIODS`` periods past the last slot is filled, with a command from the
   pose now, so that a camera near the command rate is never phase-locked behind a timer
   and the autopilot's 3 s GUIDED timeout never fires while guidance holds.
 * Guidance that holds the rows sends its steering; otherwise the vehicle is stopped:
@@ -37,6 +40,9 @@ BRAKE_MAX_M_S = 0.2
 STILL_M_S = 0.03
 #: A fresh frame's command may go this fraction of a period early.
 FRESH_SLACK = 0.9
+#: A late command's slot lags now by at most this many periods (how far the schedule
+#: catches up after a late turn).
+CATCH_UP_PERIODS = 0.5
 #: Latencies kept for the summary.
 LATENCY_SAMPLES = 10000
 
@@ -60,13 +66,13 @@ class Commander:
         self.stop_action = stop_action
         self.brake_s = brake_s
         self.counts = CommandCounts()
-        self._last_t = -float("inf")
+        self._slot_t = -float("inf")  # when the last command's slot was
         self._stop_since: float | None = None
         self._hold_point: tuple[float, float] | None = None
 
     def due(self, fresh: bool) -> bool:
         """A command is due: for a fresh frame, or to fill a gap between frames."""
-        waited = self.clock.now() - self._last_t
+        waited = self.clock.now() - self._slot_t
         return waited >= (FRESH_SLACK if fresh else KEEPALIVE_PERIODS) * self.period_s
 
     def send(self, out: GuidanceOutput, allowed: bool,
@@ -74,7 +80,10 @@ class Commander:
         """Send ``out``'s command if ``allowed``; returns what went out (for the log).
 
         ``latency_base``: (wall time the frame was read, its age then)."""
-        self._last_t = self.clock.now()
+        # This command takes the next slot, a period after the last one, but never more
+        # than half a period behind now (no burst after a gap).
+        self._slot_t = max(self._slot_t + self.period_s,
+                           self.clock.now() - CATCH_UP_PERIODS * self.period_s)
         if not allowed:
             return None
         cmd = out.command
