@@ -48,20 +48,20 @@ from typing import Any
 
 from paddypilot.companion.demo import RunControl, Scenario, run_external
 from paddypilot.companion.gate import LinkState
+from paddypilot.companion.link import LinkConfig
 from paddypilot.mavlink import ROVER_HOLD, mav
+from paddypilot.sim.ground_station import EARTH_RADIUS_M
 from paddypilot.sim.link_tap import LinkTap
 from paddypilot.sim.sitl import SitlConfig, SitlProcess, reexec_in_private_network
 
 #: A GPS glitch of about 0.5 m to the east at the SITL home's latitude (deg of longitude).
 GLITCH_EAST_DEG = 5.2e-6
-EARTH_RADIUS_M = 6378137.0
 #: After the reboot the run goes on to the end of the lane: it ends this long (s) after
 #: the companion stopped the boat there, or this long after it commanded again.
 AT_END_S = 3.0
 AFTER_REBOOT_MAX_S = 60.0
-#: The autopilot's heartbeat timeout of the companion (s): a copter heard within it
-#: keeps the companion advisory.
-HEARTBEAT_TIMEOUT_S = 3.0
+#: The companion's heartbeat timeout (s): a copter heard within it keeps it advisory.
+HEARTBEAT_TIMEOUT_S = LinkConfig().heartbeat_timeout_s
 
 
 #: Faults the companion may meet without a word (nothing it relies on changed).

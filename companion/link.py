@@ -323,13 +323,11 @@ class MavLink:
         return self._conn is not None
 
     def wrong_vehicle(self) -> str | None:
-        """The autopilot's vehicle type, named, when it is not one paddypilot steers, or
-        when such a vehicle heartbeated under the autopilot's ids within
-        ``heartbeat_timeout_s`` (a copter and a boat under the same ids: which of them
-        would take the setpoint?); else None."""
+        """The type, named, of a vehicle paddypilot does not steer that heartbeated under
+        the autopilot's ids within ``heartbeat_timeout_s`` (the autopilot is a copter, or
+        a copter and a boat share the ids: which of them would take the setpoint?);
+        else None."""
         v = self.vehicle
-        if v.vehicle_type is not None and v.vehicle_type not in STEERED_VEHICLE_TYPES:
-            return vehicle_type_name(v.vehicle_type)
         if v.wrong_vehicle_s is not None and v.wrong_vehicle_type is not None and \
                 self.clock() - v.wrong_vehicle_s <= self.config.heartbeat_timeout_s:
             return vehicle_type_name(v.wrong_vehicle_type)
@@ -418,18 +416,16 @@ class MavLink:
                 self.stats["foreign_heartbeats"] += 1
                 return
             steered = msg.type in STEERED_VEHICLE_TYPES
+            silent = v.last_heartbeat_s is not None and \
+                now - v.last_heartbeat_s > self.config.heartbeat_timeout_s
             if v.system_id is not None and (src, comp) != (v.system_id, v.component_id):
-                stale = v.last_heartbeat_s is None or now - v.last_heartbeat_s > \
-                    self.config.heartbeat_timeout_s
                 # A boat heard beside the copter that was learned first is the one to
                 # follow; a copter beside the boat is someone else's vehicle.
                 better = steered and v.vehicle_type not in STEERED_VEHICLE_TYPES
-                if not (stale or better):
+                if not (silent or v.last_heartbeat_s is None or better):
                     self.stats["foreign_heartbeats"] += 1
                     return
                 self.stats["autopilot_changed"] += 1  # re-learn after a silent spell
-            silent = v.last_heartbeat_s is not None and \
-                now - v.last_heartbeat_s > self.config.heartbeat_timeout_s
             if v.system_id != src or silent:
                 # Another autopilot, or the same one back after a silence in which it may
                 # have rebooted and forgotten the message intervals: ask again.

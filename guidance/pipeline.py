@@ -40,19 +40,19 @@ LANE_LOCK_TOLERANCE = 0.3
 ROWS_END_FRAMES = 9
 ROWS_END_MIN_FRAMES = 3
 ROWS_END_WINDOW_S = 0.6
+#: Consecutive poses further apart than this (s) are not compared for a position jump.
+POSE_JUMP_WINDOW_S = 0.5
 
 
 class _RowsEnd(NamedTuple):
-    """One frame's sight of the lane's rows ahead: their farthest point in the local
-    frame, and, where they ran out of the image there (``open_ahead_m``, how far ahead
-    that was), no end at all: the rows go on past the view."""
+    """One frame's sight of the lane's rows ahead (at ``t_s``): their farthest point in
+    the local frame, and, where they ran out of the image there (``open_ahead_m``, how
+    far ahead that was), no end at all: the rows go on past the view."""
 
     t_s: float
     north_m: float
     east_m: float
     open_ahead_m: float | None
-#: Consecutive poses further apart than this (s) are not compared for a position jump.
-POSE_JUMP_WINDOW_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -133,7 +133,6 @@ class Guidance:
                                         lane_jump_m=0.5 * c.row_spacing_m)
         self._rows_ends: deque[_RowsEnd] = deque(maxlen=ROWS_END_FRAMES)
         self._rows_direction_deg = 0.0
-        self._rows_end_t = -math.inf
         self._last: GuidanceOutput | None = None
         self._last_frame_t: float | None = None
         self._last_pose: tuple[float, VehiclePose] | None = None
@@ -313,13 +312,12 @@ class Guidance:
             return
         yaw = pose.yaw_deg + heading_err_deg
         r = math.radians(yaw)
-        if t_s - self._rows_end_t > self.config.coast_seen_rows_s:
+        if self._rows_ends and t_s - self._rows_ends[-1].t_s > self.config.coast_seen_rows_s:
             self._rows_ends.clear()  # seen long ago, from somewhere else: start afresh
         self._rows_ends.append(_RowsEnd(t_s, pose.north_m + ahead_m * math.cos(r),
                                         pose.east_m + ahead_m * math.sin(r),
                                         ahead_m if leave_view else None))
         self._rows_direction_deg = yaw
-        self._rows_end_t = t_s
 
     def _stopping_m(self, pose: VehiclePose | None) -> float:
         """How far the vehicle runs on once told to stop: v t + v^2 / (2 a)."""
@@ -370,11 +368,12 @@ class Guidance:
         Unknown once no frame has shown the rows for longer than the line may coast (the
         boat may have gone on blind, over a dropped link: where the rows were seen to end
         is then no news)."""
-        if not self._rows_ends or pose is None or \
-                t_s - self._rows_end_t > self.config.coast_seen_rows_s:
+        if not self._rows_ends or pose is None:
+            return None
+        newest = self._rows_ends[-1].t_s
+        if t_s - newest > self.config.coast_seen_rows_s:
             return None
         r = math.radians(self._rows_direction_deg)
-        newest = self._rows_ends[-1].t_s
         ends = [e for e in self._rows_ends if newest - e.t_s <= ROWS_END_WINDOW_S]
         if len(ends) < ROWS_END_MIN_FRAMES:
             ends = list(self._rows_ends)[-ROWS_END_MIN_FRAMES:]

@@ -254,31 +254,33 @@ class SitlProcess:
         (``lat,lon,alt,heading``): an autopilot rebooting on a boat that stays where it
         was. Parameters are the defaults again, as after a reboot with ``-w``; its TCP
         ports close and open again."""
-        p, self.process = self.process, None
-        if p is not None and p.poll() is None:
-            try:
-                os.killpg(p.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            p.wait(5)
+        self._end_process(grace_s=0.0)
         time.sleep(down_s)
         self.start(timeout_s, home=home)
 
     def stop(self) -> None:
         """SIGTERM, then SIGKILL after 5 s; the scratch folder goes with it."""
-        p, self.process = self.process, None
-        if p is not None and p.poll() is None:
-            try:
-                os.killpg(p.pid, signal.SIGTERM)
-                p.wait(5)
-            except (ProcessLookupError, subprocess.TimeoutExpired):
-                try:
-                    os.killpg(p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                p.wait(5)
+        self._end_process(grace_s=5.0)
         if self._own_workdir and self.workdir is not None:
             shutil.rmtree(self.workdir, ignore_errors=True)
+
+    def _end_process(self, grace_s: float) -> None:
+        """SIGTERM and ``grace_s`` to go, then SIGKILL (at once with no grace)."""
+        p, self.process = self.process, None
+        if p is None or p.poll() is not None:
+            return
+        try:
+            if grace_s > 0:
+                os.killpg(p.pid, signal.SIGTERM)
+                p.wait(grace_s)
+                return
+        except (ProcessLookupError, subprocess.TimeoutExpired):
+            pass
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        p.wait(5)
 
     def __enter__(self) -> SitlProcess:
         return self.start() if self.process is None else self
