@@ -35,24 +35,28 @@ class AutopilotPeer:
         self.booted_s = 0.0  # monotonic time of its boot: set it to now to reboot it
         self.received: dict[str, list] = defaultdict(list)
         self.t_received: dict[str, list[float]] = defaultdict(list)
-        self._next_hb = 0.0
+        self._next_hb = self._next_stream = 0.0
 
     def pump(self, duration_s: float = 0.0) -> None:
         end = time.monotonic() + duration_s
         while True:
             now = time.monotonic()
-            if self.alive and now >= self._next_hb and self._known():
-                base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
-                    mav.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-                self.conn.mav.heartbeat_send(self.vehicle_type,
-                                             mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode,
-                                             mav.MAV_STATE_ACTIVE)
+            if self.alive and now >= self._next_stream and self._known():
+                # ATTITUDE and LOCAL_POSITION_NED at the 20 Hz the companion asks for,
+                # HEARTBEAT at 5 Hz, as ArduPilot streams them on its request.
+                if now >= self._next_hb:
+                    base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+                        mav.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+                    self.conn.mav.heartbeat_send(self.vehicle_type,
+                                                 mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
+                                                 self.mode, mav.MAV_STATE_ACTIVE)
+                    self._next_hb = now + 0.2
                 boot_ms = int((now - self.booted_s) * 1000) & 0xFFFFFFFF
                 self.conn.mav.attitude_send(boot_ms, 0, 0,
                                             math.radians(self.yaw_deg), 0, 0, 0)
                 self.conn.mav.local_position_ned_send(boot_ms,
                                                       1.0, 2.0, 0, 0, 0, 0)
-                self._next_hb = now + 0.2
+                self._next_stream = now + 0.05
             while (m := self.conn.recv_msg()) is not None:
                 kind = m.get_type()
                 self.received[kind].append(m)
