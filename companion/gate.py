@@ -45,10 +45,13 @@ class CommandGate:
                 and v.in_guidance_mode and self.link.wrong_vehicle() is None)
 
     def allowed(self) -> bool:
-        """A setpoint may go out now: commanding is permitted and the autopilot's stream
-        has not paused for ``quiet_s`` (what it last said may no longer hold: it may be
-        rebooting). A pause sends nothing but does not change the state."""
-        return self.permitted() and self.link.heard_within(self.link.config.quiet_s)
+        """A setpoint may go out now: commanding is permitted, the autopilot's stream has
+        not paused for ``quiet_s`` (what it last said may no longer hold: it may be
+        rebooting), and after a pause it has heartbeated again (a rebooted ArduPilot
+        streams before its first heartbeat says it is disarmed). A pause sends nothing
+        but does not change the state."""
+        return self.permitted() and self.link.heard_within(self.link.config.quiet_s) \
+            and self.link.heartbeat_since_pause()
 
     def operator_has_vehicle(self) -> bool:
         """The autopilot is heard and not armed in a guidance mode: the operator (or the
@@ -76,6 +79,8 @@ class CommandGate:
             new = LinkState.WAITING
         elif not self.link.heartbeat_fresh():
             new = LinkState.LINK_LOST
+        elif not self.link.heartbeat_since_pause():
+            new = self.state  # heard again, its mode not told yet: wait for the heartbeat
         elif self.permitted():
             new = LinkState.COMMANDING
         else:

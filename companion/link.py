@@ -182,6 +182,10 @@ class VehicleState:
     wrong_vehicle_s: float | None = None
     boot_ms: int | None = None
     last_message_s: float | None = None
+    #: When the autopilot last spoke again after a pause of ``quiet_s`` in its streams
+    #: (or after its boot clock stepped back): the mode and armed flag heard before
+    #: then may be those of an autopilot that has since rebooted.
+    spoke_again_s: float | None = None
     params: dict[str, float] = field(default_factory=dict)
     #: (roll, pitch, unwrapped yaw) and (north, east, vn, ve) by the time the autopilot
     #: measured them, on our clock.
@@ -344,6 +348,14 @@ class MavLink:
         heard = self.vehicle.last_message_s
         return not self.streaming() or (heard is not None and self.clock() - heard <= seconds)
 
+    def heartbeat_since_pause(self) -> bool:
+        """The last heartbeat came after the streams' last pause: its mode and armed
+        flag are what the autopilot says now. A rebooted autopilot may stream before it
+        heartbeats; what it said before it went quiet is not its word any more."""
+        v = self.vehicle
+        return v.last_heartbeat_s is not None and (
+            v.spoke_again_s is None or v.last_heartbeat_s >= v.spoke_again_s)
+
     def heartbeat_fresh(self) -> bool:
         """The autopilot is there: a heartbeat within ``heartbeat_timeout_s`` and some
         message of it within ``silence_timeout_s`` (it streams ATTITUDE at 20 Hz on our
@@ -439,14 +451,14 @@ class MavLink:
             v.autopilot, v.vehicle_type = msg.autopilot, msg.type
             v.custom_mode = msg.custom_mode
             v.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            self._heard(now)
             v.last_heartbeat_s = now
-            v.last_message_s = now
             v.heartbeats += 1
             return
         if not self._is_autopilot(msg):
             self.stats["ignored_foreign"] += 1
             return
-        v.last_message_s = now
+        self._heard(now)
         if kind == "ATTITUDE":
             yaw = math.degrees(msg.yaw)
             if v.attitudes.v:  # unwrapped, so that it interpolates across north
@@ -459,6 +471,7 @@ class MavLink:
             if v.boot_ms is not None and msg.time_boot_ms < v.boot_ms - REBOOT_BACKSTEP_MS:
                 self.stats["autopilot_rebooted"] += 1
                 self._streams_requested_for = None  # a rebooted autopilot forgot them
+                v.spoke_again_s = now
             v.boot_ms = msg.time_boot_ms
             v.attitudes.add(self._autopilot_time.local(msg.time_boot_ms, now),
                             (v.roll_deg, v.pitch_deg, yaw))
@@ -486,6 +499,15 @@ class MavLink:
         elif kind == "COMMAND_ACK":
             self.acks.append((int(msg.command), int(msg.result)))
             del self.acks[:-50]
+
+    def _heard(self, now: float) -> None:
+        """A message of the autopilot at ``now``; the first after a pause of its streams
+        is when it spoke again."""
+        v = self.vehicle
+        if self.streaming() and v.last_message_s is not None and \
+                now - v.last_message_s > self.config.quiet_s:
+            v.spoke_again_s = now
+        v.last_message_s = now
 
     # -- sending -------------------------------------------------------------------------
     def _send(self, fn: str, *args: object) -> bool:

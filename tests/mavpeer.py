@@ -35,7 +35,9 @@ class AutopilotPeer:
         self.booted_s = 0.0  # monotonic time of its boot: set it to now to reboot it
         self.received: dict[str, list] = defaultdict(list)
         self.t_received: dict[str, list[float]] = defaultdict(list)
-        self._next_hb = self._next_stream = 0.0
+        self._next_stream = 0.0
+        #: Monotonic time of its next heartbeat: set it ahead to stream before heartbeating.
+        self.next_heartbeat_s = 0.0
 
     def pump(self, duration_s: float = 0.0) -> None:
         end = time.monotonic() + duration_s
@@ -44,13 +46,13 @@ class AutopilotPeer:
             if self.alive and now >= self._next_stream and self._known():
                 # ATTITUDE and LOCAL_POSITION_NED at the 20 Hz the companion asks for,
                 # HEARTBEAT at 5 Hz, as ArduPilot streams them on its request.
-                if now >= self._next_hb:
+                if now >= self.next_heartbeat_s:
                     base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
                         mav.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
                     self.conn.mav.heartbeat_send(self.vehicle_type,
                                                  mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
                                                  self.mode, mav.MAV_STATE_ACTIVE)
-                    self._next_hb = now + 0.2
+                    self.next_heartbeat_s = now + 0.2
                 boot_ms = int((now - self.booted_s) * 1000) & 0xFFFFFFFF
                 self.conn.mav.attitude_send(boot_ms, 0, 0,
                                             math.radians(self.yaw_deg), 0, 0, 0)

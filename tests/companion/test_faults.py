@@ -71,6 +71,33 @@ def test_a_pause_of_the_autopilots_stream_sends_nothing_into_the_gap(rig):
     assert not any("LINK LOST" in t for t in _statustexts(rig.peer))
 
 
+def test_an_autopilot_that_streams_again_before_it_heartbeats_is_not_commanded(rig):
+    """A rebooted ArduPilot may stream before its first heartbeat (SITL did, 1.6 s
+    after a restart, while GUIDED and armed were 1.7 s old): what it said before it went
+    quiet is not its word now. Nothing goes out, and the link is not announced as
+    commanding, until a heartbeat says so."""
+    guided_and_flowing(rig)
+    rig.peer.alive = False
+    rig.spin(1.5)  # quiet past silence_timeout_s: link lost
+    assert rig.comp.link_state.value == "link_lost"
+    rig.peer.mode, rig.peer.armed = 0, False  # rebooted: MANUAL, disarmed
+    rig.peer.alive = True
+    t_back = time.monotonic()
+    rig.peer.next_heartbeat_s = t_back + 0.6  # streams first
+    rig.spin(0.5)
+    assert rig.link.vehicle.attitude_t_s > t_back  # it was heard
+    assert rig.link.vehicle.armed  # and the old heartbeat still stands, unrenewed
+    assert rig.peer.count("SET_ATTITUDE_TARGET", t_back) == 0
+    assert rig.comp.link_state.value == "link_lost"  # not "commanding" on old news
+    rig.spin(0.5)  # its heartbeat: MANUAL, disarmed
+    assert rig.comp.link_state.value == "advisory"
+    assert rig.peer.count("SET_ATTITUDE_TARGET", t_back) == 0
+    rig.peer.mode, rig.peer.armed = GUIDED, True  # the operator re-engages
+    t_engaged = time.monotonic()
+    rig.spin(0.6)
+    assert rig.peer.count("SET_ATTITUDE_TARGET", t_engaged) > 0
+
+
 @pytest.mark.slow
 def test_autopilot_restart_relearns_ids_and_waits_for_guided(rig, frames):
     guided_and_flowing(rig)
