@@ -351,10 +351,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config) if args.config else Config(DetectorConfig(), None,
                                                               GuidanceConfig(), RunConfig())
-    keys = ("source", "mavlink", "output", "command_rate_hz", "dry_run", "source_fps",
+    keys = ("source", "output", "command_rate_hz", "dry_run", "source_fps",
             "loop_source", "log_dir", "tlog")
     overrides = {k: getattr(args, k) for k in keys if getattr(args, k) is not None}
     try:
+        if args.mavlink is not None:
+            overrides["link"] = replace(cfg.run.link, connection=args.mavlink)
         run = replace(cfg.run, **overrides)
     except ValueError as e:
         raise ConfigError(f"[run]: {e}") from None
@@ -397,7 +399,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                      status_stream=None if args.quiet else sys.stderr, recorder=recorder,
                      preview=preview)
     install_signal_handlers(comp)
-    print(f"paddypilot run: source {run.source}, autopilot {run.mavlink}, output "
+    print(f"paddypilot run: source {run.source}, autopilot {run.link.connection}, output "
           f"{run.output}{' (dry run)' if run.dry_run else ''}; log {log_path}", file=sys.stderr)
     return comp.run(args.duration)
 

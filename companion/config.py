@@ -6,6 +6,7 @@ Each section is one frozen dataclass of the package that owns it::
     [camera]     guidance.CameraConfig     (mounting height and pitch are required)
     [guidance]   guidance.GuidanceConfig
     [run]        companion.run.RunConfig
+    [run.link]   companion.link.LinkConfig  (the autopilot's link, held by RunConfig)
 
 Keys are the dataclass fields, with their units in their names. Unknown keys, wrong
 types and impossible values are rejected at start with the section, key, value and what
@@ -80,15 +81,25 @@ def _check_type(section: str, key: str, value: Any, hint: Any) -> Any:
     return value
 
 
+def _table(section: str, key: str, value: Any, cls: type) -> Any:
+    """A field that is itself a section (``[run.link]``), from its TOML table."""
+    if not isinstance(value, dict):
+        raise ConfigError(f"[{section}] {key} = {value!r}: must be a table "
+                          f"([{section}.{key}])")
+    return build_section(cls, f"{section}.{key}", value)
+
+
 def build_section(cls: type, section: str, values: dict[str, Any]) -> Any:
-    """Construct dataclass ``cls`` from a TOML table, validating every key."""
+    """Construct dataclass ``cls`` from a TOML table, validating every key (and the
+    tables of fields that are dataclasses themselves)."""
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(values) - set(fields))
     if unknown:
         raise ConfigError(f"[{section}]: unknown key(s) {unknown}; known keys: "
                           f"{sorted(fields)}")
-    kwargs = {k: _check_type(section, k, v, hints[k]) for k, v in values.items()}
+    kwargs = {k: _table(section, k, v, hints[k]) if dataclasses.is_dataclass(hints[k])
+              else _check_type(section, k, v, hints[k]) for k, v in values.items()}
     missing = [n for n, f in fields.items() if n not in kwargs
                and f.default is dataclasses.MISSING
                and f.default_factory is dataclasses.MISSING]
@@ -119,6 +130,23 @@ class Config:
 #: The sections of paddypilot.toml and the dataclass each is.
 SECTIONS: dict[str, type] = {"detector": DetectorConfig, "camera": CameraConfig,
                              "guidance": GuidanceConfig, "run": RunConfig}
+
+
+def tables() -> dict[str, type]:
+    """Every table of paddypilot.toml by its dotted name (``run.link``) and the
+    dataclass it builds: the sections and the sections within them."""
+    found: dict[str, type] = {}
+
+    def walk(name: str, cls: type) -> None:
+        found[name] = cls
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if f.init and dataclasses.is_dataclass(hints[f.name]):
+                walk(f"{name}.{f.name}", hints[f.name])
+
+    for name, cls in SECTIONS.items():
+        walk(name, cls)
+    return found
 
 
 def parse_config(data: dict[str, Any], source: Path | None = None) -> Config:

@@ -45,8 +45,8 @@ def section_text(name: str, cls: type, required_note: str = "") -> str:
     if required_note:
         out.append(f"# {required_note}")
     for f in dataclasses.fields(cls):
-        if not f.init:
-            continue
+        if not f.init or dataclasses.is_dataclass(hints[f.name]):
+            continue  # a table of its own
         doc = docs.get(f.name, "")
         kind = getattr(hints[f.name], "__name__", str(hints[f.name])).replace("typing.", "")
         comment = f"  # {doc}" if doc else f"  # {kind}"
@@ -60,6 +60,7 @@ def section_text(name: str, cls: type, required_note: str = "") -> str:
 
 
 def template() -> str:
+    from paddypilot.companion.link import LinkConfig
     from paddypilot.companion.run import RunConfig
     from paddypilot.guidance.config import CameraConfig, GuidanceConfig
     from paddypilot.vision import DetectorConfig
@@ -69,6 +70,8 @@ def template() -> str:
         "#   paddypilot config --check paddypilot.toml",
         "",
         section_text("run", RunConfig),
+        "",
+        section_text("run.link", LinkConfig),
         "",
         "# Required on a vehicle: uncomment, measure height_m and pitch_deg, and run",
         "# 'paddypilot calibrate' for the intrinsics (or give hfov_deg).",

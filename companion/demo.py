@@ -238,8 +238,8 @@ def _companion(sc: Scenario, placement: FieldPlacement, mavlink: str, clock, out
     settings (the scenario's row spacing and speed go on top); ``simulated``: on the
     simulated clock, where the camera's latency must be put in (in real time it is
     the real one)."""
-    run = RunConfig(source="synthetic:", mavlink=mavlink, log_dir=str(out))
-    link = MavLink(LinkConfig(connection=mavlink), clock)
+    run = RunConfig(source="synthetic:", link=LinkConfig(connection=mavlink), log_dir=str(out))
+    link = MavLink(run.link, clock)
     source = SyntheticCameraSource(placement, link.vehicle.latest, fps=sc.camera_fps,
                                    clock=clock, seed=sc.seed,
                                    latency_s=sc.camera_latency_s if simulated else 0.0)

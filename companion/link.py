@@ -244,20 +244,63 @@ class VehicleState:
 
 @dataclass(frozen=True)
 class LinkConfig:
-    """How to reach the autopilot."""
+    """The ``[run.link]`` section: how to reach the autopilot, and when it counts as
+    gone.
 
-    connection: str = "udpin:127.0.0.1:14550"
+    Attributes
+    ----------
+    connection : str
+        pymavlink connection string to the autopilot (``--mavlink``).
+    baud : int
+        Serial baud rate, for a serial device named without one.
+    system_id : int
+        The autopilot's MAVLink system id, and so ours; unset = learned from its heartbeat.
+    autopilot_component_id : int
+        The autopilot's component id; unset = whichever component heartbeats as one.
+    heartbeat_timeout_s : float
+        Autopilot heartbeat silence after which the link counts as lost.
+    silence_timeout_s : float
+        Silence of every message after which the link counts as lost (it streams at 20 Hz).
+    quiet_s : float
+        Stream pause (s) after which nothing is sent until the autopilot heartbeats again.
+        It may have rebooted; the link counts as lost only after ``silence_timeout_s``.
+    tlog_path : str
+        Also write the link's MAVLink traffic to this .tlog.
+        (``[run] tlog = true`` puts one beside the run's log.)
+    signing_key_hex : str
+        MAVLink 2 signing key (64 hex digits); unsigned or wrongly signed input ignored.
+    """
+
+    connection: str = "udpin:0.0.0.0:14550"
     baud: int = 57600
-    system_id: int | None = None  # None: the vehicle's, from its heartbeat
-    autopilot_component_id: int | None = None  # None: whichever component heartbeats as one
+    system_id: int | None = None
+    autopilot_component_id: int | None = None
     heartbeat_timeout_s: float = 3.0
     silence_timeout_s: float = 1.2
-    #: No setpoint goes out while the autopilot's 20 Hz stream has been quiet this long
-    #: (s): an autopilot that rebooted is not commanded before it has spoken again. The
-    #: link is declared lost only after ``silence_timeout_s``.
     quiet_s: float = 0.5
     tlog_path: str | None = None
     signing_key_hex: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.connection:
+            raise ValueError("connection must name the autopilot's link")
+        if self.baud <= 0:
+            raise ValueError(f"baud must be > 0, got {self.baud}")
+        for name in ("system_id", "autopilot_component_id"):
+            value = getattr(self, name)
+            if value is not None and not 1 <= value <= 255:
+                raise ValueError(f"{name} must be in [1, 255], got {value}")
+        if not 0 < self.quiet_s <= self.silence_timeout_s <= self.heartbeat_timeout_s:
+            raise ValueError("need 0 < quiet_s <= silence_timeout_s <= heartbeat_timeout_s, "
+                             f"got {self.quiet_s}, {self.silence_timeout_s}, "
+                             f"{self.heartbeat_timeout_s}")
+        if self.signing_key_hex is not None:
+            try:
+                key = bytes.fromhex(self.signing_key_hex)
+            except ValueError:
+                raise ValueError("signing_key_hex must be hexadecimal") from None
+            if len(key) != 32:
+                raise ValueError("signing_key_hex must be 32 bytes (64 hex digits)")
 
 
 class MavLink:

@@ -22,7 +22,7 @@ from __future__ import annotations
 import signal
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, TextIO
 
@@ -60,20 +60,14 @@ class RunConfig:
     ----------
     source : str
         Camera index, /dev/videoN, stream URL, video file, image folder/glob, synthetic:F.
-    mavlink : str
-        pymavlink connection string to the autopilot.
-    baud : int
-        Serial baud rate (serial connections only).
+    link : LinkConfig
+        The autopilot's link: the ``[run.link]`` table.
     output : {"attitude", "turn-rate", "velocity", "px4"}
         Guidance message kind (see companion.link).
     command_rate_hz : float
         Setpoint rate while commanding, in [2, 50].
     telemetry_rate_hz : float
         NAMED_VALUE_FLOAT rate to the ground station.
-    heartbeat_timeout_s : float
-        Autopilot heartbeat silence after which the link counts as lost.
-    system_id : int
-        Our MAVLink system id; unset = the vehicle's, learned from its heartbeat.
     dry_run : bool
         Never send a guidance message.
     source_fps : float
@@ -85,11 +79,9 @@ class RunConfig:
     log_max_mb : float
         Log size at which it rotates.
     tlog : bool
-        Also write a MAVLink .tlog of the link.
+        Also write a MAVLink .tlog of the link beside the log.
     record : str
         Keep raw and annotated video beside the log.
-    signing_key_hex : str
-        MAVLink 2 signing key (64 hex digits); unsigned or wrongly signed input ignored.
     stop_action : {"zero-speed", "hold-position"}
         What to do after braking when the rows are lost: keep sending zero speed with
         the heading held, or a position target on the spot (skid-steered boats only: a
@@ -99,13 +91,10 @@ class RunConfig:
     """
 
     source: str = "0"
-    mavlink: str = "udpin:0.0.0.0:14550"
-    baud: int = 57600
+    link: LinkConfig = field(default_factory=LinkConfig)
     output: Literal["attitude", "turn-rate", "velocity", "px4"] = "attitude"
     command_rate_hz: float = 10.0
     telemetry_rate_hz: float = 2.0
-    heartbeat_timeout_s: float = 3.0
-    system_id: int | None = None
     dry_run: bool = False
     source_fps: float | None = None
     loop_source: bool = False
@@ -113,7 +102,6 @@ class RunConfig:
     log_max_mb: float = 64.0
     tlog: bool = False
     record: str | None = None
-    signing_key_hex: str | None = None
     stop_action: Literal["zero-speed", "hold-position"] = "zero-speed"
     brake_s: float = 1.5
 
@@ -132,17 +120,6 @@ class RunConfig:
         if not 0.2 <= self.telemetry_rate_hz <= 10.0:
             raise ValueError(f"telemetry_rate_hz must be in [0.2, 10], got "
                              f"{self.telemetry_rate_hz}")
-        if self.heartbeat_timeout_s <= 0:
-            raise ValueError("heartbeat_timeout_s must be > 0")
-        if self.system_id is not None and not 1 <= self.system_id <= 255:
-            raise ValueError(f"system_id must be in [1, 255], got {self.system_id}")
-        if self.signing_key_hex is not None:
-            try:
-                key = bytes.fromhex(self.signing_key_hex)
-            except ValueError:
-                raise ValueError("signing_key_hex must be hexadecimal") from None
-            if len(key) != 32:
-                raise ValueError("signing_key_hex must be 32 bytes (64 hex digits)")
 
 
 @dataclass(frozen=True)
@@ -435,10 +412,10 @@ def new_log_path(log_dir: str | Path, clock_wall: float | None = None) -> Path:
 
 
 def link_config(run: RunConfig, log_path: Path | None) -> LinkConfig:
-    return LinkConfig(connection=run.mavlink, baud=run.baud, system_id=run.system_id,
-                      heartbeat_timeout_s=run.heartbeat_timeout_s,
-                      tlog_path=str(log_path.with_suffix(".tlog")) if run.tlog and log_path
-                      else None, signing_key_hex=run.signing_key_hex)
+    """The run's link, with its .tlog beside the log when ``run.tlog`` asks for one."""
+    if run.tlog and log_path is not None and run.link.tlog_path is None:
+        return replace(run.link, tlog_path=str(log_path.with_suffix(".tlog")))
+    return run.link
 
 
 def header(run: RunConfig, camera: CameraModel, detector: DetectorConfig,

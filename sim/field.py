@@ -174,23 +174,28 @@ def _water_texture(layout: FieldLayout, app: Appearance,
     w_m = layout.row_length_m + 2 * margin
     h_m = (layout.n_rows - 1) * layout.row_spacing_m + 2 * margin
     h_px, w_px = math.ceil(h_m / res), math.ceil(w_m / res)  # rows = field y
-    mud = np.asarray(app.water_bgr, np.float32)
     low = _smooth_noise((h_px, w_px), 0.6 / res, rng)
     mid = _smooth_noise((h_px, w_px), 0.08 / res, rng)
     shade = 1.0 + app.water_variation * (0.7 * low + 0.3 * mid)
-    tex = mud[None, None, :] * shade[..., None]
+    # Each channel is mud x gain + tint x tint_weight: one-channel maps, merged at the
+    # end (numpy's passes over a trailing axis of three are several times slower).
+    gain = shade.copy()
     # Ripples: two wave trains of a few centimetres' wavelength.
-    yy, xx = np.mgrid[0:h_px, 0:w_px].astype(np.float32)
+    xs, ys = np.arange(w_px, dtype=np.float32), np.arange(h_px, dtype=np.float32)
     for _ in range(2):
         k = 2 * math.pi / (rng.uniform(0.03, 0.09) / res)
         a = rng.uniform(0, math.pi)
-        wave = np.sin(k * (xx * math.cos(a) + yy * math.sin(a)) + 0.5 * mid)
-        tex *= (1.0 + app.ripple_amplitude * wave)[..., None]
+        phase = (k * math.cos(a) * xs)[None, :] + (k * math.sin(a) * ys)[:, None]
+        gain *= 1.0 + app.ripple_amplitude * np.sin(phase + 0.5 * mid)
+    channels = [gain * np.float32(c) for c in app.water_bgr]  # mud
     # Eutrophic water: a green tint in blotches.
     if app.eutrophic_strength > 0:
         blotch = np.clip(0.5 + 0.6 * _smooth_noise((h_px, w_px), 0.5 / res, rng), 0, 1)
-        a = (app.eutrophic_strength * blotch)[..., None]
-        tex = tex * (1 - a) + np.asarray(app.eutrophic_bgr, np.float32) * a * shade[..., None]
+        tint = app.eutrophic_strength * blotch
+        tint_weight = tint * shade
+        keep = 1 - tint
+        channels = [ch * keep + tint_weight * c
+                    for ch, c in zip(channels, app.eutrophic_bgr, strict=True)]
     # Duckweed: fronds of a few millimetres in drifting patches.
     if app.duckweed_cover > 0:
         patch = _smooth_noise((h_px, w_px), app.duckweed_patch_m / res, rng)
@@ -199,10 +204,12 @@ def _water_texture(layout: FieldLayout, app: Appearance,
         seeds = (rng.random((h_px, w_px), dtype=np.float32) < density).astype(np.uint8)
         fronds = cv2.dilate(seeds, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2, 2)))
         colour = _vary_colour(app.duckweed_bgr, 1, 0.0, rng)[0].astype(np.float32)
-        var = (1.0 + 0.12 * mid)[..., None]
         m = fronds.astype(bool)
-        tex[m] = (colour[None, :] * var[m])
-    return np.clip(tex, 0, 255).astype(np.uint8), (x0, y0)
+        variation = 1.0 + 0.12 * mid[m]
+        for ch, c in zip(channels, colour, strict=True):
+            ch[m] = c * variation
+    tex = cv2.merge([np.clip(ch, 0, 255).astype(np.uint8) for ch in channels])
+    return tex, (x0, y0)
 
 
 def generate_field(layout: FieldLayout, appearance: Appearance, seed: int) -> PaddyField:

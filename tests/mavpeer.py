@@ -86,11 +86,12 @@ class Rig:
     """A companion on a folder of lane frames, its link to an ``AutopilotPeer``."""
 
     def __init__(self, frames, tmp_path, vehicle_type: int = mav.MAV_TYPE_SURFACE_BOAT,
-                 **run_kw):
+                 link_kw: dict | None = None, **run_kw):
         port = free_udp_port()
         self.peer = AutopilotPeer(port, vehicle_type=vehicle_type)
-        self.run = RunConfig(mavlink=f"udpout:127.0.0.1:{port}", **run_kw)
-        self.link = MavLink(LinkConfig(connection=self.run.mavlink))
+        link = LinkConfig(connection=f"udpout:127.0.0.1:{port}", **(link_kw or {}))
+        self.run = RunConfig(link=link, **run_kw)
+        self.link = MavLink(self.run.link)
         self.log_path = tmp_path / "run.jsonl"
         self.log = TelemetryLog(self.log_path, {"test": True})
         self.comp = Companion(self.run, ImageFolderSource(frames / "rows", fps=30, loop=True),
@@ -103,6 +104,14 @@ class Rig:
         while time.monotonic() < end:
             self.comp.step(frame_timeout_s=0.002)
             self.peer.pump()
+
+    def spin_until_commanding(self, timeout_s: float = 3.0, settle_s: float = 0.2) -> None:
+        """Spin until the companion's setpoints reach the peer (and ``settle_s`` more),
+        or ``timeout_s``: a rig engaged in GUIDED, without a fixed wait per test."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and not self.peer.received["SET_ATTITUDE_TARGET"]:
+            self.spin(0.02)
+        self.spin(settle_s)
 
     def close(self):
         self.comp.shutdown()

@@ -98,6 +98,7 @@ def test_config_init_writes_a_file_that_checks_and_round_trips(tmp_path, capsys)
     data = tomllib.loads(path.read_text())
     assert {"run", "detector", "guidance"} <= set(data) and "camera" not in data
     assert data["detector"]["strip_height_px"] == 20 and data["run"]["command_rate_hz"] == 10
+    assert data["run"]["link"]["heartbeat_timeout_s"] == 3.0
     # With the camera filled in, it still checks; a bad value names key and value.
     text = path.read_text().replace("# [camera]", "[camera]").replace(
         "# height_m = ...", "height_m = 1.4 #").replace("# pitch_deg = ...", "pitch_deg = 55 #")

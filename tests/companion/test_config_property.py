@@ -11,13 +11,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from paddypilot.companion.config import SECTIONS, ConfigError, parse_config
+from paddypilot.companion.config import ConfigError, parse_config, tables
 
 #: The camera section needs these to exist at all.
 CAMERA_REQUIRED = {"height_m": 1.2, "pitch_deg": 35.0, "hfov_deg": 70.0}
 
 FIELDS = [(section, f.name, typing.get_type_hints(cls)[f.name])
-          for section, cls in SECTIONS.items() for f in dataclasses.fields(cls) if f.init]
+          for section, cls in tables().items() for f in dataclasses.fields(cls)
+          if f.init and not dataclasses.is_dataclass(typing.get_type_hints(cls)[f.name])]
 
 # TOML can spell every one of these (nan and inf included).
 any_toml_value = st.one_of(
@@ -48,9 +49,18 @@ def values_for(hint: Any) -> st.SearchStrategy:
 
 
 def document(section: str, key: str, value: Any) -> dict:
+    """A TOML document setting one key of a (dotted: ``run.link``) table."""
     table = dict(CAMERA_REQUIRED) if section == "camera" else {}
     table[key] = value
-    return {section: table}
+    for name in reversed(section.split(".")):
+        table = {name: table}
+    return table
+
+
+def built_table(cfg: Any, section: str) -> Any:
+    for name in section.split("."):
+        cfg = getattr(cfg, name)
+    return cfg
 
 
 def finite_numbers(obj: Any) -> bool:
@@ -78,7 +88,7 @@ def test_every_key_takes_a_valid_value_or_names_what_is_wrong(data):
             shown.add(format(value, "g"))
         assert any(s in msg for s in shown), msg
         return
-    built = getattr(cfg, section)
+    built = built_table(cfg, section)
     got = getattr(built, key)
     assert got == value or (isinstance(got, tuple) and list(got) == list(value)), (got, value)
     assert finite_numbers(built), f"[{section}] {key} = {value!r} was accepted"
@@ -93,3 +103,15 @@ def test_every_key_refuses_a_value_of_the_wrong_kind(section, key, hint):
     with pytest.raises(ConfigError) as e:
         parse_config(document(section, key, bad))
     assert f"[{section}]" in str(e.value) and key in str(e.value) and str(bad) in str(e.value)
+
+
+def test_the_autopilot_link_is_a_table_of_the_run_section():
+    cfg = parse_config({"run": {"link": {"connection": "tcp:127.0.0.1:5760",
+                                         "quiet_s": 0.4}}})
+    assert cfg.run.link.connection == "tcp:127.0.0.1:5760" and cfg.run.link.quiet_s == 0.4
+    with pytest.raises(ConfigError, match=r"\[run\] link = 'tcp:1.2.3.4:5760': must be a table"):
+        parse_config({"run": {"link": "tcp:1.2.3.4:5760"}})
+    with pytest.raises(ConfigError, match=r"\[run.link\]: unknown key\(s\) \['mavlink'\]"):
+        parse_config({"run": {"link": {"mavlink": "tcp:127.0.0.1:5760"}}})
+    with pytest.raises(ConfigError, match=r"\[run.link\] quiet_s = 2.0: need 0 < quiet_s"):
+        parse_config({"run": {"link": {"quiet_s": 2.0}}})

@@ -37,7 +37,7 @@ def _statustexts(peer) -> list[str]:
 
 def guided_and_flowing(rig):
     rig.peer.mode, rig.peer.armed = GUIDED, True
-    rig.spin(1.0)
+    rig.spin_until_commanding()
     assert rig.peer.received["SET_ATTITUDE_TARGET"]
 
 
@@ -78,7 +78,7 @@ def test_an_autopilot_that_streams_again_before_it_heartbeats_is_not_commanded(r
     commanding, until a heartbeat says so."""
     guided_and_flowing(rig)
     rig.peer.alive = False
-    rig.spin(1.5)  # quiet past silence_timeout_s: link lost
+    rig.spin(1.3)  # quiet past silence_timeout_s (1.2 s): link lost
     assert rig.comp.link_state.value == "link_lost"
     rig.peer.mode, rig.peer.armed = 0, False  # rebooted: MANUAL, disarmed
     rig.peer.alive = True
@@ -162,6 +162,7 @@ def test_garbage_bad_crc_and_truncated_frames_are_survived_and_counted(rig):
     assert rig.peer.count("SET_ATTITUDE_TARGET", t0) >= 7  # still guiding at rate
 
 
+@pytest.mark.slow
 def test_flood_of_unrelated_messages_keeps_the_loop_responsive(rig):
     """300 unrelated messages a turn cost the loop little beside the same turns without
     them (measured in the same run: the turn's own cost is the machine's)."""
@@ -335,9 +336,9 @@ def test_frames_of_another_shape_and_reversed_time_are_counted(frames, tmp_path)
     g = np.zeros((480, 640, 3), np.uint8)
     g[..., 1] = 255
     cv2.imwrite(str(odd / "d.png"), g)  # all green
-    port = free_udp_port()
-    link = MavLink(LinkConfig(connection=f"udpout:127.0.0.1:{port}"))
-    comp = Companion(RunConfig(mavlink=f"udpout:127.0.0.1:{port}", dry_run=True),
+    link_cfg = LinkConfig(connection=f"udpout:127.0.0.1:{free_udp_port()}")
+    link = MavLink(link_cfg)
+    comp = Companion(RunConfig(link=link_cfg, dry_run=True),
                      ImageFolderSource(odd, fps=0), link, synthetic_camera(),
                      guidance=GuidanceConfig(lost_after_s=0.2))
     while comp.step(0.0):

@@ -1,5 +1,6 @@
 """The companion loop against a real MAVLink peer on loopback: identity, rates, safety."""
 
+import math
 import time
 
 import pytest
@@ -70,18 +71,18 @@ def test_guided_and_armed_commands_at_rate_with_right_fields(rig):
 
 def test_disarm_stops_commanding(rig):
     rig.peer.mode, rig.peer.armed = GUIDED, True
-    rig.spin(1.0)
+    rig.spin_until_commanding()
     assert rig.peer.received["SET_ATTITUDE_TARGET"]
     rig.peer.armed = False
     rig.spin(0.4)
     t0 = time.monotonic()
-    rig.spin(1.0)
+    rig.spin(0.6)
     assert rig.peer.count("SET_ATTITUDE_TARGET", t0) == 0
 
 
 def test_rows_lost_sends_stop(rig, frames):
     rig.peer.mode, rig.peer.armed = GUIDED, True
-    rig.spin(1.0)
+    rig.spin_until_commanding()
     rig.comp.source = ImageFolderSource(frames / "water", fps=30, loop=True)
     rig.spin(1.2)  # lost after 0.5 s
     t0 = time.monotonic()
@@ -92,15 +93,21 @@ def test_rows_lost_sends_stop(rig, frames):
     assert any("ROWS LOST" in m.text for m in rig.peer.received["STATUSTEXT"])
 
 
-def test_heartbeat_loss_stops_commanding(rig):
-    rig.peer.mode, rig.peer.armed = GUIDED, True
-    rig.spin(1.0)
-    rig.peer.alive = False
-    rig.spin(3.2)  # heartbeat timeout 3 s
-    t0 = time.monotonic()
-    rig.spin(0.6)
-    assert rig.peer.count("SET_ATTITUDE_TARGET", t0) == 0
-    assert rig.comp.link_state.value == "link_lost"
+def test_heartbeat_loss_stops_commanding_though_the_streams_flow(frames, tmp_path):
+    r = Rig(frames, tmp_path, link_kw={"heartbeat_timeout_s": 1.5})
+    try:
+        r.peer.mode, r.peer.armed = GUIDED, True
+        r.spin_until_commanding()
+        assert r.peer.received["SET_ATTITUDE_TARGET"]
+        r.peer.next_heartbeat_s = math.inf  # ATTITUDE and position go on
+        t_stop = time.monotonic()
+        r.spin(1.8)
+        assert r.comp.link_state.value == "link_lost"
+        assert r.link.vehicle.attitude_t_s > t_stop + 1.5  # the streams never stopped
+        sent = r.peer.t_received["SET_ATTITUDE_TARGET"]
+        assert sent[-1] - t_stop < 1.5 + 0.1  # heartbeat_timeout_s and a turn of the loop
+    finally:
+        r.close()
 
 
 def test_dry_run_sends_no_guidance_at_all(frames, tmp_path):

@@ -39,10 +39,9 @@ def chromium():
 
 @pytest.fixture
 def running(frames, tmp_path):
-    port = free_udp_port()
-    comp = Companion(RunConfig(mavlink=f"udpout:127.0.0.1:{port}", dry_run=True),
-                     ImageFolderSource(frames / "rows", fps=20, loop=True),
-                     MavLink(LinkConfig(connection=f"udpout:127.0.0.1:{port}")),
+    link_cfg = LinkConfig(connection=f"udpout:127.0.0.1:{free_udp_port()}")
+    comp = Companion(RunConfig(link=link_cfg, dry_run=True),
+                     ImageFolderSource(frames / "rows", fps=20, loop=True), MavLink(link_cfg),
                      synthetic_camera(), preview=Preview("127.0.0.1", free_tcp_port()))
     stop = threading.Event()
 
