@@ -5,9 +5,14 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from paddypilot.sim.levels import LEVELS
+
+if TYPE_CHECKING:
+    from paddypilot.vision import DetectorConfig
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -21,10 +26,20 @@ def parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def _progress(iterable, total: int, desc: str, quiet: bool = False):  # type: ignore[no-untyped-def]
+def _progress(iterable, total: int, desc: str, quiet: bool = False,  # type: ignore[no-untyped-def]
+              unit: str = "frame"):
     from tqdm import tqdm
 
-    return tqdm(iterable, total=total, desc=desc, unit="frame", disable=quiet, file=sys.stderr)
+    return tqdm(iterable, total=total, desc=desc, unit=unit, disable=quiet, file=sys.stderr)
+
+
+def _add_parallel_options(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help=f"processes over the {what} (default: this machine's cores; 1 = "
+                   "in this process); results identical and in the same order")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on a Dask distributed cluster instead (tcp://HOST:8786; "
+                   "needs paddypilot[cluster] on this machine and every worker)")
 
 
 # -- synth ---------------------------------------------------------------------------------
@@ -46,20 +61,30 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
                    help="camera depression below horizontal, deg (90 = straight down)")
     p.add_argument("--overlay", action="store_true",
                    help="also write overlay/NNNN.png with the truth drawn")
+    _add_parallel_options(p, "frames")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_synth)
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:
+    from functools import partial
+
+    from paddypilot.companion.parallel import check_workers, ordered_map
     from paddypilot.sim.dataset import SynthCamera, synth_dataset
 
     if args.n < 1:
         raise SystemExit("synth: --n must be >= 1")
     cam = SynthCamera(hfov_deg=args.hfov, height_m=args.camera_height, pitch_deg=args.pitch)
     w, h = args.size
-    paths = synth_dataset(args.outdir, args.n, args.level, args.seed, w, h, args.overlay, cam)
-    for _ in _progress(paths, args.n, f"synth {args.level}", args.quiet):
-        pass
+    try:
+        workers = check_workers(args.workers)
+        paths = synth_dataset(args.outdir, args.n, args.level, args.seed, w, h, args.overlay,
+                              cam, partial(ordered_map, workers=workers,
+                                           scheduler=args.scheduler))
+        for _ in _progress(paths, args.n, f"synth {args.level}", args.quiet):
+            pass
+    except ValueError as e:
+        raise SystemExit(f"synth: {e}") from None
     print(f"wrote {args.n} frames ({args.level}, {w}x{h}, seed {args.seed}) to {args.outdir}")
     return 0
 
@@ -136,44 +161,67 @@ def _add_detect(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="JSON Lines on stdout")
     p.add_argument("--overlay", type=Path, metavar="OUTDIR",
                    help="write NAME.png per image with points, clusters, rows and guidance")
+    _add_parallel_options(p, "images")
     p.set_defaults(func=_cmd_detect)
 
 
+@dataclass(frozen=True)
+class DetectImage:
+    """The work of one image of ``detect``: its JSON record or summary line (None if
+    unreadable), and its overlay written where asked."""
+
+    config: DetectorConfig
+    as_json: bool
+    overlay_dir: Path | None
+
+    def __call__(self, path: Path) -> str | None:
+        import json
+
+        import cv2
+
+        from paddypilot.companion.evaluate import detector_for
+        from paddypilot.vision.overlay import draw_detection
+
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            return None
+        r = detector_for(self.config).detect(img)
+        if self.overlay_dir is not None:
+            cv2.imwrite(str(self.overlay_dir / (path.stem + ".png")),
+                        draw_detection(img, r, True))
+        if self.as_json:
+            return json.dumps({
+                "image": str(path), "width": r.width_px, "height": r.height_px,
+                "ms": round(r.total_ms, 3), "rows": [row.as_dict() for row in r.rows],
+                "guidance": r.guidance.as_dict() if r.guidance else None})
+        g = (f"guidance x {r.guidance.x_bottom:.1f} px at the bottom" if r.guidance
+             else "no guidance line")
+        return f"{path}: {len(r.rows)} rows, {g}, {r.method}, {r.total_ms:.1f} ms"
+
+
 def _cmd_detect(args: argparse.Namespace) -> int:
-    import json
+    from dataclasses import replace
 
-    import cv2
-
-    from paddypilot.vision import CropRowDetector
-    from paddypilot.vision.overlay import draw_detection
+    from paddypilot.companion.parallel import check_workers, ordered_map
 
     cfg = detector_config(args)
     if args.overlay:
-        from dataclasses import replace
-
         cfg = replace(cfg, keep_debug=True)
         args.overlay.mkdir(parents=True, exist_ok=True)
-    det = CropRowDetector(cfg)
+    paths = image_paths(args.inputs)
+    task = DetectImage(cfg, args.json, args.overlay)
     failed = 0
-    for path in image_paths(args.inputs):
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if img is None:
-            failed += 1
-            print(f"detect: cannot read {path} (missing, not an image, or corrupt); skipped",
-                  file=sys.stderr)
-            continue
-        r = det.detect(img)
-        if args.json:
-            print(json.dumps({
-                "image": str(path), "width": r.width_px, "height": r.height_px,
-                "ms": round(r.total_ms, 3), "rows": [row.as_dict() for row in r.rows],
-                "guidance": r.guidance.as_dict() if r.guidance else None}), flush=True)
-        else:
-            g = (f"guidance x {r.guidance.x_bottom:.1f} px at the bottom" if r.guidance
-                 else "no guidance line")
-            print(f"{path}: {len(r.rows)} rows, {g}, {r.method}, {r.total_ms:.1f} ms")
-        if args.overlay:
-            cv2.imwrite(str(args.overlay / (path.stem + ".png")), draw_detection(img, r, True))
+    try:
+        lines = ordered_map(task, paths, check_workers(args.workers), args.scheduler)
+        for path, line in zip(paths, lines, strict=True):
+            if line is None:
+                failed += 1
+                print(f"detect: cannot read {path} (missing, not an image, or corrupt); "
+                      "skipped", file=sys.stderr)
+                continue
+            print(line, flush=True)
+    except ValueError as e:
+        raise SystemExit(f"detect: {e}") from None
     return 1 if failed else 0
 
 
@@ -188,6 +236,7 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
         epilog="example: paddypilot evaluate out/strong --method otsu3 --method otsu2")
     p.add_argument("dataset", type=Path, help="folder of images + label JSONs")
     _add_detector_options(p, many_methods=True)
+    _add_parallel_options(p, "frames")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_evaluate)
@@ -197,16 +246,18 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
     from paddypilot.companion.evaluate import evaluate, format_table
+    from paddypilot.companion.parallel import check_workers
 
     methods = args.methods or ["otsu3", "otsu2"]
     try:
-        run = evaluate(args.dataset, methods, detector_config(args, methods[0]))
+        run = evaluate(args.dataset, methods, detector_config(args, methods[0]),
+                       check_workers(args.workers), args.scheduler)
         first = next(run)
+        tallies = first[2]  # updated in place by every later step of the run
+        for _ in _progress(run, first[1], "evaluate", args.quiet or args.json):
+            pass
     except ValueError as e:
         raise SystemExit(f"evaluate: {e}") from None
-    tallies = first[2]  # updated in place by every later step of the run
-    for _ in _progress(run, first[1] - 1, "evaluate", args.quiet or args.json):
-        pass
     if args.json:
         print(json.dumps({f"{c}/{m}": t.summary() for (c, m), t in sorted(tallies.items())},
                          indent=1))
@@ -447,7 +498,8 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
         description=(replay.__doc__ or "").split("\n\n", 1)[1].replace("\n", " "),
         epilog="example: paddypilot replay field.mp4 --config paddypilot.toml "
         "--overlay out/annotated.mp4")
-    p.add_argument("recording", type=Path, metavar="VIDEO_OR_DIR")
+    p.add_argument("recording", type=Path, nargs="+", metavar="VIDEO_OR_DIR",
+                   help="one recording, or many (each replayed on its own, in parallel)")
     p.add_argument("--config", type=Path, help="paddypilot.toml ([camera], [detector], "
                    "[guidance])")
     p.add_argument("--synthetic-camera", action="store_true",
@@ -457,13 +509,15 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log", type=Path, help="telemetry log to write (default: beside the "
                    "recording, NAME.replay.jsonl)")
     p.add_argument("--overlay", type=Path, metavar="OUT.mp4", help="annotated video")
+    _add_parallel_options(p, "recordings")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_replay)
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     from paddypilot.companion.config import load_config
-    from paddypilot.companion.replay import recorded_frames, replay
+    from paddypilot.companion.parallel import check_workers, ordered_map
+    from paddypilot.companion.replay import ReplayFile, recorded_frames, replay, replay_log_path
     from paddypilot.guidance import GuidanceConfig
     from paddypilot.vision import DetectorConfig
 
@@ -477,19 +531,34 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     else:
         raise SystemExit("replay: give --config with a [camera] section (or "
                          "--synthetic-camera for recordings of the simulator)")
-    log = args.log or args.recording.with_suffix(".replay.jsonl")
+    detector = cfg.detector if cfg else DetectorConfig()
+    guidance = cfg.guidance if cfg else GuidanceConfig()
+    recordings: list[Path] = args.recording
+    if len(recordings) > 1:
+        if args.log or args.overlay:
+            raise SystemExit("replay: --log and --overlay name one output: give one "
+                             "recording (with many, each log goes beside its recording)")
+        task = ReplayFile(camera, detector, guidance, args.fps)
+        try:
+            counts = ordered_map(task, recordings, check_workers(args.workers), args.scheduler)
+            done = sum(_progress(counts, len(recordings), "replay", args.quiet, "recording"))
+        except ValueError as e:
+            raise SystemExit(f"replay: {e}") from None
+        print(f"replayed {done} frames of {len(recordings)} recordings; logs beside them "
+              f"(NAME.replay.jsonl)")
+        return 0
+    recording = recordings[0]
+    log = args.log or replay_log_path(recording)
     try:
-        _, _, total = recorded_frames(args.recording, args.fps)
-        run = replay(args.recording, camera, log, args.overlay,
-                     cfg.detector if cfg else DetectorConfig(),
-                     cfg.guidance if cfg else GuidanceConfig(), args.fps)
-        done = [0]
+        _, _, total = recorded_frames(recording, args.fps)
+        run = replay(recording, camera, log, args.overlay, detector, guidance, args.fps)
+        done = 0
         for count in _progress(run, total, "replay", args.quiet):
-            done[0] = count
+            done = count
     except ValueError as e:
         raise SystemExit(f"replay: {e}") from None
     video = f", video {args.overlay}" if args.overlay else ""
-    print(f"replayed {done[0]} frames; log {log}{video}")
+    print(f"replayed {done} frames; log {log}{video}")
     return 0
 
 

@@ -12,11 +12,13 @@ import math
 from collections import defaultdict
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from paddypilot.companion.parallel import ordered_map
 from paddypilot.sim.labels import Label, dataset_items
 from paddypilot.vision import CropRowDetector, DetectorConfig, central_line
 from paddypilot.vision.metrics import d_bar, match_rows
@@ -94,8 +96,24 @@ def true_guidance(label: Label) -> tuple[float, float] | None:
     return None if line is None else (line.x_top, line.x_bottom)
 
 
-def score_frame(tally: Tally, det, label: Label) -> None:  # type: ignore[no-untyped-def]
-    """Add one frame's detection to the tally."""
+@dataclass(frozen=True)
+class FrameScore:
+    """What one frame's detection adds to a :class:`Tally` (computed where the frame
+    was detected, added up where the tallies are)."""
+
+    theta: tuple[float, ...]
+    dbar: tuple[float, ...]
+    n_true: int
+    n_detected: int
+    n_false_positive: int
+    ms: float
+    guidance: bool | None  # within tolerance; None: the label has no guidance line
+    has_pose: bool  # the label has a true pose (synthetic sets)
+    pose_err: tuple[float, float] | None  # (|heading err| deg, |xte err| m); None: a miss
+
+
+def frame_score(det, label: Label) -> FrameScore:  # type: ignore[no-untyped-def]
+    """Score one frame's detection against its label."""
     h, w = label.height, label.width
 
     def ends(lines) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
@@ -106,64 +124,105 @@ def score_frame(tally: Tally, det, label: Label) -> None:  # type: ignore[no-unt
     pxt, pxb = ends(label.rows_partial)
     dxt, dxb = ends(det.rows)
     m = match_rows(dxt, dxb, txt, txb, h, w, pxt, pxb)
-    tally.frames += 1
-    tally.theta += m.theta_deg
-    tally.dbar += m.d_bar_px
-    tally.n_true += m.n_true
-    tally.n_detected += len(det.rows)
-    tally.n_false_positive += m.n_false_positive
-    tally.ms.append(det.total_ms)
-    score_pose(tally, det, label)
     truth = true_guidance(label)
+    guidance = None
     if truth is not None:
-        tally.guidance_frames += 1
-        if det.guidance is not None:
-            err = d_bar(det.guidance.x_top, det.guidance.x_bottom, truth[0], truth[1], h)
-            tally.guidance_ok += err < m.tolerance_px
+        guidance = det.guidance is not None and bool(
+            d_bar(det.guidance.x_top, det.guidance.x_bottom, truth[0], truth[1], h)
+            < m.tolerance_px)
+    has_pose = label.truth.get("xte_m") is not None and bool(label.camera)
+    return FrameScore(tuple(m.theta_deg), tuple(m.d_bar_px), m.n_true, len(det.rows),
+                      m.n_false_positive, det.total_ms, guidance, has_pose,
+                      pose_error(det, label) if has_pose else None)
 
 
-def score_pose(tally: Tally, det, label: Label) -> None:  # type: ignore[no-untyped-def]
-    """Heading and cross-track error of the frame's measurement against the true pose,
-    for labels that carry both (synthetic sets): the measurement the loop makes, of the
-    lane around the vehicle among the detected rows (``Guidance.measure_rows``)."""
-    truth, cam = label.truth, label.camera
-    if truth.get("xte_m") is None or not cam:
+def add_score(tally: Tally, score: FrameScore | None) -> None:
+    """Add a frame's score to the tally; None is an unreadable frame."""
+    if score is None:
+        tally.unreadable += 1
         return
+    tally.frames += 1
+    tally.theta += score.theta
+    tally.dbar += score.dbar
+    tally.n_true += score.n_true
+    tally.n_detected += score.n_detected
+    tally.n_false_positive += score.n_false_positive
+    tally.ms.append(score.ms)
+    if score.has_pose:
+        tally.pose_frames += 1
+        if score.pose_err is not None:
+            tally.heading_abs_err.append(score.pose_err[0])
+            tally.xte_abs_err.append(score.pose_err[1])
+    if score.guidance is not None:
+        tally.guidance_frames += 1
+        tally.guidance_ok += score.guidance
+
+
+def score_frame(tally: Tally, det, label: Label) -> None:  # type: ignore[no-untyped-def]
+    """Add one frame's detection to the tally."""
+    add_score(tally, frame_score(det, label))
+
+
+def pose_error(det, label: Label) -> tuple[float, float] | None:  # type: ignore[no-untyped-def]
+    """Heading and cross-track error (absolute) of the frame's measurement against the
+    true pose of a label that carries one (synthetic sets): the measurement the loop
+    makes, of the lane around the vehicle among the detected rows
+    (``Guidance.measure_rows``). None when nothing was measured."""
+    truth, cam = label.truth, label.camera
     from paddypilot.guidance import CameraModel, Guidance, GuidanceConfig
 
-    tally.pose_frames += 1
     camera = CameraModel.from_dict(cam)
     spacing = float(truth.get("row_spacing_m", 0.3))
     g = Guidance(camera, GuidanceConfig(row_spacing_m=spacing))
     m = g.measure_rows(det.lane_rows, det.lane, camera.width_px, camera.height_px)
-    if m is not None:
-        # The label's error is to the lane of the image's bottom-centre pixel; the boat's
-        # own lane is the one whose centre is nearest.
-        own = truth["xte_m"] - spacing * round(truth["xte_m"] / spacing)
-        tally.heading_abs_err.append(abs(m.heading_err_deg - truth["heading_err_deg"]))
-        tally.xte_abs_err.append(abs(m.xte_m - own))
+    if m is None:
+        return None
+    # The label's error is to the lane of the image's bottom-centre pixel; the boat's
+    # own lane is the one whose centre is nearest.
+    own = truth["xte_m"] - spacing * round(truth["xte_m"] / spacing)
+    return (abs(m.heading_err_deg - truth["heading_err_deg"]), abs(m.xte_m - own))
 
 
-def evaluate(root: str | Path, methods: list[str], base: DetectorConfig | None = None
+@lru_cache(maxsize=16)
+def detector_for(config: DetectorConfig) -> CropRowDetector:
+    """One detector per configuration per process (a worker builds it once)."""
+    return CropRowDetector(config)
+
+
+@dataclass(frozen=True)
+class ScoreFrame:
+    """The work of one labelled frame: read it, detect with every method, score each."""
+
+    configs: tuple[DetectorConfig, ...]
+
+    def __call__(self, item: tuple[Path, Label]) -> list[FrameScore | None]:
+        path, label = item
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            return [None] * len(self.configs)
+        return [frame_score(detector_for(c).detect(img), label) for c in self.configs]
+
+
+def evaluate(root: str | Path, methods: list[str], base: DetectorConfig | None = None,
+             workers: int | None = 1, scheduler: str | None = None,
              ) -> Iterator[tuple[int, int, dict[tuple[str, str], Tally]]]:
     """Evaluate every method on every frame of a labelled folder.
 
     Yields ``(done, total, tallies)`` after each frame, keyed by (condition, method),
-    so that a caller can show progress; the last yield holds the final numbers."""
+    so that a caller can show progress; the last yield holds the final numbers. With
+    ``workers`` > 1 (or a Dask ``scheduler``) the frames are scored in parallel and
+    added up in order: the same numbers as one worker (but the timings)."""
     from dataclasses import replace
 
     items = dataset_items(root)
     base = base or DetectorConfig()
-    detectors = {m: CropRowDetector(replace(base, method=m)) for m in methods}
+    task = ScoreFrame(tuple(replace(base, method=m) for m in methods))
     tallies: dict[tuple[str, str], Tally] = defaultdict(Tally)
-    for n, (path, label) in enumerate(items, 1):
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        for m, det in detectors.items():
-            t = tallies[(label.condition, m)]
-            if img is None:
-                t.unreadable += 1
-                continue
-            score_frame(t, det.detect(img), label)
+    yield 0, len(items), tallies
+    scores = ordered_map(task, items, workers, scheduler)
+    for n, ((_, label), per_method) in enumerate(zip(items, scores, strict=True), 1):
+        for m, score in zip(methods, per_method, strict=True):
+            add_score(tallies[(label.condition, m)], score)
         yield n, len(items), tallies
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import cv2
@@ -89,3 +89,24 @@ def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None
         log.close()
         if writer is not None:
             writer.release()
+
+
+@dataclass(frozen=True)
+class ReplayFile:
+    """The work of one recording of a batch replay: its log beside it
+    (``NAME.replay.jsonl``); returns the frames replayed."""
+
+    camera: CameraModel
+    detector: DetectorConfig
+    guidance: GuidanceConfig
+    fps: float | None = None
+
+    def __call__(self, path: Path) -> int:
+        counts = replay(path, self.camera, replay_log_path(path), None, self.detector,
+                        self.guidance, self.fps)
+        return max(counts, default=0)  # the running count: its last is its largest
+
+
+def replay_log_path(recording: Path) -> Path:
+    """Where the log of a replayed recording goes by default: beside it."""
+    return recording.with_suffix(".replay.jsonl")

@@ -8,7 +8,7 @@ geometry a detector meets, not one field. Deterministic for a seed.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -71,21 +71,26 @@ def draw_truth(img: np.ndarray, label: Label) -> np.ndarray:
     return out
 
 
-def synth_frames(n: int, level: str, seed: int, width_px: int = 640, height_px: int = 480,
-                 camera: SynthCamera | None = None, ranges: PoseRanges | None = None,
-                 ) -> Iterator[tuple[np.ndarray, Label]]:
-    """Yield ``n`` rendered frames (BGR, before JPEG) with their labels."""
-    camera = camera or SynthCamera()
-    ranges = ranges or PoseRanges()
-    appearance = appearance_for(level)
-    cam = camera.model(width_px, height_px)
-    master = np.random.default_rng(seed)
-    for i in range(n):
-        rng = np.random.default_rng(master.integers(2**63))
+@dataclass(frozen=True)
+class RenderFrame:
+    """The work of one frame of a set: ``(index, seed) -> (image, label)``, a pure
+    function of its arguments, so that frames can be rendered anywhere, in any order."""
+
+    level: str
+    width_px: int
+    height_px: int
+    camera: SynthCamera
+    ranges: PoseRanges
+
+    def __call__(self, job: tuple[int, int]) -> tuple[np.ndarray, Label]:
+        i, frame_seed = job
+        appearance = appearance_for(self.level)
+        cam = self.camera.model(self.width_px, self.height_px)
+        rng = np.random.default_rng(frame_seed)
         layout = FieldLayout(
-            row_spacing_m=rng.uniform(*ranges.row_spacing_m),
-            hill_spacing_m=rng.uniform(*ranges.hill_spacing_m),
-            plant_height_m=rng.uniform(*ranges.plant_height_m),
+            row_spacing_m=rng.uniform(*self.ranges.row_spacing_m),
+            hill_spacing_m=rng.uniform(*self.ranges.hill_spacing_m),
+            plant_height_m=rng.uniform(*self.ranges.plant_height_m),
             n_rows=13, row_length_m=6.0, headland_m=1.0,
         )
         fld = generate_field(layout, appearance, int(rng.integers(2**31)))
@@ -93,21 +98,43 @@ def synth_frames(n: int, level: str, seed: int, width_px: int = 640, height_px: 
         pose = FieldPose(
             x_m=rng.uniform(0.3, 2.5),
             y_m=layout.lane_centre_y_m(lane)
-            + rng.uniform(-1, 1) * ranges.lateral_offset_frac * layout.row_spacing_m,
-            yaw_deg=rng.uniform(-1, 1) * ranges.yaw_deg,
+            + rng.uniform(-1, 1) * self.ranges.lateral_offset_frac * layout.row_spacing_m,
+            yaw_deg=rng.uniform(-1, 1) * self.ranges.yaw_deg,
         )
         img = render_frame(fld, cam, pose, rng)
         truth = frame_truth(fld, cam, pose)
         label = Label(
-            image=f"{i:04d}.jpg", width=width_px, height=height_px, condition=level,
-            rows=truth.rows, rows_partial=truth.rows_partial, guidance=truth.guidance,
+            image=f"{i:04d}.jpg", width=self.width_px, height=self.height_px,
+            condition=self.level, rows=truth.rows, rows_partial=truth.rows_partial,
+            guidance=truth.guidance,
             truth={"heading_err_deg": round(truth.heading_err_deg, 4),
                    "xte_m": None if truth.xte_m is None else round(truth.xte_m, 5),
                    "row_spacing_m": round(layout.row_spacing_m, 4),
                    "hill_spacing_m": round(layout.hill_spacing_m, 4)},
             camera=cam.to_dict(),
         )
-        yield img, label
+        return img, label
+
+
+def frame_seeds(n: int, seed: int) -> list[tuple[int, int]]:
+    """``(index, seed)`` of each frame of a set of ``n`` for ``seed``."""
+    master = np.random.default_rng(seed)
+    return [(i, int(master.integers(2**63))) for i in range(n)]
+
+
+#: ``mapper(fn, jobs)``: ``fn`` of every job, in order (``map``, or a parallel one).
+Mapper = Callable[[Callable[[tuple[int, int]], tuple[np.ndarray, Label]],
+                   list[tuple[int, int]]], Iterable[tuple[np.ndarray, Label]]]
+
+
+def synth_frames(n: int, level: str, seed: int, width_px: int = 640, height_px: int = 480,
+                 camera: SynthCamera | None = None, ranges: PoseRanges | None = None,
+                 mapper: Mapper = map) -> Iterator[tuple[np.ndarray, Label]]:
+    """Yield ``n`` rendered frames (BGR, before JPEG) with their labels; ``mapper``
+    renders them (in parallel, say) and must keep their order."""
+    task = RenderFrame(level, width_px, height_px, camera or SynthCamera(),
+                       ranges or PoseRanges())
+    yield from mapper(task, frame_seeds(n, seed))
 
 
 def write_dataset(outdir: str | Path, frames: Iterator[tuple[np.ndarray, Label]],
@@ -139,10 +166,10 @@ def write_dataset(outdir: str | Path, frames: Iterator[tuple[np.ndarray, Label]]
 
 def synth_dataset(outdir: str | Path, n: int, level: str, seed: int, width_px: int = 640,
                   height_px: int = 480, overlay: bool = False,
-                  camera: SynthCamera | None = None) -> Iterator[Path]:
+                  camera: SynthCamera | None = None, mapper: Mapper = map) -> Iterator[Path]:
     """Render and write a labelled set; yields each image path as it is written."""
     camera = camera or SynthCamera()
     meta = {"level": level, "seed": seed, "n": n, "size": [width_px, height_px],
             "camera": asdict(camera), "generator": "paddypilot synth"}
-    frames = synth_frames(n, level, seed, width_px, height_px, camera)
+    frames = synth_frames(n, level, seed, width_px, height_px, camera, mapper=mapper)
     yield from write_dataset(outdir, frames, appearance_for(level).jpeg_quality, overlay, meta)
