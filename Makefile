@@ -43,7 +43,7 @@ demo-sitl: $(STAMP)
 	$(BIN)/paddypilot demo --autopilot sitl
 
 bench: $(STAMP)
-	$(BIN)/paddypilot bench
+	$(BIN)/paddypilot bench --suite $(if $(wildcard ../shared/datasets/crdld-train),--dataset ../shared/datasets/crdld-train)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

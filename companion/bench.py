@@ -4,6 +4,12 @@ Speed goals are judged here, not in unit tests. Everything runs single-threaded
 (``cv2.setNumThreads(1)``) on frames rendered in the same run, and the threshold search
 is compared, on the same grey images, with OpenCV's two-class Otsu and with
 scikit-image's ``threshold_multiotsu``: the ratios are what to compare across machines.
+
+``--suite`` measures what the speed goals are stated in, each as a ratio to a baseline
+of the same run: ``detect`` against one plain pass (``cvtColor`` to grey and
+``cv2.threshold`` with Otsu) on the same frames, for every level and for each labelled
+folder given; the tail (p99 and max over the median) of each set; and a 320x240 frame's
+time over a 640x480 one's.
 """
 
 from __future__ import annotations
@@ -92,6 +98,77 @@ def run_bench(width_px: int = 640, height_px: int = 480, n_frames: int = 30,
     out["ratio_otsu3_with_histogram_over_cv2_otsu2"] = (with_hist.median_ms
                                                        / Timing.of(cv_otsu).median_ms)
     return out
+
+
+def _grey_otsu(img: np.ndarray) -> None:
+    """The baseline pass: grey and a two-class Otsu threshold, in OpenCV."""
+    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    cv2.threshold(grey, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+
+
+def time_set(frames: list[np.ndarray], repeats: int = 3,
+             config: DetectorConfig | None = None) -> dict[str, float]:
+    """Detect time of a set (median, p95, p99, max; ms) and of the grey+Otsu pass on the
+    same frames, interleaved frame by frame so that both meet the same machine load."""
+    det = CropRowDetector(config or DetectorConfig())
+    detect, base = [], []
+    for img in frames:
+        det.detect(img)  # warm-up of this frame's buffers
+        _grey_otsu(img)
+        for _ in range(repeats):
+            detect += _time(lambda img=img: det.detect(img), 1)
+            base += _time(lambda img=img: _grey_otsu(img), 1)
+    d = np.asarray(detect)
+    median = float(np.median(d))
+    base_ms = float(np.median(base))
+    return {"frames": len(frames), "detect_median_ms": median,
+            "detect_p95_ms": float(np.percentile(d, 95)),
+            "detect_p99_ms": float(np.percentile(d, 99)), "detect_max_ms": float(d.max()),
+            "grey_otsu_median_ms": base_ms,
+            "ratio_detect_over_grey_otsu": median / base_ms,
+            "ratio_p99_over_median": float(np.percentile(d, 99)) / median,
+            "ratio_max_over_median": float(d.max()) / median}
+
+
+def run_suite(n_frames: int = 20, repeats: int = 3,
+              datasets: tuple[str, ...] = ()) -> dict[str, object]:
+    """The speed goals' ratios: every level at 640x480, the labelled folders given, and
+    320x240 against 640x480 (moderate, the same poses)."""
+    from paddypilot.sim.labels import dataset_items
+    from paddypilot.sim.levels import LEVELS
+
+    cv2.setNumThreads(1)
+    sets: dict[str, dict[str, float]] = {}
+    for level in LEVELS:
+        frames = [img for img, _ in synth_frames(n_frames, level, seed=2024)]
+        sets[level] = time_set(frames, repeats)
+    for root in datasets:
+        frames = [img for path, _ in dataset_items(root)
+                  if (img := cv2.imread(str(path), cv2.IMREAD_COLOR)) is not None]
+        sets[str(root)] = time_set(frames, 1)
+    small = [img for img, _ in synth_frames(n_frames, "moderate", seed=2024, width_px=320,
+                                            height_px=240)]
+    large = [img for img, _ in synth_frames(n_frames, "moderate", seed=2024)]
+    t_small, t_large = time_set(small, repeats), time_set(large, repeats)
+    return {"threads": cv2.getNumThreads(), "sets": sets,
+            "ratio_320x240_over_640x480": (t_small["detect_median_ms"]
+                                           / t_large["detect_median_ms"]),
+            "detect_320x240_median_ms": t_small["detect_median_ms"],
+            "detect_640x480_median_ms": t_large["detect_median_ms"]}
+
+
+def format_suite(r: dict[str, object]) -> str:
+    lines = [f"detect against one grey+Otsu pass on the same frames, {r['threads']} thread(s)",
+             f"  {'set':<36} {'frames':>6} {'detect ms':>9} {'grey+otsu':>9} {'ratio':>6} "
+             f"{'p99/med':>7} {'max/med':>7}"]
+    for name, v in r["sets"].items():  # type: ignore[union-attr]
+        lines.append(f"  {name[-36:]:<36} {v['frames']:>6} {v['detect_median_ms']:9.2f} "
+                     f"{v['grey_otsu_median_ms']:9.3f} {v['ratio_detect_over_grey_otsu']:5.1f}x"
+                     f" {v['ratio_p99_over_median']:6.2f}x {v['ratio_max_over_median']:6.2f}x")
+    lines.append(f"  320x240 over 640x480 (moderate): {r['ratio_320x240_over_640x480']:.2f}x "
+                 f"({r['detect_320x240_median_ms']:.2f} / {r['detect_640x480_median_ms']:.2f}"
+                 " ms)")
+    return "\n".join(lines)
 
 
 def format_bench(r: dict[str, object]) -> str:

@@ -277,6 +277,11 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--size", type=parse_size, default=(640, 480), help="WxH (default 640x480)")
     p.add_argument("--frames", type=int, default=30, help="frames (default 30)")
     p.add_argument("--level", choices=LEVELS, default="moderate")
+    p.add_argument("--suite", action="store_true",
+                   help="also the speed goals' ratios: detect over a grey+Otsu pass for "
+                   "every level (and each --dataset), the tail, 320x240 over 640x480")
+    p.add_argument("--dataset", action="append", default=[], type=Path, metavar="DIR",
+                   help="a labelled folder for --suite (e.g. crdld-train); repeatable")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_bench)
 
@@ -284,10 +289,20 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 def _cmd_bench(args: argparse.Namespace) -> int:
     import json
 
-    from paddypilot.companion.bench import format_bench, run_bench
+    from paddypilot.companion.bench import format_bench, format_suite, run_bench, run_suite
 
+    for d in args.dataset:
+        if not d.is_dir():
+            raise SystemExit(f"bench: --dataset {d}: no such folder")
     r = run_bench(args.size[0], args.size[1], args.frames, args.level)
-    print(json.dumps(r, indent=1) if args.json else format_bench(r))
+    suite = run_suite(args.frames, datasets=tuple(map(str, args.dataset))) if args.suite \
+        else None
+    if args.json:
+        print(json.dumps(r | ({"suite": suite} if suite else {}), indent=1))
+    else:
+        print(format_bench(r))
+        if suite:
+            print(format_suite(suite))
     return 0
 
 

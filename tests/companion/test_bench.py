@@ -1,0 +1,37 @@
+"""``paddypilot bench``: the figures it reports are the ratios it says they are (no
+timing is asserted: speed goals are read from the benchmark, not tested)."""
+
+import json
+
+import pytest
+
+from paddypilot.companion.bench import time_set
+from paddypilot.companion.cli import main
+from paddypilot.sim.dataset import synth_frames
+
+
+def test_a_sets_ratios_are_its_medians_over_the_same_runs_baseline():
+    frames = [img for img, _ in synth_frames(2, "weak", seed=3, width_px=320, height_px=240)]
+    r = time_set(frames, repeats=2)
+    assert r["frames"] == 2
+    assert r["ratio_detect_over_grey_otsu"] == pytest.approx(
+        r["detect_median_ms"] / r["grey_otsu_median_ms"])
+    assert r["detect_median_ms"] <= r["detect_p95_ms"] <= r["detect_p99_ms"] <= \
+        r["detect_max_ms"]
+    assert r["ratio_max_over_median"] >= r["ratio_p99_over_median"] >= 1.0
+
+
+@pytest.mark.slow
+def test_bench_suite_json_covers_every_level_and_the_given_dataset(tmp_path, capsys):
+    assert main(["synth", str(tmp_path), "--n", "2", "--level", "weak", "--size", "160x120",
+                 "--quiet", "--workers", "1"]) == 0
+    capsys.readouterr()
+    assert main(["bench", "--frames", "2", "--size", "160x120", "--suite", "--dataset",
+                 str(tmp_path), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    sets = r["suite"]["sets"]
+    assert {"weak", "moderate", "strong", str(tmp_path)} <= set(sets)
+    assert sets[str(tmp_path)]["frames"] == 2
+    assert r["suite"]["ratio_320x240_over_640x480"] > 0
+    with pytest.raises(SystemExit, match="no such folder"):
+        main(["bench", "--suite", "--dataset", str(tmp_path / "nope")])
