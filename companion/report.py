@@ -53,6 +53,11 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
     lost_events = [round(float(f["t_capture_s"] - t[0]), 3)
                    for p, f in itertools.pairwise(frames)
                    if f["estimate"]["state"] == "lost" and p["estimate"]["state"] != "lost"]
+    # When the companion stopped the vehicle, and why ("end of rows", "rows lost", ...).
+    halts = [[round(float(f["t_capture_s"] - t[0]), 3), f["estimate"]["halted"]]
+             for p, f in itertools.pairwise(frames)
+             if f["estimate"].get("halted") and
+             f["estimate"]["halted"] != p["estimate"].get("halted")]
     poses = [(f["pose"]["north_m"], f["pose"]["east_m"]) for f in frames if f.get("pose")]
     distance = float(np.sum(np.hypot(*np.diff(np.array(poses), axis=0).T))) \
         if len(poses) > 1 else None
@@ -71,6 +76,7 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
         "time_in_state_s": {k: round(v, 3) for k, v in sorted(states.items())},
         "time_in_link_state_s": {k: round(v, 3) for k, v in sorted(links.items())},
         "rows_lost_at_s": lost_events,
+        "halted_at_s": halts,
         "field": next((r["field"] for r in reversed(records) if r.get("type") == "field"),
                       header.get("field")),
     }

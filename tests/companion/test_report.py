@@ -29,7 +29,14 @@ def test_report_of_a_closed_loop_run_matches_the_log(tmp_path, capsys):
     assert s["latency_ms_p50"] == np.percentile(lat, 50)
     assert s["commands"] == sum(1 for f in frames if f["command"])
     assert abs(sum(s["time_in_state_s"].values()) - s["duration_s"]) < 1e-6
-    assert s["rows_lost_at_s"]  # the rows end: lost at least once, with its time
+    t0 = frames[0]["t_capture_s"]
+    states = [f["estimate"]["state"] for f in frames]
+    assert s["rows_lost_at_s"] == [round(f["t_capture_s"] - t0, 3) for k, f in
+                                   enumerate(frames) if k and states[k] == "lost" != states[k - 1]]
+    # The lane is 4 m: the companion stopped the boat where its rows end, and says when.
+    (t_end, why), = [h for h in s["halted_at_s"] if h[1] == "end of rows"]
+    first_end = next(f for f in frames if f["estimate"].get("halted") == "end of rows")
+    assert t_end == round(first_end["t_capture_s"] - t0, 3) and why == "end of rows"
     assert 3.0 < s["distance_m"] < 6.0
 
 
