@@ -10,6 +10,14 @@ from paddypilot.sim.render import FieldPose, render_frame
 from paddypilot.sim.world import synthetic_camera
 
 
+def pytest_collection_modifyitems(items):
+    """A test on a companion wired to a loopback autopilot (the ``rig`` fixture) is an
+    integration test, wherever it lives."""
+    for item in items:
+        if "rig" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.integration)
+
+
 @pytest.fixture(scope="session")
 def frames(tmp_path_factory):
     """A folder of lane frames and a folder of bare water, rendered once per test run."""

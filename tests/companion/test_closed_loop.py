@@ -11,7 +11,7 @@ from paddypilot.companion.demo import Scenario, run_builtin, run_external
 from paddypilot.companion.telemetry_log import read_log
 from paddypilot.sim.loopback import free_udp_port
 
-pytestmark = pytest.mark.slow  # closed-loop runs of the whole stack
+pytestmark = [pytest.mark.slow, pytest.mark.integration]  # closed-loop runs of the whole stack
 
 
 @pytest.mark.parametrize("level", ["weak", "moderate", "strong"])

@@ -202,6 +202,7 @@ def test_hostile_peer_claiming_guided_is_ignored(rig):
     assert rig.link.stats["foreign_heartbeats"] > 0
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("vehicle_type, custom_mode", [
     (mav.MAV_TYPE_QUADROTOR, GUIDED),  # Rover's GUIDED number is Copter's AUTOTUNE
     pytest.param(mav.MAV_TYPE_QUADROTOR, 4, marks=pytest.mark.slow),  # Copter's GUIDED
@@ -248,6 +249,7 @@ def test_copter_heartbeats_under_the_boats_ids_stop_commanding_until_they_end(ri
     assert rig.peer.received["SET_ATTITUDE_TARGET"][-1].target_system == 1
 
 
+@pytest.mark.integration
 @pytest.mark.slow
 def test_a_boat_heard_beside_a_copter_learned_first_is_the_one_followed(frames, tmp_path):
     rig = Rig(frames, tmp_path, vehicle_type=mav.MAV_TYPE_QUADROTOR)
@@ -270,6 +272,7 @@ def test_a_boat_heard_beside_a_copter_learned_first_is_the_one_followed(frames, 
         rig.close()
 
 
+@pytest.mark.integration
 @pytest.mark.slow
 def test_signing_wrong_key_and_unsigned_are_ignored(frames, tmp_path):
     key = bytes(range(32))
@@ -363,6 +366,7 @@ EVENTS = st.lists(st.sampled_from(["guided", "hold", "arm", "disarm", "rows", "w
                                    "link_down", "link_up"]), min_size=4, max_size=10)
 
 
+@pytest.mark.integration
 @settings(max_examples=8, deadline=None, suppress_health_check=list(HealthCheck))
 @given(EVENTS)
 @pytest.mark.slow

@@ -16,6 +16,8 @@ from paddypilot.mavlink import (
 )
 from tests.mavpeer import GUIDED, HOLD, Rig, mav
 
+pytestmark = pytest.mark.integration  # a companion and an autopilot peer on loopback
+
 
 @pytest.fixture
 def rig(frames, tmp_path):

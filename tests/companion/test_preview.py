@@ -19,7 +19,7 @@ from paddypilot.sim.loopback import free_tcp_port
 from paddypilot.sim.world import synthetic_camera
 from tests.mavpeer import free_udp_port
 
-pytestmark = pytest.mark.slow  # a browser and a running loop
+pytestmark = [pytest.mark.slow, pytest.mark.integration]  # a browser and a running loop
 
 
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",

@@ -16,7 +16,7 @@ from paddypilot.companion.sources import VideoFileSource
 from paddypilot.sim.dataset import synth_frames
 from tests.mavpeer import GUIDED, AutopilotPeer, free_udp_port
 
-pytestmark = pytest.mark.slow  # real processes and signals
+pytestmark = [pytest.mark.slow, pytest.mark.integration]  # real processes and signals
 
 
 @pytest.fixture(scope="module")

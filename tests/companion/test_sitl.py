@@ -12,7 +12,7 @@ import pytest
 
 from paddypilot.sim.sitl import SitlUnavailable, find_sitl
 
-pytestmark = pytest.mark.sitl
+pytestmark = [pytest.mark.sitl, pytest.mark.integration]
 
 
 def _sitl_or_skip() -> None:

@@ -11,7 +11,7 @@ import pytest
 
 from tests.companion.test_sitl import _sitl_or_skip
 
-pytestmark = pytest.mark.sitl
+pytestmark = [pytest.mark.sitl, pytest.mark.integration]
 
 ROOT = Path(__file__).resolve().parents[2]
 

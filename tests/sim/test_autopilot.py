@@ -10,6 +10,8 @@ from paddypilot.sim.boat import Boat, BoatState, Disturbances, SensorParams
 from paddypilot.sim.clock import SimClock
 from tests.mavpeer import free_udp_port, mav, mavutil
 
+pytestmark = pytest.mark.integration  # the simulated autopilot on a loopback socket
+
 
 class Bench:
     """Autopilot on udpin, a companion-like pymavlink peer on udpout, one SimClock."""
