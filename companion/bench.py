@@ -139,17 +139,18 @@ def run_suite(n_frames: int = 20, repeats: int = 3,
 
     cv2.setNumThreads(1)
     sets: dict[str, dict[str, float]] = {}
+    rendered: dict[str, list[np.ndarray]] = {}
     for level in LEVELS:
-        frames = [img for img, _ in synth_frames(n_frames, level, seed=2024)]
-        sets[level] = time_set(frames, repeats)
+        rendered[level] = [img for img, _ in synth_frames(n_frames, level, seed=2024)]
+        sets[level] = time_set(rendered[level], repeats)
     for root in datasets:
         frames = [img for path, _ in dataset_items(root)
                   if (img := cv2.imread(str(path), cv2.IMREAD_COLOR)) is not None]
         sets[str(root)] = time_set(frames, 1)
     small = [img for img, _ in synth_frames(n_frames, "moderate", seed=2024, width_px=320,
                                             height_px=240)]
-    large = [img for img, _ in synth_frames(n_frames, "moderate", seed=2024)]
-    t_small, t_large = time_set(small, repeats), time_set(large, repeats)
+    # The same poses at 640x480 are the moderate set, timed again beside the small one.
+    t_small, t_large = time_set(small, repeats), time_set(rendered["moderate"], repeats)
     return {"threads": cv2.getNumThreads(), "sets": sets,
             "ratio_320x240_over_640x480": (t_small["detect_median_ms"]
                                            / t_large["detect_median_ms"]),

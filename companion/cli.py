@@ -69,7 +69,7 @@ def _add_synth(sub: argparse._SubParsersAction) -> None:
 def _cmd_synth(args: argparse.Namespace) -> int:
     from functools import partial
 
-    from paddypilot.companion.parallel import check_workers, ordered_map
+    from paddypilot.companion.parallel import ordered_map
     from paddypilot.sim.dataset import SynthCamera, synth_dataset
 
     if args.n < 1:
@@ -77,9 +77,8 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     cam = SynthCamera(hfov_deg=args.hfov, height_m=args.camera_height, pitch_deg=args.pitch)
     w, h = args.size
     try:
-        workers = check_workers(args.workers)
         paths = synth_dataset(args.outdir, args.n, args.level, args.seed, w, h, args.overlay,
-                              cam, partial(ordered_map, workers=workers,
+                              cam, partial(ordered_map, workers=args.workers,
                                            scheduler=args.scheduler))
         for _ in _progress(paths, args.n, f"synth {args.level}", args.quiet):
             pass
@@ -202,7 +201,7 @@ class DetectImage:
 def _cmd_detect(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from paddypilot.companion.parallel import check_workers, ordered_map
+    from paddypilot.companion.parallel import ordered_map
 
     cfg = detector_config(args)
     if args.overlay:
@@ -212,7 +211,7 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     task = DetectImage(cfg, args.json, args.overlay)
     failed = 0
     try:
-        lines = ordered_map(task, paths, check_workers(args.workers), args.scheduler)
+        lines = ordered_map(task, paths, args.workers, args.scheduler)
         for path, line in zip(paths, lines, strict=True):
             if line is None:
                 failed += 1
@@ -246,12 +245,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     import json
 
     from paddypilot.companion.evaluate import evaluate, format_table
-    from paddypilot.companion.parallel import check_workers
 
     methods = args.methods or ["otsu3", "otsu2"]
     try:
         run = evaluate(args.dataset, methods, detector_config(args, methods[0]),
-                       check_workers(args.workers), args.scheduler)
+                       args.workers, args.scheduler)
         first = next(run)
         tallies = first[2]  # updated in place by every later step of the run
         for _ in _progress(run, first[1], "evaluate", args.quiet or args.json):
@@ -531,7 +529,7 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     from paddypilot.companion.config import load_config
-    from paddypilot.companion.parallel import check_workers, ordered_map
+    from paddypilot.companion.parallel import ordered_map
     from paddypilot.companion.replay import ReplayFile, recorded_frames, replay, replay_log_path
     from paddypilot.guidance import GuidanceConfig
     from paddypilot.vision import DetectorConfig
@@ -555,7 +553,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                              "recording (with many, each log goes beside its recording)")
         task = ReplayFile(camera, detector, guidance, args.fps)
         try:
-            counts = ordered_map(task, recordings, check_workers(args.workers), args.scheduler)
+            counts = ordered_map(task, recordings, args.workers, args.scheduler)
             done = sum(_progress(counts, len(recordings), "replay", args.quiet, "recording"))
         except ValueError as e:
             raise SystemExit(f"replay: {e}") from None

@@ -158,11 +158,6 @@ def add_score(tally: Tally, score: FrameScore | None) -> None:
         tally.guidance_ok += score.guidance
 
 
-def score_frame(tally: Tally, det, label: Label) -> None:  # type: ignore[no-untyped-def]
-    """Add one frame's detection to the tally."""
-    add_score(tally, frame_score(det, label))
-
-
 def pose_error(det, label: Label) -> tuple[float, float] | None:  # type: ignore[no-untyped-def]
     """Heading and cross-track error (absolute) of the frame's measurement against the
     true pose of a label that carries one (synthetic sets): the measurement the loop

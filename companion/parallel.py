@@ -39,7 +39,8 @@ def default_workers() -> int:
 
 
 def check_workers(workers: int | None) -> int:
-    """``workers`` as given (>= 1), or the default; a clear error for anything else."""
+    """``workers`` as given (>= 1), or the default; a clear error for anything else.
+    ``ordered_map`` checks its argument with it: callers pass the user's value on."""
     if workers is None:
         return default_workers()
     if workers < 1:
@@ -97,6 +98,11 @@ def _context() -> multiprocessing.context.BaseContext:
     return ctx
 
 
+def _chunk_size(n_items: int, workers: int) -> int:
+    """Items per task: about four tasks per worker, at most ``MAX_CHUNK`` items each."""
+    return max(1, min(MAX_CHUNK, n_items // (4 * workers)))
+
+
 def _chunks(items: Sequence[T], size: int) -> list[Sequence[T]]:
     return [items[i:i + size] for i in range(0, len(items), size)]
 
@@ -118,16 +124,17 @@ def ordered_map(fn: Callable[[T], R], items: Sequence[T], workers: int | None = 
         then the cluster's business.
     """
     items = list(items)
+    workers = check_workers(workers)
     if not items:
         return
     if scheduler is not None:
         yield from _dask_map(fn, items, scheduler)
         return
-    workers = min(check_workers(workers), len(items))
+    workers = min(workers, len(items))
     if workers == 1:
         yield from map(fn, items)
         return
-    size = max(1, min(MAX_CHUNK, len(items) // (4 * workers)))
+    size = _chunk_size(len(items), workers)
     with _one_blas_thread_in_children(), ProcessPoolExecutor(
             workers, mp_context=_context(), initializer=_one_thread_each) as pool:
         for done in pool.map(_Chunk(fn), _chunks(items, size)):
@@ -145,7 +152,7 @@ def _dask_map(fn: Callable[[T], R], items: list[T], address: str) -> Iterator[R]
         raise ValueError(f"--scheduler {address}: cannot reach it ({e})") from None
     with client:
         workers = max(1, len(client.scheduler_info().get("workers", {})))
-        size = max(1, min(MAX_CHUNK, len(items) // (4 * workers)))
-        futures = client.map(_Chunk(fn), _chunks(items, size), pure=False)
+        futures = client.map(_Chunk(fn), _chunks(items, _chunk_size(len(items), workers)),
+                             pure=False)
         for future in futures:
             yield from future.result()

@@ -5,6 +5,7 @@ import json
 import os
 
 import cv2
+import numpy as np
 import pytest
 
 from paddypilot.companion.cli import main
@@ -121,3 +122,10 @@ def test_an_unreachable_scheduler_is_a_clear_error(labelled):
     pytest.importorskip("dask.distributed")
     with pytest.raises(SystemExit, match=r"evaluate: --scheduler tcp://127\.0\.0\.1:9: cannot"):
         main(["evaluate", str(labelled), "--scheduler", "tcp://127.0.0.1:9", "--quiet"])
+
+
+def test_a_bad_worker_count_is_a_clear_error_of_the_command(tmp_path):
+    image = tmp_path / "a.png"
+    cv2.imwrite(str(image), np.zeros((8, 8, 3), np.uint8))
+    with pytest.raises(SystemExit, match="detect: --workers must be >= 1, got 0"):
+        main(["detect", str(image), "--workers", "0"])

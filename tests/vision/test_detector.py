@@ -6,7 +6,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from paddypilot.companion.evaluate import Tally, score_frame
+from paddypilot.companion.evaluate import Tally, add_score, frame_score
 from paddypilot.guidance.camera import CameraModel
 from paddypilot.sim.dataset import synth_frames
 from paddypilot.sim.field import FieldLayout, generate_field
@@ -19,7 +19,7 @@ def tally_for(level: str, method: str, n: int = 16, clustering: str = "pencil") 
     det = CropRowDetector(DetectorConfig(method=method, clustering=clustering))
     t = Tally()
     for img, label in synth_frames(n, level, seed=77):
-        score_frame(t, det.detect(img), label)
+        add_score(t, frame_score(det.detect(img), label))
     return t.summary()
 
 
