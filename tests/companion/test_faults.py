@@ -163,9 +163,35 @@ def test_garbage_bad_crc_and_truncated_frames_are_survived_and_counted(rig):
 
 
 @pytest.mark.slow
+def _bare_receive_s(n_messages: int, rounds: int = 10) -> float:
+    """What pymavlink alone takes to receive ``n_messages`` DEBUG messages over loopback
+    UDP (median over rounds, per message times ``n_messages``): the flood's own cost on
+    this machine now, which no companion can go below."""
+    port = free_udp_port()
+    rx = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
+    tx = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                    source_component=1)
+    per_message = []
+    try:
+        for _ in range(rounds):
+            for _ in range(n_messages):
+                tx.mav.debug_send(0, 1, 1.0)
+            time.sleep(0.01)
+            t, n = time.perf_counter(), 0
+            while rx.recv_msg() is not None:
+                n += 1
+            if n:
+                per_message.append((time.perf_counter() - t) / n)
+    finally:
+        rx.close()
+        tx.close()
+    return float(np.median(per_message)) * n_messages
+
+
 def test_flood_of_unrelated_messages_keeps_the_loop_responsive(rig):
-    """300 unrelated messages a turn cost the loop little beside the same turns without
-    them (measured in the same run: the turn's own cost is the machine's)."""
+    """300 unrelated messages a turn cost the loop no more than receiving them costs
+    pymavlink itself (both measured in the same run: the turn's own cost, and the
+    parsing, are the machine's)."""
     guided_and_flowing(rig)
 
     def turns(flood: int) -> list[float]:
@@ -181,8 +207,12 @@ def test_flood_of_unrelated_messages_keeps_the_loop_responsive(rig):
         return durations
 
     quiet, flooded = turns(0), turns(300)
+    parse_s = _bare_receive_s(300)
     assert max(flooded) < 0.25
-    assert np.median(flooded) < np.median(quiet) + 0.02, (np.median(quiet), np.median(flooded))
+    # The flood's cost in the loop: pymavlink's own receiving of it, with a margin for a
+    # busy machine, and nothing per message on top.
+    added = np.median(flooded) - np.median(quiet)
+    assert added < 1.5 * parse_s + 0.005, (np.median(quiet), np.median(flooded), parse_s)
 
 
 @pytest.mark.slow
