@@ -39,7 +39,13 @@ def test_a_short_lane_on_the_real_firmware(tmp_path):
     assert s["in_lane_fraction"] == 1.0, s
     assert s["reached_end"] and s["stopped_at_end"], s
     assert s["rms_xte_m"] <= 0.05 and s["max_xte_m"] <= 0.10, s
-    assert s["command_rate_hz"] >= 9.0, s
+    # A command per fresh frame, up to the 10 Hz rate: the rate is the commander's, the
+    # frame rate the machine's (a busy CI host ran the detector at 55 ms, 5.3 fps).
+    frames = [json.loads(line) for line in (tmp_path / "run.jsonl").read_text().splitlines()]
+    commanding = [f["t_capture_s"] for f in frames
+                  if f.get("type") == "frame" and f.get("link") == "commanding"]
+    frame_rate_hz = (len(commanding) - 1) / (commanding[-1] - commanding[0])
+    assert s["command_rate_hz"] >= 0.9 * min(10.0, frame_rate_hz), (s, frame_rate_hz)
     # What the companion says reached the ground station through the autopilot.
     gcs = s["ground_station"]
     assert gcs["companion_heartbeat"], gcs
