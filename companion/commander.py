@@ -87,7 +87,7 @@ class Commander:
         if not allowed:
             return None
         cmd = out.command
-        if out.estimate.valid and out.halted is None:
+        if out.steers:
             self._stop_since = None
             ok = self.link.send_guidance(self.output, heading_change_deg=cmd.heading_change_deg,
                                          yaw_rate_deg_s=cmd.yaw_rate_deg_s,

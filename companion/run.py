@@ -37,12 +37,16 @@ from paddypilot.companion.telemetry import Telemetry
 from paddypilot.companion.telemetry_log import TelemetryLog
 from paddypilot.guidance import (
     CameraModel,
+    CoverageConfig,
+    FieldPass,
     Guidance,
     GuidanceConfig,
     GuidanceOutput,
     RowState,
     VehiclePose,
 )
+from paddypilot.guidance.coverage import Phase
+from paddypilot.guidance.pipeline import PATH_PHASES
 from paddypilot.vision import CropRowDetector, Detection, DetectorConfig
 
 #: A live source that delivers nothing for this long counts as a failed camera.
@@ -147,13 +151,15 @@ class Companion:
                  detector: DetectorConfig | None = None, guidance: GuidanceConfig | None = None,
                  clock: Clock | None = None, log: TelemetryLog | None = None,
                  status_stream: TextIO | None = None, recorder: Any = None,
-                 preview: Any = None) -> None:
+                 preview: Any = None, coverage: CoverageConfig | None = None) -> None:
         self.cfg = run
         self.source = source
         self.link = link
         self.clock: Clock = clock or RealClock()
         self.detector = CropRowDetector(detector or DetectorConfig())
         self.guidance = Guidance(camera, guidance or GuidanceConfig())
+        self.field_pass = FieldPass(coverage or CoverageConfig(), self.guidance)
+        self._phase = (self.field_pass.phase, self.field_pass.lane)
         self.gate = CommandGate(link, run.dry_run)
         self.commander = Commander(link, self.clock, run.output, run.command_rate_hz,
                                    run.stop_action, run.brake_s)
@@ -205,7 +211,7 @@ class Companion:
         """Commanding, and steering along the rows (not stopping)."""
         out = self.last_output
         return self.gate.state is LinkState.COMMANDING and out is not None and \
-            out.estimate.valid and out.command.speed_m_s > 0
+            out.steers and out.command.speed_m_s > 0
 
     def _pose(self, at_s: float | None = None) -> VehiclePose | None:
         """The vehicle's pose at ``at_s`` (a frame's capture; None = the newest), if the
@@ -246,18 +252,24 @@ class Companion:
         if self.commander.due(fresh=False):
             # Fill a gap between frames (or their absence) with a command from the pose
             # now; guidance declares the rows lost when no frame has shown them for long.
-            self._set_output(self.guidance.tick(self.clock.now(), self._pose()))
+            pose = self._pose()
+            self._set_output(self.guidance.tick(self.clock.now(), pose), pose)
             self._send()
         self.telemetry.tick(self.last_output,
-                            len(self.last_detection.rows) if self.last_detection else 0)
+                            len(self.last_detection.rows) if self.last_detection else 0,
+                            {"lane": float(self.field_pass.lane)})
         self.telemetry.status_line(self._status_line())
         return not self.source.exhausted
 
     def _update_gate(self) -> None:
-        if self.gate.operator_has_vehicle() and self.guidance.lane is not None:
+        if self.gate.operator_has_vehicle() and self.commanding_since_s is not None:
             # The operator has the vehicle: where it is brought back into guidance is
-            # their choice of lane, not the one remembered from before.
-            self.guidance.forget_lane()
+            # their choice of lane, not the one remembered from before, and a field
+            # pass is over (it is resumed from a lane of their choice).
+            if self.guidance.lane is not None:
+                self.guidance.forget_lane()
+            self.field_pass.operator_took_over()
+            self._announce_phase()
         old = self.gate.update()
         if old is None:
             return
@@ -307,7 +319,7 @@ class Companion:
         # The command steers from where the vehicle is now (a lane line tracked in the
         # local frame moves with it), not from where it was when the frame was taken.
         self._set_output(self.guidance.tick(self.clock.now(), now_pose)
-                         if out.estimate.line and now_pose is not None else out)
+                         if out.estimate.line and now_pose is not None else out, now_pose)
         sent = None
         if self.commander.due(fresh=True):
             sent = self._send(latency_base=(wall0, age_s))
@@ -315,7 +327,8 @@ class Companion:
         c = self.commander.counts
         record = frame_record(frame, det, out, (self.clock.now() - t0) * 1e3, self.clock.now(),
                               command=sent, link=self.gate.state.value, mode=v.mode,
-                              armed=v.armed, pose=pose_record(pose))
+                              armed=v.armed, pose=pose_record(pose),
+                              lane=self.field_pass.lane, phase=self.field_pass.phase.value)
         if result.error:
             record["error"] = result.error
         self.sinks.frame(self.clock.now(), frame, det, out, record, self.gate.state.value,
@@ -330,14 +343,19 @@ class Companion:
         assert self.last_output is not None
         return self.commander.send(self.last_output, self.gate.allowed(), latency_base)
 
-    def _set_output(self, out: GuidanceOutput) -> None:
+    def _set_output(self, out: GuidanceOutput, pose: VehiclePose | None) -> None:
+        """Guidance's output, through the field pass (which steers through the headland
+        and turns), becomes the one the commander sends."""
+        out = self.field_pass.steer(self.clock.now(), pose, out)
         self.last_output = out
+        self._announce_phase()
         new = out.estimate.state
         if new is not self.row_state:
             old, self.row_state = self.row_state, new
             if new is RowState.TRACKING and old in (RowState.SEARCHING, RowState.LOST):
                 self.telemetry.announce("PADDYPILOT ROWS ACQUIRED")
-            elif new is RowState.LOST:
+            elif new is RowState.LOST and out.phase not in PATH_PHASES:
+                # (in a turn the rows are out of sight by design: the phase said so)
                 self.telemetry.announce("PADDYPILOT ROWS LOST: STOPPING", "warning")
         if self.acquired_at_s is None and self.gate.state is LinkState.COMMANDING and \
                 new is RowState.TRACKING and self.guidance.lane_committed:
@@ -351,6 +369,26 @@ class Companion:
                 self.telemetry.announce(f"PADDYPILOT {out.halted.upper()}: STOPPED",
                                         "notice" if out.end_of_rows else "warning")
 
+    def _announce_phase(self) -> None:
+        """Tell the ground station where a field pass is: lane and phase on change."""
+        fp = self.field_pass
+        now = (fp.phase, fp.lane)
+        if now == self._phase or fp.config.lanes < 2:
+            self._phase = now
+            return
+        self._phase = now
+        lanes = fp.config.lanes
+        if fp.phase is Phase.DONE:
+            self.telemetry.announce(f"PADDYPILOT FIELD DONE: {fp.lanes_completed} LANES",
+                                    "notice")
+        elif fp.phase in (Phase.HELD, Phase.ENDED):
+            self.telemetry.announce(f"PADDYPILOT PASS {fp.phase.value.upper()} IN LANE "
+                                    f"{fp.lane + 1}/{lanes}: {(fp.reason or '').upper()}"[:50],
+                                    "warning")
+        else:
+            self.telemetry.announce(f"PADDYPILOT LANE {fp.lane + 1}/{lanes}: "
+                                    f"{fp.phase.value.upper()}")
+
     def _status_line(self) -> str:
         c = self.commander.counts
         lat = sorted(c.latency_ms[-100:])
@@ -358,7 +396,10 @@ class Companion:
         xte = f"{est.xte_m * 100:+5.1f}cm" if est and est.xte_m is not None else "   --  "
         hdg = f"{est.heading_err_deg:+5.1f}deg" if est and est.heading_err_deg is not None \
             else "   --  "
-        line = (f"{self.gate.state.value:<10} rows {self.row_state.value:<9} xte {xte} "
+        fp = self.field_pass
+        lane = f"lane {fp.lane + 1}/{fp.config.lanes} {fp.phase.value} " \
+            if fp.config.lanes > 1 else ""
+        line = (f"{self.gate.state.value:<10} {lane}rows {self.row_state.value:<9} xte {xte} "
                 f"hdg {hdg} frames {self.frames} cmds {c.commands} stops {c.stops}")
         return line + (f" lat {lat[len(lat) // 2]:.1f}ms" if lat else "")
 

@@ -1,6 +1,6 @@
 """What the ground station and the console are told.
 
-* NAMED_VALUE_FLOAT ``xte``, ``hdg_err``, ``conf``, ``rows``, ``state`` at
+* NAMED_VALUE_FLOAT ``xte``, ``hdg_err``, ``conf``, ``rows``, ``state``, ``lane`` at
   ``telemetry_rate_hz`` (ArduPilot forwards them to its other links);
 * STATUSTEXT on every change of state (at most 50 characters), once the autopilot is
   heard;
@@ -42,8 +42,9 @@ class Telemetry:
         if self.console is not None:
             print(f"\n[{self.clock.now():9.2f}] {text}", file=self.console, flush=True)
 
-    def tick(self, out: GuidanceOutput | None, rows_seen: int) -> None:
-        """Send the figures when due."""
+    def tick(self, out: GuidanceOutput | None, rows_seen: int,
+             extra: dict[str, float] | None = None) -> None:
+        """Send the figures when due (with ``extra`` named values, e.g. ``lane``)."""
         now = self.clock.now()
         if now < self._next:
             return
@@ -55,7 +56,7 @@ class Telemetry:
                   "state": float(list(RowState).index(est.state))}
         if est.xte_m is not None and est.heading_err_deg is not None:
             values |= {"xte": est.xte_m, "hdg_err": est.heading_err_deg}
-        self.link.send_named_floats(values)
+        self.link.send_named_floats(values | (extra or {}))
         self.sent += 1
 
     def status_line(self, line: str) -> None:

@@ -12,6 +12,7 @@ from paddypilot.guidance.control import (
     pure_pursuit,
     stanley,
 )
+from paddypilot.guidance.coverage import CoverageConfig, FieldPass
 from paddypilot.guidance.filter import Estimate, GuidanceFilter, RowState
 from paddypilot.guidance.measurement import ImageRow, Measurement, measure, project_row
 from paddypilot.guidance.pipeline import Guidance, GuidanceOutput
@@ -21,7 +22,9 @@ __all__ = [
     "CameraConfig",
     "CameraModel",
     "Controller",
+    "CoverageConfig",
     "Estimate",
+    "FieldPass",
     "Guidance",
     "GuidanceConfig",
     "GuidanceFilter",

@@ -62,7 +62,7 @@ class CurrentObserver:
         u_sin_h = speed_m_s * math.sin(math.radians(heading_err_deg))
         r = self.xte_noise_m ** 2
         if self._x is None:
-            self._x = np.array([xte_m, 0.0])
+            self._x = np.array([xte_m, self.current_m_s])
             self._p = np.diag([r, self.INITIAL_CURRENT_SD_M_S ** 2])
             self._t_s, self._input_m_s = t_s, u_sin_h
             return self.current_m_s

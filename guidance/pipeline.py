@@ -105,10 +105,22 @@ class GuidanceOutput:
     rows_left_m: float | None = None
     crab_deg: float = 0.0
     halted: str | None = None
+    phase: str = "following"
 
     @property
     def end_of_rows(self) -> bool:
         return self.halted == "end of rows"
+
+    @property
+    def steers(self) -> bool:
+        """The command steers the vehicle on (else it is to be stopped): guidance holds
+        the rows, or a field pass steers it along its path through the headland."""
+        return self.halted is None and (self.estimate.valid or self.phase in PATH_PHASES)
+
+
+#: ``GuidanceOutput.phase`` of a field pass steering along its path (see
+#: ``guidance.coverage``), not along the rows.
+PATH_PHASES = frozenset({"headland", "turning", "entering"})
 
 
 class Guidance:
@@ -125,6 +137,7 @@ class Guidance:
         self.lane: LaneLine | None = None  # where the tracked lane was last seen
         self.lane_committed = False  # the vehicle has made way along this lane
         self.lane_lost = False  # its lane is too many rows away to go back to
+        self.lane_planned = False  # ``lane`` is a planned lane's predicted line
         self.finished = False  # it came to the end of the rows
         self.crab_deg = 0.0  # heading minus course the command allows for
         self.current_across_m_s = 0.0  # the water's drift across the lane (to its right)
@@ -238,8 +251,9 @@ class Guidance:
         if current is None:
             c = self.config
             if pose is None or self.lane is None or t_s is None or \
-                    t_s - self.lane.t_s > c.lane_memory_s or \
-                    abs(self.lane.along_from(pose)) > c.lane_memory_m:
+                    (not self.lane_planned and (
+                        t_s - self.lane.t_s > c.lane_memory_s
+                        or abs(self.lane.along_from(pose)) > c.lane_memory_m)):
                 return m
             current, restoring = self.lane.xte_from(pose), True
         k = self._whole_lanes(m.xte_m - current)
@@ -267,7 +281,25 @@ class Guidance:
         self.lane_committed = False
         self.lane_lost = False
         self.finished = False
+        self.lane_planned = False
         self._rows_ends.clear()
+
+    def enter_lane(self, line: LaneLine) -> None:
+        """Look for the rows of a planned lane whose centre is predicted at ``line`` (a
+        field pass entering its next lane): what was tracked of the last lane is
+        dropped, measurements are locked to the predicted line until the new rows are
+        tracked, and the lane is committed to (the pass steers the boat into it). The
+        water's drift across the lane keeps its size and changes side: the lane runs
+        the other way."""
+        self.forget_lane()
+        self.filter.reset()
+        self.controller.reset()
+        self.lane, self.lane_planned, self.lane_committed = line, True, True
+        c = self.config
+        self.current_across_m_s = -self.current_across_m_s
+        self._current = CurrentObserver(c.xte_noise_m, c.sway_noise_m_s, c.current_walk_m_s,
+                                        lane_jump_m=0.5 * c.row_spacing_m,
+                                        current_m_s=self.current_across_m_s)
 
     # -- time steps ------------------------------------------------------------------------
     def step(self, t_s: float, m: Measurement | None, pose: VehiclePose | None = None
@@ -280,8 +312,9 @@ class Guidance:
         est = self.filter.step(t_s, m, pose)
         if est.accepted and pose is not None and m is not None and \
                 est.heading_err_deg is not None and est.xte_m is not None:
-            if self.config.lane_memory_s > 0:
+            if self.config.lane_memory_s > 0 or self.lane_planned:
                 self.lane = LaneLine.from_estimate(pose, est.heading_err_deg, est.xte_m, t_s)
+            self.lane_planned = False  # the lane's own rows are tracked now
             self._note_rows_end(t_s, pose, est.heading_err_deg, m.seen_ahead_m,
                                 m.rows_leave_view)
         if est.accepted and m is not None:

@@ -1,0 +1,492 @@
+"""Whole-field coverage: lane after lane, with a turn in the headland between them.
+
+The boat follows a lane by vision (``guidance.pipeline``). At the end of its rows,
+if lanes are left, :class:`FieldPass` takes over: it runs the boat out into the headland
+along the lane line it has tracked in the autopilot's local frame, turns it into the
+planned next lane, and steers it along that lane's predicted centre line until vision
+finds the lane's rows and guidance locks onto them (the predicted line is guidance's
+lane reference, so a neighbour one row spacing away is not taken). After the last lane
+it stops and holds. The lanes are planned from what the boat has seen, not from a map:
+the next lane's centre is the tracked line moved ``lane_step`` row spacings to the side
+of the turn, running the other way.
+
+A turn of lateral step d with a tightest radius R (``turn_radius_m``) is
+
+* a **U-turn** when d >= 2R: a quarter circle, a straight of d - 2R across the
+  headland, a quarter circle;
+* a **bulb turn** when d < 2R: a circle of radius R away from the next lane by beta,
+  round the other way by pi + 2 beta, away again by beta, with
+  cos(beta) = (d/2 + R) / (2R) (the three circles touch; Ahmadi et al. 2020 and the
+  agricultural "omega turn"), reaching 2R sin(beta) + R past where it starts.
+
+Both start and end on a straight run-out (the rest of ``headland_m``), so the boat is
+lined up before the rows come into view. Coordinates of a path: x along the finished
+lane from the rows' end, y to its right (m).
+
+While the rows are out of sight the boat runs on the autopilot's position alone, so the
+pass holds the boat (brakes, then the companion's stop action) and says why when the
+position is stale or untrusted, the turn takes far longer or goes far further than
+planned, the boat strays from the path, or the rows are not found within
+``entry_search_m`` of the new lane's start.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from enum import Enum
+from typing import Literal
+
+import numpy as np
+
+from paddypilot.guidance.control import SteeringCommand
+from paddypilot.guidance.pipeline import PATH_PHASES, Guidance, GuidanceOutput, LaneLine
+from paddypilot.guidance.tracker import VehiclePose
+
+#: Points of a planned path per metre.
+PATH_POINTS_PER_M = 20
+
+
+class Phase(Enum):
+    FOLLOWING = "following"
+    HEADLAND = "headland"
+    TURNING = "turning"
+    ENTERING = "entering"
+    DONE = "done"
+    HELD = "held"
+    ENDED = "ended"  # the operator took over: the pass is over, lanes are theirs
+
+
+
+@dataclass(frozen=True)
+class CoverageConfig:
+    """The ``[coverage]`` section: a pass over the field, lane after lane.
+
+    Attributes
+    ----------
+    lanes : int
+        Lanes to follow (1 = one lane, stopping at its end: no turns).
+    lane_step : int
+        Lanes from one followed lane to the next (1 = the neighbour). A step of d =
+        lane_step x row spacing under twice the turning radius takes a bulb turn.
+    first_turn : {"right", "left"}
+        Side of the first turn; the turns alternate, so every next lane lies on the same
+        side of the first.
+    start_lane : int
+        The lane the pass starts in (0 = the first), to resume an interrupted pass: the
+        boat is put in that lane, headed the way that lane is followed.
+    headland_m : float
+        Room past the rows' end for the turn (the straight run-out is what the turn
+        leaves of it).
+    turn_radius_m : float
+        Radius the turn is planned with: the boat's tightest turn (0.97 m measured on the
+        twin and on SITL's motorboat, ``benchmarks/turn_radius.py``) with a margin left
+        for the steering to correct.
+    turn_speed_m_s : float
+        Speed through the headland and the turn.
+    min_runout_m : float
+        Least straight before and after the turn (the boat lines up on it).
+    lookahead_m : float
+        Pure-pursuit look-ahead along the path.
+    entry_search_m : float
+        The new lane's rows must be locked onto within this distance past its start.
+    entry_frames : int
+        Frames in a row that must track the new lane before vision takes over.
+    max_path_error_m : float
+        Largest distance from the planned path before the pass holds.
+    overrun_factor : float
+        A turn that takes longer than this times its planned time (plus
+        ``overrun_slack_s``), or goes further than this times its length (plus
+        ``overrun_slack_m``), is held.
+    overrun_slack_s, overrun_slack_m : float
+        See ``overrun_factor``.
+    """
+
+    lanes: int = 1
+    lane_step: int = 1
+    first_turn: Literal["right", "left"] = "right"
+    start_lane: int = 0
+    headland_m: float = 5.0
+    turn_radius_m: float = 1.3
+    turn_speed_m_s: float = 0.5
+    min_runout_m: float = 1.0
+    lookahead_m: float = 0.8
+    entry_search_m: float = 3.0
+    entry_frames: int = 3
+    max_path_error_m: float = 1.0
+    overrun_factor: float = 1.5
+    overrun_slack_s: float = 5.0
+    overrun_slack_m: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.lanes < 1:
+            raise ValueError(f"lanes must be >= 1, got {self.lanes}")
+        if self.lane_step < 1:
+            raise ValueError(f"lane_step must be >= 1, got {self.lane_step}")
+        if self.first_turn not in ("right", "left"):
+            raise ValueError(f"first_turn must be right or left, got {self.first_turn!r}")
+        if not 0 <= self.start_lane < self.lanes:
+            raise ValueError(f"start_lane must be in [0, lanes - 1 = {self.lanes - 1}], got "
+                             f"{self.start_lane}")
+        for name in ("headland_m", "turn_radius_m", "turn_speed_m_s", "lookahead_m",
+                     "entry_search_m", "max_path_error_m", "overrun_factor"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("min_runout_m", "overrun_slack_s", "overrun_slack_m"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.entry_frames < 1:
+            raise ValueError(f"entry_frames must be >= 1, got {self.entry_frames}")
+
+    def check_fits(self, row_spacing_m: float) -> None:
+        """Raise ValueError when the turn does not fit in the headland."""
+        if self.lanes < 2:
+            return
+        d = self.lane_step * row_spacing_m
+        need = turn_depth_m(d, self.turn_radius_m) + self.min_runout_m
+        if need > self.headland_m:
+            raise ValueError(
+                f"a turn of {self.lane_step} lane(s) ({d:.2f} m) at radius "
+                f"{self.turn_radius_m} m needs {need:.1f} m of headland (turn "
+                f"{turn_depth_m(d, self.turn_radius_m):.1f} m + run-out "
+                f"{self.min_runout_m} m); headland_m is {self.headland_m}: give a longer "
+                f"headland, or a lane_step of at least "
+                f"{math.ceil(2 * self.turn_radius_m / row_spacing_m)} for a U-turn")
+
+
+# -- planning: pure functions -------------------------------------------------------------
+def turn_side(lane: int, first_turn: str) -> int:
+    """Side of the turn at the end of ``lane`` (+1 right, -1 left of its direction of
+    travel): the turns alternate, so that the lanes march to one side of the field."""
+    first = 1 if first_turn == "right" else -1
+    return first if lane % 2 == 0 else -first
+
+
+def lane_offsets_m(lanes: int, lane_step: int, row_spacing_m: float, first_turn: str
+                   ) -> list[float]:
+    """Each lane's centre, m to the right of the first lane's (seen along the first
+    lane's direction)."""
+    side = 1 if first_turn == "right" else -1
+    return [side * i * lane_step * row_spacing_m for i in range(lanes)]
+
+
+def turn_depth_m(step_m: float, radius_m: float) -> float:
+    """How far past its start a turn of lateral step ``step_m`` reaches (m)."""
+    if step_m >= 2 * radius_m:
+        return radius_m
+    beta = bulb_angle_rad(step_m, radius_m)
+    return 2 * radius_m * math.sin(beta) + radius_m
+
+
+def bulb_angle_rad(step_m: float, radius_m: float) -> float:
+    """beta of a bulb turn: cos(beta) = (d/2 + R) / (2R)."""
+    return math.acos(min(1.0, (step_m / 2 + radius_m) / (2 * radius_m)))
+
+
+def _segments(step_m: float, radius_m: float, side: int) -> list[tuple[float, float]]:
+    """The turn as (length m, curvature 1/m, positive = right) pieces."""
+    k = side / radius_m
+    if step_m >= 2 * radius_m:
+        quarter = radius_m * math.pi / 2
+        return [(quarter, k), (step_m - 2 * radius_m, 0.0), (quarter, k)]
+    beta = bulb_angle_rad(step_m, radius_m)
+    return [(radius_m * beta, -k), (radius_m * (math.pi + 2 * beta), k),
+            (radius_m * beta, -k)]
+
+
+def integrate(start: tuple[float, float, float], pieces: list[tuple[float, float]]
+              ) -> np.ndarray:
+    """Points (x, y) along pieces of constant curvature from ``start`` = (x, y, heading
+    rad; heading from +x towards +y), every 1/PATH_POINTS_PER_M m; shape (n, 2). Exact
+    arcs: theta(s) = theta0 + k s."""
+    x, y, th = start
+    pts = [(x, y)]
+    for length, k in pieces:
+        n = max(1, math.ceil(length * PATH_POINTS_PER_M))
+        s = np.linspace(0.0, length, n + 1)[1:]
+        if abs(k) < 1e-9:
+            px, py = x + s * math.cos(th), y + s * math.sin(th)
+            th_end = th
+        else:
+            px = x + (np.sin(th + k * s) - math.sin(th)) / k
+            py = y - (np.cos(th + k * s) - math.cos(th)) / k
+            th_end = th + k * length
+        pts.extend(zip(px.tolist(), py.tolist(), strict=True))
+        x, y, th = float(px[-1]), float(py[-1]), th_end
+    return np.asarray(pts)
+
+
+@dataclass(frozen=True)
+class TurnPlan:
+    """A headland manoeuvre in lane coordinates (x along the finished lane from the
+    rows' end, y to its right): ``points`` (n, 2); ``turn_from_m``, ``turn_to_m``: where
+    along the path the turn begins and ends (before: run-out, after: entry);
+    ``entry_x_m``: the x at which the new lane's rows begin (0)."""
+
+    points: np.ndarray
+    turn_from_m: float
+    turn_to_m: float
+    kind: str
+    step_m: float
+    side: int
+
+    @property
+    def length_m(self) -> float:
+        return float(self.arc_m[-1])
+
+    @property
+    def arc_m(self) -> np.ndarray:
+        d = np.hypot(*np.diff(self.points, axis=0).T)
+        return np.concatenate(([0.0], np.cumsum(d)))
+
+
+def plan_turn(step_m: float, side: int, radius_m: float, headland_m: float,
+              entry_search_m: float, start_x_m: float = 0.0) -> TurnPlan:
+    """The path from ``start_x_m`` on the finished lane (its rows end at x = 0) to
+    ``entry_search_m`` into the next lane: run-out, the turn, straight entry."""
+    depth = turn_depth_m(step_m, radius_m)
+    runout = headland_m - depth
+    if runout <= 0:
+        raise ValueError(f"the turn needs {depth:.1f} m of headland; it has {headland_m} m")
+    first = max(runout - start_x_m, 0.0)
+    pieces = _segments(step_m, radius_m, side)
+    turn_len = sum(length for length, _ in pieces)
+    # The entry straight runs back from x = runout to x = -entry_search_m.
+    all_pieces = [(first, 0.0), *pieces, (runout + entry_search_m, 0.0)]
+    pts = integrate((start_x_m, 0.0, 0.0), all_pieces)
+    kind = "u" if step_m >= 2 * radius_m else "bulb"
+    return TurnPlan(pts, first, first + turn_len, kind, step_m, side)
+
+
+# -- following a path -----------------------------------------------------------------------
+def pursuit_command(pose_xy: tuple[float, float], yaw_rad: float, carrot: tuple[float, float],
+                    speed_m_s: float, max_heading_change_deg: float, max_yaw_rate_deg_s: float
+                    ) -> SteeringCommand:
+    """Pure pursuit to a carrot point: alpha = bearing to the carrot - heading,
+    curvature kappa = 2 sin(alpha) / L_d, yaw rate = v kappa (Coulter 1992). Heading
+    outputs get alpha itself (the autopilot turns to face the carrot)."""
+    dx, dy = carrot[0] - pose_xy[0], carrot[1] - pose_xy[1]
+    ld = max(math.hypot(dx, dy), 1e-3)
+    alpha = (math.atan2(dy, dx) - yaw_rad + math.pi) % (2 * math.pi) - math.pi
+    rate = math.degrees(speed_m_s * 2.0 * math.sin(alpha) / ld)
+    lim = max_heading_change_deg
+    return SteeringCommand(max(-lim, min(lim, math.degrees(alpha))),
+                           max(-max_yaw_rate_deg_s, min(max_yaw_rate_deg_s, rate)), speed_m_s)
+
+
+@dataclass(frozen=True)
+class LaneFrame:
+    """Lane coordinates of a finished lane in local NED: origin at its rows' end on its
+    centre line, x along it (``yaw_deg``), y to its right."""
+
+    north_m: float
+    east_m: float
+    yaw_deg: float
+
+    def to_lane(self, north_m: float, east_m: float) -> tuple[float, float]:
+        r = math.radians(self.yaw_deg)
+        dn, de = north_m - self.north_m, east_m - self.east_m
+        return dn * math.cos(r) + de * math.sin(r), -dn * math.sin(r) + de * math.cos(r)
+
+    def to_ned(self, x_m: float, y_m: float) -> tuple[float, float]:
+        r = math.radians(self.yaw_deg)
+        return (self.north_m + x_m * math.cos(r) - y_m * math.sin(r),
+                self.east_m + x_m * math.sin(r) + y_m * math.cos(r))
+
+    def next_lane(self, step_m: float, side: int, t_s: float) -> LaneLine:
+        """The next lane's predicted centre line: ``step_m`` to the ``side``, reversed."""
+        n, e = self.to_ned(0.0, side * step_m)
+        return LaneLine(n, e, (self.yaw_deg + 180.0) % 360.0, t_s)
+
+
+@dataclass(frozen=True)
+class Turn:
+    """One headland manoeuvre, for the log and the summary."""
+
+    from_lane: int
+    to_lane: int
+    started_s: float
+    kind: str
+    ended_s: float | None = None
+    outcome: str | None = None  # "entered", or why it was held
+
+
+class FieldPass:
+    """The pass over the field: call :meth:`steer` with every guidance output."""
+
+    def __init__(self, config: CoverageConfig, guidance: Guidance) -> None:
+        self.config = config
+        self.guidance = guidance
+        config.check_fits(guidance.config.row_spacing_m)
+        self.lane = config.start_lane
+        self.phase = Phase.FOLLOWING
+        self.reason: str | None = None  # why the pass holds, or ended
+        self.turns: list[Turn] = []
+        self.frame: LaneFrame | None = None
+        self.plan: TurnPlan | None = None
+        self._progress_i = 0
+        self._phase_since_s = 0.0
+        self._travelled_m = 0.0
+        self._last_xy: tuple[float, float] | None = None
+        self._tracked_frames = 0
+        self._arc: np.ndarray | None = None
+
+    @property
+    def lanes_completed(self) -> int:
+        done = self.lane - self.config.start_lane
+        return done + (self.phase is Phase.DONE)
+
+    @property
+    def last_lane(self) -> bool:
+        return self.lane >= self.config.lanes - 1
+
+    def operator_took_over(self) -> None:
+        """The operator has the vehicle: the pass is over (resume with ``start_lane``)."""
+        if self.phase not in (Phase.DONE, Phase.ENDED):
+            self._end_turn("operator took over")
+            self.phase, self.reason = Phase.ENDED, "operator took over"
+
+    def steer(self, t_s: float, pose: VehiclePose | None, out: GuidanceOutput
+              ) -> GuidanceOutput:
+        """Guidance's output while following a lane, or the pass's own command."""
+        if self.phase is Phase.FOLLOWING:
+            if out.end_of_rows:
+                if self.last_lane:
+                    self.phase = Phase.DONE
+                else:
+                    self._start_turn(t_s, pose, out)
+        if self.phase is Phase.DONE:  # stopped at the end of the last lane's rows
+            return replace(out, phase=self.phase.value)
+        if self.phase is Phase.HELD:
+            return self._hold(out, self.reason or "held")
+        if self.phase in (Phase.FOLLOWING, Phase.ENDED):
+            return replace(out, phase=self.phase.value)
+        return self._follow_path(t_s, pose, out)
+
+    # -- inside --------------------------------------------------------------------------
+    def _start_turn(self, t_s: float, pose: VehiclePose | None, out: GuidanceOutput) -> None:
+        c, g = self.config, self.guidance
+        line = g.lane
+        if line is None and pose is not None and out.estimate.heading_err_deg is not None \
+                and out.estimate.xte_m is not None:
+            line = LaneLine.from_estimate(pose, out.estimate.heading_err_deg,
+                                          out.estimate.xte_m, t_s)
+        side = turn_side(self.lane, c.first_turn)
+        kind = "u" if c.lane_step * g.config.row_spacing_m >= 2 * c.turn_radius_m else "bulb"
+        self.turns.append(Turn(self.lane, self.lane + 1, t_s, kind))
+        if line is None or pose is None:
+            self._held("no lane line for the turn")
+            return
+        along = line.along_from(pose)
+        ahead = max(out.rows_left_m or 0.0, 0.0)
+        r = math.radians(line.yaw_deg)
+        self.frame = LaneFrame(line.north_m + (along + ahead) * math.cos(r),
+                               line.east_m + (along + ahead) * math.sin(r), line.yaw_deg)
+        x0, _ = self.frame.to_lane(pose.north_m, pose.east_m)
+        step = c.lane_step * g.config.row_spacing_m
+        self.plan = plan_turn(step, side, c.turn_radius_m, c.headland_m, c.entry_search_m,
+                              start_x_m=min(x0, 0.0))
+        self._arc = self.plan.arc_m
+        self._progress_i = 0
+        self._travelled_m = 0.0
+        self._last_xy = None
+        self._set_phase(Phase.HEADLAND, t_s)
+
+    def _set_phase(self, phase: Phase, t_s: float) -> None:
+        self.phase = phase
+        self._phase_since_s = t_s
+
+    def _held(self, reason: str) -> None:
+        self._end_turn(reason)
+        self.phase, self.reason = Phase.HELD, reason
+
+    def _end_turn(self, outcome: str) -> None:
+        if self.turns and self.turns[-1].outcome is None and self.phase.value in PATH_PHASES:
+            self.turns[-1] = replace(self.turns[-1], ended_s=self._now, outcome=outcome)
+
+    def _hold(self, out: GuidanceOutput, reason: str) -> GuidanceOutput:
+        return replace(out, command=SteeringCommand(0.0, 0.0, 0.0), phase=self.phase.value,
+                       halted=reason)
+
+    def _follow_path(self, t_s: float, pose: VehiclePose | None, out: GuidanceOutput
+                     ) -> GuidanceOutput:
+        c, plan, frame = self.config, self.plan, self.frame
+        assert plan is not None and frame is not None and self._arc is not None
+        self._now = t_s
+        if pose is None:
+            self._held("position stale in the turn")
+            return self._hold(out, self.reason or "")
+        x, y = frame.to_lane(pose.north_m, pose.east_m)
+        if self._last_xy is not None:
+            self._travelled_m += math.hypot(x - self._last_xy[0], y - self._last_xy[1])
+        self._last_xy = (x, y)
+        # Progress along the path: the nearest point ahead of the last one (a window, so
+        # that the bulb's crossing of itself is never taken for a jump ahead).
+        pts, arc = plan.points, self._arc
+        i0 = self._progress_i
+        window = np.flatnonzero((arc >= arc[i0]) & (arc <= arc[i0] + 2.0 * c.lookahead_m))
+        d = np.hypot(pts[window, 0] - x, pts[window, 1] - y)
+        i = int(window[np.argmin(d)])
+        self._progress_i = i
+        s = arc[i]
+        if float(d.min()) > c.max_path_error_m:
+            self._held(f"{float(d.min()):.1f} m off the turn path")
+            return self._hold(out, self.reason or "")
+        planned_s = plan.length_m / c.turn_speed_m_s
+        elapsed = t_s - (self.turns[-1].started_s if self.turns else t_s)
+        if elapsed > c.overrun_factor * planned_s + c.overrun_slack_s or \
+                self._travelled_m > c.overrun_factor * plan.length_m + c.overrun_slack_m:
+            self._held("turn overran")
+            return self._hold(out, self.reason or "")
+        phase = Phase.HEADLAND if s < plan.turn_from_m else \
+            Phase.TURNING if s < plan.turn_to_m else Phase.ENTERING
+        if phase is not self.phase:
+            if phase is Phase.ENTERING:
+                self._enter_next_lane(t_s)
+            self._set_phase(phase, t_s)
+        if self.phase is Phase.ENTERING:
+            if out.halted is not None and not out.end_of_rows:
+                self._held(f"{out.halted} entering lane {self.lane + 2}")
+                return self._hold(out, self.reason or "")
+            handed = self._maybe_hand_over(t_s, out)
+            if handed is not None:
+                return handed
+            if s >= plan.length_m - 1e-6 or x < -c.entry_search_m:
+                self._held(f"rows not found in lane {self.lane + 2}")
+                return self._hold(out, self.reason or "")
+        j = int(np.searchsorted(arc, s + c.lookahead_m))
+        carrot = pts[min(j, len(pts) - 1)]
+        if j >= len(pts):  # past the path's end: aim beyond it, straight on
+            carrot = pts[-1] + (pts[-1] - pts[-2]) / max(
+                float(np.hypot(*(pts[-1] - pts[-2]))), 1e-9) * c.lookahead_m
+        yaw = math.radians(pose.yaw_deg - frame.yaw_deg)
+        gc = self.guidance.config
+        cmd = pursuit_command((x, y), yaw, (float(carrot[0]), float(carrot[1])),
+                              c.turn_speed_m_s, gc.max_heading_change_deg * 3,
+                              gc.max_yaw_rate_deg_s * 2)
+        return replace(out, command=cmd, phase=self.phase.value, halted=None)
+
+    def _enter_next_lane(self, t_s: float) -> None:
+        """Guidance's lane becomes the planned next one (the rows to look for)."""
+        assert self.frame is not None and self.plan is not None
+        line = self.frame.next_lane(self.plan.step_m, self.plan.side, t_s)
+        self.guidance.enter_lane(line)
+        self._tracked_frames = 0
+
+    def _maybe_hand_over(self, t_s: float, out: GuidanceOutput) -> GuidanceOutput | None:
+        """Vision takes over once it has tracked the new lane for ``entry_frames``."""
+        m = out.measurement
+        if m is None:
+            return None
+        est = out.estimate
+        tracked = est.valid and est.accepted and \
+            est.confidence >= self.guidance.config.min_confidence
+        self._tracked_frames = self._tracked_frames + 1 if tracked else 0
+        if self._tracked_frames < self.config.entry_frames:
+            return None
+        self._end_turn("entered")
+        self.lane += 1
+        self._set_phase(Phase.FOLLOWING, t_s)
+        return replace(out, phase=self.phase.value)
+
+    _now = 0.0
