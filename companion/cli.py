@@ -391,8 +391,46 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="serve a read-only live page (annotated MJPEG stream and figures) "
                    "for setting up the camera, e.g. 127.0.0.1:8080; 0.0.0.0:8080 to reach "
                    "it from another device")
+    _add_coverage_options(p)
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.set_defaults(func=_cmd_run)
+
+
+def _add_coverage_options(p: argparse.ArgumentParser, demo: bool = False) -> None:
+    """The [coverage] options: a pass over the field, lane after lane."""
+    g = p.add_argument_group(
+        "field pass ([coverage])",
+        "At the end of a lane's rows, run into the headland, turn into the next lane, find "
+        "its rows and follow it; after the last lane stop and hold. The turn is a U-turn "
+        "when lane-step x row spacing is at least twice the turn radius, else a bulb turn "
+        "(it needs --headland metres past the rows' end).")
+    g.add_argument("--lanes", type=int, default=None,
+                   help="lanes to follow (default 1: stop at the end of the first)")
+    g.add_argument("--lane-step", type=int, default=None,
+                   help="lanes from one followed lane to the next (default 1)")
+    g.add_argument("--first-turn", choices=("right", "left"), default=None,
+                   help="side of the first turn; the turns alternate (default right)")
+    g.add_argument("--headland", type=float, dest="headland_m", default=None,
+                   help="room past the rows' end for the turn, m (default 5)")
+    g.add_argument("--turn-radius", type=float, dest="turn_radius_m", default=None,
+                   help="radius the turn is planned with, m (default 1.3: the twin's and "
+                   "SITL motorboat's tightest 0.97 m with a margin)")
+    if not demo:
+        g.add_argument("--start-lane", type=int, default=None,
+                       help="resume an interrupted pass in this lane (1 = the first; put the "
+                       "boat in it, headed the way it is followed)")
+
+
+def _coverage(base, args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    """[coverage] from the config with the command line's options on top."""
+    from dataclasses import replace
+
+    keys = {"lanes": "lanes", "lane_step": "lane_step", "first_turn": "first_turn",
+            "headland_m": "headland_m", "turn_radius_m": "turn_radius_m"}
+    over = {k: getattr(args, a) for k, a in keys.items() if getattr(args, a, None) is not None}
+    if getattr(args, "start_lane", None) is not None:
+        over["start_lane"] = args.start_lane - 1
+    return replace(base, **over)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -424,6 +462,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         run = replace(cfg.run, **overrides)
     except ValueError as e:
         raise ConfigError(f"[run]: {e}") from None
+    try:
+        coverage = _coverage(cfg.coverage, args)
+        coverage.check_fits(cfg.guidance.row_spacing_m)
+    except ValueError as e:
+        raise ConfigError(f"[coverage]: {e}") from None
     log_path = new_log_path(run.log_dir)
     link = MavLink(link_config(run, log_path))
     try:
@@ -457,11 +500,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         from paddypilot.companion.record import VideoRecorder
 
         recorder = VideoRecorder(log_path, fps=run.source_fps or 10.0)
-    log = TelemetryLog(log_path, header(run, camera, cfg.detector, cfg.guidance),
+    log = TelemetryLog(log_path, header(run, camera, cfg.detector, cfg.guidance, coverage),
                        max_bytes=int(run.log_max_mb * (1 << 20)))
     comp = Companion(run, source, link, camera, cfg.detector, cfg.guidance, log=log,
                      status_stream=None if args.quiet else sys.stderr, recorder=recorder,
-                     preview=preview)
+                     preview=preview, coverage=coverage)
     install_signal_handlers(comp)
     print(f"paddypilot run: source {run.source}, autopilot {run.link.connection}, output "
           f"{run.output}{' (dry run)' if run.dry_run else ''}; log {log_path}", file=sys.stderr)
@@ -663,20 +706,26 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
                    "on top)")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="log and plot folder")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    _add_coverage_options(p, demo=True)
     p.set_defaults(func=_cmd_demo)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     import json
+    from dataclasses import replace
 
     from paddypilot.companion.demo import Scenario, format_summary, run_builtin, run_external
+    from paddypilot.guidance import CoverageConfig
 
     try:
         sc = Scenario(level=args.level, distance_m=args.distance, speed_m_s=args.speed,
                       start_offset_m=args.start_offset, start_heading_deg=args.start_heading,
                       seed=args.seed, speedup=args.speedup, camera_fps=args.camera_fps,
                       current_m_s=args.current, current_from=args.current_from,
-                      calm=args.calm)
+                      calm=args.calm, **{k: v for k, v in (
+                          ("lanes", args.lanes), ("lane_step", args.lane_step),
+                          ("first_turn", args.first_turn), ("headland_m", args.headland_m))
+                          if v is not None})
     except ValueError as e:
         raise SystemExit(f"demo: {e}") from None
     if not args.json:
@@ -685,8 +734,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from paddypilot.companion.config import load_config
 
     cfg = load_config(args.config) if args.config else None
+    coverage = cfg.coverage if cfg else None
+    if args.turn_radius_m is not None:
+        coverage = replace(coverage or CoverageConfig(), turn_radius_m=args.turn_radius_m)
     settings = {"detector": cfg.detector if cfg else None,
-                "guidance": cfg.guidance if cfg else None}
+                "guidance": cfg.guidance if cfg else None, "coverage": coverage}
     try:
         if args.autopilot == "sitl":
             summary = _demo_on_sitl(sc, args, settings)

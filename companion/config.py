@@ -6,6 +6,7 @@ Each section is one frozen dataclass of the package that owns it::
     [camera]     guidance.CameraConfig     (mounting height and pitch are required)
     [guidance]   guidance.GuidanceConfig
     [run]        companion.run.RunConfig
+    [coverage]   guidance.CoverageConfig   (a pass over the field, lane after lane)
     [run.link]   companion.link.LinkConfig  (the autopilot's link, held by RunConfig)
 
 Keys are the dataclass fields, with their units in their names. Unknown keys, wrong
@@ -20,12 +21,13 @@ import math
 import tomllib
 import types
 import typing
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 from paddypilot.companion.run import RunConfig
 from paddypilot.guidance.config import CameraConfig, GuidanceConfig
+from paddypilot.guidance.coverage import CoverageConfig
 from paddypilot.vision import DetectorConfig
 
 
@@ -124,12 +126,14 @@ class Config:
     camera: CameraConfig | None
     guidance: GuidanceConfig
     run: RunConfig
+    coverage: CoverageConfig = field(default_factory=CoverageConfig)
     source: Path | None = None
 
 
 #: The sections of paddypilot.toml and the dataclass each is.
 SECTIONS: dict[str, type] = {"detector": DetectorConfig, "camera": CameraConfig,
-                             "guidance": GuidanceConfig, "run": RunConfig}
+                             "guidance": GuidanceConfig, "run": RunConfig,
+                             "coverage": CoverageConfig}
 
 
 def tables() -> dict[str, type]:

@@ -63,6 +63,7 @@ def template() -> str:
     from paddypilot.companion.link import LinkConfig
     from paddypilot.companion.run import RunConfig
     from paddypilot.guidance.config import CameraConfig, GuidanceConfig
+    from paddypilot.guidance.coverage import CoverageConfig
     from paddypilot.vision import DetectorConfig
 
     parts = [
@@ -81,6 +82,8 @@ def template() -> str:
         section_text("detector", DetectorConfig),
         "",
         section_text("guidance", GuidanceConfig),
+        "",
+        section_text("coverage", CoverageConfig),
         "",
     ]
     return "\n".join(parts)

@@ -38,7 +38,8 @@ from paddypilot.companion.link import LinkConfig, MavLink
 from paddypilot.companion.run import Companion, LinkState, RunConfig, header
 from paddypilot.companion.synthetic import SyntheticCameraSource
 from paddypilot.companion.telemetry_log import TelemetryLog
-from paddypilot.guidance import GuidanceConfig
+from paddypilot.guidance import CoverageConfig, GuidanceConfig
+from paddypilot.guidance.coverage import lane_offsets_m
 from paddypilot.sim.boat import Disturbances
 from paddypilot.sim.clock import SimClock
 from paddypilot.sim.loopback import free_udp_port
@@ -49,6 +50,10 @@ from paddypilot.vision import DetectorConfig
 SETTLE_DISTANCE_M = 3.0
 #: Where the boat starts along the lane, m past the start of the rows.
 START_ALONG_M = 0.3
+#: Simulated time allowed for each headland turn of a field pass, s.
+TURN_ALLOWANCE_S = 90.0
+#: Rows of a one-lane field (more are added for a field pass).
+FIELD_ROWS = 13
 
 
 @dataclass(frozen=True)
@@ -75,6 +80,12 @@ class Scenario:
     current_m_s: float = 0.0
     current_from: Literal["left", "right"] = "right"
     calm: bool = False
+    #: A field pass (``guidance.coverage``): lanes, the step between them, the side of
+    #: the first turn and the headland the field has for it.
+    lanes: int = 1
+    lane_step: int = 1
+    first_turn: Literal["left", "right"] = "right"
+    headland_m: float = 5.0
 
     def __post_init__(self) -> None:
         if self.distance_m < 2.0:
@@ -91,10 +102,17 @@ class Scenario:
                              "lane across a current faster than itself")
         if self.current_from not in ("left", "right"):
             raise ValueError("current_from must be left or right")
+        self.coverage().check_fits(self.row_spacing_m)
+
+    def coverage(self, base: CoverageConfig | None = None) -> CoverageConfig:
+        """The companion's [coverage] for this scenario (``base``: the rest of it)."""
+        return replace(base or CoverageConfig(), lanes=self.lanes, lane_step=self.lane_step,
+                       first_turn=self.first_turn, headland_m=self.headland_m)
 
     @property
     def time_limit_s(self) -> float:
-        return self.max_time_s or (self.distance_m / self.speed_m_s) * 2.0 + 20.0
+        lane_s = (self.distance_m / self.speed_m_s) * 2.0 + 20.0
+        return self.max_time_s or lane_s * self.lanes + TURN_ALLOWANCE_S * (self.lanes - 1)
 
     def current_from_deg(self, row_heading_deg: float) -> float:
         """Compass direction the current comes from, for rows running this way."""
@@ -126,11 +144,16 @@ class Track:
     speed: list[float] = field(default_factory=list)
     t: list[float] = field(default_factory=list)
     guiding: list[bool] = field(default_factory=list)
+    lane: list[int] = field(default_factory=list)
+    phase: list[str] = field(default_factory=list)
 
     def add(self, t: float, placement: FieldPlacement, north_m: float, east_m: float,
-            vn_m_s: float, ve_m_s: float, guiding: bool) -> None:
+            vn_m_s: float, ve_m_s: float, guiding: bool, lane: int = 0,
+            phase: str = "following") -> None:
         self.t.append(t)
         self.guiding.append(guiding)
+        self.lane.append(lane)
+        self.phase.append(phase)
         self.along.append(placement.along_m(north_m, east_m))
         self.xte.append(placement.lane_xte_m(north_m, east_m))
         h = math.radians(placement.row_heading_deg)
@@ -167,7 +190,11 @@ def summarise(track: Track, comp: Companion, placement: FieldPlacement, sc: Scen
     after = t >= acquired if acquired is not None else np.zeros(len(t), bool)
     stopped = np.flatnonzero(after & ~guiding)
     until = t[stopped[0]] if len(stopped) else math.inf
-    window = after & (t < until) & (along >= 0) & (along <= placement.row_length_m)
+    # (a field pass: the first lane only; pass_figures has the others)
+    first_lane = (np.asarray(track.lane) == comp.field_pass.config.start_lane) & \
+        (np.asarray(track.phase) == "following")
+    window = after & (t < until) & (along >= 0) & (along <= placement.row_length_m) & \
+        first_lane
     start = along[window][0] if window.any() else 0.0
     settled = window & (along - start >= SETTLE_DISTANCE_M)
     lane_acquired = round(float(xte[after][0]) / spacing) if after.any() else 0
@@ -213,7 +240,84 @@ def summarise(track: Track, comp: Companion, placement: FieldPlacement, sc: Scen
         "sim_time_s": sim_s,
         "wall_time_s": wall_s,
         "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
+    } | pass_figures(track, comp, placement, sc, lane)
+
+
+def pass_figures(track: Track, comp: Companion, placement: FieldPlacement, sc: Scenario,
+                 first_lane_followed: int) -> dict[str, Any]:
+    """A field pass's figures: per lane (while following it, after
+    ``SETTLE_DISTANCE_M`` of it) against the lane planned (the first lane against the
+    one followed, as for a single lane), the turns, and, for more than one lane, the
+    overall cross-track figures over the time inside lanes only, and where the boat
+    stopped against the end of the last lane (whichever way it ran)."""
+    fp = comp.field_pass
+    spacing = placement.row_spacing_m
+    offsets = lane_offsets_m(sc.lanes, sc.lane_step, spacing, sc.first_turn)
+    along, xte, t = np.asarray(track.along), np.asarray(track.xte), np.asarray(track.t)
+    lanes_seen, phase = np.asarray(track.lane, int), np.asarray(track.phase)
+    acquired = comp.acquired_at_s if comp.acquired_at_s is not None else math.inf
+    in_rows = (along >= 0) & (along <= placement.row_length_m)
+    per_lane, wrong, settled_all, window_all = [], 0, [], []
+    for i in range(fp.config.start_lane, sc.lanes):
+        window = (lanes_seen == i) & (phase == "following") & in_rows & (t >= acquired)
+        if not window.any():
+            continue
+        centre = offsets[i] + (first_lane_followed * spacing if i == 0 else 0.0)
+        e = xte[window] + centre
+        travelled = np.abs(along[window] - along[window][0])
+        settled = e[travelled >= SETTLE_DISTANCE_M]
+        if i > 0 and settled.size and round(float(np.median(settled)) / spacing) != 0:
+            wrong += 1  # settled in a neighbour of the lane planned
+        settled_all.append(settled)
+        window_all.append(e)
+        per_lane.append({
+            "lane": i + 1,
+            "rms_xte_m": float(np.sqrt(np.mean(settled ** 2))) if settled.size else None,
+            "max_xte_m": float(np.abs(settled).max()) if settled.size else None,
+            "in_lane_fraction": float(np.mean(np.abs(e) < spacing / 2))})
+    turns = [asdict(tr) for tr in fp.turns]
+    figures: dict[str, Any] = {
+        "lanes_planned": sc.lanes - fp.config.start_lane,
+        "lanes_completed": fp.lanes_completed,
+        "wrong_lane_entries": wrong,
+        "turns": sum(tr["outcome"] == "entered" for tr in turns),
+        "turn_time_s": [round(tr["ended_s"] - tr["started_s"], 2) for tr in turns
+                        if tr["ended_s"] is not None],
+        "turn_log": turns,
+        "pass_phase": fp.phase.value,
+        "pass_reason": fp.reason,
+        "lanes": per_lane,
     }
+    if sc.lanes > 1:
+        settled = np.concatenate(settled_all) if settled_all else np.zeros(0)
+        inside = np.concatenate(window_all) if window_all else np.zeros(0)
+        figures |= {
+            "rms_xte_m": float(np.sqrt(np.mean(settled ** 2))) if settled.size else None,
+            "max_xte_m": float(np.abs(settled).max()) if settled.size else None,
+            "in_lane_fraction": float(np.mean(np.abs(inside) < spacing / 2))
+            if inside.size else 0.0}
+        figures |= _last_lane_end(track, placement, sc, fp.lane)
+    return figures
+
+
+def _last_lane_end(track: Track, placement: FieldPlacement, sc: Scenario, last: int
+                   ) -> dict[str, Any]:
+    """Whether the boat reached the end of the last lane it followed and stopped there
+    (the lanes alternate direction: an odd lane ends where the first began)."""
+    along, speed = np.asarray(track.along), np.asarray(track.speed)
+    backwards = last % 2 == 1
+    past = -along if backwards else along - placement.row_length_m  # m past that end
+    in_last = np.asarray(track.lane) == last
+    if not in_last.any():
+        return {"reached_end": False, "stopped_at_end": False, "stopped_past_end_m": None}
+    reached = bool((past[in_last] >= -1.0).any())
+    guiding = np.asarray(track.guiding, bool)
+    stopped = np.flatnonzero(in_last & ~guiding)
+    rest = [i for i in stopped if abs(speed[i]) < 0.05]
+    past_end = float(past[rest[0]]) if reached and rest else None
+    return {"reached_end": reached,
+            "stopped_at_end": past_end is not None and past_end <= 0.5,
+            "stopped_past_end_m": past_end}
 
 
 class _Pacer:
@@ -233,7 +337,8 @@ class _Pacer:
 
 def _companion(sc: Scenario, placement: FieldPlacement, mavlink: str, clock, out: Path,  # type: ignore[no-untyped-def]
                detector: DetectorConfig, status,
-               guidance: GuidanceConfig | None = None, simulated: bool = False) -> Companion:
+               guidance: GuidanceConfig | None = None, simulated: bool = False,
+               coverage: CoverageConfig | None = None) -> Companion:
     """The companion of a scenario, as ``paddypilot run`` builds it; ``guidance``: its
     settings (the scenario's row spacing and speed go on top); ``simulated``: on the
     simulated clock, where the camera's latency must be put in (in real time it is
@@ -246,19 +351,25 @@ def _companion(sc: Scenario, placement: FieldPlacement, mavlink: str, clock, out
     guidance = replace(guidance or GuidanceConfig(), row_spacing_m=placement.row_spacing_m,
                        cruise_speed_m_s=sc.speed_m_s)
     out.mkdir(parents=True, exist_ok=True)
-    log = TelemetryLog(out / "run.jsonl", header(run, source.camera, detector, guidance) |
+    coverage = sc.coverage(coverage)
+    log = TelemetryLog(out / "run.jsonl", header(run, source.camera, detector, guidance,
+                                                 coverage) |
                        {"scenario": asdict(sc), "field": asdict(placement)})
     return Companion(run, source, link, source.camera, detector, guidance, clock=clock, log=log,
-                     status_stream=status)
+                     status_stream=status, coverage=coverage)
 
 
 def field_at(sc: Scenario, north_m: float, east_m: float, yaw_deg: float) -> FieldPlacement:
     """The scenario's field laid so that a boat at this pose starts it as planned:
     ``start_offset`` right of the lane centre, ``START_ALONG_M`` in, turned
     ``start_heading`` to the right of the rows."""
+    # A field pass needs lanes x step more rows to one side (the field is kept
+    # symmetric about the first lane, for either first turn).
     base = FieldPlacement(row_heading_deg=(yaw_deg - sc.start_heading_deg) % 360.0,
                           row_spacing_m=sc.row_spacing_m, row_length_m=sc.distance_m,
-                          level=sc.level, seed=sc.seed, n_rows=13)
+                          level=sc.level, seed=sc.seed,
+                          n_rows=FIELD_ROWS + 2 * (sc.lanes - 1) * sc.lane_step,
+                          headland_m=max(3.0, sc.headland_m + 2.0))
     on, oe = base.to_ned(-START_ALONG_M, -sc.start_offset_m)
     return replace(base, origin_north_m=north_m + on - base.origin_north_m,
                    origin_east_m=east_m + oe - base.origin_east_m)
@@ -272,7 +383,8 @@ class BuiltinWorld:
     stalled with ``camera.stall``."""
 
     def __init__(self, sc: Scenario, out: Path, detector: DetectorConfig | None = None,
-                 status: Any = None, guidance: GuidanceConfig | None = None) -> None:
+                 status: Any = None, guidance: GuidanceConfig | None = None,
+                 coverage: CoverageConfig | None = None) -> None:
         from paddypilot.sim.autopilot import SimAutopilot
         from paddypilot.sim.boat import Boat, BoatState
         from paddypilot.sim.ground_station import GroundStation
@@ -292,7 +404,7 @@ class BuiltinWorld:
         self.engage = True  # the operator keeps the boat armed in GUIDED
         self.comp = _companion(sc, self.placement, f"udpout:127.0.0.1:{port}", self.clock,
                                out, detector or DetectorConfig(), status, guidance=guidance,
-                               simulated=True)
+                               simulated=True, coverage=coverage)
         self.camera = self.comp.source
         self.dt = 1.0 / sc.physics_hz
 
@@ -318,10 +430,10 @@ class BuiltinWorld:
 
 
 def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
-                status=None, guidance: GuidanceConfig | None = None  # type: ignore[no-untyped-def]
-                ) -> dict[str, Any]:
+                status=None, guidance: GuidanceConfig | None = None,  # type: ignore[no-untyped-def]
+                coverage: CoverageConfig | None = None) -> dict[str, Any]:
     """The scenario against the built-in simulated autopilot (lock step, simulated time)."""
-    world = BuiltinWorld(sc, out, detector, status, guidance)
+    world = BuiltinWorld(sc, out, detector, status, guidance, coverage)
     comp, clock, placement = world.comp, world.clock, world.placement
     track = Track()
     pacer = _Pacer(sc.speedup, clock)
@@ -338,7 +450,7 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
                 s = world.sim.boat.s
                 vn, ve = world.sim.boat.velocity_ne
                 track.add(clock.now(), placement, s.north_m, s.east_m, float(vn), float(ve),
-                          comp.guiding)
+                          comp.guiding, comp.field_pass.lane, comp.field_pass.phase.value)
                 if track.at_rest_past_end(placement, done, comp.halted) and \
                         comp.counters.stops > 0:
                     break
@@ -371,7 +483,8 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
                  status=None, wait_s: float = 120.0, operator: str | None = None,  # type: ignore[no-untyped-def]
                  on_field: Callable[[FieldPlacement], None] | None = None,
                  guidance: GuidanceConfig | None = None,
-                 hook: Callable[[RunControl], None] | None = None) -> dict[str, Any]:
+                 hook: Callable[[RunControl], None] | None = None,
+                 coverage: CoverageConfig | None = None) -> dict[str, Any]:
     """The scenario against an external autopilot, in real time.
 
     ``operator``: a second link of the autopilot (SITL's SERIAL1) on which a simulated
@@ -389,7 +502,7 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
     clock = RealClock()
     planned = field_at(sc, 0.0, 0.0, sc.start_heading_deg)
     comp = _companion(sc, planned, connection, clock, out, detector, status,
-                      guidance=guidance)
+                      guidance=guidance, coverage=coverage)
     source = comp.source
     assert isinstance(source, SyntheticCameraSource)
     source.placement = None  # nothing to see until the field is laid
@@ -434,7 +547,8 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
             if pose is None:
                 continue
             track.add(clock.now(), placement, pose.north_m, pose.east_m, pose.vn_m_s,
-                      pose.ve_m_s, comp.guiding)
+                      pose.ve_m_s, comp.guiding, comp.field_pass.lane,
+                      comp.field_pass.phase.value)
             if track.at_rest_past_end(placement, done, comp.halted) and \
                     comp.counters.stops > 0:
                 break

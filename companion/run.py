@@ -307,6 +307,7 @@ class Companion:
         result = process_frame(self.detector, self.guidance, frame.image, frame.t_capture_s,
                                pose)
         det, out = result.detection, result.output
+        self.field_pass.saw_frame(out)
         self.detector_errors += result.error is not None
         self.last_detection = det
         if out.measurement is not None and \
@@ -325,7 +326,9 @@ class Companion:
             sent = self._send(latency_base=(wall0, age_s))
         v = self.link.vehicle
         c = self.commander.counts
-        record = frame_record(frame, det, out, (self.clock.now() - t0) * 1e3, self.clock.now(),
+        # (the measurement is the frame's; the estimate and command the ones sent on)
+        record = frame_record(frame, det, replace(self.last_output, measurement=out.measurement),
+                              (self.clock.now() - t0) * 1e3, self.clock.now(),
                               command=sent, link=self.gate.state.value, mode=v.mode,
                               armed=v.armed, pose=pose_record(pose),
                               lane=self.field_pass.lane, phase=self.field_pass.phase.value)
@@ -460,7 +463,8 @@ def link_config(run: RunConfig, log_path: Path | None) -> LinkConfig:
 
 
 def header(run: RunConfig, camera: CameraModel, detector: DetectorConfig,
-           guidance: GuidanceConfig) -> dict[str, Any]:
+           guidance: GuidanceConfig, coverage: CoverageConfig | None = None
+           ) -> dict[str, Any]:
     return {"started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "argv": sys.argv,
             "run": asdict(run), "camera": camera.to_dict(), "detector": asdict(detector),
-            "guidance": asdict(guidance)}
+            "guidance": asdict(guidance), "coverage": asdict(coverage or CoverageConfig())}

@@ -473,15 +473,18 @@ class FieldPass:
         self.guidance.enter_lane(line)
         self._tracked_frames = 0
 
+    def saw_frame(self, out: GuidanceOutput) -> None:
+        """A frame's own guidance output (with its measurement): while entering, count
+        the frames in a row whose measurement of the new lane guidance accepted."""
+        if self.phase is not Phase.ENTERING:
+            return
+        est = out.estimate
+        tracked = out.measurement is not None and est.valid and est.accepted and \
+            out.measurement.confidence >= self.guidance.config.min_confidence
+        self._tracked_frames = self._tracked_frames + 1 if tracked else 0
+
     def _maybe_hand_over(self, t_s: float, out: GuidanceOutput) -> GuidanceOutput | None:
         """Vision takes over once it has tracked the new lane for ``entry_frames``."""
-        m = out.measurement
-        if m is None:
-            return None
-        est = out.estimate
-        tracked = est.valid and est.accepted and \
-            est.confidence >= self.guidance.config.min_confidence
-        self._tracked_frames = self._tracked_frames + 1 if tracked else 0
         if self._tracked_frames < self.config.entry_frames:
             return None
         self._end_turn("entered")

@@ -91,7 +91,7 @@ class RenderFrame:
             row_spacing_m=rng.uniform(*self.ranges.row_spacing_m),
             hill_spacing_m=rng.uniform(*self.ranges.hill_spacing_m),
             plant_height_m=rng.uniform(*self.ranges.plant_height_m),
-            n_rows=13, row_length_m=6.0, headland_m=1.0,
+            n_rows=13, row_length_m=6.0, headland_m=1.0, side_margin_m=1.0,
         )
         fld = generate_field(layout, appearance, int(rng.integers(2**31)))
         lane = int(rng.integers(4, layout.n_rows - 5))

@@ -31,6 +31,7 @@ class FieldLayout:
     n_rows: int = 13
     row_length_m: float = 6.0
     headland_m: float = 2.0
+    side_margin_m: float = 2.0
     plant_height_m: float = 0.18
     blades_per_hill: int = 10
     blade_width_m: float = 0.006
@@ -169,10 +170,10 @@ def _water_texture(layout: FieldLayout, app: Appearance,
                    rng: np.random.Generator) -> tuple[np.ndarray, tuple[float, float]]:
     """Top-down texture of the water surface: mud, ripples, eutrophic tint, duckweed."""
     res = layout.texture_m_per_px
-    margin = layout.headland_m
-    x0, y0 = -margin, float(layout.row_y_m[0]) - margin
+    margin, side = layout.headland_m, layout.side_margin_m
+    x0, y0 = -margin, float(layout.row_y_m[0]) - side
     w_m = layout.row_length_m + 2 * margin
-    h_m = (layout.n_rows - 1) * layout.row_spacing_m + 2 * margin
+    h_m = (layout.n_rows - 1) * layout.row_spacing_m + 2 * side
     h_px, w_px = math.ceil(h_m / res), math.ceil(w_m / res)  # rows = field y
     low = _smooth_noise((h_px, w_px), 0.6 / res, rng)
     mid = _smooth_noise((h_px, w_px), 0.08 / res, rng)

@@ -54,18 +54,22 @@ class FieldPlacement:
     plant_height_m: float = 0.18
     level: str = "moderate"
     seed: int = 1
+    headland_m: float = 3.0  # water past each end of the rows
 
     def __post_init__(self) -> None:
         if self.level not in LEVELS:
             raise ValueError(f"level must be one of {LEVELS}, got {self.level!r}")
         if self.n_rows < 2:
             raise ValueError("n_rows must be >= 2 (a lane needs two rows)")
+        if self.headland_m < 0:
+            raise ValueError(f"headland_m must be >= 0, got {self.headland_m}")
 
     @property
     def layout(self) -> FieldLayout:
         return FieldLayout(row_spacing_m=self.row_spacing_m, hill_spacing_m=self.hill_spacing_m,
                            n_rows=self.n_rows, row_length_m=self.row_length_m,
-                           plant_height_m=self.plant_height_m, headland_m=3.0)
+                           plant_height_m=self.plant_height_m, headland_m=self.headland_m,
+                           side_margin_m=3.0)
 
     @property
     def centre_lane(self) -> int:
