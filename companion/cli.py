@@ -635,7 +635,7 @@ def _add_report(sub: argparse._SubParsersAction) -> None:
 def _cmd_report(args: argparse.Namespace) -> int:
     import json
 
-    from paddypilot.companion.report import build_report, summarise_log
+    from paddypilot.companion.report import build_report, format_text, summarise_log
 
     out = args.out or args.log.with_suffix(".report")
     try:
@@ -648,9 +648,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(s))
     else:
-        for k, v in s.items():
-            if k != "field":
-                print(f"  {k:<24} {v}")
+        print(format_text(s))
         print(f"report: {page}")
     return 0
 

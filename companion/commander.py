@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from paddypilot.companion.clock import Clock
-from paddypilot.companion.link import MavLink
+from paddypilot.companion.link import POSE_FRESH_S, MavLink
 from paddypilot.guidance import GuidanceOutput
 
 KEEPALIVE_PERIODS = 1.5
@@ -130,8 +130,9 @@ class Commander:
     def _braking_speed(self) -> float:
         """Astern speed that takes the remaining headway off (0 once at rest)."""
         v = self.link.vehicle
-        if v.yaw_deg is None or v.position_t_s is None:
-            return 0.0
+        if v.yaw_deg is None or v.position_t_s is None or \
+                self.clock.now() - v.position_t_s > POSE_FRESH_S:
+            return 0.0  # a velocity not heard of lately is no reason to go astern
         y = math.radians(v.yaw_deg)
         forward = v.vn_m_s * math.cos(y) + v.ve_m_s * math.sin(y)
         if abs(forward) < STILL_M_S:

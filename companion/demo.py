@@ -275,7 +275,10 @@ def pass_figures(track: Track, comp: Companion, placement: FieldPlacement, sc: S
             "rms_xte_m": float(np.sqrt(np.mean(settled ** 2))) if settled.size else None,
             "max_xte_m": float(np.abs(settled).max()) if settled.size else None,
             "in_lane_fraction": float(np.mean(np.abs(e) < spacing / 2))})
-    turns = [asdict(tr) for tr in fp.turns]
+    t0 = comp.commanding_since_s or 0.0  # times from when the companion took control
+    turns = [asdict(tr) | {"started_s": round(tr.started_s - t0, 2),
+                           "ended_s": None if tr.ended_s is None else round(tr.ended_s - t0, 2)}
+             for tr in fp.turns]
     figures: dict[str, Any] = {
         "lanes_planned": sc.lanes - fp.config.start_lane,
         "lanes_completed": fp.lanes_completed,
@@ -605,6 +608,20 @@ def _plot(track: Track, placement: FieldPlacement, path: Path) -> None:
     plt.close(fig)
 
 
+def _pass_lines(s: dict[str, Any], cm: Callable[[float | None], str]) -> list[str]:
+    """A field pass's lines of the summary: lanes, turns, a row per lane."""
+    if s.get("lanes_planned", 1) < 2:
+        return []
+    turns = ", ".join(f"{t:.0f} s" for t in s["turn_time_s"]) or "none"
+    lines = [f"  field pass: {s['lanes_completed']} of {s['lanes_planned']} lanes, "
+             f"{s['wrong_lane_entries']} wrong-lane entries, {s['turns']} turns ({turns})"
+             + (f"; {s['pass_phase']}: {s['pass_reason']}" if s.get("pass_reason") else ""),
+             "    lane   RMS       max       in lane"]
+    lines += [f"    {lane['lane']:<6} {cm(lane['rms_xte_m']):<9} {cm(lane['max_xte_m']):<9} "
+              f"{100 * lane['in_lane_fraction']:.1f} %" for lane in s["lanes"]]
+    return lines
+
+
 def format_summary(s: dict[str, Any]) -> str:
     def cm(v: float | None) -> str:
         return "-" if v is None else f"{v * 100:.1f} cm"
@@ -623,8 +640,10 @@ def format_summary(s: dict[str, Any]) -> str:
         f"{100 * s['detection_rate']:.1f} % of {s['frames']} frames",
         f"  latency capture->MAVLink p50 {ms(s['latency_ms_p50'])}, p95 "
         f"{ms(s['latency_ms_p95'])}; command rate {s['command_rate_hz']:.1f} Hz",
+        *_pass_lines(s, cm),
         f"  reached the end of the rows: {s['reached_end']}, stopped there: "
-        f"{s['stopped_at_end']}; travelled {s['distance_m']:.1f} m",
+        f"{s['stopped_at_end']}" + ("" if s.get("lanes_planned", 1) > 1 else
+                                   f"; travelled {s['distance_m']:.1f} m"),
         f"  {s['sim_time_s']:.1f} s simulated in {s['wall_time_s']:.1f} s "
         f"({s['realtime_factor']:.1f}x real time)" if s.get("realtime_factor") else "",
     ])

@@ -74,6 +74,11 @@ STREAMS_HZ = {
 }
 
 
+#: The autopilot's position, velocity and attitude count as the vehicle's for this long
+#: after they arrived (it streams them at 20 Hz on request).
+POSE_FRESH_S = 0.5
+
+
 def yaw_quaternion(yaw_deg: float) -> list[float]:
     """(w, x, y, z) of a pure yaw rotation, as SET_ATTITUDE_TARGET.q wants it."""
     h = math.radians(yaw_deg) / 2.0

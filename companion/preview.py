@@ -138,7 +138,8 @@ class Preview:
         if latest is None or seq == last_seq:
             return None
         image, det, out, st = latest
-        pic = annotate(image, det, out, st.get("link", "")) if det is not None else image
+        pic = annotate(image, det, out, st.get("link", ""), st.get("lane")) \
+            if det is not None else image
         ok, buf = cv2.imencode(".jpg", pic, [cv2.IMWRITE_JPEG_QUALITY, 75])
         return (seq, buf.tobytes()) if ok else None
 

@@ -13,23 +13,26 @@ import numpy as np
 
 from paddypilot.guidance import GuidanceOutput
 from paddypilot.vision import Detection
-from paddypilot.vision.overlay import draw_detection
+from paddypilot.vision.overlay import draw_detection, draw_text_panel
 
 
-def annotate(img: np.ndarray, det: Detection, out: GuidanceOutput, state: str) -> np.ndarray:
-    """The detection overlay plus a line of guidance figures."""
+def annotate(img: np.ndarray, det: Detection, out: GuidanceOutput, link_state: str,
+             lane: str | None = None) -> np.ndarray:
+    """The detection overlay, with the guidance status below it: the link's state, the
+    rows' state, the field pass's lane and phase (``lane``: "2/4"), and the errors and
+    command, each labelled, each on a line of its own."""
     pic = draw_detection(img, det)
     est = out.estimate
+    status = f"link {link_state or '-'}   rows {est.state.value}"
+    if lane is not None:
+        status += f"   lane {lane} {out.phase}"
     if est.xte_m is not None and est.heading_err_deg is not None:
-        text = (f"{state}  {est.state.value}  xte {est.xte_m * 100:+.1f} cm  "
-                f"hdg {est.heading_err_deg:+.1f} deg  conf {est.confidence:.2f}  "
-                f"v {out.command.speed_m_s:.2f} m/s")
+        figures = (f"xte {est.xte_m * 100:+.1f} cm   hdg {est.heading_err_deg:+.1f} deg   "
+                   f"conf {est.confidence:.2f}   v {out.command.speed_m_s:.2f} m/s")
     else:
-        text = f"{state}  {est.state.value}"
-    y = pic.shape[0] - 10
-    cv2.putText(pic, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(pic, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
-                cv2.LINE_AA)
+        figures = f"no lane   v {out.command.speed_m_s:.2f} m/s" + \
+            (f"   stopped: {out.halted}" if out.halted else "")
+    draw_text_panel(pic, [status, figures], "bottom")
     return pic
 
 
@@ -52,12 +55,13 @@ class VideoRecorder:
         if not (self._raw.isOpened() and self._ann.isOpened()):
             raise OSError(f"cannot write video to {self.raw_path.parent}")
 
-    def write(self, img: np.ndarray, det: Detection, out: GuidanceOutput, state: str) -> None:
+    def write(self, img: np.ndarray, det: Detection, out: GuidanceOutput, state: str,
+              lane: str | None = None) -> None:
         if self._raw is None:
             self._open(img.shape[1], img.shape[0])
         assert self._raw is not None and self._ann is not None
         self._raw.write(img)
-        self._ann.write(annotate(img, det, out, state))
+        self._ann.write(annotate(img, det, out, state, lane))
         self.frames += 1
 
     def close(self) -> None:

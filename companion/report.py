@@ -1,9 +1,10 @@
 """``paddypilot report RUN.jsonl``: what an operator reviews after a run.
 
 A summary (duration, distance, detection rate, cross-track and heading error statistics,
-latency percentiles, time in each state, row-loss events with their times) and PNG
-plots (errors over time on bands of the guidance state, the trajectory over the field's
-rows when the pose is known, the latency histogram, confidence over time), gathered in
+latency percentiles, time in each state, row-loss events with their times; for a field
+pass each lane's cross-track figures and each headland turn) and PNG plots (errors over
+time on bands of the guidance state, the trajectory over the field's rows with the lane
+numbers when the pose is known, the latency histogram, confidence over time), gathered in
 one self-contained ``index.html``. Headless matplotlib (the ``plot`` extra).
 """
 
@@ -12,7 +13,6 @@ from __future__ import annotations
 import html
 import itertools
 import json
-import math
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +58,7 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
              for p, f in itertools.pairwise(frames)
              if f["estimate"].get("halted") and
              f["estimate"]["halted"] != p["estimate"].get("halted")]
+    lanes, turns = _lanes_and_turns(frames, t[0])
     poses = [(f["pose"]["north_m"], f["pose"]["east_m"]) for f in frames if f.get("pose")]
     distance = float(np.sum(np.hypot(*np.diff(np.array(poses), axis=0).T))) \
         if len(poses) > 1 else None
@@ -77,9 +78,115 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
         "time_in_link_state_s": {k: round(v, 3) for k, v in sorted(links.items())},
         "rows_lost_at_s": lost_events,
         "halted_at_s": halts,
+        "lanes": lanes,
+        "turns": turns,
         "field": next((r["field"] for r in reversed(records) if r.get("type") == "field"),
                       header.get("field")),
     }
+
+
+def _lanes_and_turns(frames: list[dict[str, Any]], t0: float
+                     ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Each lane's estimated cross-track figures while following it, and each headland
+    turn (from leaving a lane's rows to vision's hand-over in the next, or the hold)."""
+    lanes: dict[int, list[float]] = {}
+    turns: list[dict[str, Any]] = []
+    for p, f in itertools.pairwise([None, *frames]):
+        lane, phase = f.get("lane", 0), f.get("phase", "following")
+        xte = f["estimate"]["xte_m"]
+        if phase == "following" and xte is not None:
+            lanes.setdefault(lane, []).append(xte)
+        was = p.get("phase", "following") if p else "following"
+        t = round(float(f["t_capture_s"] - t0), 3)
+        if phase == "headland" and was != "headland":
+            turns.append({"from_lane": lane + 1, "started_s": t, "ended_s": None,
+                          "outcome": None})
+        elif turns and turns[-1]["outcome"] is None and was in ("headland", "turning",
+                                                                 "entering") \
+                and phase not in ("headland", "turning", "entering"):
+            turns[-1] |= {"ended_s": t, "outcome": "entered lane " + str(lane + 1)
+                          if phase == "following" else phase}
+    figures = [{"lane": k + 1, "frames": len(v),
+                "xte_m_rms": float(np.sqrt(np.mean(np.square(v)))),
+                "xte_m_abs_max": float(np.max(np.abs(v)))} for k, v in sorted(lanes.items())]
+    for tr in turns:
+        tr["duration_s"] = None if tr["ended_s"] is None else \
+            round(tr["ended_s"] - tr["started_s"], 2)
+    return figures, turns
+
+
+def _cm(v: float | None) -> str:
+    return "-" if v is None else f"{v * 100:.1f} cm"
+
+
+def _s(v: float | None) -> str:
+    return "-" if v is None else f"{v:.1f} s"
+
+
+def summary_rows(s: dict[str, Any]) -> list[tuple[str, str]]:
+    """The summary as (what, value with its unit) rows for people."""
+    def ms(v: float | None) -> str:
+        return "-" if v is None else f"{v:.0f} ms"
+
+    def shares(d: dict[str, float]) -> str:
+        total = sum(d.values()) or 1.0
+        return ", ".join(f"{k} {v:.1f} s ({100 * v / total:.0f} %)" for k, v in d.items()) \
+            or "-"
+
+    hdg = s["heading_err_deg_mean"]
+    rows = [
+        ("Duration", _s(s["duration_s"])),
+        ("Distance (reported position)", "-" if s["distance_m"] is None
+         else f"{s['distance_m']:.1f} m"),
+        ("Frames", f"{s['frames']}, rows found in {100 * s['detection_rate']:.1f} %"),
+        ("Cross-track error (estimate)", f"mean {_cm(s['xte_m_mean'])}, RMS "
+         f"{_cm(s['xte_m_rms'])}, 95 % within {_cm(s['xte_m_abs_p95'])}"),
+        ("Heading error (estimate)", "-" if hdg is None else
+         f"mean {hdg:+.1f} deg, 95 % within {s['heading_err_deg_abs_p95']:.1f} deg"),
+        ("Latency capture to MAVLink", f"p50 {ms(s['latency_ms_p50'])}, p95 "
+         f"{ms(s['latency_ms_p95'])}, max {ms(s['latency_ms_max'])}"),
+        ("Commands sent", str(s["commands"])),
+        ("Time in each row state", shares(s["time_in_state_s"])),
+        ("Time in each link state", shares(s["time_in_link_state_s"])),
+        ("Rows lost at", ", ".join(_s(v) for v in s["rows_lost_at_s"]) or "never"),
+        ("Stopped by the companion at", ", ".join(f"{_s(t)} ({why})" for t, why in
+                                                   s["halted_at_s"]) or "never"),
+    ]
+    return rows
+
+
+def pass_rows(s: dict[str, Any]) -> tuple[list[list[str]], list[list[str]]]:
+    """A field pass's lane rows (lane, frames, RMS, max) and turn rows (from lane,
+    started, took, outcome), formatted."""
+    lanes = [[str(la["lane"]), str(la["frames"]), _cm(la["xte_m_rms"]),
+              _cm(la["xte_m_abs_max"])] for la in s["lanes"]]
+    turns = [[str(tr["from_lane"]), _s(tr["started_s"]), _s(tr["duration_s"]),
+              tr["outcome"] or "unfinished"] for tr in s["turns"]]
+    return lanes, turns
+
+
+LANE_HEAD = ["lane", "frames", "cross-track RMS", "max"]
+TURN_HEAD = ["turn from lane", "started", "took", "outcome"]
+
+
+def format_text(s: dict[str, Any]) -> str:
+    """The summary for the console."""
+    lines = [f"  {k:<30} {v}" for k, v in summary_rows(s)]
+    if len(s["lanes"]) > 1 or s["turns"]:
+        lanes, turns = pass_rows(s)
+        for head, rows in ((LANE_HEAD, lanes), (TURN_HEAD, turns)):
+            width = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+            for r in [head, *rows]:
+                lines.append("    " + "  ".join(c.ljust(w) for c, w in zip(r, width,
+                                                                        strict=True)))
+    return "\n".join(lines)
+
+
+def _table(head: list[str], rows: list[list[str]]) -> str:
+    cells = "".join(f"<th>{html.escape(h)}</th>" for h in head)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>"
+                   for r in rows)
+    return f"<table><tr>{cells}</tr>{body}</table>"
 
 
 def _bands(ax, t: np.ndarray, states: list[str]) -> None:  # type: ignore[no-untyped-def]
@@ -89,6 +196,41 @@ def _bands(ax, t: np.ndarray, states: list[str]) -> None:  # type: ignore[no-unt
             ax.axvspan(t[start], t[min(i, len(t) - 1)],
                        color=STATE_COLOURS.get(states[start], "#eee"), lw=0)
             start = i
+
+
+LANE_COLOURS = ("#1f4e9a", "#c0392b", "#7d3c98", "#d68910", "#117a65", "#2e4053")
+
+
+def _trajectory(ax, frames: list[dict[str, Any]]) -> None:  # type: ignore[no-untyped-def]
+    """The reported track, a colour per lane followed (its number at its start) and the
+    headland manoeuvres dashed grey."""
+    pieces: list[tuple[int, str, list[tuple[float, float]]]] = []
+    for f in frames:
+        if not f.get("pose"):
+            continue
+        key = (f.get("lane", 0), "lane" if f.get("phase", "following") in
+               ("following", "done", "ended", "held") else "turn")
+        point = (f["pose"]["east_m"], f["pose"]["north_m"])
+        if not pieces or (pieces[-1][0], pieces[-1][1]) != key:
+            if pieces:
+                pieces[-1][2].append(point)  # joined up
+            pieces.append((key[0], key[1], []))
+        pieces[-1][2].append(point)
+    labelled: set[int] = set()
+    for lane, kind, pts in pieces:
+        xy = np.array(pts)
+        if kind == "turn":
+            ax.plot(xy[:, 0], xy[:, 1], color="0.45", lw=1.0, ls="--",
+                    label=None if -1 in labelled else "headland turn")
+            labelled.add(-1)
+            continue
+        colour = LANE_COLOURS[lane % len(LANE_COLOURS)]
+        ax.plot(xy[:, 0], xy[:, 1], color=colour, lw=1.3,
+                label=None if lane in labelled else f"lane {lane + 1}")
+        if lane not in labelled:
+            ax.annotate(str(lane + 1), xy[0], textcoords="offset points", xytext=(4, 4),
+                        color=colour, fontsize=11, fontweight="bold")
+        labelled.add(lane)
 
 
 def build_report(path: str | Path, out: str | Path) -> Path:
@@ -157,7 +299,7 @@ def build_report(path: str | Path, out: str | Path) -> Path:
             for y in pl.layout.row_y_m - pl.lane_offset_m:
                 a, b = pl.to_ned(0.0, y), pl.to_ned(pl.row_length_m, y)
                 ax.plot([a[1], b[1]], [a[0], b[0]], color="#3a8a3a", lw=1.5)
-        ax.plot(poses[:, 1], poses[:, 0], color="#1f4e9a", lw=1.2, label="vehicle (reported)")
+        _trajectory(ax, frames)
         ax.set_xlabel("east (m)")
         ax.set_ylabel("north (m)")
         ax.set_aspect("equal", adjustable="datalim")
@@ -167,15 +309,12 @@ def build_report(path: str | Path, out: str | Path) -> Path:
         plt.close(fig)
         images.append("trajectory.png")
 
-    def fmt(v: Any) -> str:
-        if isinstance(v, float):
-            return f"{v:.4g}" if math.isfinite(v) else "-"
-        if v is None:
-            return "-"
-        return html.escape(json.dumps(v) if isinstance(v, dict | list) else str(v))
-
-    rows = "\n".join(f"<tr><th>{html.escape(k)}</th><td>{fmt(v)}</td></tr>"
-                     for k, v in s.items() if k != "field")
+    rows = "\n".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>"
+                     for k, v in summary_rows(s))
+    if len(s["lanes"]) > 1 or s["turns"]:
+        lanes, turns = pass_rows(s)
+        rows += "</table><h2>Field pass</h2>" + _table(LANE_HEAD, lanes) + \
+            _table(TURN_HEAD, turns) + "<table>"
     imgs = "\n".join(f'<p><a href="{i}"><img src="{i}" alt="{i}" style="max-width:100%">'
                      "</a></p>" for i in images)
     page = out / "index.html"

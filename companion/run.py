@@ -30,7 +30,7 @@ from paddypilot.companion.clock import Clock, RealClock
 from paddypilot.companion.commander import Commander
 from paddypilot.companion.frame_path import process_frame
 from paddypilot.companion.gate import CommandGate, LinkState
-from paddypilot.companion.link import OUTPUTS, LinkConfig, MavLink
+from paddypilot.companion.link import OUTPUTS, POSE_FRESH_S, LinkConfig, MavLink
 from paddypilot.companion.sinks import FrameSinks, frame_record, pose_record
 from paddypilot.companion.sources import FrameSource
 from paddypilot.companion.telemetry import Telemetry
@@ -51,9 +51,6 @@ from paddypilot.vision import CropRowDetector, Detection, DetectorConfig
 
 #: A live source that delivers nothing for this long counts as a failed camera.
 CAMERA_FAILED_S = 2.0
-#: The autopilot's position and attitude count as the vehicle's pose at a frame for this
-#: long after they arrived (it streams both at 20 Hz on request).
-POSE_FRESH_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -336,7 +333,7 @@ class Companion:
             record["error"] = result.error
         self.sinks.frame(self.clock.now(), frame, det, out, record, self.gate.state.value,
                          {"frames": self.frames, "link": self.gate.state.value,
-                          "commands": c.commands, "stops": c.stops})
+                          "commands": c.commands, "stops": c.stops} | self._pass_status())
 
     def _send(self, latency_base: tuple[float, float] | None = None) -> dict[str, Any] | None:
         """The latest output to the commander, the gate asked afresh: what the autopilot
@@ -371,6 +368,13 @@ class Companion:
             if out.halted is not None:
                 self.telemetry.announce(f"PADDYPILOT {out.halted.upper()}: STOPPED",
                                         "notice" if out.end_of_rows else "warning")
+
+    def _pass_status(self) -> dict[str, str]:
+        """A field pass's lane ("2/4") and phase for the preview and the recording."""
+        fp = self.field_pass
+        if fp.config.lanes < 2:
+            return {}
+        return {"lane": f"{fp.lane + 1}/{fp.config.lanes}", "phase": fp.phase.value}
 
     def _announce_phase(self) -> None:
         """Tell the ground station where a field pass is: lane and phase on change."""

@@ -70,7 +70,7 @@ class FrameSinks:
               record: dict[str, Any], link_state: str, status: dict[str, Any]) -> None:
         """A processed frame to every sink."""
         if self.recorder is not None and det is not None:
-            self.recorder.write(frame.image, det, out, link_state)
+            self.recorder.write(frame.image, det, out, link_state, status.get("lane"))
         if self.preview is not None:
             self._fps_marks.append(t_s)
             del self._fps_marks[:-PREVIEW_FPS_FRAMES]

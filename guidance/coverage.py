@@ -202,6 +202,8 @@ def integrate(start: tuple[float, float, float], pieces: list[tuple[float, float
     x, y, th = start
     pts = [(x, y)]
     for length, k in pieces:
+        if length <= 1e-9:
+            continue  # (a U-turn of exactly 2R has no straight across)
         n = max(1, math.ceil(length * PATH_POINTS_PER_M))
         s = np.linspace(0.0, length, n + 1)[1:]
         if abs(k) < 1e-9:
@@ -451,7 +453,7 @@ class FieldPass:
             handed = self._maybe_hand_over(t_s, out)
             if handed is not None:
                 return handed
-            if s >= plan.length_m - 1e-6 or x < -c.entry_search_m:
+            if i >= len(pts) - 2 or x < -c.entry_search_m:  # at the path's end
                 self._held(f"rows not found in lane {self.lane + 2}")
                 return self._hold(out, self.reason or "")
         j = int(np.searchsorted(arc, s + c.lookahead_m))

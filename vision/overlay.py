@@ -54,8 +54,34 @@ def draw_detection(bgr: np.ndarray, det: Detection, show_mask: bool = False) -> 
                  SHIFT)
     caption = (f"{det.method}  k>{det.crop_threshold}  rows {len(det.rows)}  "
                f"{det.total_ms:.1f} ms")
-    cv2.putText(out, caption, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 3,
-                cv2.LINE_AA)
-    cv2.putText(out, caption, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1,
-                cv2.LINE_AA)
+    draw_text_panel(out, [caption], "top")
     return out
+
+
+#: Text of the overlay's panels: font, scale per 480 px of image height, line spacing.
+FONT = cv2.FONT_HERSHEY_SIMPLEX
+FONT_SCALE_PER_480_PX = 0.55
+PANEL_ALPHA = 0.65
+
+
+def draw_text_panel(img: np.ndarray, lines: list[str], where: str = "bottom") -> None:
+    """Write ``lines`` in place at the image's top or bottom edge, white on a dark
+    translucent band the width of the image: every line on its own row, legible over
+    bright crops and dark water alike (no outlined copy under it). Scales with the
+    image's height."""
+    h, w = img.shape[:2]
+    scale = FONT_SCALE_PER_480_PX * h / 480.0
+    margin = max(6, round(8 * scale))
+    widest = max(cv2.getTextSize(t, FONT, scale, 1)[0][0] for t in lines)
+    scale *= min(1.0, (w - 2 * margin) / max(widest, 1))  # a long line fits, smaller
+    thick = max(1, round(scale * 2))
+    (_, th), base = cv2.getTextSize("Ag", FONT, scale, thick)
+    step = th + base + max(4, round(6 * scale))
+    band_h = step * len(lines) + max(4, round(4 * scale))
+    y0 = 0 if where == "top" else h - band_h
+    roi = img[y0:y0 + band_h]
+    roi[:] = (roi.astype(np.float32) * (1 - PANEL_ALPHA)).astype(np.uint8)
+    for i, text in enumerate(lines):
+        y = y0 + (i + 1) * step - base
+        cv2.putText(img, text, (margin, y), FONT, scale, (255, 255, 255),
+                    thick, cv2.LINE_AA)

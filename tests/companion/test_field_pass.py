@@ -1,0 +1,124 @@
+"""A field pass on the built-in twin: two lanes in closed loop, and the turn's faults,
+each ending in hold with the ground station told (STATUSTEXT through the autopilot)."""
+
+from dataclasses import replace
+
+import pytest
+
+from paddypilot.companion.demo import BuiltinWorld, Scenario, run_builtin
+from paddypilot.companion.run import LinkState
+from paddypilot.companion.telemetry_log import read_log
+from paddypilot.guidance import CoverageConfig
+from paddypilot.guidance.coverage import Phase
+
+pytestmark = [pytest.mark.slow, pytest.mark.integration]  # closed-loop runs of the whole stack
+
+
+def test_two_lanes_in_closed_loop(tmp_path):
+    s = run_builtin(Scenario(distance_m=6.0, lanes=2, seed=2), tmp_path)
+    assert s["lanes_completed"] == 2 and s["turns"] == 1, s
+    assert s["wrong_lane_entries"] == 0
+    assert s["pass_phase"] == "done"
+    for lane in s["lanes"]:
+        assert lane["in_lane_fraction"] == 1.0, s["lanes"]
+    assert s["reached_end"] and s["stopped_at_end"], s
+    assert 10.0 < s["turn_time_s"][0] < 60.0
+    _header, records = read_log(tmp_path / "run.jsonl")
+    phases = [r["phase"] for r in records if r.get("type") == "frame"]
+    for p in ("following", "headland", "turning", "entering", "done"):
+        assert p in phases
+    assert {r["lane"] for r in records if r.get("type") == "frame"} == {0, 1}
+
+
+def _world_at_the_turn(tmp_path, **coverage):
+    """A two-lane scenario run until the pass has left the first lane's rows."""
+    sc = Scenario(distance_m=4.0, lanes=2, seed=4)
+    world = BuiltinWorld(sc, tmp_path, coverage=replace(sc.coverage(), **coverage))
+    while world.comp.link_state is not LinkState.COMMANDING:
+        world.hold_at_start()
+        world.tick()
+    while world.comp.field_pass.phase is Phase.FOLLOWING:
+        world.tick()
+        assert world.clock.now() < 60.0, "never reached the end of the rows"
+    return world
+
+
+def _held(world, limit_s, each_tick=lambda: None):
+    fp = world.comp.field_pass
+    end = world.clock.now() + limit_s
+    while fp.phase is not Phase.HELD and world.clock.now() < end:
+        each_tick()
+        world.tick()
+    for _ in range(300):  # 3 s more: braked, the telemetry through to the ground station
+        each_tick()
+        world.tick()
+    texts = world.operator.vehicle.statustexts
+    return fp, texts
+
+
+def _stopped(world):
+    vn, ve = world.sim.boat.velocity_ne
+    return (vn * vn + ve * ve) ** 0.5 < 0.1
+
+
+def test_a_stale_position_in_the_turn_holds_and_tells_the_ground_station(tmp_path):
+    world = _world_at_the_turn(tmp_path)
+    try:
+        world.sim._msg_local_position_ned = lambda: None  # its position stops coming
+        fp, texts = _held(world, 10.0)
+        assert fp.phase is Phase.HELD and "position stale" in fp.reason
+        assert any("PASS HELD" in t and "POSITION STALE" in t for t in texts), texts
+        assert _stopped(world)
+    finally:
+        world.close()
+
+
+def test_rows_missing_in_the_new_lane_hold_and_tell_the_ground_station(tmp_path):
+    world = _world_at_the_turn(tmp_path)
+    try:
+        world.camera.stall(120.0)  # nothing seen from here on: no rows in the new lane
+        fp, texts = _held(world, 80.0)
+        assert fp.reason == "rows not found in lane 2", fp.reason
+        assert any("ROWS NOT FOUND IN LANE 2" in t for t in texts), texts
+        assert _stopped(world)
+    finally:
+        world.close()
+
+
+def test_a_turn_that_overruns_holds_and_tells_the_ground_station(tmp_path):
+    world = _world_at_the_turn(tmp_path, overrun_factor=1.0, overrun_slack_s=1.0)
+    try:
+        stuck = replace(world.sim.boat.s)
+
+        def aground():  # the boat goes nowhere (caught in weed), whatever it is told
+            world.sim.boat.s = replace(stuck)
+
+        fp, texts = _held(world, 60.0, aground)
+        assert fp.reason == "turn overran", fp.reason
+        assert any("TURN OVERRAN" in t for t in texts), texts
+    finally:
+        world.close()
+
+
+def test_an_operator_taking_over_in_the_turn_ends_the_pass(tmp_path):
+    world = _world_at_the_turn(tmp_path)
+    try:
+        from paddypilot.mavlink import ROVER_HOLD
+
+        world.engage = False
+        world.operator.set_mode(ROVER_HOLD)
+        for _ in range(200):
+            world.tick()
+        fp = world.comp.field_pass
+        assert fp.phase is Phase.ENDED and fp.reason == "operator took over"
+        assert any("PASS ENDED" in t for t in world.operator.vehicle.statustexts)
+        assert world.comp.counters.commands + world.comp.counters.stops > 0
+    finally:
+        world.close()
+
+
+def test_a_headland_too_short_is_refused_before_anything_starts():
+    with pytest.raises(ValueError, match="headland"):
+        Scenario(lanes=2, headland_m=2.0)
+    with pytest.raises(ValueError, match="headland"):
+        CoverageConfig(lanes=2, headland_m=2.0).check_fits(0.3)

@@ -1,0 +1,194 @@
+"""Field pass: lane planning, the turn's geometry, and the pass's safety rules."""
+
+import math
+
+import numpy as np
+import pytest
+
+from paddypilot.guidance import CoverageConfig, FieldPass, Guidance, GuidanceConfig
+from paddypilot.guidance.control import SteeringCommand
+from paddypilot.guidance.coverage import (
+    Phase,
+    lane_offsets_m,
+    plan_turn,
+    pursuit_command,
+    turn_depth_m,
+    turn_side,
+)
+from paddypilot.guidance.filter import Estimate, RowState
+from paddypilot.guidance.pipeline import GuidanceOutput, LaneLine
+from paddypilot.guidance.tracker import VehiclePose
+from paddypilot.sim.world import synthetic_camera
+
+
+# -- planning ------------------------------------------------------------------------------
+def test_turns_alternate_so_the_lanes_march_to_one_side():
+    assert [turn_side(i, "right") for i in range(4)] == [1, -1, 1, -1]
+    assert [turn_side(i, "left") for i in range(4)] == [-1, 1, -1, 1]
+    assert lane_offsets_m(4, 1, 0.3, "right") == pytest.approx([0.0, 0.3, 0.6, 0.9])
+    assert lane_offsets_m(3, 2, 0.3, "left") == pytest.approx([0.0, -0.6, -1.2])
+
+
+def _curvature(points):
+    d = np.diff(points, axis=0)
+    heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    ds = np.hypot(*d.T)
+    return np.diff(heading) / ds[1:], heading
+
+
+@pytest.mark.parametrize("step_m, side, kind", [(0.3, 1, "bulb"), (0.6, -1, "bulb"),
+                                                (3.0, 1, "u"), (2.6, -1, "u")])
+def test_a_turn_ends_in_the_next_lane_headed_back_and_never_turns_tighter_than_planned(
+        step_m, side, kind):
+    radius, headland, search = 1.3, 5.0, 3.0
+    plan = plan_turn(step_m, side, radius, headland, search)
+    assert plan.kind == kind
+    end = plan.points[-1]
+    assert end == pytest.approx([-search, side * step_m], abs=1e-6)
+    k, heading = _curvature(plan.points)
+    assert np.abs(k).max() <= 1 / radius * 1.01
+    assert heading[-1] - heading[0] == pytest.approx(side * math.pi, abs=0.02)
+    # It stays inside the headland, reaching exactly its far edge, and starts and ends on
+    # the lane's line (x along it, y across).
+    assert plan.points[:, 0].max() == pytest.approx(headland, abs=0.01)
+    assert plan.points[0] == pytest.approx([0.0, 0.0])
+    assert turn_depth_m(step_m, radius) < headland
+
+
+def test_a_headland_too_short_for_the_turn_is_a_clear_error():
+    with pytest.raises(ValueError, match=r"needs .* m of headland.*lane_step of at least 9"):
+        CoverageConfig(lanes=2, headland_m=3.0).check_fits(0.3)
+    CoverageConfig(lanes=2, lane_step=9, headland_m=3.0).check_fits(0.3)  # a U-turn fits
+    CoverageConfig(lanes=1, headland_m=0.5).check_fits(0.3)  # no turn at all
+    with pytest.raises(ValueError, match="start_lane"):
+        CoverageConfig(lanes=2, start_lane=2)
+
+
+def test_pure_pursuit_turns_towards_the_carrot():
+    left = pursuit_command((0.0, 0.0), 0.0, (1.0, -1.0), 0.5, 90.0, 60.0)
+    assert left.heading_change_deg == pytest.approx(-45.0)
+    assert left.yaw_rate_deg_s < 0 and left.speed_m_s == 0.5
+    ahead = pursuit_command((0.0, 0.0), 0.0, (1.0, 0.0), 0.5, 90.0, 60.0)
+    assert ahead.heading_change_deg == pytest.approx(0.0) and ahead.yaw_rate_deg_s == 0.0
+
+
+# -- the pass --------------------------------------------------------------------------------
+def _output(t_s, halted=None, state=RowState.TRACKING, measured=False):
+    est = Estimate(t_s, state, 0.0 if state is RowState.TRACKING else None,
+                   0.0 if state is RowState.TRACKING else None, 0.6, measured, False)
+    m = None
+    if measured:
+        from paddypilot.guidance.measurement import Measurement
+        m = Measurement(heading_err_deg=0.0, xte_m=0.0, row_spacing_m=0.3, confidence=0.6,
+                        factors={})
+    return GuidanceOutput(m, est, SteeringCommand(0.0, 0.0, 0.0 if halted else 0.8),
+                          rows_left_m=0.2, halted=halted)
+
+
+def _pose(x, y, yaw_deg, speed=0.5):
+    r = math.radians(yaw_deg)
+    return VehiclePose(north_m=x, east_m=y, yaw_deg=yaw_deg, roll_deg=0.0, pitch_deg=0.0,
+                       vn_m_s=speed * math.cos(r), ve_m_s=speed * math.sin(r))
+
+
+def _pass_at_the_end_of_lane_1(**kw):
+    """A two-lane pass whose boat reaches the end of the rows at north 10 m, heading
+    north along a lane centred on east 0."""
+    guidance = Guidance(synthetic_camera(), GuidanceConfig())
+    guidance.lane = LaneLine(0.0, 0.0, 0.0, 0.0)
+    fp = FieldPass(CoverageConfig(lanes=2, **kw), guidance)
+    out = fp.steer(10.0, _pose(9.8, 0.0, 0.0), _output(10.0, halted="end of rows"))
+    assert fp.phase is Phase.HEADLAND and out.steers and out.halted is None
+    return fp, guidance
+
+
+def _drive_along(fp, t0, until_s, frames=None):
+    """Move a perfect boat along the pass's path at its speed; ``frames(t)`` gives the
+    frame output seen at t (or None)."""
+    frame, plan = fp.frame, fp.plan
+    arc = plan.arc_m
+    t, out = t0, None
+    while t < until_s:
+        t += 0.1
+        s = min((t - t0) * fp.config.turn_speed_m_s + 0.2, arc[-1])
+        i = min(int(np.searchsorted(arc, s)), len(arc) - 2)
+        (x0, y0), (x1, y1) = plan.points[i], plan.points[i + 1]
+        yaw = frame.yaw_deg + math.degrees(math.atan2(y1 - y0, x1 - x0))
+        n, e = frame.to_ned(x0, y0)
+        if frames is not None and (seen := frames(t)) is not None:
+            fp.saw_frame(seen)
+        out = fp.steer(t, _pose(n, e, yaw), _output(t, state=RowState.LOST))
+        if fp.phase in (Phase.HELD, Phase.FOLLOWING, Phase.DONE):
+            break
+    return t, out
+
+
+def test_the_pass_turns_into_the_planned_lane_and_hands_over_to_vision():
+    fp, guidance = _pass_at_the_end_of_lane_1()
+    phases = []
+
+    def frames(t):
+        phases.append(fp.phase)
+        return _output(t, measured=True) if fp.phase is Phase.ENTERING else None
+
+    _drive_along(fp, 10.0, 80.0, frames)
+    assert fp.phase is Phase.FOLLOWING and fp.lane == 1, (fp.phase, fp.reason)
+    assert Phase.TURNING in phases and Phase.ENTERING in phases
+    assert fp.turns[-1].outcome == "entered"
+    # Guidance looks for the next lane 0.3 m to the right (east), running south.
+    assert guidance.lane is not None and guidance.lane_committed
+    assert fp.lanes_completed == 1
+
+
+def test_rows_missing_in_the_new_lane_end_in_hold():
+    fp, _ = _pass_at_the_end_of_lane_1()
+    t, out = _drive_along(fp, 10.0, 120.0)
+    assert fp.phase is Phase.HELD and fp.reason == "rows not found in lane 2"
+    assert out.halted == "rows not found in lane 2" and not out.steers
+    assert out.command.speed_m_s == 0.0
+    # It stays held: the operator takes over from here.
+    again = fp.steer(t + 1, _pose(0.0, 0.3, 180.0), _output(t + 1, measured=True))
+    assert again.halted and not again.steers
+
+
+def test_a_stale_position_in_the_turn_ends_in_hold():
+    fp, _ = _pass_at_the_end_of_lane_1()
+    _drive_along(fp, 10.0, 15.0)
+    out = fp.steer(15.1, None, _output(15.1, state=RowState.LOST))
+    assert fp.phase is Phase.HELD and "position stale" in fp.reason
+    assert not out.steers and out.command.speed_m_s == 0.0
+
+
+def test_a_turn_that_overruns_its_time_ends_in_hold():
+    fp, _ = _pass_at_the_end_of_lane_1(overrun_factor=1.0, overrun_slack_s=2.0)
+    planned_s = fp.plan.length_m / fp.config.turn_speed_m_s
+    stuck = _pose(11.0, 0.0, 0.0, speed=0.0)  # on the path, going nowhere (weed, mud)
+    t = 10.0
+    while fp.phase is not Phase.HELD and t < 10.0 + 3 * planned_s:
+        t += 0.5
+        out = fp.steer(t, stuck, _output(t, state=RowState.LOST))
+    assert fp.reason == "turn overran"
+    assert planned_s + 2.0 <= t - 10.0 <= planned_s + 3.0
+    assert not out.steers
+
+
+def test_a_boat_pushed_off_the_turn_path_is_held():
+    fp, _ = _pass_at_the_end_of_lane_1(max_path_error_m=0.5)
+    out = fp.steer(10.5, _pose(10.0, 1.0, 0.0), _output(10.5, state=RowState.LOST))
+    assert fp.phase is Phase.HELD and "off the turn path" in fp.reason and not out.steers
+
+
+def test_the_operator_taking_over_ends_the_pass():
+    fp, _ = _pass_at_the_end_of_lane_1()
+    fp.operator_took_over()
+    assert fp.phase is Phase.ENDED and fp.turns[-1].outcome == "operator took over"
+    out = fp.steer(11.0, _pose(10.0, 0.0, 0.0), _output(11.0, halted="end of rows"))
+    assert out.halted == "end of rows" and fp.phase is Phase.ENDED  # no turn any more
+
+
+def test_the_last_lane_ends_the_pass_stopped():
+    guidance = Guidance(synthetic_camera(), GuidanceConfig())
+    fp = FieldPass(CoverageConfig(lanes=3, start_lane=2), guidance)  # resumed in lane 3
+    out = fp.steer(5.0, _pose(0.0, 0.0, 0.0), _output(5.0, halted="end of rows"))
+    assert fp.phase is Phase.DONE and out.halted == "end of rows" and not out.steers
+    assert fp.lanes_completed == 1
