@@ -37,6 +37,7 @@ img{width:100%;max-width:960px;display:block}td{padding:0 0.8em 0 0}
 <td>speed</td><td class="v" id="speed">-</td></tr>
 <tr><td>frames</td><td class="v" id="frames">-</td><td>fps</td><td class="v" id="fps">-</td></tr>
 <tr><td>link</td><td class="v" id="link">-</td><td>stream</td><td class="v" id="img">-</td></tr>
+<tr><td>lane</td><td class="v" id="lane" colspan="3">-</td></tr>
 </table>
 <script>
 function fmt(v, d, unit) { return v === null ? "-" : v.toFixed(d) + unit; }
@@ -52,6 +53,7 @@ async function poll() {
     document.getElementById("frames").textContent = s.frames;
     document.getElementById("fps").textContent = fmt(s.fps, 1, "");
     document.getElementById("link").textContent = s.link;
+    document.getElementById("lane").textContent = s.lane ? s.lane + " " + s.phase : "-";
   } catch (e) {}
   const img = document.getElementById("stream");
   document.getElementById("img").textContent =

@@ -2,7 +2,8 @@
 
 Runs ``paddypilot demo --autopilot sitl`` as a user would: it starts SITL in a private
 network namespace, waits for the EKF, a simulated operator arms and engages GUIDED from
-a ground-station link, and the companion follows a short lane to its end."""
+a ground-station link, and the companion follows a short lane to its end, turns in the
+headland into the next lane, follows it and stops at its end."""
 
 import json
 import subprocess
@@ -28,17 +29,20 @@ def _sitl_or_skip() -> None:
         pytest.skip(f"no private network namespace for SITL here: {probe.stderr.strip()}")
 
 
-def test_a_short_lane_on_the_real_firmware(tmp_path):
+def test_two_short_lanes_on_the_real_firmware(tmp_path):
     _sitl_or_skip()
     r = subprocess.run([sys.executable, "-m", "paddypilot", "demo", "--autopilot", "sitl",
-                        "--distance", "10", "--level", "moderate", "--json",
-                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+                        "--distance", "10", "--lanes", "2", "--level", "moderate", "--json",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=420)
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads(r.stdout.strip().splitlines()[-1])
     assert s["autopilot"] == "sitl"
-    assert s["in_lane_fraction"] == 1.0, s
+    assert s["lanes_completed"] == 2 and s["turns"] == 1, s
+    assert s["wrong_lane_entries"] == 0, s
+    for lane in s["lanes"]:
+        assert lane["in_lane_fraction"] == 1.0, s["lanes"]
+        assert lane["rms_xte_m"] <= 0.05 and lane["max_xte_m"] <= 0.10, s["lanes"]
     assert s["reached_end"] and s["stopped_at_end"], s
-    assert s["rms_xte_m"] <= 0.05 and s["max_xte_m"] <= 0.10, s
     # A command per fresh frame, up to the 10 Hz rate: the rate is the commander's, the
     # frame rate the machine's (a busy CI host ran the detector at 55 ms, 5.3 fps).
     frames = [json.loads(line) for line in (tmp_path / "run.jsonl").read_text().splitlines()]
@@ -49,5 +53,9 @@ def test_a_short_lane_on_the_real_firmware(tmp_path):
     # What the companion says reached the ground station through the autopilot.
     gcs = s["ground_station"]
     assert gcs["companion_heartbeat"], gcs
-    assert {"xte", "hdg_err", "conf"} <= set(gcs["named_values"]), gcs
+    assert {"xte", "hdg_err", "conf", "lane"} <= set(gcs["named_values"]), gcs
     assert "PADDYPILOT COMMANDING" in gcs["statustexts"], gcs
+    for phase in ("HEADLAND", "TURNING", "ENTERING", "FOLLOWING"):
+        assert any(t.startswith("PADDYPILOT LANE") and t.endswith(phase)
+                   for t in gcs["statustexts"]), gcs
+    assert "PADDYPILOT FIELD DONE: 2 LANES" in gcs["statustexts"], gcs
