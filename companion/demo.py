@@ -246,8 +246,8 @@ def summarise(track: Track, comp: Companion, placement: FieldPlacement, sc: Scen
 def pass_figures(track: Track, comp: Companion, placement: FieldPlacement, sc: Scenario,
                  first_lane_followed: int) -> dict[str, Any]:
     """A field pass's figures: per lane (while following it, after
-    ``SETTLE_DISTANCE_M`` of it) against the lane planned (the first lane against the
-    one followed, as for a single lane), the turns, and, for more than one lane, the
+    ``SETTLE_DISTANCE_M`` of it) against the lane planned from the first lane followed
+    (which is judged as a single lane is), the turns, and, for more than one lane, the
     overall cross-track figures over the time inside lanes only, and where the boat
     stopped against the end of the last lane (whichever way it ran)."""
     fp = comp.field_pass
@@ -262,8 +262,9 @@ def pass_figures(track: Track, comp: Companion, placement: FieldPlacement, sc: S
         window = (lanes_seen == i) & (phase == "following") & in_rows & (t >= acquired)
         if not window.any():
             continue
-        centre = offsets[i] + (first_lane_followed * spacing if i == 0 else 0.0)
-        e = xte[window] + centre
+        # The pass plans its lanes from the one it followed first; a boat at lane i's
+        # centre (offsets[i] to the right) has xte = -offsets[i] (``lane_xte_m``).
+        e = xte[window] + offsets[i] - first_lane_followed * spacing
         travelled = np.abs(along[window] - along[window][0])
         settled = e[travelled >= SETTLE_DISTANCE_M]
         if i > 0 and settled.size and round(float(np.median(settled)) / spacing) != 0:

@@ -45,6 +45,13 @@ from paddypilot.guidance.tracker import VehiclePose
 
 #: Points of a planned path per metre.
 PATH_POINTS_PER_M = 20
+#: The finished lane's line is fitted to where its centre was seen over the last
+#: LINE_FIT_M (m) of it, at most LINE_FIT_POINTS frames, if they span LINE_FIT_MIN_M.
+LINE_FIT_M = 10.0
+LINE_FIT_POINTS = 400
+LINE_FIT_MIN_M = 2.0
+#: Below this speed over ground (m/s) the pursuit steers the heading, not the course.
+COURSE_MIN_SPEED_M_S = 0.2
 
 
 class Phase(Enum):
@@ -332,6 +339,9 @@ class FieldPass:
         self._last_xy: tuple[float, float] | None = None
         self._tracked_frames = 0
         self._arc: np.ndarray | None = None
+        self._seen: list[tuple[float, float, float]] = []  # (t, N, E) of the lane centre
+        self._current_m_s = 0.0
+        self._jumps = guidance.position_jumps
 
     @property
     def lanes_completed(self) -> int:
@@ -368,7 +378,10 @@ class FieldPass:
     # -- inside --------------------------------------------------------------------------
     def _start_turn(self, t_s: float, pose: VehiclePose | None, out: GuidanceOutput) -> None:
         c, g = self.config, self.guidance
-        line = g.lane
+        # The water's drift as measured along the lane, before the turn's frames (rows
+        # seen askew, or none) can sway the observer; the next lane runs the other way.
+        self._current_m_s = -g.current_across_m_s
+        line = self._fitted_line(g.lane)
         if line is None and pose is not None and out.estimate.heading_err_deg is not None \
                 and out.estimate.xte_m is not None:
             line = LaneLine.from_estimate(pose, out.estimate.heading_err_deg,
@@ -461,23 +474,68 @@ class FieldPass:
         if j >= len(pts):  # past the path's end: aim beyond it, straight on
             carrot = pts[-1] + (pts[-1] - pts[-2]) / max(
                 float(np.hypot(*(pts[-1] - pts[-2]))), 1e-9) * c.lookahead_m
-        yaw = math.radians(pose.yaw_deg - frame.yaw_deg)
         gc = self.guidance.config
-        cmd = pursuit_command((x, y), yaw, (float(carrot[0]), float(carrot[1])),
+        cmd = pursuit_command((x, y), self._course_rad(pose) - math.radians(frame.yaw_deg),
+                              (float(carrot[0]), float(carrot[1])),
                               c.turn_speed_m_s, gc.max_heading_change_deg * 3,
                               gc.max_yaw_rate_deg_s * 2)
         return replace(out, command=cmd, phase=self.phase.value, halted=None)
+
+    def _fitted_line(self, line: LaneLine | None) -> LaneLine | None:
+        """The finished lane's centre line fitted (least squares, principal axis) to
+        where it was seen over its last ``LINE_FIT_M`` metres: one frame's direction
+        is good to about a degree, which is 9 cm at the far side of a 5 m headland, a
+        fit over 10 m of points to a tenth of that. ``line`` (the last frame's) when
+        too little of the lane was seen."""
+        if line is None or len(self._seen) < 3:
+            return line
+        pts = np.array([(n, e) for _, n, e in self._seen])
+        r = math.radians(line.yaw_deg)
+        along = (pts - pts[-1]) @ np.array([math.cos(r), math.sin(r)])
+        pts = pts[along >= -LINE_FIT_M]
+        if np.ptp(pts @ np.array([math.cos(r), math.sin(r)])) < LINE_FIT_MIN_M:
+            return line
+        centre = pts.mean(axis=0)
+        _, _, vt = np.linalg.svd(pts - centre)
+        d = vt[0] if vt[0] @ np.array([math.cos(r), math.sin(r)]) > 0 else -vt[0]
+        # The fitted line's point abeam the last one seen.
+        last = np.array([line.north_m, line.east_m])
+        abeam = centre + ((last - centre) @ d) * d
+        return LaneLine(float(abeam[0]), float(abeam[1]),
+                        math.degrees(math.atan2(d[1], d[0])) % 360.0, line.t_s)
+
+    @staticmethod
+    def _course_rad(pose: VehiclePose) -> float:
+        """The direction the boat goes over ground (its heading when nearly at rest).
+
+        The pursuit steers the course, not the heading, onto the carrot: in a current
+        the boat then crabs as much as the water needs. Steering the heading, it sat
+        atan(e / L) = asin(c / v) off the path, 0.25-0.35 m downstream in 0.15 m/s at
+        0.5 m/s on the twin: in the neighbour lane when the rows came into view."""
+        if math.hypot(pose.vn_m_s, pose.ve_m_s) < COURSE_MIN_SPEED_M_S:
+            return math.radians(pose.yaw_deg)
+        return math.atan2(pose.ve_m_s, pose.vn_m_s)
 
     def _enter_next_lane(self, t_s: float) -> None:
         """Guidance's lane becomes the planned next one (the rows to look for)."""
         assert self.frame is not None and self.plan is not None
         line = self.frame.next_lane(self.plan.step_m, self.plan.side, t_s)
-        self.guidance.enter_lane(line)
+        self.guidance.enter_lane(line, self._current_m_s)
         self._tracked_frames = 0
 
     def saw_frame(self, out: GuidanceOutput) -> None:
-        """A frame's own guidance output (with its measurement): while entering, count
-        the frames in a row whose measurement of the new lane guidance accepted."""
+        """A frame's own guidance output (with its measurement): while following, keep
+        where the lane's centre line was seen; while entering, count the frames in a
+        row whose measurement of the new lane guidance accepted."""
+        line = self.guidance.lane
+        if self.guidance.position_jumps != self._jumps:  # the local frame moved under them
+            self._jumps = self.guidance.position_jumps
+            self._seen.clear()
+        if self.phase is Phase.FOLLOWING and line is not None and \
+                not self.guidance.lane_planned and out.estimate.accepted and \
+                (not self._seen or self._seen[-1][0] != line.t_s):
+            self._seen.append((line.t_s, line.north_m, line.east_m))
+            del self._seen[:-LINE_FIT_POINTS]
         if self.phase is not Phase.ENTERING:
             return
         est = out.estimate
@@ -490,6 +548,7 @@ class FieldPass:
         if self._tracked_frames < self.config.entry_frames:
             return None
         self._end_turn("entered")
+        self._seen.clear()  # the last lane's line
         self.lane += 1
         self._set_phase(Phase.FOLLOWING, t_s)
         return replace(out, phase=self.phase.value)

@@ -284,19 +284,19 @@ class Guidance:
         self.lane_planned = False
         self._rows_ends.clear()
 
-    def enter_lane(self, line: LaneLine) -> None:
+    def enter_lane(self, line: LaneLine, current_across_m_s: float = 0.0) -> None:
         """Look for the rows of a planned lane whose centre is predicted at ``line`` (a
         field pass entering its next lane): what was tracked of the last lane is
         dropped, measurements are locked to the predicted line until the new rows are
-        tracked, and the lane is committed to (the pass steers the boat into it). The
-        water's drift across the lane keeps its size and changes side: the lane runs
-        the other way."""
+        tracked, and the lane is committed to (the pass steers the boat into it).
+        ``current_across_m_s``: the water's drift across the new lane (to its right)
+        as far as it is known, the observer's start."""
         self.forget_lane()
         self.filter.reset()
         self.controller.reset()
         self.lane, self.lane_planned, self.lane_committed = line, True, True
         c = self.config
-        self.current_across_m_s = -self.current_across_m_s
+        self.current_across_m_s = current_across_m_s
         self._current = CurrentObserver(c.xte_noise_m, c.sway_noise_m_s, c.current_walk_m_s,
                                         lane_jump_m=0.5 * c.row_spacing_m,
                                         current_m_s=self.current_across_m_s)
