@@ -265,6 +265,10 @@ def pass_figures(track: Track, comp: Companion, placement: FieldPlacement, sc: S
         # The pass plans its lanes from the one it followed first; a boat at lane i's
         # centre (offsets[i] to the right) has xte = -offsets[i] (``lane_xte_m``).
         e = xte[window] + offsets[i] - first_lane_followed * spacing
+        # Where the boat was against the lane planned when vision took over from the turn.
+        handed = np.flatnonzero((lanes_seen == i) & (phase == "following"))
+        entry = float(xte[handed[0]] + offsets[i] - first_lane_followed * spacing) \
+            if i > fp.config.start_lane and len(handed) else None
         travelled = np.abs(along[window] - along[window][0])
         settled = e[travelled >= SETTLE_DISTANCE_M]
         if i > 0 and settled.size and round(float(np.median(settled)) / spacing) != 0:
@@ -275,7 +279,8 @@ def pass_figures(track: Track, comp: Companion, placement: FieldPlacement, sc: S
             "lane": i + 1,
             "rms_xte_m": float(np.sqrt(np.mean(settled ** 2))) if settled.size else None,
             "max_xte_m": float(np.abs(settled).max()) if settled.size else None,
-            "in_lane_fraction": float(np.mean(np.abs(e) < spacing / 2))})
+            "in_lane_fraction": float(np.mean(np.abs(e) < spacing / 2)),
+            "entry_xte_m": entry})
     t0 = comp.commanding_since_s or 0.0  # times from when the companion took control
     turns = [asdict(tr) | {"started_s": round(tr.started_s - t0, 2),
                            "ended_s": None if tr.ended_s is None else round(tr.ended_s - t0, 2)}
