@@ -99,6 +99,11 @@ class CoverageConfig:
         The new lane's rows must be locked onto within this distance past its start.
     entry_frames : int
         Frames in a row that must track the new lane before vision takes over.
+    lined_up_m, lined_up_deg : float
+        ... and the boat must be lined up on the entry, within this distance of the path
+        and this angle of its direction over ground (or among the rows already): handed
+        over while still swinging out of the turn, vision had a boat 5-14 cm off and
+        heading away (SITL, twin).
     max_path_error_m : float
         Largest distance from the planned path before the pass holds.
     overrun_factor : float
@@ -120,6 +125,8 @@ class CoverageConfig:
     lookahead_m: float = 0.8
     entry_search_m: float = 3.0
     entry_frames: int = 3
+    lined_up_m: float = 0.05
+    lined_up_deg: float = 8.0
     max_path_error_m: float = 1.0
     overrun_factor: float = 1.5
     overrun_slack_s: float = 5.0
@@ -136,7 +143,8 @@ class CoverageConfig:
             raise ValueError(f"start_lane must be in [0, lanes - 1 = {self.lanes - 1}], got "
                              f"{self.start_lane}")
         for name in ("headland_m", "turn_radius_m", "turn_speed_m_s", "lookahead_m",
-                     "entry_search_m", "max_path_error_m", "overrun_factor"):
+                     "entry_search_m", "max_path_error_m", "overrun_factor", "lined_up_m",
+                     "lined_up_deg"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("min_runout_m", "overrun_slack_s", "overrun_slack_m"):
@@ -463,7 +471,11 @@ class FieldPass:
             if out.halted is not None and not out.end_of_rows:
                 self._held(f"{out.halted} entering lane {self.lane + 2}")
                 return self._hold(out, self.reason or "")
-            handed = self._maybe_hand_over(t_s, out)
+            course_err = abs((self._course_rad(pose) - math.radians(frame.yaw_deg))
+                             % (2 * math.pi) - math.pi)  # the entry runs back along -x
+            lined_up = float(d.min()) <= c.lined_up_m and \
+                math.degrees(course_err) <= c.lined_up_deg
+            handed = self._maybe_hand_over(t_s, out, lined_up or x <= 0.0)
             if handed is not None:
                 return handed
             if i >= len(pts) - 2 or x < -c.entry_search_m:  # at the path's end
@@ -543,9 +555,11 @@ class FieldPass:
             out.measurement.confidence >= self.guidance.config.min_confidence
         self._tracked_frames = self._tracked_frames + 1 if tracked else 0
 
-    def _maybe_hand_over(self, t_s: float, out: GuidanceOutput) -> GuidanceOutput | None:
-        """Vision takes over once it has tracked the new lane for ``entry_frames``."""
-        if self._tracked_frames < self.config.entry_frames:
+    def _maybe_hand_over(self, t_s: float, out: GuidanceOutput, ready: bool
+                         ) -> GuidanceOutput | None:
+        """Vision takes over once it has tracked the new lane for ``entry_frames`` and
+        the boat is ``ready``: lined up on the entry (or among the rows already)."""
+        if self._tracked_frames < self.config.entry_frames or not ready:
             return None
         self._end_turn("entered")
         self._seen.clear()  # the last lane's line
