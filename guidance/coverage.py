@@ -94,7 +94,9 @@ class CoverageConfig:
     min_runout_m : float
         Least straight before and after the turn (the boat lines up on it).
     lookahead_m : float
-        Pure-pursuit look-ahead along the path.
+        Pure-pursuit look-ahead along the path. The boat's heading lags about a second
+        at turn speed: with 0.8 m it came out of the bulb 20 deg behind the path on
+        SITL and swung 11-14 cm off the entry in a current; 1.3 m leads it out.
     entry_search_m : float
         The new lane's rows must be locked onto within this distance past its start.
     entry_frames : int
@@ -122,7 +124,7 @@ class CoverageConfig:
     turn_radius_m: float = 1.3
     turn_speed_m_s: float = 0.5
     min_runout_m: float = 1.0
-    lookahead_m: float = 0.8
+    lookahead_m: float = 1.3
     entry_search_m: float = 3.0
     entry_frames: int = 3
     lined_up_m: float = 0.05
