@@ -8,8 +8,10 @@ scikit-image's ``threshold_multiotsu``: the ratios are what to compare across ma
 ``--suite`` measures what the speed goals are stated in, each as a ratio to a baseline
 of the same run: ``detect`` against one plain pass (``cvtColor`` to grey and
 ``cv2.threshold`` with Otsu) on the same frames, for every level and for each labelled
-folder given; the tail (p99 and max over the median) of each set; and a 320x240 frame's
-time over a 640x480 one's.
+folder given; the tail (p99 and max over the median) of each set; a 320x240 frame's
+time over a 640x480 one's; and the loop's own latency (:func:`loop_latency`): capture to
+the setpoint leaving the socket in ``run``'s loop, against the detector's time on the same
+frames in the same loop.
 """
 
 from __future__ import annotations
@@ -155,7 +157,89 @@ def run_suite(n_frames: int = 20, repeats: int = 3,
             "ratio_320x240_over_640x480": (t_small["detect_median_ms"]
                                            / t_large["detect_median_ms"]),
             "detect_320x240_median_ms": t_small["detect_median_ms"],
-            "detect_640x480_median_ms": t_large["detect_median_ms"]}
+            "detect_640x480_median_ms": t_large["detect_median_ms"],
+            "loop": loop_latency(rendered["moderate"])}
+
+
+class _ExposedFrames:
+    """Frames handed to the loop as a camera would: each counts as exposed the moment it
+    is read (age 0), at ``fps``, round and round."""
+
+    camera = None
+
+    def __init__(self, frames: list[np.ndarray], fps: float) -> None:
+        from collections import Counter
+
+        self.frames, self.period_s = frames, 1.0 / fps
+        self.stats: Counter[str] = Counter()
+        self.exhausted = False
+        self._next = time.perf_counter()
+        self._seq = 0
+
+    def read(self, timeout_s: float = 0.0):  # type: ignore[no-untyped-def]
+        from paddypilot.companion.sources import Frame
+
+        now = time.perf_counter()
+        if now < self._next:
+            time.sleep(min(timeout_s, self._next - now))
+            if time.perf_counter() < self._next:
+                return None
+        self._next += self.period_s
+        self._seq += 1
+        img = self.frames[self._seq % len(self.frames)]
+        return Frame(img, time.monotonic(), self._seq, "bench")
+
+    def close(self) -> None:
+        pass
+
+
+def loop_latency(frames: list[np.ndarray], n_commands: int = 100, fps: float = 10.0,
+                 timeout_s: float = 60.0) -> dict[str, float]:
+    """Capture -> MAVLink latency of ``run``'s loop (``Companion``) on ``frames``, each
+    read the moment it is exposed, against the simulated autopilot in a process of its
+    own (``paddypilot sim --engage`` on loopback UDP); and the detector's time on the
+    same frames in the same loop. Latency p50 over detect p50 says what the loop adds."""
+    import subprocess
+    import sys
+
+    from paddypilot.companion.link import LinkConfig, MavLink
+    from paddypilot.companion.run import Companion, LinkState, RunConfig
+    from paddypilot.sim.loopback import free_udp_port
+    from paddypilot.sim.world import synthetic_camera
+
+    port = free_udp_port()
+    sim = subprocess.Popen([sys.executable, "-m", "paddypilot", "sim", "--engage",
+                            "--mavlink", f"udpin:127.0.0.1:{port}",
+                            "--duration", str(timeout_s + 30)],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        link_cfg = LinkConfig(connection=f"udpout:127.0.0.1:{port}")
+        h, w = frames[0].shape[:2]
+        comp = Companion(RunConfig(link=link_cfg), _ExposedFrames(frames, fps),  # type: ignore[arg-type]
+                         MavLink(link_cfg), synthetic_camera(w, h))
+        detect_ms: list[float] = []
+        seen = 0
+        end = time.perf_counter() + timeout_s
+        while time.perf_counter() < end:
+            comp.step(frame_timeout_s=0.002)
+            if comp.frames != seen:
+                seen = comp.frames
+                if comp.link_state is LinkState.COMMANDING and comp.last_detection:
+                    detect_ms.append(comp.last_detection.total_ms)
+            if len(comp.counters.latency_ms) >= n_commands:
+                break
+        lat = np.asarray(comp.counters.latency_ms)
+        comp.shutdown()
+    finally:
+        sim.terminate()
+        sim.wait(10)
+    if len(lat) == 0:
+        raise RuntimeError("the loop never commanded the simulated autopilot")
+    det = float(np.median(detect_ms)) if detect_ms else float("nan")
+    return {"commands": len(lat), "latency_p50_ms": float(np.median(lat)),
+            "latency_p95_ms": float(np.percentile(lat, 95)), "detect_median_ms": det,
+            "latency_p50_minus_detect_ms": float(np.median(lat)) - det,
+            "ratio_latency_p95_over_detect": float(np.percentile(lat, 95)) / det}
 
 
 def format_suite(r: dict[str, object]) -> str:
@@ -169,6 +253,13 @@ def format_suite(r: dict[str, object]) -> str:
     lines.append(f"  320x240 over 640x480 (moderate): {r['ratio_320x240_over_640x480']:.2f}x "
                  f"({r['detect_320x240_median_ms']:.2f} / {r['detect_640x480_median_ms']:.2f}"
                  " ms)")
+    loop = r.get("loop")
+    if isinstance(loop, dict):
+        lines.append(f"  run's loop, capture -> MAVLink over {loop['commands']} commands: p50 "
+                     f"{loop['latency_p50_ms']:.2f} ms = detect {loop['detect_median_ms']:.2f} "
+                     f"+ {loop['latency_p50_minus_detect_ms']:.2f} ms; p95 "
+                     f"{loop['latency_p95_ms']:.2f} ms = "
+                     f"{loop['ratio_latency_p95_over_detect']:.2f}x detect")
     return "\n".join(lines)
 
 

@@ -95,23 +95,42 @@ def project_row(row: RowLike, cam: CameraModel, image_height_px: int,
                 plane_height_m: float = 0.0) -> GroundLine | None:
     """Project a detected image row onto the water; None when its support does not see
     the water (above the horizon). The image must have the camera's size."""
+    return project_rows([row], cam, image_height_px, plane_height_m)[0]
+
+
+def project_rows(rows: Sequence[RowLike], cam: CameraModel, image_height_px: int,
+                 plane_height_m: float = 0.0) -> list[GroundLine | None]:
+    """:func:`project_row` of every row, through one projection of all their end points
+    (a frame's half-dozen rows cost one call instead of six: 2 ms of small-array
+    overhead per frame, measured in ``run``'s loop)."""
+    if not rows:
+        return []
     h = image_height_px - 1.0
-    y0, y1 = max(row.y_min_px, 0.0), min(row.y_max_px, h)
-    if y1 - y0 < 1.0:
-        y0, y1 = 0.5 * h, h
-    ys = np.array([y0, y1])
-    xs = row.x_top + (row.x_bottom - row.x_top) * ys / h
+    y0 = np.array([max(r.y_min_px, 0.0) for r in rows])
+    y1 = np.array([min(r.y_max_px, h) for r in rows])
+    short = y1 - y0 < 1.0
+    y0, y1 = np.where(short, 0.5 * h, y0), np.where(short, h, y1)
+    top = np.array([r.x_top for r in rows])
+    bottom = np.array([r.x_bottom for r in rows])
+    ys = np.concatenate((y0, y1))  # far ends, then near ends
+    xs = np.concatenate((top, top)) + np.concatenate((bottom - top, bottom - top)) * ys / h
     pts, ok = cam.pixels_to_ground(np.column_stack((xs, ys)), plane_height_m)
-    if not ok.all():
-        return None
-    d = pts[0] - pts[1]  # far minus near: pointing forward
-    n = float(np.hypot(*d))
-    if n < 1e-9:
-        return None
-    d = d / n
-    if d[0] < 0:  # the image row's far end is nearer: the line points back
-        return GroundLine(pts[0], -d, n)
-    return GroundLine(pts[1], d, n)
+    n_rows = len(rows)
+    far, near = pts[:n_rows], pts[n_rows:]
+    out: list[GroundLine | None] = []
+    for i in range(n_rows):
+        if not (ok[i] and ok[n_rows + i]):
+            out.append(None)
+            continue
+        d = far[i] - near[i]  # far minus near: pointing forward
+        n = float(np.hypot(*d))
+        if n < 1e-9:
+            out.append(None)
+            continue
+        d = d / n
+        # The image row's far end may be nearer: then the line points back.
+        out.append(GroundLine(far[i], -d, n) if d[0] < 0 else GroundLine(near[i], d, n))
+    return out
 
 
 #: A row supported this close to the top of the image (fraction of its height: about

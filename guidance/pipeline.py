@@ -27,7 +27,13 @@ from paddypilot.guidance.config import GuidanceConfig
 from paddypilot.guidance.control import Controller, SteeringCommand, desired_speed
 from paddypilot.guidance.current import CurrentObserver
 from paddypilot.guidance.filter import Estimate, GuidanceFilter
-from paddypilot.guidance.measurement import GroundLine, Measurement, RowLike, measure, project_row
+from paddypilot.guidance.measurement import (
+    GroundLine,
+    Measurement,
+    RowLike,
+    measure,
+    project_rows,
+)
 from paddypilot.guidance.tracker import VehiclePose
 
 #: A measurement within this fraction of a row spacing of a whole lane away from the
@@ -176,11 +182,9 @@ class Guidance:
         near a row it can fall in the neighbouring lane. Guidance steers along the lane
         the boat is in: rows are projected to the water and the pair whose lines pass
         either side of the control point, about a row spacing apart, is chosen."""
-        projected = []
-        for r in rows:
-            g = project_row(r, cam, cam.height_px, self.config.feature_height_m)
-            if g is not None:
-                projected.append((g.lateral_offset_m(), r, g))
+        projected = [(g.lateral_offset_m(), r, g) for r, g in zip(
+            rows, project_rows(rows, cam, cam.height_px, self.config.feature_height_m),
+            strict=True) if g is not None]
         projected.sort(key=lambda p: p[0])
         s = self.config.row_spacing_m
         for (off_l, left, gl), (off_r, right, gr) in itertools.pairwise(projected):
