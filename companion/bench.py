@@ -158,7 +158,7 @@ def run_suite(n_frames: int = 20, repeats: int = 3,
                                            / t_large["detect_median_ms"]),
             "detect_320x240_median_ms": t_small["detect_median_ms"],
             "detect_640x480_median_ms": t_large["detect_median_ms"],
-            "loop": loop_latency(rendered["moderate"])}
+            "loop": loop_latency(rendered["moderate"], n_commands=min(100, 10 * n_frames))}
 
 
 class _ExposedFrames:

@@ -33,5 +33,9 @@ def test_bench_suite_json_covers_every_level_and_the_given_dataset(tmp_path, cap
     assert {"weak", "moderate", "strong", str(tmp_path)} <= set(sets)
     assert sets[str(tmp_path)]["frames"] == 2
     assert r["suite"]["ratio_320x240_over_640x480"] > 0
+    loop = r["suite"]["loop"]  # run's loop commanded paddypilot sim, in its own process
+    assert loop["commands"] >= 20
+    assert loop["latency_p50_minus_detect_ms"] == pytest.approx(
+        loop["latency_p50_ms"] - loop["detect_median_ms"])
     with pytest.raises(SystemExit, match="no such folder"):
         main(["bench", "--suite", "--dataset", str(tmp_path / "nope")])
