@@ -429,6 +429,10 @@ def _coverage(base, args: argparse.Namespace):  # type: ignore[no-untyped-def]
             "headland_m": "headland_m", "turn_radius_m": "turn_radius_m"}
     over = {k: getattr(args, a) for k, a in keys.items() if getattr(args, a, None) is not None}
     if getattr(args, "start_lane", None) is not None:
+        lanes = over.get("lanes", base.lanes)
+        if not 1 <= args.start_lane <= lanes:
+            raise ValueError(f"--start-lane must be a lane of the pass, 1 to {lanes}, got "
+                             f"{args.start_lane}")
         over["start_lane"] = args.start_lane - 1
     return replace(base, **over)
 

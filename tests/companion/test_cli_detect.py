@@ -96,7 +96,7 @@ def test_config_init_writes_a_file_that_checks_and_round_trips(tmp_path, capsys)
     assert main(["config", "--check", str(path)]) == 0
     assert "valid" in capsys.readouterr().out
     data = tomllib.loads(path.read_text())
-    assert {"run", "detector", "guidance"} <= set(data) and "camera" not in data
+    assert {"run", "detector", "guidance", "coverage"} <= set(data) and "camera" not in data
     assert data["detector"]["strip_height_px"] == 20 and data["run"]["command_rate_hz"] == 10
     assert data["run"]["link"]["heartbeat_timeout_s"] == 3.0
     # With the camera filled in, it still checks; a bad value names key and value.
@@ -121,3 +121,16 @@ def test_clustering_option_selects_the_row_grouping(small_set, capsys):
         out[clustering] = json.loads(capsys.readouterr().out)["rows"]
         assert len(out[clustering]) >= 4
     assert out["pencil"] != out["paper"]
+
+
+def test_run_refuses_a_field_pass_it_cannot_do_before_anything_starts(tmp_path, capsys):
+    """A headland too short for the turn, or a lane to resume that the pass has not, is a
+    configuration error naming what to change; no log is started."""
+    base = ["run", "--source", "synthetic:", "--mavlink", "udpout:127.0.0.1:9",
+            "--log-dir", str(tmp_path / "runs"), "--duration", "0.1", "--quiet"]
+    assert main([*base, "--lanes", "3", "--headland", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "[coverage]" in err and "headland" in err and "lane_step of at least" in err
+    assert main([*base, "--lanes", "2", "--start-lane", "3"]) == 2
+    assert "--start-lane must be a lane of the pass, 1 to 2" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
