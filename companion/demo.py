@@ -586,7 +586,7 @@ def _telemetry_seen(gs) -> dict[str, Any]:  # type: ignore[no-untyped-def]
     v = gs.vehicle
     return {"companion_heartbeat": any(t == 18 for t in v.heartbeats_from.values()),
             "named_values": sorted(v.named_values),
-            "statustexts": [t for t in v.statustexts if t.startswith("PADDYPILOT")][:20]}
+            "statustexts": [t for t in v.statustexts if t.startswith("PADDYPILOT")][:50]}
 
 
 def _plot(track: Track, placement: FieldPlacement, path: Path) -> None:

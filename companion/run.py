@@ -164,6 +164,8 @@ class Companion:
         self.sinks = FrameSinks(log, recorder, preview, on_log_failure=lambda e:
                                 self.telemetry.announce(f"PADDYPILOT LOG WRITE FAILED ({e})",
                                                         "error"))
+        self.telemetry.on_announce = lambda t, text, severity: self.sinks.write(
+            {"type": "status", "t_s": t, "text": text, "severity": severity})
         self.row_state = RowState.SEARCHING
         self.last_output: GuidanceOutput | None = None
         self.last_detection: Detection | None = None
@@ -254,7 +256,8 @@ class Companion:
             self._send()
         self.telemetry.tick(self.last_output,
                             len(self.last_detection.rows) if self.last_detection else 0,
-                            {"lane": float(self.field_pass.lane)})
+                            {"lane": float(self.field_pass.lane),
+                             "phase": float(list(Phase).index(self.field_pass.phase))})
         self.telemetry.status_line(self._status_line())
         return not self.source.exhausted
 
@@ -265,7 +268,7 @@ class Companion:
             # pass is over (it is resumed from a lane of their choice).
             if self.guidance.lane is not None:
                 self.guidance.forget_lane()
-            self.field_pass.operator_took_over()
+            self.field_pass.operator_took_over(self.clock.now())
             self._announce_phase()
         old = self.gate.update()
         if old is None:
@@ -312,7 +315,11 @@ class Companion:
             self.frames_with_lane += 1
         if self.guidance.lane_restores != self._lane_restores:
             self._lane_restores = self.guidance.lane_restores
-            self.telemetry.announce("PADDYPILOT OWN LANE FOUND AGAIN AFTER DRIFT", "notice")
+            if self.field_pass.phase is Phase.FOLLOWING and not self.halted:
+                # (not of rows seen askew in a turn, nor after the stop: on SITL those
+                # said it a dozen times a turn and buried the phases at the GCS)
+                self.telemetry.announce("PADDYPILOT OWN LANE FOUND AGAIN AFTER DRIFT",
+                                        "notice")
         now_pose = self._pose()
         # The command steers from where the vehicle is now (a lane line tracked in the
         # local frame moves with it), not from where it was when the frame was taken.
@@ -352,10 +359,12 @@ class Companion:
         new = out.estimate.state
         if new is not self.row_state:
             old, self.row_state = self.row_state, new
-            if new is RowState.TRACKING and old in (RowState.SEARCHING, RowState.LOST):
+            if out.phase in PATH_PHASES:
+                pass  # in a turn the rows are out of sight, or askew, by design: the
+                # phase is what the ground station is told
+            elif new is RowState.TRACKING and old in (RowState.SEARCHING, RowState.LOST):
                 self.telemetry.announce("PADDYPILOT ROWS ACQUIRED")
-            elif new is RowState.LOST and out.phase not in PATH_PHASES:
-                # (in a turn the rows are out of sight by design: the phase said so)
+            elif new is RowState.LOST and out.halted is None:  # (a halt says why itself)
                 self.telemetry.announce("PADDYPILOT ROWS LOST: STOPPING", "warning")
         if self.acquired_at_s is None and self.gate.state is LinkState.COMMANDING and \
                 new is RowState.TRACKING and self.guidance.lane_committed:

@@ -1,14 +1,16 @@
 """What the ground station and the console are told.
 
-* NAMED_VALUE_FLOAT ``xte``, ``hdg_err``, ``conf``, ``rows``, ``state``, ``lane`` at
-  ``telemetry_rate_hz`` (ArduPilot forwards them to its other links);
+* NAMED_VALUE_FLOAT ``xte``, ``hdg_err``, ``conf``, ``rows``, ``state``, and a field
+  pass's ``lane`` and ``phase`` (``guidance.coverage.Phase``), at ``telemetry_rate_hz``
+  (ArduPilot forwards them to its other links);
 * STATUSTEXT on every change of state (at most 50 characters), once the autopilot is
-  heard;
+  heard, and the same line in the run's log (``{"type": "status"}``);
 * a status line on the console once a second, and each announcement on a line of its own.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TextIO
 
 from paddypilot.companion.clock import Clock
@@ -28,6 +30,9 @@ class Telemetry:
         self.sent = 0  # telemetry rounds sent
         self.announced = 0  # state changes announced
         self.history: list[tuple[float, str]] = []  # (time, text) of recent announcements
+        #: Told of every announcement (time, text, severity): the run's log keeps them,
+        #: since STATUSTEXT over a busy telemetry radio may never arrive.
+        self.on_announce: Callable[[float, str, str], None] | None = None
         now = clock.now()
         self._next = now
         self._next_console = now + 1.0
@@ -37,6 +42,8 @@ class Telemetry:
         self.announced += 1
         self.history.append((self.clock.now(), text))
         del self.history[:-200]
+        if self.on_announce is not None:
+            self.on_announce(self.clock.now(), text, severity)
         if self.link.vehicle.last_heartbeat_s is not None:
             self.link.send_statustext(text, self.link.severity(severity))
         if self.console is not None:

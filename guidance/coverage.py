@@ -40,7 +40,7 @@ from typing import Literal
 import numpy as np
 
 from paddypilot.guidance.control import SteeringCommand
-from paddypilot.guidance.pipeline import PATH_PHASES, Guidance, GuidanceOutput, LaneLine
+from paddypilot.guidance.pipeline import Guidance, GuidanceOutput, LaneLine
 from paddypilot.guidance.tracker import VehiclePose
 
 #: Points of a planned path per metre.
@@ -55,6 +55,9 @@ COURSE_MIN_SPEED_M_S = 0.2
 
 
 class Phase(Enum):
+    """Where a field pass is; NAMED_VALUE_FLOAT ``phase`` sends its index in this order
+    (0 following, 1 headland, 2 turning, 3 entering, 4 done, 5 held, 6 ended)."""
+
     FOLLOWING = "following"
     HEADLAND = "headland"
     TURNING = "turning"
@@ -62,7 +65,6 @@ class Phase(Enum):
     DONE = "done"
     HELD = "held"
     ENDED = "ended"  # the operator took over: the pass is over, lanes are theirs
-
 
 
 @dataclass(frozen=True)
@@ -195,6 +197,11 @@ def turn_depth_m(step_m: float, radius_m: float) -> float:
     return 2 * radius_m * math.sin(beta) + radius_m
 
 
+def turn_kind(step_m: float, radius_m: float) -> str:
+    """"u" when a U-turn fits between the lanes (step >= 2R), else "bulb"."""
+    return "u" if step_m >= 2 * radius_m else "bulb"
+
+
 def bulb_angle_rad(step_m: float, radius_m: float) -> float:
     """beta of a bulb turn: cos(beta) = (d/2 + R) / (2R)."""
     return math.acos(min(1.0, (step_m / 2 + radius_m) / (2 * radius_m)))
@@ -273,7 +280,7 @@ def plan_turn(step_m: float, side: int, radius_m: float, headland_m: float,
     # The entry straight runs back from x = runout to x = -entry_search_m.
     all_pieces = [(first, 0.0), *pieces, (runout + entry_search_m, 0.0)]
     pts = integrate((start_x_m, 0.0, 0.0), all_pieces)
-    kind = "u" if step_m >= 2 * radius_m else "bulb"
+    kind = turn_kind(step_m, radius_m)
     return TurnPlan(pts, first, first + turn_len, kind, step_m, side)
 
 
@@ -344,7 +351,6 @@ class FieldPass:
         self.frame: LaneFrame | None = None
         self.plan: TurnPlan | None = None
         self._progress_i = 0
-        self._phase_since_s = 0.0
         self._travelled_m = 0.0
         self._last_xy: tuple[float, float] | None = None
         self._tracked_frames = 0
@@ -362,10 +368,10 @@ class FieldPass:
     def last_lane(self) -> bool:
         return self.lane >= self.config.lanes - 1
 
-    def operator_took_over(self) -> None:
+    def operator_took_over(self, t_s: float) -> None:
         """The operator has the vehicle: the pass is over (resume with ``start_lane``)."""
         if self.phase not in (Phase.DONE, Phase.ENDED):
-            self._end_turn("operator took over")
+            self._end_turn("operator took over", t_s)
             self.phase, self.reason = Phase.ENDED, "operator took over"
 
     def steer(self, t_s: float, pose: VehiclePose | None, out: GuidanceOutput
@@ -397,10 +403,10 @@ class FieldPass:
             line = LaneLine.from_estimate(pose, out.estimate.heading_err_deg,
                                           out.estimate.xte_m, t_s)
         side = turn_side(self.lane, c.first_turn)
-        kind = "u" if c.lane_step * g.config.row_spacing_m >= 2 * c.turn_radius_m else "bulb"
-        self.turns.append(Turn(self.lane, self.lane + 1, t_s, kind))
+        step = c.lane_step * g.config.row_spacing_m
+        self.turns.append(Turn(self.lane, self.lane + 1, t_s, turn_kind(step, c.turn_radius_m)))
         if line is None or pose is None:
-            self._held("no lane line for the turn")
+            self._held("no lane line for the turn", t_s)
             return
         along = line.along_from(pose)
         ahead = max(out.rows_left_m or 0.0, 0.0)
@@ -408,7 +414,6 @@ class FieldPass:
         self.frame = LaneFrame(line.north_m + (along + ahead) * math.cos(r),
                                line.east_m + (along + ahead) * math.sin(r), line.yaw_deg)
         x0, _ = self.frame.to_lane(pose.north_m, pose.east_m)
-        step = c.lane_step * g.config.row_spacing_m
         self.plan = plan_turn(step, side, c.turn_radius_m, c.headland_m, c.entry_search_m,
                               start_x_m=min(x0, 0.0))
         self._arc = self.plan.arc_m
@@ -419,15 +424,14 @@ class FieldPass:
 
     def _set_phase(self, phase: Phase, t_s: float) -> None:
         self.phase = phase
-        self._phase_since_s = t_s
 
-    def _held(self, reason: str) -> None:
-        self._end_turn(reason)
+    def _held(self, reason: str, t_s: float) -> None:
+        self._end_turn(reason, t_s)
         self.phase, self.reason = Phase.HELD, reason
 
-    def _end_turn(self, outcome: str) -> None:
-        if self.turns and self.turns[-1].outcome is None and self.phase.value in PATH_PHASES:
-            self.turns[-1] = replace(self.turns[-1], ended_s=self._now, outcome=outcome)
+    def _end_turn(self, outcome: str, t_s: float) -> None:
+        if self.turns and self.turns[-1].outcome is None:
+            self.turns[-1] = replace(self.turns[-1], ended_s=t_s, outcome=outcome)
 
     def _hold(self, out: GuidanceOutput, reason: str) -> GuidanceOutput:
         return replace(out, command=SteeringCommand(0.0, 0.0, 0.0), phase=self.phase.value,
@@ -437,9 +441,8 @@ class FieldPass:
                      ) -> GuidanceOutput:
         c, plan, frame = self.config, self.plan, self.frame
         assert plan is not None and frame is not None and self._arc is not None
-        self._now = t_s
         if pose is None:
-            self._held("position stale in the turn")
+            self._held("position stale in the turn", t_s)
             return self._hold(out, self.reason or "")
         x, y = frame.to_lane(pose.north_m, pose.east_m)
         if self._last_xy is not None:
@@ -455,13 +458,13 @@ class FieldPass:
         self._progress_i = i
         s = arc[i]
         if float(d.min()) > c.max_path_error_m:
-            self._held(f"{float(d.min()):.1f} m off the turn path")
+            self._held(f"{float(d.min()):.1f} m off the turn path", t_s)
             return self._hold(out, self.reason or "")
         planned_s = plan.length_m / c.turn_speed_m_s
         elapsed = t_s - (self.turns[-1].started_s if self.turns else t_s)
         if elapsed > c.overrun_factor * planned_s + c.overrun_slack_s or \
                 self._travelled_m > c.overrun_factor * plan.length_m + c.overrun_slack_m:
-            self._held("turn overran")
+            self._held("turn overran", t_s)
             return self._hold(out, self.reason or "")
         phase = Phase.HEADLAND if s < plan.turn_from_m else \
             Phase.TURNING if s < plan.turn_to_m else Phase.ENTERING
@@ -471,7 +474,7 @@ class FieldPass:
             self._set_phase(phase, t_s)
         if self.phase is Phase.ENTERING:
             if out.halted is not None and not out.end_of_rows:
-                self._held(f"{out.halted} entering lane {self.lane + 2}")
+                self._held(f"{out.halted} entering lane {self.lane + 2}", t_s)
                 return self._hold(out, self.reason or "")
             course_err = abs((self._course_rad(pose) - math.radians(frame.yaw_deg))
                              % (2 * math.pi) - math.pi)  # the entry runs back along -x
@@ -481,7 +484,7 @@ class FieldPass:
             if handed is not None:
                 return handed
             if i >= len(pts) - 2 or x < -c.entry_search_m:  # at the path's end
-                self._held(f"rows not found in lane {self.lane + 2}")
+                self._held(f"rows not found in lane {self.lane + 2}", t_s)
                 return self._hold(out, self.reason or "")
         j = int(np.searchsorted(arc, s + c.lookahead_m))
         carrot = pts[min(j, len(pts) - 1)]
@@ -563,10 +566,8 @@ class FieldPass:
         the boat is ``ready``: lined up on the entry (or among the rows already)."""
         if self._tracked_frames < self.config.entry_frames or not ready:
             return None
-        self._end_turn("entered")
+        self._end_turn("entered", t_s)
         self._seen.clear()  # the last lane's line
         self.lane += 1
         self._set_phase(Phase.FOLLOWING, t_s)
         return replace(out, phase=self.phase.value)
-
-    _now = 0.0

@@ -28,6 +28,14 @@ def test_two_lanes_in_closed_loop(tmp_path):
     for p in ("following", "headland", "turning", "entering", "done"):
         assert p in phases
     assert {r["lane"] for r in records if r.get("type") == "frame"} == {0, 1}
+    # What the ground station was told, as the log keeps it: each phase once, and not
+    # buried under row-state chatter from the turn (rows out of sight or askew there).
+    said = [r["text"] for r in records if r.get("type") == "status"]
+    for text in ("PADDYPILOT LANE 1/2: HEADLAND", "PADDYPILOT LANE 1/2: TURNING",
+                 "PADDYPILOT LANE 1/2: ENTERING", "PADDYPILOT LANE 2/2: FOLLOWING",
+                 "PADDYPILOT FIELD DONE: 2 LANES"):
+        assert said.count(text) == 1, said
+    assert len(said) <= 15, said
 
 
 def _world_at_the_turn(tmp_path, **coverage):

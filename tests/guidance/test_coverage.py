@@ -180,7 +180,7 @@ def test_a_boat_pushed_off_the_turn_path_is_held():
 
 def test_the_operator_taking_over_ends_the_pass():
     fp, _ = _pass_at_the_end_of_lane_1()
-    fp.operator_took_over()
+    fp.operator_took_over(10.5)
     assert fp.phase is Phase.ENDED and fp.turns[-1].outcome == "operator took over"
     out = fp.steer(11.0, _pose(10.0, 0.0, 0.0), _output(11.0, halted="end of rows"))
     assert out.halted == "end of rows" and fp.phase is Phase.ENDED  # no turn any more
