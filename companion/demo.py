@@ -137,7 +137,13 @@ class Scenario:
 class Track:
     """Samples of the true (or reported) track for the summary, from guidance start:
     position along the rows and across the lane, and the speed along the rows (a boat
-    stopped in a current still drifts across them)."""
+    stopped in a current still drifts across them).
+
+    Where the simulator tells the true position (SITL's SIMSTATE), the track is the
+    true one and ``estimate_error`` the autopilot's horizontal position error, m: the
+    camera sees from the truth, the EKF drifts from it, and a figure from the EKF would
+    count that drift as steering error. Elsewhere the reported position is the track
+    and ``estimate_error`` is NaN."""
 
     along: list[float] = field(default_factory=list)
     xte: list[float] = field(default_factory=list)
@@ -146,14 +152,22 @@ class Track:
     guiding: list[bool] = field(default_factory=list)
     lane: list[int] = field(default_factory=list)
     phase: list[str] = field(default_factory=list)
+    estimate_error: list[float] = field(default_factory=list)
 
     def add(self, t: float, placement: FieldPlacement, north_m: float, east_m: float,
             vn_m_s: float, ve_m_s: float, guiding: bool, lane: int = 0,
-            phase: str = "following") -> None:
+            phase: str = "following", truth_ne_m: tuple[float, float] | None = None
+            ) -> None:
         self.t.append(t)
         self.guiding.append(guiding)
         self.lane.append(lane)
         self.phase.append(phase)
+        if truth_ne_m is None:
+            self.estimate_error.append(math.nan)
+        else:
+            self.estimate_error.append(math.hypot(north_m - truth_ne_m[0],
+                                                  east_m - truth_ne_m[1]))
+            north_m, east_m = truth_ne_m
         self.along.append(placement.along_m(north_m, east_m))
         self.xte.append(placement.lane_xte_m(north_m, east_m))
         h = math.radians(placement.row_heading_deg)
@@ -237,10 +251,23 @@ def summarise(track: Track, comp: Companion, placement: FieldPlacement, sc: Scen
         if reached and rest_along is not None else None,
         "distance_m": guided_until - float(start),
         "lane_shifts": comp.guidance.lane_shifts,
+        **_estimate_figures(track),
         "sim_time_s": sim_s,
         "wall_time_s": wall_s,
         "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
     } | pass_figures(track, comp, placement, sc, lane)
+
+
+def _estimate_figures(track: Track) -> dict[str, Any]:
+    """What the track was measured from, and how far the autopilot's position estimate
+    was from the truth (p95 and max, m) where the simulator told it."""
+    err = np.asarray(track.estimate_error, float)
+    err = err[np.isfinite(err)]
+    if not err.size:
+        return {"track_source": "reported position", "estimate_error_m": None}
+    return {"track_source": "simulator truth",
+            "estimate_error_m": {"p95": float(np.percentile(err, 95)),
+                                 "max": float(err.max())}}
 
 
 def pass_figures(track: Track, comp: Companion, placement: FieldPlacement, sc: Scenario,
@@ -555,9 +582,11 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
                 source.pose_provider = gs.truth_pose
             if pose is None:
                 continue
+            truth = gs.truth_pose() if gs is not None else None
             track.add(clock.now(), placement, pose.north_m, pose.east_m, pose.vn_m_s,
                       pose.ve_m_s, comp.guiding, comp.field_pass.lane,
-                      comp.field_pass.phase.value)
+                      comp.field_pass.phase.value,
+                      None if truth is None else (truth.north_m, truth.east_m))
             if track.at_rest_past_end(placement, done, comp.halted) and \
                     comp.counters.stops > 0:
                 break
@@ -642,6 +671,10 @@ def format_summary(s: dict[str, Any]) -> str:
         f"{sc['start_heading_deg']:.0f} deg off ({s['autopilot']} autopilot)",
         f"  true cross-track error after {SETTLE_DISTANCE_M:.0f} m: RMS {cm(s['rms_xte_m'])}, "
         f"max {cm(s['max_xte_m'])} (max over the whole run {cm(s['max_xte_all_m'])})",
+        f"  track from the {s.get('track_source', 'reported position')}" + (
+            "" if not s.get("estimate_error_m") else
+            f"; the autopilot's position estimate was off it by p95 "
+            f"{cm(s['estimate_error_m']['p95'])}, max {cm(s['estimate_error_m']['max'])}"),
         f"  in lane {100 * s['in_lane_fraction']:.1f} % of the time, detection rate "
         f"{100 * s['detection_rate']:.1f} % of {s['frames']} frames",
         f"  latency capture->MAVLink p50 {ms(s['latency_ms_p50'])}, p95 "
