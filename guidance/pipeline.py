@@ -235,6 +235,11 @@ class Guidance:
         away is the neighbour's)."""
         if m is None:
             return None
+        if m.confidence < self.config.min_confidence:
+            # The filter will not use it: nor may it move the lane, or lose it (SITL: a
+            # zero-confidence glimpse of rows askew at a turn's end, two lanes off the
+            # predicted line, held a field pass as "lane lost").
+            return m
         current = self.filter.current_xte_m(pose)
         if current is not None and not self.lane_committed:
             if pose is not None and pose.forward_speed_m_s >= self.config.making_way_m_s:

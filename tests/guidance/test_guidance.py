@@ -586,3 +586,19 @@ def test_the_line_is_tracked_once_the_pose_comes_even_if_the_first_frames_lacked
     assert not g.step(0.0, Measurement(0.0, 0.05, 0.3, 0.9, {})).estimate.line
     out = g.step(0.1, Measurement(0.0, 0.05, 0.3, 0.9, {}), VehiclePose(0.0, 0.0, 0.0))
     assert out.estimate.line and g.filter.line is not None
+
+
+def test_a_glimpse_the_filter_would_not_use_neither_moves_nor_loses_the_lane():
+    """A measurement below min_confidence (rows seen askew at a turn's end) two lanes
+    from the remembered line must not hold the boat as 'lane lost', nor shift the lane;
+    one the filter would use, that far off, is the lane lost."""
+    from paddypilot.guidance.pipeline import LaneLine
+
+    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
+    pose = VehiclePose(0.0, 0.0, 0.0, 0.5, 0.0)
+    g.lane = LaneLine(0.0, 0.0, 0.0, 0.0)  # the lane's centre under the boat
+    g.lane_committed = True
+    glimpse = meas(xte=0.6, conf=0.5 * g.config.min_confidence)
+    assert g.lock_lane(glimpse, 0.1, pose) is glimpse
+    assert not g.lane_lost and g.lane_restores == 0
+    assert g.lock_lane(meas(xte=0.6), 0.2, pose) is None and g.lane_lost
