@@ -224,7 +224,9 @@ class Guidance:
         While nothing is tracked (the rows were lost), the reference is the remembered
         lane line seen from the vehicle's ``pose``, for ``lane_memory_s`` and within
         ``lane_memory_m`` of where it was seen: a vehicle that drifted over a row while
-        stopped finds its own lane again, not the next.
+        stopped finds its own lane again, not the next. A planned lane's predicted line
+        (``enter_lane``) is the reference without those limits, and the lane nearest to
+        it is taken, however far from a whole lane the difference.
 
         The lane is committed to once the vehicle makes way under guidance (``pose``
         faster than ``making_way_m_s`` along its heading). Before that (a boat put in
@@ -265,7 +267,14 @@ class Guidance:
                         or abs(self.lane.along_from(pose)) > c.lane_memory_m)):
                 return m
             current, restoring = self.lane.xte_from(pose), True
-        k = self._whole_lanes(m.xte_m - current)
+        if restoring and self.lane_planned:
+            # A planned lane's predicted line (a field pass entering it) is the lane:
+            # the rows nearest to it are its rows, however far from a whole lane the
+            # difference is. A boat swung 17 cm off the line by the turn saw the
+            # neighbour 0.7 lanes away; the tolerance below took it as is (SITL).
+            k = round((m.xte_m - current) / self.config.row_spacing_m)
+        else:
+            k = self._whole_lanes(m.xte_m - current)
         if k == 0:
             return m
         if restoring:

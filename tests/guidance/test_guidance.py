@@ -602,3 +602,18 @@ def test_a_glimpse_the_filter_would_not_use_neither_moves_nor_loses_the_lane():
     assert g.lock_lane(glimpse, 0.1, pose) is glimpse
     assert not g.lane_lost and g.lane_restores == 0
     assert g.lock_lane(meas(xte=0.6), 0.2, pose) is None and g.lane_lost
+
+
+def test_entering_a_planned_lane_takes_the_rows_nearest_its_predicted_line():
+    """A boat swung 0.17 m off a planned lane's predicted line (beyond half a lane) sees
+    the neighbour's centre 0.04 m away: 0.7 lanes from the prediction, outside the lock's
+    whole-lane tolerance. The planned lane is the one nearest the prediction: the
+    measurement is moved one lane over, to it."""
+    from paddypilot.guidance.pipeline import LaneLine
+
+    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
+    pose = VehiclePose(0.0, 0.0, 0.0, 0.5, 0.0)
+    g.enter_lane(LaneLine(0.0, 0.17, 0.0, 0.0))  # the planned centre 0.17 m to the right
+    m = g.lock_lane(meas(xte=-0.04), 0.1, pose)
+    assert m is not None and m.xte_m == pytest.approx(-0.04 + 0.30)
+    assert not g.lane_lost
