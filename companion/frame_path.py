@@ -22,14 +22,17 @@ class FrameResult:
 
 
 def process_frame(detector: CropRowDetector, guidance: Guidance, image: np.ndarray,
-                  t_capture_s: float, pose: VehiclePose | None = None) -> FrameResult:
-    """Detect and guide one frame taken at ``t_capture_s`` with the vehicle at ``pose``.
+                  t_capture_s: float, pose: VehiclePose | None = None,
+                  previous: Detection | None = None) -> FrameResult:
+    """Detect and guide one frame taken at ``t_capture_s`` with the vehicle at ``pose``;
+    ``previous`` is the last frame's detection of the same camera (its vanishing point
+    is searched near first, see ``DetectorConfig.vp_full_search_frames``).
 
     A detector fault on one frame must not stop guidance: it is reported in the result
     and the frame counts as one without rows."""
     h, w = image.shape[:2]
     try:
-        det = detector.detect(image)
+        det = detector.detect(image, previous)
     except Exception as e:  # any fault of one frame is reported, not raised
         return FrameResult(None, guidance.step(t_capture_s, None, pose),
                            f"{type(e).__name__}: {e}")

@@ -66,10 +66,11 @@ def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None
                                   "guidance": asdict(guidance)})
     writer = None
     n = 0
+    d = None
     try:
         for frame in frames:
             t0 = time.perf_counter()
-            result = process_frame(det, gd, frame.image, frame.t_capture_s)
+            result = process_frame(det, gd, frame.image, frame.t_capture_s, previous=d)
             d, out = result.detection, result.output
             h, w = frame.image.shape[:2]
             record = frame_record(frame, d, out, (time.perf_counter() - t0) * 1e3,

@@ -305,7 +305,7 @@ class Companion:
         self.frames += 1
         pose = self._pose(frame.t_capture_s)
         result = process_frame(self.detector, self.guidance, frame.image, frame.t_capture_s,
-                               pose)
+                               pose, self.last_detection)
         det, out = result.detection, result.output
         self.field_pass.saw_frame(out)
         self.detector_errors += result.error is not None

@@ -19,7 +19,7 @@ from paddypilot.guidance.camera import CameraModel
 from paddypilot.sim.field import FieldLayout, generate_field
 from paddypilot.sim.labels import ImageLine, Label, write_label
 from paddypilot.sim.levels import appearance_for
-from paddypilot.sim.render import FieldPose, frame_truth, render_frame
+from paddypilot.sim.render import FieldPose, FrameTruth, frame_truth, render_frame
 
 TRUTH_ROW_BGR = (0, 0, 255)
 TRUTH_PARTIAL_BGR = (0, 200, 255)
@@ -114,6 +114,27 @@ class RenderFrame:
             camera=cam.to_dict(),
         )
         return img, label
+
+
+def drive_frames(level: str, n: int, seed: int, width_px: int = 640, height_px: int = 480,
+                 turn_at: int | None = None, turn_deg: float = 0.0,
+                 camera: SynthCamera | None = None) -> Iterator[tuple[np.ndarray, FrameTruth]]:
+    """``n`` consecutive frames of a camera driven down one lane of one field at 0.8 m/s
+    and 10 fps, swaying +-3 deg and +-3 cm, that turns ``turn_deg`` at once at frame
+    ``turn_at``: a sequence, for what depends on the frame before (the tracked
+    vanishing point), with each frame's truth."""
+    layout = FieldLayout(row_spacing_m=0.3, hill_spacing_m=0.15, plant_height_m=0.18,
+                         n_rows=13, row_length_m=10.0 + 0.08 * n, headland_m=1.0,
+                         side_margin_m=1.0)
+    fld = generate_field(layout, appearance_for(level), seed)
+    cam = (camera or SynthCamera()).model(width_px, height_px)
+    rng = np.random.default_rng(seed)
+    for i in range(n):
+        turned = turn_at is not None and i >= turn_at
+        pose = FieldPose(x_m=0.5 + 0.08 * i,
+                         y_m=layout.lane_centre_y_m(6) + 0.03 * np.sin(i / 5),
+                         yaw_deg=3.0 * np.sin(i / 6) + (turn_deg if turned else 0.0))
+        yield render_frame(fld, cam, pose, rng), frame_truth(fld, cam, pose)
 
 
 def frame_seeds(n: int, seed: int) -> list[tuple[int, int]]:

@@ -125,6 +125,12 @@ class DetectorConfig:
     infer_missing_rows : bool
         Find the lane also across a row the detector missed (beyond the paper; see
         :func:`vision.rows.infer_missing_rows`).
+    vp_full_search_frames : int
+        In a sequence (``detect(frame, previous=...)``) the pencil's vanishing point is
+        searched near the previous frame's, a quarter of the full search's work, and in
+        full at least once in this many frames, whenever the tracked VP moved beyond
+        its search grid, and whenever it gave fewer than two rows or two fewer than
+        the previous frame; 1 searches every frame in full.
     keep_debug : bool
         Keep intermediate images and points in the result (for overlays).
     """
@@ -153,6 +159,7 @@ class DetectorConfig:
     vanishing_refine: bool = True
     guidance_max_gap_ratio: float = 1.6
     infer_missing_rows: bool = True
+    vp_full_search_frames: int = 10
     reference_height_px: int = 480
     keep_debug: bool = False
 
@@ -165,7 +172,7 @@ class DetectorConfig:
         if self.index not in INDICES:
             raise ValueError(f"index must be one of {INDICES}, got {self.index!r}")
         for name in ("strip_height_px", "min_row_points", "reference_height_px",
-                     "pencil_min_strips"):
+                     "pencil_min_strips", "vp_full_search_frames"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("cluster_alpha", "tp_frac", "tl_frac", "strip_mu", "pencil_window_frac",
@@ -191,7 +198,9 @@ class Detection:
     be ``inferred``, see :func:`vision.rows.infer_missing_rows`); ``lane_rows`` the rows
     any lane may be made of (detected and inferred, by ``x_bottom``); ``method`` the
     threshold actually used; ``timings_ms`` per stage; ``debug`` intermediate arrays
-    when ``keep_debug``."""
+    when ``keep_debug``. ``vanishing_point`` is the pencil's (homogeneous, (3,)) and
+    ``vp_search_age`` the frames since its last full search (0: this frame's was one;
+    see ``DetectorConfig.vp_full_search_frames``)."""
 
     width_px: int
     height_px: int
@@ -203,6 +212,8 @@ class Detection:
     crop_threshold: int
     timings_ms: dict[str, float]
     debug: dict[str, object] = field(default_factory=dict)
+    vanishing_point: np.ndarray | None = None
+    vp_search_age: int = 0
 
     @property
     def total_ms(self) -> float:
@@ -242,13 +253,16 @@ class CropRowDetector:
     def __init__(self, config: DetectorConfig | None = None) -> None:
         self.config = config or DetectorConfig()
 
-    def detect(self, bgr: np.ndarray) -> Detection:
+    def detect(self, bgr: np.ndarray, previous: Detection | None = None) -> Detection:
         """Rows and guidance line of one frame.
 
         Parameters
         ----------
         bgr : (H, W, 3) uint8 ndarray
             The frame, OpenCV channel order.
+        previous : Detection, optional
+            The last frame's detection, in a sequence: its vanishing point is where this
+            frame's is searched first (``DetectorConfig.vp_full_search_frames``).
         """
         cfg = self.config
         if bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
@@ -281,8 +295,19 @@ class CropRowDetector:
         points = extract_feature_points(mask, strip_h, cfg.strip_mu)
         lap("features")
         hc = horizontal_clusters(points, w_img, cfg.cluster_alpha, cfg.split_width_frac)
+        vp, vp_age = None, 0
         if cfg.clustering == "pencil":
-            chains, rows, spacing = self._pencil_rows(hc, w_img, h_img)
+            age = previous.vp_search_age + 1 if previous is not None else 0
+            near = previous.vanishing_point if previous is not None and \
+                age < cfg.vp_full_search_frames else None
+            chains, rows, spacing, found = self._pencil_rows(hc, w_img, h_img, near)
+            if found is not None and found[1] and previous is not None and \
+                    len(rows) < len(previous.rows) - 1:
+                # Rows lost at the tracked VP: a peak near the last one, not this frame's.
+                chains, rows, spacing, found = self._pencil_rows(hc, w_img, h_img)
+            if found is not None:
+                vp, tracked = found
+                vp_age = age if tracked else 0
         else:
             spacing = row_spacing_model(hc, w_img)
             chains, rows, vp = self._rows(hc, spacing, h_img, None)
@@ -301,28 +326,36 @@ class CropRowDetector:
             debug = {"grey": grey, "mask": mask, "points": points, "strip_clusters": hc,
                      "row_clusters": chains, "spacing": spacing, "otsu": otsu}
         return Detection(w_img, h_img, rows, guidance, lane, candidates, method, int(k), t,
-                         debug)
+                         debug, vp, vp_age)
 
-    def _pencil_rows(self, hc: StripClusters, w_img: int, h_img: int
-                     ) -> tuple[list[RowCluster], list[RowLine], SpacingModel]:
-        """Rows of the pencil through the vanishing point the points vote for."""
+    def _pencil_rows(self, hc: StripClusters, w_img: int, h_img: int,
+                     near: np.ndarray | None = None
+                     ) -> tuple[list[RowCluster], list[RowLine], SpacingModel,
+                                tuple[np.ndarray, bool] | None]:
+        """Rows of the pencil through the vanishing point the points vote for, searched
+        first ``near`` a given one; and the fitted VP (homogeneous) with whether the
+        search near ``near`` was kept (None without a pencil)."""
         cfg = self.config
-        pencil = find_vanishing_point(hc.x, hc.y, w_img)
+        pencil = find_vanishing_point(hc.x, hc.y, w_img, near=near)
         if pencil is None:
-            return [], [], row_spacing_model(hc, w_img)
+            return [], [], row_spacing_model(hc, w_img), None
         chains, spacing_ref = pencil_clusters(hc, pencil, w_img, cfg.pencil_min_strips,
                                               cfg.pencil_window_frac,
                                               cfg.pencil_separation_frac)
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
         if len(chains) < 2:
+            if pencil.tracked:  # the rows may have moved on: search in full
+                return self._pencil_rows(hc, w_img, h_img)
             # One line does not make a pencil: the VP it was found with is unconstrained,
             # and a chance alignment of two weed patches looks just like it.
-            return [], [], spacing
+            return [], [], spacing, None
+        tracked = pencil.tracked
         pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref, cfg.outlier_frac)
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
         rows = pencil_row_lines(pencil, crossings, chains, h_img)
         fitted = sorted(zip(rows, chains, strict=True), key=lambda rc: rc[0].x_bottom)
-        return [c for _, c in fitted], [r for r, _ in fitted], spacing
+        return ([c for _, c in fitted], [r for r, _ in fitted], spacing,
+                (pencil.homogeneous, tracked))
 
     def _rows(self, hc: StripClusters, spacing: SpacingModel, h_img: int,
               vp: np.ndarray | None) -> tuple[list[RowCluster], list[RowLine], np.ndarray | None]:

@@ -46,12 +46,14 @@ class Pencil:
 
     ``y_ref`` / ``x_ref``: the reference point (the median point row, image centre);
     ``d``: inverse distance of the VP above ``y_ref``, 1/px (0 = at infinity);
-    ``t``: tangent of the VP direction from the reference point (dx per px up)."""
+    ``t``: tangent of the VP direction from the reference point (dx per px up);
+    ``tracked``: found near a given VP, not by the full search."""
 
     x_ref: float
     y_ref: float
     d: float
     t: float
+    tracked: bool = False
 
     @property
     def homogeneous(self) -> np.ndarray:
@@ -154,7 +156,8 @@ def _grid_scores(x: np.ndarray, dy: np.ndarray, x_ref: float, d_axis: np.ndarray
 def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
                          bin_frac: float = 1 / 64, background_frac: float = 1 / 4,
                          max_tan: float = 1.0,
-                         grid: tuple[int, int] = (16, 33), refinements: int = 3) -> Pencil | None:
+                         grid: tuple[int, int] = (16, 33), refinements: int = 3,
+                         near: np.ndarray | None = None) -> Pencil | None:
     """The VP that bunches the points' projections most (step 1 of the module doc).
 
     Parameters
@@ -172,11 +175,18 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
         Candidates in d and t of the coarse search.
     refinements : int
         Times the grid is shrunk to 7 x 7 candidates at half the step around the best.
+    near : (3,) ndarray, optional
+        A homogeneous VP to search near (the last frame's, :attr:`Pencil.homogeneous`):
+        the first refinement's 7 x 7 grid, centred on it, replaces the coarse grid, a
+        quarter of the work. If the best candidate of that grid lies on its edge the VP
+        has moved further than the grid reaches and the full search runs instead, so a
+        tracked VP never holds on to a local peak the points have left.
 
     Returns
     -------
     Pencil or None
-        None with fewer than 4 points or no vertical extent.
+        None with fewer than 4 points or no vertical extent. ``tracked`` says whether
+        the search near ``near`` was kept.
     """
     # float32: the search is a few hundred thousand projections, and pixel accuracy is
     # all it needs.
@@ -192,20 +202,62 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
     background_bins = max(1, round(background_frac / bin_frac))
     blocks = _block_matrix(n_bins, background_bins)
     dy = y - np.float32(y_ref)
-    d_axis = np.linspace(0.0, d_max, grid[0], dtype=np.float32)
-    t_axis = np.linspace(-max_tan, max_tan, grid[1], dtype=np.float32)
-    best_d, best_t = 0.0, 0.0
-    for _ in range(refinements + 1):
+
+    def best_of(d_axis: np.ndarray, t_axis: np.ndarray) -> tuple[int, int]:
         score = _grid_scores(x, dy, x_ref, d_axis, t_axis, bin_px, lo, n_bins, blocks)
         i, j = np.unravel_index(int(np.argmax(score)), score.shape)
-        best_d, best_t = float(d_axis[i]), float(t_axis[j])
-        step_d = float(d_axis[1] - d_axis[0]) if len(d_axis) > 1 else 0.0
-        step_t = float(t_axis[1] - t_axis[0]) if len(t_axis) > 1 else 0.0
-        d_axis = np.linspace(max(best_d - 1.5 * step_d, 0.0),
-                             min(best_d + 1.5 * step_d, d_max), 7, dtype=np.float32)
-        t_axis = np.linspace(best_t - 1.5 * step_t, best_t + 1.5 * step_t, 7,
-                             dtype=np.float32)
-    return Pencil(x_ref, y_ref, best_d, best_t)
+        return int(i), int(j)
+
+    def refine(d_axis: np.ndarray, t_axis: np.ndarray, rounds: int) -> tuple[float, float]:
+        """The best of ``rounds`` grids, each 7 x 7 at half the step about the last best."""
+        for r in range(rounds):
+            i, j = best_of(d_axis, t_axis)
+            best_d, best_t = float(d_axis[i]), float(t_axis[j])
+            if r < rounds - 1:
+                d_axis, t_axis = _around(best_d, best_t, _step(d_axis), _step(t_axis), d_max)
+        return best_d, best_t
+
+    coarse_d = np.linspace(0.0, d_max, grid[0], dtype=np.float32)
+    coarse_t = np.linspace(-max_tan, max_tan, grid[1], dtype=np.float32)
+    if near is not None and refinements > 0:
+        start = _at_reference(near, x_ref, y_ref)
+        if start is not None and 0.0 <= start[0] <= d_max and abs(start[1]) <= max_tan:
+            d_axis, t_axis = _around(*start, _step(coarse_d), _step(coarse_t), d_max)
+            i, j = best_of(d_axis, t_axis)
+            # An edge of the grid that is not the edge of the search domain: the peak
+            # may lie beyond it.
+            edge_d = i in (0, len(d_axis) - 1) and 0.0 < float(d_axis[i]) < d_max
+            edge_t = j in (0, len(t_axis) - 1)
+            if not (edge_d or edge_t):
+                if refinements == 1:
+                    return Pencil(x_ref, y_ref, float(d_axis[i]), float(t_axis[j]), True)
+                d, t = refine(*_around(float(d_axis[i]), float(t_axis[j]), _step(d_axis),
+                                       _step(t_axis), d_max), refinements - 1)
+                return Pencil(x_ref, y_ref, d, t, tracked=True)
+    d, t = refine(coarse_d, coarse_t, refinements + 1)
+    return Pencil(x_ref, y_ref, d, t)
+
+
+def _step(axis: np.ndarray) -> float:
+    return float(axis[1] - axis[0]) if len(axis) > 1 else 0.0
+
+
+def _around(d: float, t: float, step_d: float, step_t: float, d_max: float
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """The 7 x 7 grid at half the step, +-1.5 steps about (d, t), d kept in [0, d_max]."""
+    return (np.linspace(max(d - 1.5 * step_d, 0.0), min(d + 1.5 * step_d, d_max), 7,
+                        dtype=np.float32),
+            np.linspace(t - 1.5 * step_t, t + 1.5 * step_t, 7, dtype=np.float32))
+
+
+def _at_reference(vp: np.ndarray, x_ref: float, y_ref: float) -> tuple[float, float] | None:
+    """(d, t) of the homogeneous VP ``vp`` seen from the reference point (x_ref, y_ref);
+    None for a VP not above the reference row."""
+    hx, hy, hw = (float(v) for v in vp)
+    below = y_ref * hw - hy  # (y_ref - y_vp) * hw
+    if below <= 0.0:
+        return None
+    return hw / below, (hx - x_ref * hw) / below
 
 
 def lattice_spacing(hist: np.ndarray, bin_px: float, min_px: float, max_px: float) -> float:

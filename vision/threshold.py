@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
-from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -83,12 +82,17 @@ def _result(hist: np.ndarray, thresholds: tuple[int, ...], sigma_b: float,
 _EMPTY_CLASS_PROB = 1e-15
 
 
-@lru_cache(maxsize=8)
-def _lower_triangle_mask(n: int) -> np.ndarray:
-    """0 above the diagonal, -inf on and below it (read-only, cached per size)."""
-    m = np.where(np.arange(n)[None, :] > np.arange(n)[:, None], 0.0, -np.inf)
+def _below_diagonal_mask(levels: int = LEVELS) -> np.ndarray:
+    """0 above the diagonal, -inf on and below it, (levels, levels); its top-left
+    (n, n) block is the mask of any n <= levels (read-only)."""
+    m = np.where(np.arange(levels)[None, :] > np.arange(levels)[:, None], 0.0, -np.inf)
     m.setflags(write=False)
     return m
+
+
+#: Built once: a per-size cache missed on most frames (the occupied range changes) and
+#: rebuilding the mask cost a fifth of the search.
+_BELOW_DIAGONAL = _below_diagonal_mask()
 
 
 def _tie_mean(idx: np.ndarray) -> int:
@@ -146,7 +150,8 @@ def otsu3(hist: np.ndarray) -> OtsuResult:
     np.divide(sigma, d_p, out=sigma)
     sigma += _mean_sq(mu_k, p_k)[:, None]  # class 0 = [0, k1]
     sigma += _mean_sq(m_g - mu_k, 1.0 - p_k)[None, :]  # class 2 = (k2, L-1]
-    sigma += _lower_triangle_mask(n)  # only k1 < k2
+    # only k1 < k2
+    sigma += _BELOW_DIAGONAL[:n, :n] if n <= LEVELS else _below_diagonal_mask(n)
     flat = int(np.argmax(sigma))
     best = sigma.flat[flat]
     ties = np.flatnonzero(sigma.ravel() == best) if n > 1 else np.array([flat])

@@ -23,13 +23,16 @@ def test_replay_of_a_video_matches_detect(tmp_path, capsys):
     header, records = read_log(log)
     frames = [r for r in records if r["type"] == "frame"]
     assert header["mode"] == "replay" and len(frames) == 6
-    # The same decoded frames through the detector give the same rows.
+    # The same decoded frames through the detector, in sequence as run's loop sees them
+    # (each frame's VP searched near the last one's), give the same rows.
     cap = cv2.VideoCapture(str(video))
     det = CropRowDetector()
+    previous = None
     for rec in frames:
         ok, img = cap.read()
         assert ok
-        rows = [r.as_dict() for r in det.detect(img).rows]
+        previous = det.detect(img, previous)
+        rows = [r.as_dict() for r in previous.rows]
         assert json.loads(json.dumps(rows)) == rec["rows"]
     assert frames[-1]["t_capture_s"] > frames[0]["t_capture_s"]  # the recording's clock
     ann = cv2.VideoCapture(str(out))

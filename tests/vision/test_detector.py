@@ -8,7 +8,7 @@ from hypothesis.extra.numpy import arrays
 
 from paddypilot.companion.evaluate import Tally, add_score, frame_score
 from paddypilot.guidance.camera import CameraModel
-from paddypilot.sim.dataset import synth_frames
+from paddypilot.sim.dataset import drive_frames, synth_frames
 from paddypilot.sim.field import FieldLayout, generate_field
 from paddypilot.sim.levels import appearance_for
 from paddypilot.sim.render import FieldPose, render_frame
@@ -102,3 +102,39 @@ def test_parameters_scale_with_image_size():
     for img, label in synth_frames(3, "moderate", seed=9, width_px=320, height_px=240):
         r = det.detect(img)
         assert len(r.rows) >= len(label.rows) - 2
+
+
+@pytest.mark.parametrize("level", ["weak", "moderate"])
+def test_a_vanishing_point_tracked_from_frame_to_frame_follows_a_sudden_turn(level):
+    # In a sequence the VP is searched near the last one's: as accurate as the full
+    # search on every frame, and a sudden 12 deg turn is a full search, not a VP held.
+    det = CropRowDetector()
+    previous, ages, err_tracked, err_full = None, [], [], []
+    frames = drive_frames(level, 30, seed=3, turn_at=15, turn_deg=12.0)
+    for i, (img, frame_truth) in enumerate(frames):
+        tracked, full = det.detect(img, previous), det.detect(img)
+        truth = frame_truth.guidance
+        previous = tracked
+        ages.append(tracked.vp_search_age)
+        assert truth is not None and tracked.guidance is not None, i
+        for d, errs in ((tracked, err_tracked), (full, err_full)):
+            errs.append(max(abs(d.guidance.x_top - truth.x_at(0.0)),
+                            abs(d.guidance.x_bottom - truth.x_at(479.0))))
+        if i >= 15:  # after the turn: the guidance line's direction is the new one
+            assert err_tracked[-1] < 12.0, (i, err_tracked[-1], err_full[-1])
+    assert ages[15] == 0, ages  # the turn moved the VP beyond the tracked grid
+    assert sum(a > 0 for a in ages) >= 20, ages  # tracked most of the time
+    assert np.median(err_tracked) <= np.median(err_full) + 0.5
+    assert np.percentile(err_tracked, 90) <= np.percentile(err_full, 90) + 1.0
+
+
+def test_the_vanishing_point_is_searched_in_full_every_few_frames():
+    det = CropRowDetector(DetectorConfig(vp_full_search_frames=4))
+    previous, ages = None, []
+    for img, _ in drive_frames("weak", 9, seed=3):
+        previous = det.detect(img, previous)
+        ages.append(previous.vp_search_age)
+    assert ages == [0, 1, 2, 3, 0, 1, 2, 3, 0]
+    off = CropRowDetector(DetectorConfig(vp_full_search_frames=1))
+    img, _ = next(drive_frames("weak", 1, seed=3))
+    assert off.detect(img, det.detect(img)).vp_search_age == 0

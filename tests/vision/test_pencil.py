@@ -168,3 +168,34 @@ def test_fit_pencil_reaches_the_least_squares_optimum_of_noisy_rows(seed):
 def test_too_few_points_give_no_vanishing_point():
     assert find_vanishing_point(np.array([1.0, 2.0, 3.0]), np.array([5.0, 9.0, 20.0]), W) is None
     assert find_vanishing_point(np.arange(10.0), np.full(10, 100.0), W) is None
+
+
+def _distracted_pencil(vp_x: float, vp_y: float, seed: int = 1) -> StripClusters:
+    lines = rows_through(vp_x, vp_y, [-180.0, 60.0, 300.0, 540.0, 780.0])
+    x, strip = strip_points(lines, noise_px=1.5, seed=seed)
+    rng = np.random.default_rng(seed + 1)
+    x = np.r_[x, rng.uniform(0, W, 60)]
+    strip = np.r_[strip, rng.integers(0, len(STRIP_Y), 60)]
+    inside = (x > 0) & (x < W)
+    return clusters_of(x[inside], strip[inside])
+
+
+def test_a_search_near_the_last_vanishing_point_finds_the_same_one():
+    hc = _distracted_pencil(300.0, -150.0)
+    full = find_vanishing_point(hc.x, hc.y, W)
+    # The last frame's VP a few pixels off this one's.
+    near = np.array([310.0, -140.0, 1.0])
+    tracked = find_vanishing_point(hc.x, hc.y, W, near=near)
+    assert tracked.tracked and not full.tracked
+    assert vp_xy(tracked) == pytest.approx(vp_xy(full), abs=6.0)
+    assert abs(vp_xy(tracked)[0] - 300.0) < 15 and abs(vp_xy(tracked)[1] + 150.0) < 40
+
+
+def test_a_vanishing_point_that_moved_beyond_the_tracked_grid_is_searched_in_full():
+    # The boat yawed: the VP is 260 px to the side of the last frame's.
+    hc = _distracted_pencil(300.0, -150.0)
+    near = np.array([560.0, -150.0, 1.0])
+    p = find_vanishing_point(hc.x, hc.y, W, near=near)
+    full = find_vanishing_point(hc.x, hc.y, W)
+    assert not p.tracked
+    assert (p.d, p.t) == (full.d, full.t)
