@@ -9,8 +9,10 @@ scikit-image's ``threshold_multiotsu``: the ratios are what to compare across ma
 of the same run: ``detect`` against one plain pass (``cvtColor`` to grey and
 ``cv2.threshold`` with Otsu) on the same frames, for every level and for each labelled
 folder given; the tail (p99 and max over the median) of each set; a 320x240 frame's
-time over a 640x480 one's; and the loop's own latency (:func:`loop_latency`): capture to
-the setpoint leaving the socket in ``run``'s loop, against the detector's time on the same
+time over a 640x480 one's; detect over a sequence (a camera driven down a lane), the
+vanishing point tracked from frame to frame as in ``run``, against the same frames each
+alone; and the loop's own latency (:func:`loop_latency`) on that sequence: capture to the
+setpoint leaving the socket in ``run``'s loop, against the detector's time on the same
 frames in the same loop.
 """
 
@@ -23,7 +25,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from paddypilot.sim.dataset import synth_frames
+from paddypilot.sim.dataset import drive_frames, synth_frames
 from paddypilot.vision import CropRowDetector, DetectorConfig
 from paddypilot.vision.indices import exg
 from paddypilot.vision.threshold import histogram, otsu3
@@ -132,6 +134,27 @@ def time_set(frames: list[np.ndarray], repeats: int = 3,
             "ratio_max_over_median": float(d.max()) / median}
 
 
+def time_sequence(frames: list[np.ndarray], repeats: int = 3,
+                  config: DetectorConfig | None = None) -> dict[str, float]:
+    """Detect time over a sequence (a camera driven down a lane) as ``run`` sees it, each
+    frame's vanishing point searched near the last one's, against each frame detected
+    on its own; interleaved frame by frame, and the grey+Otsu pass beside them."""
+    det = CropRowDetector(config or DetectorConfig())
+    tracked, alone, base = [], [], []
+    for _ in range(repeats):
+        previous = None
+        for img in frames:
+            t0 = time.perf_counter()
+            previous = det.detect(img, previous)
+            tracked.append((time.perf_counter() - t0) * 1e3)
+            alone += _time(lambda img=img: det.detect(img), 1)
+            base += _time(lambda img=img: _grey_otsu(img), 1)
+    t_med, a_med, b_med = (float(np.median(v)) for v in (tracked, alone, base))
+    return {"frames": len(frames), "tracked_median_ms": t_med, "alone_median_ms": a_med,
+            "grey_otsu_median_ms": b_med, "ratio_tracked_over_alone": t_med / a_med,
+            "ratio_tracked_over_grey_otsu": t_med / b_med}
+
+
 def run_suite(n_frames: int = 20, repeats: int = 3,
               datasets: tuple[str, ...] = ()) -> dict[str, object]:
     """The speed goals' ratios: every level at 640x480, the labelled folders given, and
@@ -153,12 +176,14 @@ def run_suite(n_frames: int = 20, repeats: int = 3,
                                             height_px=240)]
     # The same poses at 640x480 are the moderate set, timed again beside the small one.
     t_small, t_large = time_set(small, repeats), time_set(rendered["moderate"], repeats)
+    sequence = [img for img, _ in drive_frames("moderate", 2 * n_frames, seed=2024)]
     return {"threads": cv2.getNumThreads(), "sets": sets,
+            "sequence": time_sequence(sequence, repeats),
             "ratio_320x240_over_640x480": (t_small["detect_median_ms"]
                                            / t_large["detect_median_ms"]),
             "detect_320x240_median_ms": t_small["detect_median_ms"],
             "detect_640x480_median_ms": t_large["detect_median_ms"],
-            "loop": loop_latency(rendered["moderate"], n_commands=min(100, 10 * n_frames))}
+            "loop": loop_latency(sequence, n_commands=min(100, 10 * n_frames))}
 
 
 class _ExposedFrames:
@@ -253,6 +278,12 @@ def format_suite(r: dict[str, object]) -> str:
     lines.append(f"  320x240 over 640x480 (moderate): {r['ratio_320x240_over_640x480']:.2f}x "
                  f"({r['detect_320x240_median_ms']:.2f} / {r['detect_640x480_median_ms']:.2f}"
                  " ms)")
+    seq = r.get("sequence")
+    if isinstance(seq, dict):
+        lines.append(f"  a sequence of {seq['frames']} moderate frames, VP tracked: "
+                     f"{seq['tracked_median_ms']:.2f} ms = {seq['ratio_tracked_over_alone']:.2f}x"
+                     f" each frame alone ({seq['alone_median_ms']:.2f} ms), "
+                     f"{seq['ratio_tracked_over_grey_otsu']:.1f}x grey+Otsu")
     loop = r.get("loop")
     if isinstance(loop, dict):
         lines.append(f"  run's loop, capture -> MAVLink over {loop['commands']} commands: p50 "

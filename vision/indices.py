@@ -63,8 +63,9 @@ def exg(bgr: np.ndarray, full_scale: float = EXG_FULL_SCALE,
     b, g, r = cv2.split(bgr)
     g2 = cv2.add(g, g, dtype=cv2.CV_16S)
     rb = cv2.add(r, b, dtype=cv2.CV_16S)
-    num = cv2.subtract(g2, rb, dtype=cv2.CV_16S)
-    den = cv2.add(cv2.add(rb, g, dtype=cv2.CV_16S), round(dark_floor), dtype=cv2.CV_16S)
+    num = cv2.subtract(g2, rb)
+    # Operands of one type: OpenCV's int16 + uint8 takes a slow path, 7x the time.
+    den = cv2.add(rb, cv2.add(g, round(dark_floor), dtype=cv2.CV_16S))
     return cv2.divide(num, den, scale=255.0 / full_scale, dtype=cv2.CV_8U)
 
 

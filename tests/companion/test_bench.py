@@ -33,6 +33,10 @@ def test_bench_suite_json_covers_every_level_and_the_given_dataset(tmp_path, cap
     assert {"weak", "moderate", "strong", str(tmp_path)} <= set(sets)
     assert sets[str(tmp_path)]["frames"] == 2
     assert r["suite"]["ratio_320x240_over_640x480"] > 0
+    seq = r["suite"]["sequence"]  # a drive down a lane, the VP tracked as in run
+    assert seq["frames"] == 4
+    assert seq["ratio_tracked_over_alone"] == pytest.approx(
+        seq["tracked_median_ms"] / seq["alone_median_ms"])
     loop = r["suite"]["loop"]  # run's loop commanded paddypilot sim, in its own process
     assert loop["commands"] >= 20
     assert loop["latency_p50_minus_detect_ms"] == pytest.approx(

@@ -113,6 +113,7 @@ def test_an_operator_taking_over_in_the_turn_ends_the_pass(tmp_path):
     try:
         from paddypilot.mavlink import ROVER_HOLD
 
+        assert world.comp.counters.commands > 0  # the turn was being steered
         world.engage = False
         world.operator.set_mode(ROVER_HOLD)
         for _ in range(200):
@@ -120,7 +121,14 @@ def test_an_operator_taking_over_in_the_turn_ends_the_pass(tmp_path):
         fp = world.comp.field_pass
         assert fp.phase is Phase.ENDED and fp.reason == "operator took over"
         assert any("PASS ENDED" in t for t in world.operator.vehicle.statustexts)
-        assert world.comp.counters.commands + world.comp.counters.stops > 0
+        # Nothing more is sent to a vehicle in HOLD once the companion knows it: neither
+        # counted by the companion nor received by the autopilot.
+        sent = world.comp.counters.commands + world.comp.counters.stops
+        outside = world.sim.stats["setpoint_outside_guided"]
+        for _ in range(100):
+            world.tick()
+        assert world.comp.counters.commands + world.comp.counters.stops == sent
+        assert world.sim.stats["setpoint_outside_guided"] == outside, world.sim.stats
     finally:
         world.close()
 
