@@ -257,7 +257,7 @@ class Companion:
         self.telemetry.tick(self.last_output,
                             len(self.last_detection.rows) if self.last_detection else 0,
                             {"lane": float(self.field_pass.lane),
-                             "phase": float(list(Phase).index(self.field_pass.phase))})
+                             "phase": float(self.field_pass.phase.code)})
         self.telemetry.status_line(self._status_line())
         return not self.source.exhausted
 
@@ -315,9 +315,7 @@ class Companion:
             self.frames_with_lane += 1
         if self.guidance.lane_restores != self._lane_restores:
             self._lane_restores = self.guidance.lane_restores
-            if self.field_pass.phase is Phase.FOLLOWING and not self.halted:
-                # (not of rows seen askew in a turn, nor after the stop: on SITL those
-                # said it a dozen times a turn and buried the phases at the GCS)
+            if not self.halted:  # (a stopped boat drifting is not guided back)
                 self.telemetry.announce("PADDYPILOT OWN LANE FOUND AGAIN AFTER DRIFT",
                                         "notice")
         now_pose = self._pose()
@@ -383,7 +381,7 @@ class Companion:
         fp = self.field_pass
         if fp.config.lanes < 2:
             return {}
-        return {"lane": f"{fp.lane + 1}/{fp.config.lanes}", "phase": fp.phase.value}
+        return {"lane": fp.lane_label, "phase": fp.phase.value}
 
     def _announce_phase(self) -> None:
         """Tell the ground station where a field pass is: lane and phase on change."""
@@ -393,16 +391,15 @@ class Companion:
             self._phase = now
             return
         self._phase = now
-        lanes = fp.config.lanes
         if fp.phase is Phase.DONE:
             self.telemetry.announce(f"PADDYPILOT FIELD DONE: {fp.lanes_completed} LANES",
                                     "notice")
         elif fp.phase in (Phase.HELD, Phase.ENDED):
             self.telemetry.announce(f"PADDYPILOT PASS {fp.phase.value.upper()} IN LANE "
-                                    f"{fp.lane + 1}/{lanes}: {(fp.reason or '').upper()}"[:50],
+                                    f"{fp.lane_label}: {(fp.reason or '').upper()}"[:50],
                                     "warning")
         else:
-            self.telemetry.announce(f"PADDYPILOT LANE {fp.lane + 1}/{lanes}: "
+            self.telemetry.announce(f"PADDYPILOT LANE {fp.lane_label}: "
                                     f"{fp.phase.value.upper()}")
 
     def _status_line(self) -> str:
@@ -413,7 +410,7 @@ class Companion:
         hdg = f"{est.heading_err_deg:+5.1f}deg" if est and est.heading_err_deg is not None \
             else "   --  "
         fp = self.field_pass
-        lane = f"lane {fp.lane + 1}/{fp.config.lanes} {fp.phase.value} " \
+        lane = f"lane {fp.lane_label} {fp.phase.value} " \
             if fp.config.lanes > 1 else ""
         line = (f"{self.gate.state.value:<10} {lane}rows {self.row_state.value:<9} xte {xte} "
                 f"hdg {hdg} frames {self.frames} cmds {c.commands} stops {c.stops}")

@@ -66,6 +66,14 @@ class Phase(Enum):
     HELD = "held"
     ENDED = "ended"  # the operator took over: the pass is over, lanes are theirs
 
+    @property
+    def code(self) -> int:
+        """Its index in the order above: what NAMED_VALUE_FLOAT ``phase`` sends."""
+        return _PHASE_CODES[self]
+
+
+_PHASE_CODES = {p: i for i, p in enumerate(Phase)}
+
 
 @dataclass(frozen=True)
 class CoverageConfig:
@@ -365,6 +373,11 @@ class FieldPass:
         return done + (self.phase is Phase.DONE)
 
     @property
+    def lane_label(self) -> str:
+        """The lane being worked, of all the pass's lanes: "2/4"."""
+        return f"{self.lane + 1}/{self.config.lanes}"
+
+    @property
     def last_lane(self) -> bool:
         return self.lane >= self.config.lanes - 1
 
@@ -420,6 +433,7 @@ class FieldPass:
         self._progress_i = 0
         self._travelled_m = 0.0
         self._last_xy = None
+        g.leave_lane()  # its line is the plan's now; the turn follows no lane
         self._set_phase(Phase.HEADLAND, t_s)
 
     def _set_phase(self, phase: Phase, t_s: float) -> None:

@@ -144,6 +144,7 @@ class Guidance:
         self.lane_committed = False  # the vehicle has made way along this lane
         self.lane_lost = False  # its lane is too many rows away to go back to
         self.lane_planned = False  # ``lane`` is a planned lane's predicted line
+        self.between_lanes = False  # a field pass left its lane and has not entered the next
         self.finished = False  # it came to the end of the rows
         self.crab_deg = 0.0  # heading minus course the command allows for
         self.current_across_m_s = 0.0  # the water's drift across the lane (to its right)
@@ -235,8 +236,8 @@ class Guidance:
         measurement, so the boat does not cross a row twice to get back; and the lane it
         commits to is the one it is in then (a tracked centre more than half a spacing
         away is the neighbour's)."""
-        if m is None:
-            return None
+        if m is None or self.between_lanes:
+            return m  # (between lanes there is no lane to lock to: rows are seen askew)
         if m.confidence < self.config.min_confidence:
             # The filter will not use it: nor may it move the lane, or lose it (SITL: a
             # zero-confidence glimpse of rows askew at a turn's end, two lanes off the
@@ -281,7 +282,8 @@ class Guidance:
             if abs(k) > self.config.max_restore_lanes:
                 self.lane_lost = True  # not back across that many rows: stop, and stay
                 return None
-            self.lane_restores += 1
+            if not self.lane_planned:  # (a planned lane's rows found is no drift undone)
+                self.lane_restores += 1
         else:
             self.lane_shifts += 1
         return replace(m, xte_m=m.xte_m - k * self.config.row_spacing_m)
@@ -300,7 +302,15 @@ class Guidance:
         self.lane_lost = False
         self.finished = False
         self.lane_planned = False
+        self.between_lanes = False
         self._rows_ends.clear()
+
+    def leave_lane(self) -> None:
+        """A field pass left its lane for the headland and the turn: no lane is followed,
+        none remembered, and no measurement locked to one (rows seen askew in the turn
+        would "restore" the finished lane a dozen times a turn) until ``enter_lane``."""
+        self.forget_lane()
+        self.between_lanes = True
 
     def enter_lane(self, line: LaneLine, current_across_m_s: float = 0.0) -> None:
         """Look for the rows of a planned lane whose centre is predicted at ``line`` (a
@@ -330,7 +340,8 @@ class Guidance:
         est = self.filter.step(t_s, m, pose)
         if est.accepted and pose is not None and m is not None and \
                 est.heading_err_deg is not None and est.xte_m is not None:
-            if self.config.lane_memory_s > 0 or self.lane_planned:
+            if (self.config.lane_memory_s > 0 or self.lane_planned) and \
+                    not self.between_lanes:
                 self.lane = LaneLine.from_estimate(pose, est.heading_err_deg, est.xte_m, t_s)
             self.lane_planned = False  # the lane's own rows are tracked now
             self._note_rows_end(t_s, pose, est.heading_err_deg, m.seen_ahead_m,

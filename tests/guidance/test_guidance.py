@@ -617,3 +617,25 @@ def test_entering_a_planned_lane_takes_the_rows_nearest_its_predicted_line():
     m = g.lock_lane(meas(xte=-0.04), 0.1, pose)
     assert m is not None and m.xte_m == pytest.approx(-0.04 + 0.30)
     assert not g.lane_lost
+
+
+def test_between_lanes_nothing_is_locked_restored_or_remembered():
+    """A field pass in the headland and the turn follows no lane: rows seen askew there
+    neither 'restore' the finished lane (on SITL a dozen times a turn, each told to the
+    ground station) nor become a lane memory; entering the next lane locks again."""
+    from paddypilot.guidance.pipeline import LaneLine
+
+    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
+    pose = VehiclePose(0.0, 0.0, 0.0, 0.5, 0.0)
+    g.lane = LaneLine(0.0, 0.0, 0.0, 0.0)  # the finished lane's centre under the boat
+    g.lane_committed = True
+    g.leave_lane()
+    askew = meas(xte=0.3)  # a lane off the finished one's line
+    assert g.lock_lane(askew, 0.1, pose) is askew
+    g.step(0.2, askew, pose)
+    assert g.lane is None and g.lane_restores == 0 and not g.lane_lost
+    g.enter_lane(LaneLine(0.0, 0.0, 0.0, 0.3))
+    assert not g.between_lanes
+    m = g.lock_lane(meas(xte=0.3), 0.4, pose)  # the neighbour of the planned lane
+    assert m is not None and m.xte_m == pytest.approx(0.0)
+    assert g.lane_restores == 0  # finding a planned lane's rows is no drift undone
