@@ -113,7 +113,13 @@ def _grey_otsu(img: np.ndarray) -> None:
 def time_set(frames: list[np.ndarray], repeats: int = 3,
              config: DetectorConfig | None = None) -> dict[str, float]:
     """Detect time of a set (median, p95, p99, max; ms) and of the grey+Otsu pass on the
-    same frames, interleaved frame by frame so that both meet the same machine load."""
+    same frames, interleaved frame by frame so that both meet the same machine load.
+
+    The tail is given twice: over every run (``ratio_p99_over_median``,
+    ``ratio_max_over_median``: what the machine did, its other processes included) and
+    over each frame's best of ``repeats`` runs (``ratio_frame_p99_over_median``,
+    ``ratio_frame_max_over_median``: what the frame costs the detector, the slow frames
+    of the data, with a busy machine's pauses taken out as ``timeit`` does)."""
     det = CropRowDetector(config or DetectorConfig())
     detect, base = [], []
     for img in frames:
@@ -123,7 +129,9 @@ def time_set(frames: list[np.ndarray], repeats: int = 3,
             detect += _time(lambda img=img: det.detect(img), 1)
             base += _time(lambda img=img: _grey_otsu(img), 1)
     d = np.asarray(detect)
+    per_frame = d.reshape(len(frames), repeats).min(axis=1)
     median = float(np.median(d))
+    frame_median = float(np.median(per_frame))
     base_ms = float(np.median(base))
     return {"frames": len(frames), "detect_median_ms": median,
             "detect_p95_ms": float(np.percentile(d, 95)),
@@ -131,7 +139,9 @@ def time_set(frames: list[np.ndarray], repeats: int = 3,
             "grey_otsu_median_ms": base_ms,
             "ratio_detect_over_grey_otsu": median / base_ms,
             "ratio_p99_over_median": float(np.percentile(d, 99)) / median,
-            "ratio_max_over_median": float(d.max()) / median}
+            "ratio_max_over_median": float(d.max()) / median,
+            "ratio_frame_p99_over_median": float(np.percentile(per_frame, 99)) / frame_median,
+            "ratio_frame_max_over_median": float(per_frame.max()) / frame_median}
 
 
 def time_sequence(frames: list[np.ndarray], repeats: int = 3,
@@ -171,7 +181,7 @@ def run_suite(n_frames: int = 20, repeats: int = 3,
     for root in datasets:
         frames = [img for path, _ in dataset_items(root)
                   if (img := cv2.imread(str(path), cv2.IMREAD_COLOR)) is not None]
-        sets[str(root)] = time_set(frames, 1)
+        sets[str(root)] = time_set(frames, repeats)
     small = [img for img, _ in synth_frames(n_frames, "moderate", seed=2024, width_px=320,
                                             height_px=240)]
     # The same poses at 640x480 are the moderate set, timed again beside the small one.
@@ -269,12 +279,15 @@ def loop_latency(frames: list[np.ndarray], n_commands: int = 100, fps: float = 1
 
 def format_suite(r: dict[str, object]) -> str:
     lines = [f"detect against one grey+Otsu pass on the same frames, {r['threads']} thread(s)",
+             "  (tail: p99 and max over the median, of every run / of each frame's best run)",
              f"  {'set':<36} {'frames':>6} {'detect ms':>9} {'grey+otsu':>9} {'ratio':>6} "
-             f"{'p99/med':>7} {'max/med':>7}"]
+             f"{'p99/med':>13} {'max/med':>13}"]
     for name, v in r["sets"].items():  # type: ignore[union-attr]
+        p99 = f"{v['ratio_p99_over_median']:5.2f}x/{v['ratio_frame_p99_over_median']:4.2f}x"
+        top = f"{v['ratio_max_over_median']:5.2f}x/{v['ratio_frame_max_over_median']:4.2f}x"
         lines.append(f"  {name[-36:]:<36} {v['frames']:>6} {v['detect_median_ms']:9.2f} "
                      f"{v['grey_otsu_median_ms']:9.3f} {v['ratio_detect_over_grey_otsu']:5.1f}x"
-                     f" {v['ratio_p99_over_median']:6.2f}x {v['ratio_max_over_median']:6.2f}x")
+                     f" {p99} {top}")
     lines.append(f"  320x240 over 640x480 (moderate): {r['ratio_320x240_over_640x480']:.2f}x "
                  f"({r['detect_320x240_median_ms']:.2f} / {r['detect_640x480_median_ms']:.2f}"
                  " ms)")
