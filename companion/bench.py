@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from paddypilot.companion.sources import Frame, FrameSource
 from paddypilot.sim.dataset import drive_frames, synth_frames
 from paddypilot.vision import CropRowDetector, DetectorConfig
 from paddypilot.vision.indices import exg
@@ -196,36 +197,23 @@ def run_suite(n_frames: int = 20, repeats: int = 3,
             "loop": loop_latency(sequence, n_commands=min(100, 10 * n_frames))}
 
 
-class _ExposedFrames:
+class _ExposedFrames(FrameSource):
     """Frames handed to the loop as a camera would: each counts as exposed the moment it
     is read (age 0), at ``fps``, round and round."""
 
-    camera = None
-
     def __init__(self, frames: list[np.ndarray], fps: float) -> None:
-        from collections import Counter
-
+        super().__init__()
         self.frames, self.period_s = frames, 1.0 / fps
-        self.stats: Counter[str] = Counter()
-        self.exhausted = False
         self._next = time.perf_counter()
-        self._seq = 0
 
-    def read(self, timeout_s: float = 0.0):  # type: ignore[no-untyped-def]
-        from paddypilot.companion.sources import Frame
-
+    def read(self, timeout_s: float = 0.0) -> Frame | None:
         now = time.perf_counter()
         if now < self._next:
             time.sleep(min(timeout_s, self._next - now))
             if time.perf_counter() < self._next:
                 return None
         self._next += self.period_s
-        self._seq += 1
-        img = self.frames[self._seq % len(self.frames)]
-        return Frame(img, time.monotonic(), self._seq, "bench")
-
-    def close(self) -> None:
-        pass
+        return self._frame(self.frames[self._seq % len(self.frames)], "bench")
 
 
 def loop_latency(frames: list[np.ndarray], n_commands: int = 100, fps: float = 10.0,
@@ -250,7 +238,7 @@ def loop_latency(frames: list[np.ndarray], n_commands: int = 100, fps: float = 1
     try:
         link_cfg = LinkConfig(connection=f"udpout:127.0.0.1:{port}")
         h, w = frames[0].shape[:2]
-        comp = Companion(RunConfig(link=link_cfg), _ExposedFrames(frames, fps),  # type: ignore[arg-type]
+        comp = Companion(RunConfig(link=link_cfg), _ExposedFrames(frames, fps),
                          MavLink(link_cfg), synthetic_camera(w, h))
         detect_ms: list[float] = []
         seen = 0
