@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from enum import Enum
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -268,8 +269,9 @@ class TurnPlan:
     def length_m(self) -> float:
         return float(self.arc_m[-1])
 
-    @property
+    @cached_property
     def arc_m(self) -> np.ndarray:
+        """Distance along the path at each of its points, m (computed once)."""
         d = np.hypot(*np.diff(self.points, axis=0).T)
         return np.concatenate(([0.0], np.cumsum(d)))
 
@@ -362,7 +364,6 @@ class FieldPass:
         self._travelled_m = 0.0
         self._last_xy: tuple[float, float] | None = None
         self._tracked_frames = 0
-        self._arc: np.ndarray | None = None
         self._seen: list[tuple[float, float, float]] = []  # (t, N, E) of the lane centre
         self._current_m_s = 0.0
         self._jumps = guidance.position_jumps
@@ -429,7 +430,6 @@ class FieldPass:
         x0, _ = self.frame.to_lane(pose.north_m, pose.east_m)
         self.plan = plan_turn(step, side, c.turn_radius_m, c.headland_m, c.entry_search_m,
                               start_x_m=min(x0, 0.0))
-        self._arc = self.plan.arc_m
         self._progress_i = 0
         self._travelled_m = 0.0
         self._last_xy = None
@@ -454,7 +454,7 @@ class FieldPass:
     def _follow_path(self, t_s: float, pose: VehiclePose | None, out: GuidanceOutput
                      ) -> GuidanceOutput:
         c, plan, frame = self.config, self.plan, self.frame
-        assert plan is not None and frame is not None and self._arc is not None
+        assert plan is not None and frame is not None
         if pose is None:
             self._held("position stale in the turn", t_s)
             return self._hold(out, self.reason or "")
@@ -464,7 +464,7 @@ class FieldPass:
         self._last_xy = (x, y)
         # Progress along the path: the nearest point ahead of the last one (a window, so
         # that the bulb's crossing of itself is never taken for a jump ahead).
-        pts, arc = plan.points, self._arc
+        pts, arc = plan.points, plan.arc_m
         i0 = self._progress_i
         window = np.flatnonzero((arc >= arc[i0]) & (arc <= arc[i0] + 2.0 * c.lookahead_m))
         d = np.hypot(pts[window, 0] - x, pts[window, 1] - y)
