@@ -42,7 +42,14 @@ from paddypilot.vision.pencil import (
     pencil_clusters,
     pencil_row_lines,
 )
-from paddypilot.vision.rows import CentreLine, RowLine, central_line, fit_row, infer_missing_rows
+from paddypilot.vision.rows import (
+    CentreLine,
+    RowLine,
+    central_line,
+    fit_row,
+    infer_missing_rows,
+    infer_outer_row,
+)
 from paddypilot.vision.threshold import OtsuResult, histogram, otsu2, otsu3
 from paddypilot.vision.vanishing import consistent_rows
 
@@ -315,7 +322,8 @@ class CropRowDetector:
                 spacing = row_spacing_model(hc, w_img, vanishing_point=vp)
                 chains, rows, vp = self._rows(hc, spacing, h_img, vp)
         lap("clustering")
-        candidates = infer_missing_rows(rows) if cfg.infer_missing_rows else rows
+        candidates = infer_outer_row(infer_missing_rows(rows), w_img) \
+            if cfg.infer_missing_rows else rows
         guidance = central_line(np.array([r.x_top for r in candidates]),
                                 np.array([r.x_bottom for r in candidates]), w_img, h_img,
                                 cfg.guidance_max_gap_ratio)

@@ -156,6 +156,33 @@ def infer_missing_rows(rows: list[RowLine], ratio_range: tuple[float, float] = (
     return out
 
 
+def infer_outer_row(rows: list[RowLine], width_px: int) -> list[RowLine]:
+    """Rows sorted by ``x_bottom``, with one row inferred beyond the outermost where the
+    bottom-centre pixel lies in the lane just outside them.
+
+    Sparse young plants leave a lane row undetected: the camera sits in a lane whose
+    near row is missing and every detected row lies to one side. Rows are equally
+    spaced (see :func:`infer_missing_rows`), so the missed row is the outermost row
+    moved by the gap to its neighbour, at the bottom and at the top alike; it is
+    inferred when the bottom centre falls within that gap. Marked ``inferred``, for the
+    lane finding only (guidance checks the lane's spacing on the water)."""
+    if len(rows) < 2:
+        return list(rows)
+    centre = (width_px - 1) / 2.0
+    out = list(rows)
+    for outer, inner, side in ((rows[0], rows[1], -1), (rows[-1], rows[-2], 1)):
+        gap_bottom = outer.x_bottom - inner.x_bottom  # signed, away from the others
+        beyond = (centre - outer.x_bottom) * side
+        if 0.0 < beyond < abs(gap_bottom):
+            weaker = outer if outer.points <= inner.points else inner
+            row = RowLine(2 * outer.x_top - inner.x_top, outer.x_bottom + gap_bottom,
+                          outer.height_px, weaker.points, weaker.residual_px,
+                          max(outer.y_min_px, inner.y_min_px),
+                          min(outer.y_max_px, inner.y_max_px), inferred=True)
+            out = [row, *out] if side < 0 else [*out, row]
+    return out
+
+
 def _gap_ratios(gaps: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
     """Each gap over the median of the other gaps; ``fallback`` where that median is 0
     (rows meeting at the top border), else a huge ratio."""

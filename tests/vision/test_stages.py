@@ -321,3 +321,27 @@ def test_missed_row_is_inferred_for_the_lane_only():
     assert inferred[0].x_bottom == 320 and inferred[0].x_top == 300
     # An irregular gap (1.3x) infers nothing.
     assert len(infer_missing_rows([row(0, 0), row(100, 100), row(230, 230), row(330, 330)])) == 4
+
+
+def test_the_missed_near_row_of_the_lane_the_camera_is_in_is_inferred():
+    # Sparse young plants (crdld-train): the two rows found lie right of the bottom
+    # centre (319.5 of 640); the lane's left row, one gap further left, was missed.
+    from paddypilot.vision.rows import RowLine, central_line, infer_outer_row
+
+    def row(xt, xb, pts=10):
+        return RowLine(xt, xb, 480, pts, 2.0, 50.0, 479.0)
+
+    rows = [row(330, 400, 12), row(360, 620, 7)]
+    out = infer_outer_row(rows, 640)
+    assert [r.inferred for r in out] == [True, False, False]
+    assert (out[0].x_top, out[0].x_bottom) == (300, 180) and out[0].points == 7
+    g = central_line(np.array([r.x_top for r in out]), np.array([r.x_bottom for r in out]),
+                     640, 480)
+    assert g is not None and g.x_bottom == pytest.approx(290.0)
+    # Mirrored on the right; nothing where the centre lies between the rows, or more
+    # than a gap beyond them (the lane there is not bounded by one missed row).
+    right = infer_outer_row([row(300, 40), row(310, 240)], 640)
+    assert right[-1].inferred and right[-1].x_bottom == 440
+    assert not any(r.inferred for r in infer_outer_row([row(300, 200), row(340, 420)], 640))
+    assert not any(r.inferred for r in infer_outer_row([row(330, 500), row(360, 620)], 640))
+    assert infer_outer_row([row(330, 400)], 640) == [row(330, 400)]
