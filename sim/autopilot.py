@@ -376,17 +376,19 @@ class SimAutopilot:
         now = self.clock.now()
         speed, heading, rate = self._targets(now)
         s = self.boat.s
+        # What Rover's controllers see of the speed: over ground along the heading.
+        forward = self.boat.forward_speed_m_s
         if heading is not None:
             steering = self.control.steering_for_heading(heading, s.yaw_rad, s.yaw_rate_rad_s,
-                                                         s.speed_m_s, dt)
+                                                         forward, dt)
         else:
             steering = self.control.steering_for_rate(rate or 0.0, s.yaw_rate_rad_s,
-                                                      s.speed_m_s, dt)
+                                                      forward, dt)
         if speed is None:
             self.control.reset()
             throttle = 0.0
         else:
-            throttle = self.control.throttle_for_speed(speed, s.speed_m_s, dt)
+            throttle = self.control.throttle_for_speed(speed, forward, dt)
         self.boat.step(dt, steering, throttle)
         self._send_streams(self.clock.now())
 

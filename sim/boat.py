@@ -165,6 +165,16 @@ class Boat:
         return s.speed_m_s * np.array([math.cos(s.yaw_rad), math.sin(s.yaw_rad)]) + \
             self.env.current_ne
 
+    @property
+    def forward_speed_m_s(self) -> float:
+        """Velocity over ground along the hull, m/s: the speed Rover's controllers
+        regulate (``AR_AttitudeControl::get_forward_speed``, the EKF's velocity along
+        the heading), not the speed through the water. In a current across the boat's
+        course the two differ: crabbed into it, the hull must go faster through the
+        water to make the same speed along its heading."""
+        s = self.s
+        return float(self.velocity_ne @ np.array([math.cos(s.yaw_rad), math.sin(s.yaw_rad)]))
+
     def step(self, dt: float, steering: float, throttle: float) -> None:
         """Advance ``dt`` seconds at this steering and throttle (both in [-1, 1])."""
         h, s, env = self.hull, self.s, self.env
