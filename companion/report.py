@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from paddypilot.companion.telemetry_log import read_log
+from paddypilot.guidance.pipeline import PATH_PHASES
 
 STATE_COLOURS = {"tracking": "#d8f0d8", "coasting": "#fff2c0", "lost": "#f6d0d0",
                  "searching": "#e8e8e8"}
@@ -101,9 +102,8 @@ def _lanes_and_turns(frames: list[dict[str, Any]], t0: float
         if phase == "headland" and was != "headland":
             turns.append({"from_lane": lane + 1, "started_s": t, "ended_s": None,
                           "outcome": None})
-        elif turns and turns[-1]["outcome"] is None and was in ("headland", "turning",
-                                                                 "entering") \
-                and phase not in ("headland", "turning", "entering"):
+        elif turns and turns[-1]["outcome"] is None and was in PATH_PHASES \
+                and phase not in PATH_PHASES:
             turns[-1] |= {"ended_s": t, "outcome": "entered lane " + str(lane + 1)
                           if phase == "following" else phase}
     figures = [{"lane": k + 1, "frames": len(v),
@@ -208,8 +208,8 @@ def _trajectory(ax, frames: list[dict[str, Any]]) -> None:  # type: ignore[no-un
     for f in frames:
         if not f.get("pose"):
             continue
-        key = (f.get("lane", 0), "lane" if f.get("phase", "following") in
-               ("following", "done", "ended", "held") else "turn")
+        key = (f.get("lane", 0),
+               "turn" if f.get("phase", "following") in PATH_PHASES else "lane")
         point = (f["pose"]["east_m"], f["pose"]["north_m"])
         if not pieces or (pieces[-1][0], pieces[-1][1]) != key:
             if pieces:

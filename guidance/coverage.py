@@ -34,14 +34,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from enum import Enum
 from functools import cached_property
 from typing import Literal
 
 import numpy as np
 
 from paddypilot.guidance.control import SteeringCommand
-from paddypilot.guidance.pipeline import Guidance, GuidanceOutput, LaneLine
+from paddypilot.guidance.pipeline import Guidance, GuidanceOutput, LaneLine, Phase
 from paddypilot.guidance.tracker import VehiclePose
 
 #: Points of a planned path per metre.
@@ -55,25 +54,6 @@ LINE_FIT_MIN_M = 2.0
 COURSE_MIN_SPEED_M_S = 0.2
 
 
-class Phase(Enum):
-    """Where a field pass is; NAMED_VALUE_FLOAT ``phase`` sends its index in this order
-    (0 following, 1 headland, 2 turning, 3 entering, 4 done, 5 held, 6 ended)."""
-
-    FOLLOWING = "following"
-    HEADLAND = "headland"
-    TURNING = "turning"
-    ENTERING = "entering"
-    DONE = "done"
-    HELD = "held"
-    ENDED = "ended"  # the operator took over: the pass is over, lanes are theirs
-
-    @property
-    def code(self) -> int:
-        """Its index in the order above: what NAMED_VALUE_FLOAT ``phase`` sends."""
-        return _PHASE_CODES[self]
-
-
-_PHASE_CODES = {p: i for i, p in enumerate(Phase)}
 
 
 @dataclass(frozen=True)

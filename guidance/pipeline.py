@@ -20,6 +20,7 @@ import math
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from enum import Enum
 from typing import NamedTuple
 
 from paddypilot.guidance.camera import CameraModel
@@ -97,6 +98,28 @@ class LaneLine:
             (self.east_m - pose.east_m) * math.cos(r)
 
 
+class Phase(Enum):
+    """Where a field pass is (``guidance.coverage``); NAMED_VALUE_FLOAT ``phase`` sends
+    its index in this order (0 following, 1 headland, 2 turning, 3 entering, 4 done,
+    5 held, 6 ended)."""
+
+    FOLLOWING = "following"
+    HEADLAND = "headland"
+    TURNING = "turning"
+    ENTERING = "entering"
+    DONE = "done"
+    HELD = "held"
+    ENDED = "ended"  # the operator took over: the pass is over, lanes are theirs
+
+    @property
+    def code(self) -> int:
+        """Its index in the order above: what NAMED_VALUE_FLOAT ``phase`` sends."""
+        return _PHASE_CODES[self]
+
+
+_PHASE_CODES = {p: i for i, p in enumerate(Phase)}
+
+
 @dataclass(frozen=True)
 class GuidanceOutput:
     """``rows_left_m``: how far the lane's rows were seen to go on ahead of the control
@@ -111,7 +134,7 @@ class GuidanceOutput:
     rows_left_m: float | None = None
     crab_deg: float = 0.0
     halted: str | None = None
-    phase: str = "following"
+    phase: str = Phase.FOLLOWING.value
 
     @property
     def end_of_rows(self) -> bool:
@@ -126,7 +149,7 @@ class GuidanceOutput:
 
 #: ``GuidanceOutput.phase`` of a field pass steering along its path (see
 #: ``guidance.coverage``), not along the rows.
-PATH_PHASES = frozenset({"headland", "turning", "entering"})
+PATH_PHASES = frozenset(p.value for p in (Phase.HEADLAND, Phase.TURNING, Phase.ENTERING))
 
 
 class Guidance:
