@@ -141,6 +141,7 @@ def time_set(frames: list[np.ndarray], repeats: int = 3,
             "ratio_detect_over_grey_otsu": median / base_ms,
             "ratio_p99_over_median": float(np.percentile(d, 99)) / median,
             "ratio_max_over_median": float(d.max()) / median,
+            "frame_best_median_ms": frame_median, "frame_best_max_ms": float(per_frame.max()),
             "ratio_frame_p99_over_median": float(np.percentile(per_frame, 99)) / frame_median,
             "ratio_frame_max_over_median": float(per_frame.max()) / frame_median}
 

@@ -355,15 +355,15 @@ class Companion:
         self.last_output = out
         self._announce_phase()
         new = out.estimate.state
-        if new is not self.row_state:
-            old, self.row_state = self.row_state, new
-            if out.phase in PATH_PHASES:
-                pass  # in a turn the rows are out of sight, or askew, by design: the
-                # phase is what the ground station is told
-            elif new is RowState.TRACKING and old in (RowState.SEARCHING, RowState.LOST):
+        # In a turn the rows are out of sight, or askew, by design: the phase is what
+        # the ground station is told, not the rows' state.
+        if new is not self.row_state and out.phase not in PATH_PHASES:
+            old = self.row_state
+            if new is RowState.TRACKING and old in (RowState.SEARCHING, RowState.LOST):
                 self.telemetry.announce("PADDYPILOT ROWS ACQUIRED")
             elif new is RowState.LOST and out.halted is None:  # (a halt says why itself)
                 self.telemetry.announce("PADDYPILOT ROWS LOST: STOPPING", "warning")
+        self.row_state = new
         if self.acquired_at_s is None and self.gate.state is LinkState.COMMANDING and \
                 new is RowState.TRACKING and self.guidance.lane_committed:
             self.acquired_at_s = self.clock.now()  # tracking, under way along a lane

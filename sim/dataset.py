@@ -118,22 +118,27 @@ class RenderFrame:
 
 def drive_frames(level: str, n: int, seed: int, width_px: int = 640, height_px: int = 480,
                  turn_at: int | None = None, turn_deg: float = 0.0,
-                 camera: SynthCamera | None = None) -> Iterator[tuple[np.ndarray, FrameTruth]]:
-    """``n`` consecutive frames of a camera driven down one lane of one field at 0.8 m/s
-    and 10 fps, swaying +-3 deg and +-3 cm, that turns ``turn_deg`` at once at frame
-    ``turn_at``: a sequence, for what depends on the frame before (the tracked
-    vanishing point), with each frame's truth."""
+                 camera: SynthCamera | None = None, speed_m_s: float = 0.8,
+                 fps: float = 10.0, sway_m: float = 0.03, sway_deg: float = 3.0
+                 ) -> Iterator[tuple[np.ndarray, FrameTruth]]:
+    """``n`` consecutive frames of a camera driven down the middle lane of one field at
+    ``speed_m_s`` and ``fps``, swaying +-``sway_m`` and +-``sway_deg``, that turns
+    ``turn_deg`` at once at frame ``turn_at``: a sequence, for what depends on the frame
+    before (the tracked vanishing point), with each frame's truth."""
+    step_m = speed_m_s / fps
+    rows_beyond_m = 10.0  # past the last frame's pose: farther than the camera sees
     layout = FieldLayout(row_spacing_m=0.3, hill_spacing_m=0.15, plant_height_m=0.18,
-                         n_rows=13, row_length_m=10.0 + 0.08 * n, headland_m=1.0,
+                         n_rows=13, row_length_m=rows_beyond_m + step_m * n, headland_m=1.0,
                          side_margin_m=1.0)
     fld = generate_field(layout, appearance_for(level), seed)
     cam = (camera or SynthCamera()).model(width_px, height_px)
     rng = np.random.default_rng(seed)
+    lane = layout.n_rows // 2
     for i in range(n):
         turned = turn_at is not None and i >= turn_at
-        pose = FieldPose(x_m=0.5 + 0.08 * i,
-                         y_m=layout.lane_centre_y_m(6) + 0.03 * np.sin(i / 5),
-                         yaw_deg=3.0 * np.sin(i / 6) + (turn_deg if turned else 0.0))
+        pose = FieldPose(x_m=0.5 + step_m * i,
+                         y_m=layout.lane_centre_y_m(lane) + sway_m * np.sin(i / 5),
+                         yaw_deg=sway_deg * np.sin(i / 6) + (turn_deg if turned else 0.0))
         yield render_frame(fld, cam, pose, rng), frame_truth(fld, cam, pose)
 
 

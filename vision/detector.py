@@ -307,14 +307,12 @@ class CropRowDetector:
             age = previous.vp_search_age + 1 if previous is not None else 0
             near = previous.vanishing_point if previous is not None and \
                 age < cfg.vp_full_search_frames else None
-            chains, rows, spacing, found = self._pencil_rows(hc, w_img, h_img, near)
-            if found is not None and found[1] and previous is not None and \
-                    len(rows) < len(previous.rows) - 1:
+            chains, rows, spacing, vp, tracked = self._pencil_rows(hc, w_img, h_img, near)
+            if tracked and previous is not None and \
+                    len(rows) < max(2, len(previous.rows) - 1):
                 # Rows lost at the tracked VP: a peak near the last one, not this frame's.
-                chains, rows, spacing, found = self._pencil_rows(hc, w_img, h_img)
-            if found is not None:
-                vp, tracked = found
-                vp_age = age if tracked else 0
+                chains, rows, spacing, vp, tracked = self._pencil_rows(hc, w_img, h_img)
+            vp_age = age if tracked else 0
         else:
             spacing = row_spacing_model(hc, w_img)
             chains, rows, vp = self._rows(hc, spacing, h_img, None)
@@ -339,31 +337,29 @@ class CropRowDetector:
     def _pencil_rows(self, hc: StripClusters, w_img: int, h_img: int,
                      near: np.ndarray | None = None
                      ) -> tuple[list[RowCluster], list[RowLine], SpacingModel,
-                                tuple[np.ndarray, bool] | None]:
+                                np.ndarray | None, bool]:
         """Rows of the pencil through the vanishing point the points vote for, searched
-        first ``near`` a given one; and the fitted VP (homogeneous) with whether the
-        search near ``near`` was kept (None without a pencil)."""
+        first ``near`` a given one; the fitted VP (homogeneous; None without a pencil),
+        and whether the search near ``near`` was kept."""
         cfg = self.config
         pencil = find_vanishing_point(hc.x, hc.y, w_img, near=near)
         if pencil is None:
-            return [], [], row_spacing_model(hc, w_img), None
+            return [], [], row_spacing_model(hc, w_img), None, False
         chains, spacing_ref = pencil_clusters(hc, pencil, w_img, cfg.pencil_min_strips,
                                               cfg.pencil_window_frac,
                                               cfg.pencil_separation_frac)
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
         if len(chains) < 2:
-            if pencil.tracked:  # the rows may have moved on: search in full
-                return self._pencil_rows(hc, w_img, h_img)
             # One line does not make a pencil: the VP it was found with is unconstrained,
             # and a chance alignment of two weed patches looks just like it.
-            return [], [], spacing, None
+            return [], [], spacing, None, pencil.tracked
         tracked = pencil.tracked
         pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref, cfg.outlier_frac)
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
         rows = pencil_row_lines(pencil, crossings, chains, h_img)
         fitted = sorted(zip(rows, chains, strict=True), key=lambda rc: rc[0].x_bottom)
         return ([c for _, c in fitted], [r for r, _ in fitted], spacing,
-                (pencil.homogeneous, tracked))
+                pencil.homogeneous, tracked)
 
     def _rows(self, hc: StripClusters, spacing: SpacingModel, h_img: int,
               vp: np.ndarray | None) -> tuple[list[RowCluster], list[RowLine], np.ndarray | None]:

@@ -208,10 +208,16 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
         i, j = np.unravel_index(int(np.argmax(score)), score.shape)
         return int(i), int(j)
 
-    def refine(d_axis: np.ndarray, t_axis: np.ndarray, rounds: int) -> tuple[float, float]:
-        """The best of ``rounds`` grids, each 7 x 7 at half the step about the last best."""
+    def refine(d_axis: np.ndarray, t_axis: np.ndarray, rounds: int, inside: bool = False
+               ) -> tuple[float, float] | None:
+        """The best of ``rounds`` grids, each 7 x 7 at half the step about the last best;
+        ``inside``: None if the first grid's best lies on an edge of it that is not the
+        search domain's (the peak may lie beyond the grid)."""
         for r in range(rounds):
             i, j = best_of(d_axis, t_axis)
+            if inside and r == 0 and (j in (0, len(t_axis) - 1) or (
+                    i in (0, len(d_axis) - 1) and 0.0 < float(d_axis[i]) < d_max)):
+                return None
             best_d, best_t = float(d_axis[i]), float(t_axis[j])
             if r < rounds - 1:
                 d_axis, t_axis = _around(best_d, best_t, _step(d_axis), _step(t_axis), d_max)
@@ -219,23 +225,17 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
 
     coarse_d = np.linspace(0.0, d_max, grid[0], dtype=np.float32)
     coarse_t = np.linspace(-max_tan, max_tan, grid[1], dtype=np.float32)
-    if near is not None and refinements > 0:
-        start = _at_reference(near, x_ref, y_ref)
-        if start is not None and 0.0 <= start[0] <= d_max and abs(start[1]) <= max_tan:
-            d_axis, t_axis = _around(*start, _step(coarse_d), _step(coarse_t), d_max)
-            i, j = best_of(d_axis, t_axis)
-            # An edge of the grid that is not the edge of the search domain: the peak
-            # may lie beyond it.
-            edge_d = i in (0, len(d_axis) - 1) and 0.0 < float(d_axis[i]) < d_max
-            edge_t = j in (0, len(t_axis) - 1)
-            if not (edge_d or edge_t):
-                if refinements == 1:
-                    return Pencil(x_ref, y_ref, float(d_axis[i]), float(t_axis[j]), True)
-                d, t = refine(*_around(float(d_axis[i]), float(t_axis[j]), _step(d_axis),
-                                       _step(t_axis), d_max), refinements - 1)
-                return Pencil(x_ref, y_ref, d, t, tracked=True)
-    d, t = refine(coarse_d, coarse_t, refinements + 1)
-    return Pencil(x_ref, y_ref, d, t)
+    start = _at_reference(near, x_ref, y_ref) if near is not None and refinements > 0 \
+        else None
+    if start is not None and 0.0 <= start[0] <= d_max and abs(start[1]) <= max_tan:
+        # The first refinement's grid about the last VP stands in for the coarse search.
+        found = refine(*_around(*start, _step(coarse_d), _step(coarse_t), d_max),
+                       refinements, inside=True)
+        if found is not None:
+            return Pencil(x_ref, y_ref, *found, tracked=True)
+    full = refine(coarse_d, coarse_t, refinements + 1)
+    assert full is not None  # (only a search that must stay inside its grid gives None)
+    return Pencil(x_ref, y_ref, *full)
 
 
 def _step(axis: np.ndarray) -> float:

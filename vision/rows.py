@@ -147,13 +147,18 @@ def infer_missing_rows(rows: list[RowLine], ratio_range: tuple[float, float] = (
     for i in range(len(rows) - 1):
         a, b = rows[i], rows[i + 1]
         if missed[i]:
-            weaker = a if a.points <= b.points else b
-            out.append(RowLine((a.x_top + b.x_top) / 2, (a.x_bottom + b.x_bottom) / 2,
-                               a.height_px, weaker.points, weaker.residual_px,
-                               max(a.y_min_px, b.y_min_px), min(a.y_max_px, b.y_max_px),
-                               inferred=True))
+            out.append(_inferred_row(a, b, (a.x_top + b.x_top) / 2,
+                                     (a.x_bottom + b.x_bottom) / 2))
         out.append(b)
     return out
+
+
+def _inferred_row(a: RowLine, b: RowLine, x_top: float, x_bottom: float) -> RowLine:
+    """A row inferred from its detected neighbours ``a`` and ``b``: the weaker one's
+    support and residual, over the image rows both were seen in."""
+    weaker = a if a.points <= b.points else b
+    return RowLine(x_top, x_bottom, a.height_px, weaker.points, weaker.residual_px,
+                   max(a.y_min_px, b.y_min_px), min(a.y_max_px, b.y_max_px), inferred=True)
 
 
 def infer_outer_row(rows: list[RowLine], width_px: int) -> list[RowLine]:
@@ -174,11 +179,8 @@ def infer_outer_row(rows: list[RowLine], width_px: int) -> list[RowLine]:
         gap_bottom = outer.x_bottom - inner.x_bottom  # signed, away from the others
         beyond = (centre - outer.x_bottom) * side
         if 0.0 < beyond < abs(gap_bottom):
-            weaker = outer if outer.points <= inner.points else inner
-            row = RowLine(2 * outer.x_top - inner.x_top, outer.x_bottom + gap_bottom,
-                          outer.height_px, weaker.points, weaker.residual_px,
-                          max(outer.y_min_px, inner.y_min_px),
-                          min(outer.y_max_px, inner.y_max_px), inferred=True)
+            row = _inferred_row(outer, inner, 2 * outer.x_top - inner.x_top,
+                                outer.x_bottom + gap_bottom)
             out = [row, *out] if side < 0 else [*out, row]
     return out
 

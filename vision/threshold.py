@@ -130,16 +130,6 @@ def otsu3(hist: np.ndarray) -> OtsuResult:
     k_min to the highest k_max only, an (n x n) evaluation with n = k_max - k_min + 1
     instead of L x L. Vectorised: sigma_B^2(k1, k2) = A(k1) + M(k1, k2) + C(k2) - m_G^2
     with A = mu0^2/P0, C = mu2^2/P2 and M the middle class term (Eq. 19).
-
-    The grid is screened in float32 and only the pairs within a bound of its maximum
-    are scored in float64, exactly as a float64 grid would score them, so the result
-    (ties and their average included) is the float64 search's. The bound: with every
-    occupied level at least 2^-20 of the pixels, the float32 P1 and mu1 of Eq. 5 and 11
-    are off by at most 1.8e-7 and 4.6e-5, so M = mu1^2 / P1 = mu1 m1 is off by at most
-    m1^2 dP1 + 2 m1 dmu1 <= 0.035 (m1 <= 255), A, C and the sums by 0.02 more: 0.06
-    grey levels squared, and candidates within 1.5e-5 (L - 1)^2 = 0.98 of the float32
-    maximum include every true maximum. Rarer levels (a few pixels of a huge image)
-    take the float64 grid.
     """
     cum_p, cum_mu, m_g, var_g = _moments(hist)
     occupied = np.flatnonzero(hist)
@@ -152,69 +142,19 @@ def otsu3(hist: np.ndarray) -> OtsuResult:
     ks = np.arange(k_min, k_max)  # candidate k (a class must keep level k_max above it)
     p_k, mu_k = cum_p[ks], cum_mu[ks]
     n = len(ks)
-    a = _mean_sq(mu_k, p_k)  # class 0 = [0, k1]
-    c = _mean_sq(m_g - mu_k, 1.0 - p_k)  # class 2 = (k2, L-1]
-    p = hist / hist.sum()
-    if float(p[p > 0].min()) >= _SCREEN_MIN_PROB:
-        ties = _screened_maxima(p_k, mu_k, a, c, (len(hist) - 1) ** 2)
-    else:  # a class of a few pixels of a huge image: float32 cannot tell it from none
-        ties = _maxima(_sigma_grid(p_k, mu_k, a, c, np.float64))
-    best = float(_sigma_pairs(p_k, mu_k, a, c, *np.divmod(ties[:1], n))[0])
-    i1, i2 = np.divmod(ties, n)
-    return _result(hist, (int(ks[_tie_mean(i1)]), int(ks[_tie_mean(i2)])),
-                   best - m_g * m_g, var_g)
-
-
-#: The float32 screen of :func:`otsu3` is used when every occupied level holds at least
-#: this share of the pixels (a pixel of a 1 Mpx image): then sigma is known in float32
-#: to 0.06 grey levels squared (Notes of :func:`otsu3`).
-_SCREEN_MIN_PROB = 2.0**-20
-#: Candidates within this many (L - 1)^2 of the float32 maximum are scored in float64;
-#: 15x the worst float32 error, so no true maximum is screened out.
-_SCREEN_TOLERANCE = 1.5e-5
-
-
-def _sigma_grid(p_k: np.ndarray, mu_k: np.ndarray, a: np.ndarray, c: np.ndarray,
-                dtype: type) -> np.ndarray:
-    """sigma_B^2 + m_G^2 of every (k1, k2), (n, n) in ``dtype``; -inf for k1 >= k2."""
-    p_k, mu_k, a, c = (v.astype(dtype, copy=False) for v in (p_k, mu_k, a, c))
-    n = len(p_k)
+    # sigma(k1, k2) + m_G^2 = A(k1) + M(k1, k2) + C(k2), built in place in one n x n buffer.
     d_p = p_k[None, :] - p_k[:, None]  # P1 of Eq. 5 for k1 (row) < k2 (column)
     sigma = mu_k[None, :] - mu_k[:, None]  # mu1 of Eq. 11
     np.maximum(d_p, _EMPTY_CLASS_PROB, out=d_p)  # an empty middle class has mu1 = 0 too
     np.multiply(sigma, sigma, out=sigma)
     np.divide(sigma, d_p, out=sigma)
-    sigma += a[:, None]
-    sigma += c[None, :]
-    sigma += _BELOW_DIAGONAL[:n, :n].astype(dtype, copy=False) if n <= LEVELS else \
-        _below_diagonal_mask(n).astype(dtype, copy=False)
-    return sigma
-
-
-def _sigma_pairs(p_k: np.ndarray, mu_k: np.ndarray, a: np.ndarray, c: np.ndarray,
-                 i1: np.ndarray, i2: np.ndarray) -> np.ndarray:
-    """The float64 :func:`_sigma_grid` at the pairs (i1, i2) only, operation for
-    operation the same, so its values (and their ties) are the grid's."""
-    d_p = np.maximum(p_k[i2] - p_k[i1], _EMPTY_CLASS_PROB)
-    mu = mu_k[i2] - mu_k[i1]
-    return np.where(i1 < i2, mu * mu / d_p + a[i1] + c[i2], -np.inf)
-
-
-def _maxima(sigma: np.ndarray) -> np.ndarray:
-    """Flat indices of every maximum of ``sigma``."""
+    sigma += _mean_sq(mu_k, p_k)[:, None]  # class 0 = [0, k1]
+    sigma += _mean_sq(m_g - mu_k, 1.0 - p_k)[None, :]  # class 2 = (k2, L-1]
+    # only k1 < k2
+    sigma += _BELOW_DIAGONAL[:n, :n] if n <= LEVELS else _below_diagonal_mask(n)
     flat = int(np.argmax(sigma))
-    return np.flatnonzero(sigma.ravel() == sigma.flat[flat]) if sigma.size > 1 else \
-        np.array([flat])
-
-
-def _screened_maxima(p_k: np.ndarray, mu_k: np.ndarray, a: np.ndarray, c: np.ndarray,
-                     scale: float) -> np.ndarray:
-    """:func:`_maxima` of the float64 grid, found by screening it in float32 (half the
-    memory traffic, twice the SIMD lanes) and scoring only the candidates near the
-    float32 maximum in float64."""
-    n = len(p_k)
-    screen = _sigma_grid(p_k, mu_k, a, c, np.float32)
-    best32 = float(screen.max())
-    candidates = np.flatnonzero(screen >= best32 - _SCREEN_TOLERANCE * scale)
-    values = _sigma_pairs(p_k, mu_k, a, c, *np.divmod(candidates, n))
-    return candidates[values == values.max()]
+    best = sigma.flat[flat]
+    ties = np.flatnonzero(sigma.ravel() == best) if n > 1 else np.array([flat])
+    i1, i2 = np.divmod(ties, n)
+    return _result(hist, (int(ks[_tie_mean(i1)]), int(ks[_tie_mean(i2)])),
+                   float(best - m_g * m_g), var_g)

@@ -19,6 +19,12 @@ def test_a_sets_ratios_are_its_medians_over_the_same_runs_baseline():
     assert r["detect_median_ms"] <= r["detect_p95_ms"] <= r["detect_p99_ms"] <= \
         r["detect_max_ms"]
     assert r["ratio_max_over_median"] >= r["ratio_p99_over_median"] >= 1.0
+    # The tail of each frame's best of its 2 runs: its ratio is of those bests, and half
+    # the frames having every run above the median of all runs would contradict it.
+    assert r["ratio_frame_max_over_median"] == pytest.approx(
+        r["frame_best_max_ms"] / r["frame_best_median_ms"])
+    assert r["frame_best_median_ms"] <= r["detect_median_ms"]
+    assert r["frame_best_max_ms"] <= r["detect_max_ms"]
 
 
 @pytest.mark.slow

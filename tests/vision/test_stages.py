@@ -119,56 +119,12 @@ def test_otsu3_equals_scikit_image_on_rendered_frames():
         assert tuple(int(v) for v in sk) == otsu3(histogram(g)).thresholds
 
 
-def _random_histograms(n: int, seed: int):
-    """Smooth mixtures, sparse levels with gaps, symmetric ties and flat noise."""
-    rng = np.random.default_rng(seed)
-    x = np.arange(256)
-    for i in range(n):
-        h = np.zeros(256)
-        kind = i % 4
-        if kind == 0:
-            for _ in range(3):
-                h += rng.uniform(100, 1e5) * np.exp(
-                    -0.5 * ((x - rng.uniform(0, 255)) / rng.uniform(1, 30)) ** 2)
-            h = np.floor(h)
-        elif kind == 1:
-            idx = rng.choice(256, rng.integers(3, 40), replace=False)
-            h[idx] = rng.integers(1, 5000, len(idx))
-        elif kind == 2:
-            h[rng.choice(256, 4, replace=False)] = 100.0
-        else:
-            h = rng.integers(0, 1000, 256).astype(float)
-        h[rng.integers(256)] += 1.0  # never empty
-        yield h
-
-
-def test_the_float32_screen_finds_every_maximum_of_the_float64_search():
-    # otsu3 scores its grid in float32 and only the pairs near the maximum in float64:
-    # the same maxima (ties included) as scoring every pair in float64.
-    from paddypilot.vision import threshold as t
-
-    for h in _random_histograms(400, seed=9):
-        cum_p, cum_mu, m_g, _ = t._moments(h)
-        occupied = np.flatnonzero(h)
-        if len(occupied) < 3:
-            continue
-        ks = np.arange(occupied[0], occupied[-1])
-        p_k, mu_k = cum_p[ks], cum_mu[ks]
-        a, c = t._mean_sq(mu_k, p_k), t._mean_sq(m_g - mu_k, 1.0 - p_k)
-        exact = t._maxima(t._sigma_grid(p_k, mu_k, a, c, np.float64))
-        screened = t._screened_maxima(p_k, mu_k, a, c, 255**2)
-        assert np.array_equal(exact, screened)
-
-
-def test_a_level_of_a_few_pixels_in_a_huge_image_takes_the_float64_search():
-    # One pixel of 20 Mpx is below float32's resolution of a class's share: then the
-    # grid is scored in float64, and the thresholds still maximise Eq. 18.
-    from paddypilot.vision import threshold as t
-
+def test_otsu3_maximises_eq18_with_a_class_of_one_pixel_in_20_mpx():
+    # A level holding one pixel of 20 Mpx (a share below float32's resolution): the
+    # thresholds still maximise Eq. 18.
     counts = np.zeros(256)
     counts[[20, 90, 91, 200]] = [8e6, 1.0, 6e6, 6e6]
     p = counts / counts.sum()
-    assert p[p > 0].min() < t._SCREEN_MIN_PROB
 
     def between(k1: int, k2: int) -> float:  # Eq. 18, class by class
         levels, m_g, s = np.arange(256.0), float(np.arange(256.0) @ p), 0.0
