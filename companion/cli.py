@@ -675,8 +675,12 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--level", choices=LEVELS, default="moderate")
     p.add_argument("--distance", type=float, default=40.0, help="metres of rows (default 40)")
     p.add_argument("--speed", type=float, default=0.8, help="cruise speed, m/s (default 0.8)")
-    p.add_argument("--start-offset", type=float, default=0.10,
-                   help="start this far right of the lane centre, m (default 0.10)")
+    p.add_argument("--row-spacing", type=float, default=None, metavar="M",
+                   help="distance between the field's crop rows, m (default: --config's "
+                   "[guidance] row_spacing_m, else 0.30)")
+    p.add_argument("--start-offset", type=float, default=None,
+                   help="start this far right of the lane centre, m (default: a third of "
+                   "the row spacing, 0.10 at 0.30)")
     p.add_argument("--start-heading", type=float, default=8.0,
                    help="start turned this far right of the rows, deg (default 8)")
     p.add_argument("--speedup", type=float, default=None,
@@ -716,12 +720,18 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     import json
     from dataclasses import replace
 
+    from paddypilot.companion.config import load_config
     from paddypilot.companion.demo import Scenario, format_summary, run_builtin, run_external
     from paddypilot.guidance import CoverageConfig
 
+    cfg = load_config(args.config) if args.config else None
+    spacing = args.row_spacing if args.row_spacing is not None else \
+        cfg.guidance.row_spacing_m if cfg else Scenario.row_spacing_m
     try:
         sc = Scenario(level=args.level, distance_m=args.distance, speed_m_s=args.speed,
-                      start_offset_m=args.start_offset, start_heading_deg=args.start_heading,
+                      row_spacing_m=spacing, start_offset_m=args.start_offset
+                      if args.start_offset is not None else spacing / 3,
+                      start_heading_deg=args.start_heading,
                       seed=args.seed, speedup=args.speedup, camera_fps=args.camera_fps,
                       current_m_s=args.current, current_from=args.current_from,
                       calm=args.calm, **{k: v for k, v in (
@@ -731,11 +741,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     except ValueError as e:
         raise SystemExit(f"demo: {e}") from None
     if not args.json:
-        print(f"demo: {sc.level}, {sc.distance_m:.0f} m of rows; building the field...",
-              file=sys.stderr)
-    from paddypilot.companion.config import load_config
-
-    cfg = load_config(args.config) if args.config else None
+        print(f"demo: {sc.level}, {sc.distance_m:.0f} m of rows {sc.row_spacing_m:.2f} m "
+              "apart; building the field...", file=sys.stderr)
     coverage = cfg.coverage if cfg else None
     if args.turn_radius_m is not None:
         coverage = replace(coverage or CoverageConfig(), turn_radius_m=args.turn_radius_m)

@@ -92,6 +92,8 @@ class Scenario:
             raise ValueError("distance_m must be at least 2 m of rows")
         if not 0.1 <= self.speed_m_s <= 2.0:
             raise ValueError("speed_m_s must be in [0.1, 2.0]")
+        if not 0.1 <= self.row_spacing_m <= 1.5:
+            raise ValueError("row_spacing_m must be in [0.1, 1.5] m")
         if abs(self.start_offset_m) >= self.row_spacing_m / 2:
             raise ValueError("start_offset_m must start the boat inside the lane "
                              f"(|offset| < {self.row_spacing_m / 2} m)")

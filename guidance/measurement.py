@@ -173,13 +173,14 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
             spacing_tolerance: float = 0.2, plane_height_m: float = 0.0,
             full_support_points: int = 8,
             ground: tuple[GroundLine, GroundLine] | None = None,
-            others: Sequence[GroundLine] = ()) -> Measurement | None:
+            others: Sequence[GroundLine] = (), span: int = 1) -> Measurement | None:
     """Heading error, cross-track error and confidence from the two lane rows.
 
     Parameters
     ----------
     left, right : ImageRow
-        The rows left and right of the lane, in an image of the camera's size.
+        The rows left and right of the lane, in an image of the camera's size; with
+        ``span`` > 1, the nearest rows seen either side of it, that many spacings apart.
     row_spacing_m : float
         Configured row spacing, for the spacing check.
     spacing_tolerance : float
@@ -190,6 +191,11 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
         The two rows already projected with :func:`project_row` (not projected again).
     others : sequence of GroundLine
         The frame's other detected rows on the ground, for the lattice check.
+    span : int
+        Row spacings between ``left`` and ``right``: rows between them were missed (a
+        gap in both of the lane's rows, the ragged end of a field, sparse young
+        plants). The lane is the one of the ``span`` lanes between them that holds the
+        control point, at its place on the lattice they imply.
 
     Returns
     -------
@@ -198,7 +204,7 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
 
     Notes
     -----
-    The confidence is the product of four factors in [0, 1]:
+    Each factor is in [0, 1]:
 
     * support: ``1 - exp(-n / full_support_points)`` for the weaker row's points n;
     * residual: ``exp(-(r / 0.15 s)^2)`` for the rows' mean RMS residual r against the
@@ -212,7 +218,14 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
       ``others`` from the row positions the lane implies (its rows plus whole
       spacings). Crop rows are planted equally spaced; rows of a pencil are parallel
       by construction, so a set of chance alignments (duckweed patches, weeds) shows
-      itself by where its lines lie, not by their angles. 1 without other rows.
+      itself by where its lines lie, not by their angles. 1 without other rows;
+    * span: ``1 / span``. The lane's own rows were not seen, and a pair of lines
+      ``span`` spacings apart is a chance alignment ``span`` times as likely as one
+      about a single spacing apart. The spacing check of such a pair is on the whole
+      width, ``exp(-((m - span c) / (c tolerance))^2)``: the same slack in metres
+      as for one lane, not ``span`` times it.
+
+    The confidence is the product of the factors.
     """
     if ground is None:
         gl = project_row(left, cam, cam.height_px, plane_height_m)
@@ -226,18 +239,21 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
     d /= np.linalg.norm(d)
     normal = np.array([-d[1], d[0]])  # to the right of the lane direction
     off_l, off_r = float(gl.point_m @ normal), float(gr.point_m @ normal)
-    centre = GroundLine(normal * (off_l + off_r) / 2.0, d)
-    spacing = abs(off_r - off_l)
+    spacing = abs(off_r - off_l) / span  # one lane's width
+    # The lane of the span that holds the control point (the origin).
+    lane = min(max(math.floor(-min(off_l, off_r) / spacing), 0), span - 1) if span > 1 else 0
+    centre = GroundLine(normal * (min(off_l, off_r) + (lane + 0.5) * spacing), d)
     parallel_deg = math.degrees(math.acos(float(np.clip(gl.direction @ gr.direction, -1, 1))))
-    lane_px = max(abs(right.x_bottom - left.x_bottom), 1.0)
+    lane_px = max(abs(right.x_bottom - left.x_bottom) / span, 1.0)
     factors = {
         "support": 1.0 - math.exp(-min(left.points, right.points) / full_support_points),
         "residual": _gauss((left.residual_px + right.residual_px) / 2.0, 0.15 * lane_px),
         "parallel": _gauss(parallel_deg, PARALLEL_TOLERANCE_DEG),
-        "spacing": _gauss(spacing / row_spacing_m - 1.0, spacing_tolerance),
+        "spacing": _gauss(span * (spacing / row_spacing_m - 1.0), spacing_tolerance),
         "lattice": _gauss(lattice_error(centre, others, row_spacing_m,
                                         (gl.point_m[0] + gr.point_m[0]) / 2.0),
                           LATTICE_TOLERANCE),
+        "span": 1.0 / span,
     }
     confidence = float(np.prod(list(factors.values())))
     seen_ahead = max(float(g.far_point_m @ d) for g in (gl, gr))

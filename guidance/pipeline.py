@@ -40,6 +40,9 @@ from paddypilot.guidance.tracker import VehiclePose
 #: A measurement within this fraction of a row spacing of a whole lane away from the
 #: tracked one is taken for the neighbouring lane (see :meth:`Guidance.lock_lane`).
 LANE_LOCK_TOLERANCE = 0.3
+#: The widest pair of rows a lane is measured between (see :meth:`Guidance.choose_lane`),
+#: in row spacings: two rows missed between them.
+MAX_LANE_SPAN = 3
 #: Where the rows end is the median of what the frames of the last
 #: ``ROWS_END_WINDOW_S`` saw (at most ``ROWS_END_FRAMES``, at least the last
 #: ``ROWS_END_MIN_FRAMES``): a count of frames alone would span seconds at a few frames
@@ -197,25 +200,34 @@ class Guidance:
 
     def choose_lane(self, rows: Sequence[RowLike], cam: CameraModel
                     ) -> tuple[tuple[RowLike, RowLike], tuple[GroundLine, GroundLine],
-                               list[GroundLine]] | None:
+                               list[GroundLine], int] | None:
         """The two rows left and right of the vehicle's control point, their
-        projections, and the projections of the other detected (not inferred) rows.
+        projections, the projections of the other detected (not inferred) rows, and how
+        many row spacings the two are apart (the ``span`` of :func:`measure`).
 
         The image's central line uses the rows around the bottom-centre pixel, which sees
         the water some way ahead of the boat (and, with the boat turned, to one side):
         near a row it can fall in the neighbouring lane. Guidance steers along the lane
         the boat is in: rows are projected to the water and the pair whose lines pass
-        either side of the control point, about a row spacing apart, is chosen."""
+        either side of the control point is chosen, about a row spacing apart or, with
+        the rows between them missed, up to ``MAX_LANE_SPAN`` spacings (SITL, rows 0.2 m
+        apart: gaps near the field's end left every second row, and the boat, finding no
+        lane, coasted past the end)."""
         projected = [(g.lateral_offset_m(), r, g) for r, g in zip(
             rows, project_rows(rows, cam, cam.height_px, self.config.feature_height_m),
             strict=True) if g is not None]
         projected.sort(key=lambda p: p[0])
         s = self.config.row_spacing_m
         for (off_l, left, gl), (off_r, right, gr) in itertools.pairwise(projected):
-            if off_l < 0.0 <= off_r and 0.5 * s <= off_r - off_l <= 1.6 * s:
-                others = [g for _, r, g in projected if r is not left and r is not right
-                          and not getattr(r, "inferred", False)]
-                return (left, right), (gl, gr), others
+            if not off_l < 0.0 <= off_r:
+                continue
+            width = off_r - off_l
+            span = 1 if 0.5 * s <= width <= 1.6 * s else round(width / s)
+            if not 1 <= span <= MAX_LANE_SPAN:
+                return None
+            others = [g for _, r, g in projected if r is not left and r is not right
+                      and not getattr(r, "inferred", False)]
+            return (left, right), (gl, gr), others, span
         return None
 
     def measure_rows(self, rows: Sequence[RowLike], fallback: tuple[RowLike, RowLike] | None,
@@ -230,10 +242,11 @@ class Guidance:
         chosen = self.choose_lane(rows, cam)
         if chosen is None and fallback is None:
             return None
-        lane, ground, others = chosen if chosen is not None else (fallback, None, ())
+        lane, ground, others, span = chosen if chosen is not None else (fallback, None, (), 1)
         return measure(lane[0], lane[1], cam, row_spacing_m=c.row_spacing_m,
                        spacing_tolerance=c.row_spacing_tolerance,
-                       plane_height_m=c.feature_height_m, ground=ground, others=others)
+                       plane_height_m=c.feature_height_m, ground=ground, others=others,
+                       span=span)
 
     # -- lane identity ---------------------------------------------------------------------
     def lock_lane(self, m: Measurement | None, t_s: float | None = None,
@@ -436,12 +449,23 @@ class Guidance:
 
     def _allow_coasting(self, t_s: float, pose: VehiclePose | None) -> None:
         """A tracked line may coast longer while the rows seen earlier go on ahead and
-        frames keep coming (a detector that falters, not a camera that went dark)."""
+        frames keep coming (a detector that falters, not a camera that went dark):
+        no further than the last frame saw them (a frame whose rows ran out of the
+        view says they go on that far, not for ever: on SITL, rows 0.2 m apart, the
+        boat coasted 0.9 m past the field's end on a view's reach it had passed)."""
         left = self._rows_left(t_s, pose)
         frames_coming = self._last_frame_t is not None and \
             t_s - self._last_frame_t <= self.config.lost_after_s
+        seen = left is not None and left > 0 and self._along_to(self._rows_ends[-1], pose) > 0
         self.filter.coast_limit_s = self.config.coast_seen_rows_s \
-            if left is not None and left > 0 and frames_coming else None
+            if seen and frames_coming else None
+
+    def _along_to(self, end: _RowsEnd, pose: VehiclePose) -> float:
+        """Distance along the rows from ``pose`` to where a frame saw them end (or its
+        view's reach)."""
+        r = math.radians(self._rows_direction_deg)
+        return (end.north_m - pose.north_m) * math.cos(r) + \
+            (end.east_m - pose.east_m) * math.sin(r)
 
     def _rows_left(self, t_s: float, pose: VehiclePose | None) -> float | None:
         """How far along the lane the rows go on past the vehicle: the median of where
@@ -458,14 +482,11 @@ class Guidance:
         newest = self._rows_ends[-1].t_s
         if t_s - newest > self.config.coast_seen_rows_s:
             return None
-        r = math.radians(self._rows_direction_deg)
         ends = [e for e in self._rows_ends if newest - e.t_s <= ROWS_END_WINDOW_S]
         if len(ends) < ROWS_END_MIN_FRAMES:
             ends = list(self._rows_ends)[-ROWS_END_MIN_FRAMES:]
         along = sorted(end.open_ahead_m if end.open_ahead_m is not None else
-                       (end.north_m - pose.north_m) * math.cos(r)
-                       + (end.east_m - pose.east_m) * math.sin(r)
-                       for end in ends)
+                       self._along_to(end, pose) for end in ends)
         return along[len(along) // 2]
 
     def _update_current(self, t_s: float, m: Measurement, pose: VehiclePose | None) -> None:

@@ -27,6 +27,32 @@ def test_short_run_stays_in_lane_and_stops_at_the_end(level, tmp_path):
     assert (tmp_path / "demo.png").exists()
 
 
+@pytest.mark.parametrize("spacing_m", [0.2, 0.5])
+def test_the_demo_follows_rows_of_another_spacing(spacing_m, tmp_path):
+    """``demo --row-spacing``: the field, the companion's configured spacing and the start
+    offset (a third of a lane) all follow it. (Turned 4 deg, not 8: at 0.8 m/s the boat
+    runs 10 cm across before it answers the helm, half of a 0.2 m lane.)"""
+    r = subprocess.run([sys.executable, "-m", "paddypilot", "demo", "--distance", "5",
+                        "--seed", "3", "--row-spacing", str(spacing_m), "--start-heading",
+                        "4", "--json",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["scenario"]["row_spacing_m"] == spacing_m
+    assert s["scenario"]["start_offset_m"] == pytest.approx(spacing_m / 3)
+    header, _records = read_log(tmp_path / "run.jsonl")
+    assert header["guidance"]["row_spacing_m"] == spacing_m
+    assert s["in_lane_fraction"] >= 0.95, s
+    assert s["rms_xte_m"] < 0.03, s
+    assert s["reached_end"] and s["stopped_at_end"], s
+
+
+def test_demo_refuses_a_row_spacing_it_cannot_simulate():
+    r = subprocess.run([sys.executable, "-m", "paddypilot", "demo", "--row-spacing", "0.05"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0 and "row_spacing_m must be in [0.1, 1.5] m" in r.stderr
+
+
 def test_results_do_not_depend_on_the_speedup(tmp_path):
     fast = run_builtin(Scenario(distance_m=5.0, seed=5), tmp_path / "fast")
     slow = run_builtin(Scenario(distance_m=5.0, seed=5, speedup=3.0), tmp_path / "slow")

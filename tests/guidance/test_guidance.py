@@ -240,10 +240,47 @@ def test_lane_is_the_one_around_the_boat_not_the_bottom_centre_pixel():
     assert t.lane == 5
     rows = [ImageRow(r.x_at(0.0), r.x_bottom, r.y_top, r.y_bottom, 20, 0.0) for r in t.rows]
     g = Guidance(cam, GuidanceConfig(row_spacing_m=lay.row_spacing_m))
-    (left, right), ground, _others = g.choose_lane(rows, cam)
+    (left, right), ground, _others, span = g.choose_lane(rows, cam)
+    assert span == 1
     m = measure(left, right, cam, row_spacing_m=lay.row_spacing_m)
     assert measure(left, right, cam, row_spacing_m=lay.row_spacing_m, ground=ground) == m
     assert m.xte_m == pytest.approx(-0.14, abs=1e-6)  # the lane it is in: to its left
+
+
+@pytest.mark.parametrize("missed", ["right", "both"])
+def test_a_lane_whose_rows_were_missed_is_measured_between_the_rows_either_side(missed):
+    # The boat 5 cm right of lane 4's centre, turned 3 deg: its lane's right row (or
+    # both of its rows) missed, as where gaps in both rows leave every second row.
+    from paddypilot.guidance.measurement import project_rows
+
+    lay = FieldLayout(n_rows=9)
+    fld = generate_field(lay, appearance_for("weak"), 2)
+    cam = SynthCamera().model(640, 480)
+    t = frame_truth(fld, cam, FieldPose(1.0, lay.lane_centre_y_m(4) + 0.05, 3.0))
+    rows = [ImageRow(r.x_at(0.0), r.x_bottom, r.y_top, r.y_bottom, 20, 0.0) for r in t.rows]
+    g = Guidance(cam, GuidanceConfig(row_spacing_m=lay.row_spacing_m))
+    whole = g.measure_rows(rows, None, 640, 480)
+    assert whole.factors["span"] == 1.0 and whole.xte_m == pytest.approx(-0.05, abs=0.005)
+    offsets = [gl.lateral_offset_m() for gl in project_rows(rows, cam, 480)]
+    s = lay.row_spacing_m
+    lane_rows = {"right": lambda o: 0 <= o < s, "both": lambda o: -s < o < s}[missed]
+    kept = [r for r, o in zip(rows, offsets, strict=True) if not lane_rows(o)]
+    assert len(kept) == len(rows) - (1 if missed == "right" else 2)
+    m = g.measure_rows(kept, None, 640, 480)
+    span = 2 if missed == "right" else 3
+    assert m.factors["span"] == pytest.approx(1 / span)
+    assert m.xte_m == pytest.approx(whole.xte_m, abs=0.005)
+    assert m.heading_err_deg == pytest.approx(whole.heading_err_deg, abs=0.3)
+    assert m.row_spacing_m == pytest.approx(s, rel=0.03)
+    assert m.confidence == pytest.approx(whole.confidence / span, rel=0.1)
+    assert m.confidence >= g.config.min_confidence
+    # Rows half a spacing off the lattice are no lane of this field: a pair of rows
+    # span - 1/2 spacings apart fails the spacing check as one lane 1/2 off would.
+    (left, right), ground, _, chosen_span = g.choose_lane(kept, cam)
+    assert chosen_span == span
+    off = measure(left, right, cam, row_spacing_m=m.row_spacing_m * span / (span - 0.5),
+                  ground=ground, span=span - 1)
+    assert off.factors["spacing"] < 0.01
 
 
 def test_lane_line_in_the_local_frame_round_trips_and_moves_with_the_vehicle():
@@ -546,6 +583,22 @@ def test_a_dark_camera_stops_the_boat_but_a_faltering_detector_coasts_on():
 
     assert run(frames_keep_coming=True).estimate.valid  # 1.6 s without rows: coasting
     assert not run(frames_keep_coming=False).estimate.valid  # 1.6 s without frames: lost
+
+
+def test_a_faltering_detector_coasts_no_further_than_the_rows_were_seen():
+    from paddypilot.guidance import Measurement
+
+    g = Guidance(SynthCamera().model(640, 480),
+                 GuidanceConfig(lost_after_s=1.0, coast_seen_rows_s=4.0))
+    valid = []
+    for k in range(40):  # 0.8 m/s; the rows run out of the view 1.2 m ahead for 1 s
+        pose = VehiclePose(0.08 * k, 0.0, 0.0, vn_m_s=0.8)
+        m = Measurement(0.0, 0.0, 0.3, 0.9, {}, 1.2, True) if k < 10 else None
+        valid.append(g.step(0.1 * k, m, pose).estimate.valid)
+    # Last seen from x = 0.72 m, up to x = 1.92 m: passed at k = 24, 1.5 s later.
+    assert all(valid[10:24])
+    assert not any(valid[25:])
+    assert not g.finished  # the rows were not seen to end: lost, not finished
 
 
 def test_a_jump_of_the_reported_position_moves_the_lane_not_the_boat():
