@@ -3,10 +3,12 @@
 Built-in (default): the simulated autopilot of ``sim/`` and the companion run in one
 process on one simulated clock (``sim.clock.SimClock``), in lock step: each tick the
 simulator reads its sockets, moves the boat and sends its telemetry, the clock advances,
-and the companion takes its turn. They talk real MAVLink over loopback UDP sockets, and
-the synthetic camera draws every frame from the pose (roll and pitch included) the
-autopilot *reports*, never from the simulator's memory; only the summary's "true"
-cross-track error reads the true pose. Because rates, timeouts and physics all run on
+and the companion takes its turn. They talk real MAVLink over loopback UDP sockets. The
+synthetic camera draws every frame from the boat's true pose (roll and pitch included),
+which the twin, like ArduPilot SITL, tells a ground-station link in SIMSTATE; the
+position the autopilot *reports* to the companion is its EKF's, off the truth by a few
+centimetres, slowly wandering, as SITL's is (``sim.boat.SensorParams``). The summary's
+cross-track figures are the truth's. Because rates, timeouts and physics all run on
 the simulated clock, the results do not depend on ``--speedup`` (which only caps how
 fast simulated time may run). The twin has the wind and waves of ArduPilot's
 ``motorboat.parm`` (``--calm`` for none) and ``--current``.
@@ -19,7 +21,8 @@ simulated operator on a ground-station link of its own (SITL's SERIAL1) arms the
 and engages GUIDED once the EKF allows it; until then the boat drifts with the wind and
 current. The field is laid where the boat is when the companion takes control: the
 boat sits ``start_offset`` right of the lane centre, turned ``start_heading`` to the
-right of the rows; its cross-track figures come from its reported position.
+right of the rows; its cross-track figures come from the true position where the
+simulator tells it (SITL's SIMSTATE), else from the reported one.
 """
 
 from __future__ import annotations
@@ -446,6 +449,13 @@ class BuiltinWorld:
         self.camera = self.comp.source
         self.dt = 1.0 / sc.physics_hz
 
+    def see_from_truth(self) -> None:
+        """Once the twin tells where the boat really is (SIMSTATE, as SITL does), the
+        camera sees from there, whatever its EKF reports (as in :func:`run_external`)."""
+        truth = self.operator.truth_pose
+        if self.camera.pose_provider is not truth and truth() is not None:
+            self.camera.pose_provider = truth
+
     def hold_at_start(self) -> None:
         """The operator holds the boat at the start of the lane."""
         self.sim.boat.s = replace(self.start)
@@ -484,11 +494,14 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
                 # has control, so that the scenario starts where it says it does.
                 world.hold_at_start()
             world.tick()
+            world.see_from_truth()
             if comp.commanding_since_s is not None:
-                s = world.sim.boat.s
-                vn, ve = world.sim.boat.velocity_ne
-                track.add(clock.now(), placement, s.north_m, s.east_m, float(vn), float(ve),
-                          comp.guiding, comp.field_pass.lane, comp.field_pass.phase.value)
+                boat = world.sim.boat
+                north, east, _ = boat.reported()
+                vn, ve = boat.velocity_ne
+                track.add(clock.now(), placement, north, east, float(vn), float(ve),
+                          comp.guiding, comp.field_pass.lane, comp.field_pass.phase.value,
+                          (boat.s.north_m, boat.s.east_m))
                 if track.at_rest_past_end(placement, done, comp.halted) and \
                         comp.counters.stops > 0:
                     break

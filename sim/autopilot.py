@@ -22,7 +22,11 @@ real ArduPilot Rover SITL" of ``../shared/mavlink-conventions.md``:
   the parameters it models;
 * ATTITUDE (with the roll and pitch the waves give the hull), LOCAL_POSITION_NED (with
   the velocity over ground), GLOBAL_POSITION_INT (from a home), VFR_HUD and SYS_STATUS
-  at the requested rates, on a simulated clock (any object with ``now()``);
+  at the requested rates, on a simulated clock (any object with ``now()``); the position
+  and heading are the EKF's, off the truth as SITL's are (``sim.boat.SensorParams``);
+* SIMSTATE, on request, as SITL sends it: the simulated vehicle's true attitude and
+  position (what a camera on it sees), and GPS_GLOBAL_ORIGIN (the home) once the local
+  position exists;
 * several links, as the firmware's serial ports: replies go back on the link a request
   came from, streams go to every link, and messages without a target (a companion's
   HEARTBEAT, NAMED_VALUE_FLOAT, STATUSTEXT) are forwarded to the other links, never
@@ -63,12 +67,14 @@ SETPOINT_TIMEOUT_S = 3.0
 EARTH_RADIUS_M = 6378137.0
 
 DEFAULT_STREAMS_HZ = {"HEARTBEAT": 1.0, "ATTITUDE": 4.0, "LOCAL_POSITION_NED": 4.0,
-                      "GLOBAL_POSITION_INT": 2.0, "VFR_HUD": 2.0, "SYS_STATUS": 1.0}
+                      "GLOBAL_POSITION_INT": 2.0, "VFR_HUD": 2.0, "SYS_STATUS": 1.0,
+                      "GPS_GLOBAL_ORIGIN": 0.2}
 MSG_IDS = {"ATTITUDE": mav.MAVLINK_MSG_ID_ATTITUDE,
            "LOCAL_POSITION_NED": mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
            "GLOBAL_POSITION_INT": mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
            "VFR_HUD": mav.MAVLINK_MSG_ID_VFR_HUD, "SYS_STATUS": mav.MAVLINK_MSG_ID_SYS_STATUS,
-           "HEARTBEAT": mav.MAVLINK_MSG_ID_HEARTBEAT}
+           "HEARTBEAT": mav.MAVLINK_MSG_ID_HEARTBEAT, "SIMSTATE": mav.MAVLINK_MSG_ID_SIMSTATE,
+           "GPS_GLOBAL_ORIGIN": mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN}
 
 
 @dataclass
@@ -429,16 +435,32 @@ class SimAutopilot:
         return self.conn.mav.local_position_ned_encode(self._time_boot_ms(), n, e, 0.0, vn, ve,
                                                        0.0)
 
+    def _lat_lon_e7(self, north_m: float, east_m: float) -> tuple[int, int]:
+        """A local position as MAVLink's integer latitude and longitude (1e-7 deg)."""
+        lat = self.home[0] + math.degrees(north_m / EARTH_RADIUS_M)
+        lon = self.home[1] + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(
+            self.home[0]))))
+        return round(lat * 1e7), round(lon * 1e7)
+
     def _msg_global_position_int(self):  # type: ignore[no-untyped-def]
         n, e, yaw = self.boat.reported()
-        lat = self.home[0] + math.degrees(n / EARTH_RADIUS_M)
-        lon = self.home[1] + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(
-            self.home[0]))))
+        lat, lon = self._lat_lon_e7(n, e)
         vn, ve = (float(v) for v in self.boat.velocity_ne)
         hdg = int((math.degrees(yaw) % 360) * 100)
         return self.conn.mav.global_position_int_encode(
-            self._time_boot_ms(), int(lat * 1e7), int(lon * 1e7), 0, 0, int(vn * 100),
-            int(ve * 100), 0, hdg)
+            self._time_boot_ms(), lat, lon, 0, 0, int(vn * 100), int(ve * 100), 0, hdg)
+
+    def _msg_simstate(self):  # type: ignore[no-untyped-def]
+        s = self.boat.s
+        lat, lon = self._lat_lon_e7(s.north_m, s.east_m)
+        return self.conn.mav.simstate_encode(s.roll_rad, s.pitch_rad, s.yaw_rad, 0.0, 0.0,
+                                             -9.81, 0.0, 0.0, s.yaw_rate_rad_s, lat, lon)
+
+    def _msg_gps_global_origin(self):  # type: ignore[no-untyped-def]
+        if self.clock.now() < self.origin_at_s:
+            return None
+        lat, lon = self._lat_lon_e7(0.0, 0.0)
+        return self.conn.mav.gps_global_origin_encode(lat, lon, 0)
 
     def _msg_vfr_hud(self):  # type: ignore[no-untyped-def]
         hdg = int(math.degrees(self.boat.s.yaw_rad) % 360)

@@ -121,10 +121,18 @@ class Disturbances:
 
 @dataclass(frozen=True)
 class SensorParams:
-    """How the EKF's reported pose differs from the truth."""
+    """How the EKF's reported pose differs from the truth: a position error that wanders
+    (first-order Gauss-Markov, standard deviation ``position_bias_m`` per axis, time
+    constant ``position_bias_time_s``) and heading noise.
 
-    position_bias_m: float = 0.005
-    position_bias_time_s: float = 20.0
+    The position error is SITL's (motorboat, 4 lanes x 20 m, EKF's LOCAL_POSITION_NED
+    against SIMSTATE): across the rows 2.2 cm standard deviation, correlation 1/e after
+    16 s, changing by 5.4 cm (p95) over the 25 s of a headland turn. The camera sees from
+    the truth, so the error moves the lane line the companion tracks in the local frame
+    and the next lane it plans, not what it sees."""
+
+    position_bias_m: float = 0.022
+    position_bias_time_s: float = 16.0
     heading_noise_deg: float = 0.2
 
     @classmethod
