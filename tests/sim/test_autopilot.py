@@ -247,3 +247,38 @@ def test_two_links_route_like_ardupilot_and_guided_waits_for_the_ekf():
         companion.close()
         gcs.close()
         ap.close()
+
+
+def test_simstate_tells_the_truth_behind_a_wandering_ekf():
+    """As SITL: SIMSTATE on request is the true pose (what a camera on the boat sees);
+    LOCAL_POSITION_NED is the EKF's, centimetres off it and wandering."""
+    from paddypilot.sim.ground_station import GroundStation
+
+    port = free_udp_port()
+    clock = SimClock()
+    boat = Boat(state=BoatState(north_m=3.0, east_m=-2.0, yaw_rad=0.5),
+                disturbances=Disturbances.calm(), seed=4)
+    ap = SimAutopilot(f"udpin:127.0.0.1:{port}", clock, boat)
+    gs = GroundStation(f"udpout:127.0.0.1:{port}", clock.now)
+    try:
+        errors = []
+        for k in range(6000):  # 60 s
+            ap.step(0.01)
+            clock.advance(0.01)
+            gs.poll()
+            truth = gs.truth_pose()
+            if k % 100 == 99 and truth is not None and gs.vehicle.north_m is not None:
+                s = boat.s
+                # SIMSTATE's 1e-7 deg is about a centimetre.
+                assert truth.north_m == pytest.approx(s.north_m, abs=0.012)
+                assert truth.east_m == pytest.approx(s.east_m, abs=0.012)
+                assert truth.yaw_deg == pytest.approx(math.degrees(s.yaw_rad) % 360, abs=0.01)
+                errors.append(math.hypot(gs.vehicle.north_m - s.north_m,
+                                         gs.vehicle.east_m - s.east_m))
+        assert len(errors) > 50
+        # SensorParams' 2.2 cm per axis: the EKF is off by centimetres, not millimetres,
+        # and not by decimetres.
+        assert 0.01 < max(errors) < 0.15
+    finally:
+        gs.close()
+        ap.close()
