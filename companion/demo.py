@@ -309,6 +309,8 @@ def pass_figures(track: Track, comp: Companion, placement: FieldPlacement, sc: S
         window_all.append(e)
         per_lane.append({
             "lane": i + 1,
+            # How much of the lane's rows it followed (a lane cut short shows here).
+            "followed_m": float(np.ptp(along[window])),
             "rms_xte_m": float(np.sqrt(np.mean(settled ** 2))) if settled.size else None,
             "max_xte_m": float(np.abs(settled).max()) if settled.size else None,
             "in_lane_fraction": float(np.mean(np.abs(e) < spacing / 2)),
@@ -666,9 +668,10 @@ def _pass_lines(s: dict[str, Any], cm: Callable[[float | None], str]) -> list[st
     lines = [f"  field pass: {s['lanes_completed']} of {s['lanes_planned']} lanes, "
              f"{s['wrong_lane_entries']} wrong-lane entries, {s['turns']} turns ({turns})"
              + (f"; {s['pass_phase']}: {s['pass_reason']}" if s.get("pass_reason") else ""),
-             "    lane   RMS       max       in lane"]
-    lines += [f"    {lane['lane']:<6} {cm(lane['rms_xte_m']):<9} {cm(lane['max_xte_m']):<9} "
-              f"{100 * lane['in_lane_fraction']:.1f} %" for lane in s["lanes"]]
+             "    lane   followed  RMS       max       in lane"]
+    lines += [f"    {lane['lane']:<6} {lane['followed_m']:<5.1f} m   {cm(lane['rms_xte_m']):<9} "
+              f"{cm(lane['max_xte_m']):<9} {100 * lane['in_lane_fraction']:.1f} %"
+              for lane in s["lanes"]]
     return lines
 
 

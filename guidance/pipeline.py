@@ -456,7 +456,8 @@ class Guidance:
         left = self._rows_left(t_s, pose)
         frames_coming = self._last_frame_t is not None and \
             t_s - self._last_frame_t <= self.config.lost_after_s
-        seen = left is not None and left > 0 and self._along_to(self._rows_ends[-1], pose) > 0
+        seen = left is not None and left[0] > 0 and \
+            self._along_to(self._rows_ends[-1], pose) > 0
         self.filter.coast_limit_s = self.config.coast_seen_rows_s \
             if seen and frames_coming else None
 
@@ -467,13 +468,14 @@ class Guidance:
         return (end.north_m - pose.north_m) * math.cos(r) + \
             (end.east_m - pose.east_m) * math.sin(r)
 
-    def _rows_left(self, t_s: float, pose: VehiclePose | None) -> float | None:
-        """How far along the lane the rows go on past the vehicle: the median of where
-        the last frames saw them end (one frame's stray far point,
-        a weed past the end, does not carry the boat on). A frame whose rows ran out of
-        the image saw no end: it counts with the view's reach ahead of the vehicle, not
-        as a point left behind (a median of such points trails the boat by half the
-        window's travel, and at a few frames a second stopped it mid-lane on SITL).
+    def _rows_left(self, t_s: float, pose: VehiclePose | None) -> tuple[float, bool] | None:
+        """How far along the lane the rows go on past the vehicle, and whether that is
+        where they were seen to end: the median of where the last frames saw them end
+        (one frame's stray far point, a weed past the end, does not carry the boat on).
+        A frame whose rows ran out of the image saw no end: it counts with the view's
+        reach ahead of the vehicle, not as a point left behind (a median of such points
+        trails the boat by half the window's travel, and at a few frames a second
+        stopped it mid-lane on SITL), and, as the median, says the end is not in sight.
         Unknown once no frame has shown the rows for longer than the line may coast (the
         boat may have gone on blind, over a dropped link: where the rows were seen to end
         is then no news)."""
@@ -485,8 +487,8 @@ class Guidance:
         ends = [e for e in self._rows_ends if newest - e.t_s <= ROWS_END_WINDOW_S]
         if len(ends) < ROWS_END_MIN_FRAMES:
             ends = list(self._rows_ends)[-ROWS_END_MIN_FRAMES:]
-        along = sorted(end.open_ahead_m if end.open_ahead_m is not None else
-                       self._along_to(end, pose) for end in ends)
+        along = sorted((end.open_ahead_m, False) if end.open_ahead_m is not None else
+                       (self._along_to(end, pose), True) for end in ends)
         return along[len(along) // 2]
 
     def _update_current(self, t_s: float, m: Measurement, pose: VehiclePose | None) -> None:
@@ -505,8 +507,13 @@ class Guidance:
 
     def _output(self, m: Measurement | None, est: Estimate, pose: VehiclePose | None
                 ) -> GuidanceOutput:
-        left = self._rows_left(est.t_s, pose)
-        if left is not None and self.lane_committed and left <= self._stopping_m(pose):
+        ahead = self._rows_left(est.t_s, pose)
+        left = ahead[0] if ahead is not None else None
+        if ahead is not None and ahead[1] and self.lane_committed and \
+                ahead[0] <= self._stopping_m(pose):
+            # (Only an end seen: at 1.5 m/s the stop takes as long as a 1.7 m view
+            # reaches, and a view's reach taken for the end turned the boat into the
+            # headland 2 m into a lane on SITL.)
             self.finished = True  # stays stopped here until the operator takes over
         if not est.valid or est.heading_err_deg is None or est.xte_m is None or \
                 self.finished or self.lane_lost:

@@ -21,6 +21,7 @@ def test_two_lanes_in_closed_loop(tmp_path):
     assert s["pass_phase"] == "done"
     for lane in s["lanes"]:
         assert lane["in_lane_fraction"] == 1.0, s["lanes"]
+        assert lane["followed_m"] >= 0.7 * 6.0, s["lanes"]  # not cut short
     assert s["reached_end"] and s["stopped_at_end"], s
     assert 10.0 < s["turn_time_s"][0] < 60.0
     _header, records = read_log(tmp_path / "run.jsonl")

@@ -41,6 +41,7 @@ def test_two_short_lanes_on_the_real_firmware(tmp_path):
     assert s["wrong_lane_entries"] == 0, s
     for lane in s["lanes"]:
         assert lane["in_lane_fraction"] == 1.0, s["lanes"]
+        assert lane["followed_m"] >= 0.7 * 10.0, s["lanes"]  # not cut short
         assert lane["rms_xte_m"] <= 0.05 and lane["max_xte_m"] <= 0.10, s["lanes"]
     assert s["reached_end"] and s["stopped_at_end"], s
     # A command per fresh frame, up to the 10 Hz rate: the rate is the commander's, the

@@ -601,6 +601,24 @@ def test_a_faltering_detector_coasts_no_further_than_the_rows_were_seen():
     assert not g.finished  # the rows were not seen to end: lost, not finished
 
 
+@pytest.mark.parametrize("end_seen", [False, True])
+def test_only_an_end_seen_stops_a_boat_that_stops_further_than_it_sees(end_seen):
+    # 1.7 m/s: the stop takes 2 m (0.3 s and 1 m/s/s), the camera sees 1.7 m ahead.
+    from paddypilot.guidance import Measurement
+
+    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
+    for k in range(30):
+        x = 0.17 * k
+        pose = VehiclePose(x, 0.0, 0.0, vn_m_s=1.7)
+        # The rows run out of the view 1.7 m ahead, or are seen to end at x = 6 m.
+        m = Measurement(0.0, 0.0, 0.3, 0.9, {}, 6.0 - x, False) if end_seen else \
+            Measurement(0.0, 0.0, 0.3, 0.9, {}, 1.7, True)
+        out = g.step(0.1 * k, m, pose)
+    assert g.lane_committed
+    assert g.finished is end_seen
+    assert (out.command.speed_m_s == 0.0) is end_seen
+
+
 def test_a_jump_of_the_reported_position_moves_the_lane_not_the_boat():
     from paddypilot.guidance import Measurement
 
