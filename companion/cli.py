@@ -437,6 +437,24 @@ def _coverage(base, args: argparse.Namespace):  # type: ignore[no-untyped-def]
     return replace(base, **over)
 
 
+def _warn_if_the_stop_outruns_the_view(camera, guidance) -> None:  # type: ignore[no-untyped-def]
+    """Tell the operator, before anything moves, when the boat cannot stop at the rows'
+    end it sees (``guidance.pipeline.end_of_rows_overrun``), and what speed would."""
+    import math
+
+    from paddypilot.guidance.pipeline import end_of_rows_overrun
+
+    overrun, stop, reach = end_of_rows_overrun(camera, guidance)
+    if overrun <= 0:
+        return
+    a, t = guidance.stop_decel_m_s2, guidance.stop_latency_s
+    fits = -a * t + math.sqrt((a * t) ** 2 + 2 * a * reach)  # v t + v^2 / 2a = reach
+    print(f"run: warning: at cruise_speed_m_s {guidance.cruise_speed_m_s:g} the boat needs "
+          f"{stop:.1f} m to stop and the camera sees {reach:.1f} m ahead: it may run "
+          f"{overrun:.1f} m past the rows' end. Lower [guidance] cruise_speed_m_s to "
+          f"{math.floor(fits * 10) / 10:.1f} or pitch the camera up.", file=sys.stderr)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
@@ -487,6 +505,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                              "its intrinsics ('paddypilot calibrate') and the measured "
                              "height_m and pitch_deg to the --config file")
         camera = cfg.camera.model()
+    _warn_if_the_stop_outruns_the_view(camera, cfg.guidance)
     preview = None
     if args.preview:
         from paddypilot.companion.preview import Preview, parse_address

@@ -23,6 +23,8 @@ from dataclasses import dataclass, replace
 from enum import Enum
 from typing import NamedTuple
 
+import numpy as np
+
 from paddypilot.guidance.camera import CameraModel
 from paddypilot.guidance.config import GuidanceConfig
 from paddypilot.guidance.control import Controller, SteeringCommand, desired_speed
@@ -52,6 +54,26 @@ ROWS_END_MIN_FRAMES = 3
 ROWS_END_WINDOW_S = 0.6
 #: Consecutive poses further apart than this (s) are not compared for a position jump.
 POSE_JUMP_WINDOW_S = 0.5
+
+
+def stopping_distance_m(speed_m_s: float, config: GuidanceConfig) -> float:
+    """How far the vehicle runs on once told to stop: ``v t + v^2 / (2 a)`` for the
+    latency ``t`` and braking ``a`` of ``config`` (``stop_latency_s``,
+    ``stop_decel_m_s2``)."""
+    return speed_m_s * config.stop_latency_s + speed_m_s ** 2 / (2.0 * config.stop_decel_m_s2)
+
+
+def end_of_rows_overrun(cam: CameraModel, config: GuidanceConfig) -> tuple[float, float, float]:
+    """(overrun, stop, reach), m: how far past the rows' end a vehicle at
+    ``cruise_speed_m_s`` runs at worst, because its stop (:func:`stopping_distance_m`)
+    is longer than the camera's view reaches ahead of it (the top centre of the image
+    on the water, from the control point). Only an end seen stops the vehicle, and it
+    comes into view at the reach; 0 overrun when the stop fits in the view."""
+    stop = stopping_distance_m(config.cruise_speed_m_s, config)
+    ground, ok = cam.pixels_to_ground(np.array([[(cam.width_px - 1) / 2.0, 0.0]]),
+                                      config.feature_height_m)
+    reach = float(ground[0, 0]) if ok[0] else math.inf
+    return max(stop - reach, 0.0), stop, reach
 
 
 class _RowsEnd(NamedTuple):
@@ -418,9 +440,8 @@ class Guidance:
         self._rows_direction_deg = yaw
 
     def _stopping_m(self, pose: VehiclePose | None) -> float:
-        """How far the vehicle runs on once told to stop: v t + v^2 / (2 a)."""
         v = max(pose.forward_speed_m_s, 0.0) if pose is not None else 0.0
-        return v * self.config.stop_latency_s + v * v / (2.0 * self.config.stop_decel_m_s2)
+        return stopping_distance_m(v, self.config)
 
     def _follow_position_jumps(self, t_s: float, pose: VehiclePose | None) -> None:
         """An EKF that resets its position (a GPS glitch, a new GPS fix) moves the whole

@@ -134,3 +134,19 @@ def test_run_refuses_a_field_pass_it_cannot_do_before_anything_starts(tmp_path, 
     assert main([*base, "--lanes", "2", "--start-lane", "3"]) == 2
     assert "--start-lane must be a lane of the pass, 1 to 2" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize(("cruise", "warned"), [(0.8, False), (2.0, True)])
+def test_run_warns_when_the_boat_cannot_stop_within_what_it_sees(cruise, warned, tmp_path,
+                                                                 capsys):
+    """At 2 m/s the stop takes 2.6 m (0.3 s, 1 m/s/s) and the synthetic camera sees 2.0 m
+    ahead: the operator is told, with a speed that fits, before anything moves."""
+    cfg = tmp_path / "p.toml"
+    cfg.write_text(f"[guidance]\ncruise_speed_m_s = {cruise}\n")
+    assert main(["run", "--config", str(cfg), "--source", "synthetic:", "--mavlink",
+                 "udpout:127.0.0.1:9", "--log-dir", str(tmp_path / "runs"), "--duration",
+                 "0.1", "--quiet", "--dry-run"]) == 0
+    err = capsys.readouterr().err
+    assert ("needs 2.6 m to stop and the camera sees 2.0 m ahead" in err) is warned, err
+    if warned:
+        assert "Lower [guidance] cruise_speed_m_s to 1.7" in err, err
