@@ -708,9 +708,13 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera-fps", type=float, default=10.0, help="synthetic camera rate")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--current", type=float, default=0.0, metavar="M_S",
-                   help="a water current across the rows, m/s (default 0)")
-    p.add_argument("--current-from", choices=("right", "left"), default="right",
-                   help="the side of the boat the current comes from (default right)")
+                   help="a water current, m/s (default 0); across the rows unless "
+                   "--current-from says otherwise")
+    p.add_argument("--current-from", choices=("right", "left", "ahead", "behind"),
+                   default="right", help="where the current comes from, seen from the boat "
+                   "in the first lane: a side (across the rows), or ahead / behind (along "
+                   "them; the lanes of a pass then alternate head and following current); "
+                   "default right")
     p.add_argument("--calm", action="store_true",
                    help="no wind and no waves (default: motorboat.parm's wind 3 m/s and "
                    "waves, on the twin as on SITL)")

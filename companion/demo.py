@@ -51,6 +51,8 @@ from paddypilot.vision import DetectorConfig
 
 #: Errors before this much travel are the acquisition transient, not tracking (issue 6).
 SETTLE_DISTANCE_M = 3.0
+#: Where a scenario's current comes from, degrees to the right of the first lane's rows.
+CURRENT_SIDES_DEG = {"right": 90.0, "left": -90.0, "ahead": 0.0, "behind": 180.0}
 #: Where the boat starts along the lane, m past the start of the rows.
 START_ALONG_M = 0.3
 #: Simulated time allowed for each headland turn of a field pass, s.
@@ -64,7 +66,8 @@ class Scenario:
     """One closed-loop run (every field a ``paddypilot demo`` option).
 
     ``current_m_s`` flows across the rows, from the ``current_from`` side of the boat's
-    direction of travel; ``calm`` takes away the wind and the waves."""
+    direction of travel in the first lane (``ahead`` / ``behind``: along the rows);
+    ``calm`` takes away the wind and the waves."""
 
     level: str = "moderate"
     distance_m: float = 40.0
@@ -81,7 +84,7 @@ class Scenario:
     #: camera pipeline and the rendering; ~40 ms measured against SITL in real time).
     camera_latency_s: float = 0.04
     current_m_s: float = 0.0
-    current_from: Literal["left", "right"] = "right"
+    current_from: Literal["left", "right", "ahead", "behind"] = "right"
     calm: bool = False
     #: A field pass (``guidance.coverage``): lanes, the step between them, the side of
     #: the first turn and the headland the field has for it.
@@ -105,8 +108,8 @@ class Scenario:
         if not 0.0 <= self.current_m_s < self.speed_m_s:
             raise ValueError("current_m_s must be in [0, speed_m_s): a boat cannot hold a "
                              "lane across a current faster than itself")
-        if self.current_from not in ("left", "right"):
-            raise ValueError("current_from must be left or right")
+        if self.current_from not in CURRENT_SIDES_DEG:
+            raise ValueError(f"current_from must be one of {', '.join(CURRENT_SIDES_DEG)}")
         self.coverage().check_fits(self.row_spacing_m)
 
     def coverage(self, base: CoverageConfig | None = None) -> CoverageConfig:
@@ -121,7 +124,7 @@ class Scenario:
 
     def current_from_deg(self, row_heading_deg: float) -> float:
         """Compass direction the current comes from, for rows running this way."""
-        return (row_heading_deg + (90.0 if self.current_from == "right" else -90.0)) % 360.0
+        return (row_heading_deg + CURRENT_SIDES_DEG[self.current_from]) % 360.0
 
     def disturbances(self, row_heading_deg: float) -> Disturbances:
         """The twin's water and weather: motorboat.parm's wind and waves, the current."""

@@ -53,6 +53,18 @@ def test_demo_refuses_a_row_spacing_it_cannot_simulate():
     assert r.returncode != 0 and "row_spacing_m must be in [0.1, 1.5] m" in r.stderr
 
 
+@pytest.mark.parametrize(("side", "from_deg"), [("right", 100.0), ("left", 280.0),
+                                               ("ahead", 10.0), ("behind", 190.0)])
+def test_the_scenario_current_comes_from_where_it_says(side, from_deg):
+    # Rows heading 10 deg: the twin's current and SITL's SIM_TIDE_DIR (where the water
+    # comes from) agree.
+    sc = Scenario(current_m_s=0.2, current_from=side)
+    assert sc.disturbances(10.0).current_from_deg == pytest.approx(from_deg)
+    assert sc.sitl_params(10.0)["SIM_TIDE_DIR"] == pytest.approx(from_deg)
+    with pytest.raises(ValueError, match="current_from must be one of"):
+        Scenario(current_from="below")
+
+
 def test_results_do_not_depend_on_the_speedup(tmp_path):
     fast = run_builtin(Scenario(distance_m=5.0, seed=5), tmp_path / "fast")
     slow = run_builtin(Scenario(distance_m=5.0, seed=5, speedup=3.0), tmp_path / "slow")
