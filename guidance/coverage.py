@@ -52,6 +52,8 @@ LINE_FIT_POINTS = 400
 LINE_FIT_MIN_M = 2.0
 #: Below this speed over ground (m/s) the pursuit steers the heading, not the course.
 COURSE_MIN_SPEED_M_S = 0.2
+#: A current weaker than this (m/s) is not named in a held turn's reason.
+MIN_REPORTED_CURRENT_M_S = 0.05
 
 
 
@@ -275,6 +277,35 @@ def plan_turn(step_m: float, side: int, radius_m: float, headland_m: float,
 
 
 # -- following a path -----------------------------------------------------------------------
+class DriftObserver:
+    """The water's current from a turning boat's drift, by least squares.
+
+    Rover holds the speed over ground *along* the heading (its controllers regulate the
+    EKF velocity dotted with the heading), so the current shows only across it: with
+    ``n`` the heading's normal, ``n . c = n . v`` for the velocity over ground ``v``.
+    As the heading sweeps through a turn, each sample fixes ``c`` in another direction
+    and both of its components are determined (the boat's sideslip in a turn is taken
+    as small)."""
+
+    def __init__(self) -> None:
+        self._nn = np.zeros((2, 2))
+        self._nv = np.zeros(2)
+
+    def add(self, yaw_rad: float, vn_m_s: float, ve_m_s: float) -> None:
+        n = np.array([-math.sin(yaw_rad), math.cos(yaw_rad)])
+        self._nn += np.outer(n, n)
+        self._nv += n * float(n @ np.array([vn_m_s, ve_m_s]))
+
+    def current_ne(self, min_spread: float = 0.1) -> np.ndarray | None:
+        """(north, east) m/s, or None until the headings are spread enough: the smaller
+        eigenvalue of the normals' scatter, over the samples, at least ``min_spread``
+        (0.1: about 37 deg of heading swept evenly)."""
+        count = float(np.trace(self._nn))
+        if count == 0 or np.linalg.eigvalsh(self._nn)[0] / count < min_spread:
+            return None
+        return np.linalg.solve(self._nn, self._nv)
+
+
 def pursuit_command(pose_xy: tuple[float, float], yaw_rad: float, carrot: tuple[float, float],
                     speed_m_s: float, max_heading_change_deg: float, max_yaw_rate_deg_s: float
                     ) -> SteeringCommand:
@@ -346,6 +377,7 @@ class FieldPass:
         self._tracked_frames = 0
         self._seen: list[tuple[float, float, float]] = []  # (t, N, E) of the lane centre
         self._current_m_s = 0.0
+        self._drift = DriftObserver()
         self._jumps = guidance.position_jumps
 
     @property
@@ -413,6 +445,7 @@ class FieldPass:
         self._progress_i = 0
         self._travelled_m = 0.0
         self._last_xy = None
+        self._drift = DriftObserver()
         g.leave_lane()  # its line is the plan's now; the turn follows no lane
         self._set_phase(Phase.HEADLAND, t_s)
 
@@ -439,6 +472,7 @@ class FieldPass:
             self._held("position stale in the turn", t_s)
             return self._hold(out, self.reason or "")
         x, y = frame.to_lane(pose.north_m, pose.east_m)
+        self._drift.add(math.radians(pose.yaw_deg), pose.vn_m_s, pose.ve_m_s)
         if self._last_xy is not None:
             self._travelled_m += math.hypot(x - self._last_xy[0], y - self._last_xy[1])
         self._last_xy = (x, y)
@@ -452,7 +486,7 @@ class FieldPass:
         self._progress_i = i
         s = arc[i]
         if float(d.min()) > c.max_path_error_m:
-            self._held(f"{float(d.min()):.1f} m off the turn path", t_s)
+            self._held(f"{float(d.min()):.1f} m off the turn path{self._carried_by()}", t_s)
             return self._hold(out, self.reason or "")
         planned_s = plan.length_m / c.turn_speed_m_s
         elapsed = t_s - (self.turns[-1].started_s if self.turns else t_s)
@@ -491,6 +525,16 @@ class FieldPass:
                               c.turn_speed_m_s, gc.max_heading_change_deg * 3,
                               gc.max_yaw_rate_deg_s * 2)
         return replace(out, command=cmd, phase=self.phase.value, halted=None)
+
+    def _carried_by(self) -> str:
+        """", carried by a 0.20 m/s current from 350 deg": what the turn's drift says of
+        the water, for the operator of a pass held off its path (empty for a current
+        too weak to tell, or headings not yet spread enough to tell it)."""
+        c = self._drift.current_ne()
+        if c is None or float(np.hypot(*c)) < MIN_REPORTED_CURRENT_M_S:
+            return ""
+        from_deg = math.degrees(math.atan2(-c[1], -c[0])) % 360.0
+        return f", carried by a {float(np.hypot(*c)):.2f} m/s current from {from_deg:.0f} deg"
 
     def _fitted_line(self, line: LaneLine | None) -> LaneLine | None:
         """The finished lane's centre line fitted (least squares, principal axis) to

@@ -192,3 +192,23 @@ def test_the_last_lane_ends_the_pass_stopped():
     out = fp.steer(5.0, _pose(0.0, 0.0, 0.0), _output(5.0, halted="end of rows"))
     assert fp.phase is Phase.DONE and out.halted == "end of rows" and not out.steers
     assert fp.lanes_completed == 1
+
+
+def test_a_turn_tells_the_current_from_its_drift_across_the_heading():
+    from paddypilot.guidance.coverage import DriftObserver
+
+    # 0.2 m/s of water from 350 deg (flowing to 170 deg); Rover holds 0.5 m/s over
+    # ground along the heading, so only the part across the heading shows.
+    c = 0.2 * np.array([math.cos(math.radians(170.0)), math.sin(math.radians(170.0))])
+    obs = DriftObserver()
+    for _ in range(3):  # a straight line tells nothing across it both ways
+        h = np.array([1.0, 0.0])
+        v = 0.5 * h + (c - (c @ h) * h)
+        obs.add(0.0, *v)
+    assert obs.current_ne() is None
+    for yaw_deg in np.arange(0.0, 180.0, 5.0):  # half a turn
+        y = math.radians(yaw_deg)
+        h = np.array([math.cos(y), math.sin(y)])
+        v = 0.5 * h + (c - (c @ h) * h)
+        obs.add(y, *v)
+    assert obs.current_ne() == pytest.approx(c, abs=1e-9)
