@@ -54,6 +54,9 @@ LINE_FIT_MIN_M = 2.0
 COURSE_MIN_SPEED_M_S = 0.2
 #: A current weaker than this (m/s) is not named in a held turn's reason.
 MIN_REPORTED_CURRENT_M_S = 0.05
+#: A turn goes at least this many times as fast as the water it turns in (see
+#: ``CoverageConfig.turn_speed_m_s``).
+CURRENT_TURN_SPEED_RATIO = 4.0
 
 
 
@@ -83,7 +86,10 @@ class CoverageConfig:
         twin and on SITL's motorboat, ``benchmarks/turn_radius.py``) with a margin left
         for the steering to correct.
     turn_speed_m_s : float
-        Speed through the headland and the turn.
+        Speed through the headland and the turn; at least ``CURRENT_TURN_SPEED_RATIO``
+        times the current the last turn drifted in (up to the cruise speed): a turn
+        at 0.5 m/s in 0.2 m/s of water along the rows was carried 1 m off its path
+        and held, on SITL and the twin alike; at 0.8 m/s it completed.
     min_runout_m : float
         Least straight before and after the turn (the boat lines up on it).
     lookahead_m : float
@@ -378,6 +384,8 @@ class FieldPass:
         self._seen: list[tuple[float, float, float]] = []  # (t, N, E) of the lane centre
         self._current_m_s = 0.0
         self._drift = DriftObserver()
+        self._water_m_s = 0.0  # the current the last turn drifted in
+        self.turn_speed_m_s = config.turn_speed_m_s
         self._jumps = guidance.position_jumps
 
     @property
@@ -446,6 +454,9 @@ class FieldPass:
         self._travelled_m = 0.0
         self._last_xy = None
         self._drift = DriftObserver()
+        self.turn_speed_m_s = min(max(c.turn_speed_m_s,
+                                      CURRENT_TURN_SPEED_RATIO * self._water_m_s),
+                                  max(g.config.cruise_speed_m_s, c.turn_speed_m_s))
         g.leave_lane()  # its line is the plan's now; the turn follows no lane
         self._set_phase(Phase.HEADLAND, t_s)
 
@@ -459,6 +470,9 @@ class FieldPass:
     def _end_turn(self, outcome: str, t_s: float) -> None:
         if self.turns and self.turns[-1].outcome is None:
             self.turns[-1] = replace(self.turns[-1], ended_s=t_s, outcome=outcome)
+        water = self._drift.current_ne()
+        if water is not None:  # the next turn's speed allows for it
+            self._water_m_s = float(np.hypot(*water))
 
     def _hold(self, out: GuidanceOutput, reason: str) -> GuidanceOutput:
         return replace(out, command=SteeringCommand(0.0, 0.0, 0.0), phase=self.phase.value,
@@ -488,7 +502,7 @@ class FieldPass:
         if float(d.min()) > c.max_path_error_m:
             self._held(f"{float(d.min()):.1f} m off the turn path{self._carried_by()}", t_s)
             return self._hold(out, self.reason or "")
-        planned_s = plan.length_m / c.turn_speed_m_s
+        planned_s = plan.length_m / self.turn_speed_m_s
         elapsed = t_s - (self.turns[-1].started_s if self.turns else t_s)
         if elapsed > c.overrun_factor * planned_s + c.overrun_slack_s or \
                 self._travelled_m > c.overrun_factor * plan.length_m + c.overrun_slack_m:
@@ -522,7 +536,7 @@ class FieldPass:
         gc = self.guidance.config
         cmd = pursuit_command((x, y), self._course_rad(pose) - math.radians(frame.yaw_deg),
                               (float(carrot[0]), float(carrot[1])),
-                              c.turn_speed_m_s, gc.max_heading_change_deg * 3,
+                              self.turn_speed_m_s, gc.max_heading_change_deg * 3,
                               gc.max_yaw_rate_deg_s * 2)
         return replace(out, command=cmd, phase=self.phase.value, halted=None)
 

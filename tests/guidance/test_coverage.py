@@ -85,10 +85,14 @@ def _output(t_s, halted=None, state=RowState.TRACKING, measured=False):
                           rows_left_m=0.2, halted=halted)
 
 
-def _pose(x, y, yaw_deg, speed=0.5):
+def _pose(x, y, yaw_deg, speed=0.5, water_ne=(0.0, 0.0)):
+    """A pose going ``speed`` over ground along its heading (as Rover holds it), carried
+    across its heading by the water's ``water_ne`` (m/s)."""
     r = math.radians(yaw_deg)
+    h, n = np.array([math.cos(r), math.sin(r)]), np.array([-math.sin(r), math.cos(r)])
+    v = speed * h + (np.asarray(water_ne) @ n) * n
     return VehiclePose(north_m=x, east_m=y, yaw_deg=yaw_deg, roll_deg=0.0, pitch_deg=0.0,
-                       vn_m_s=speed * math.cos(r), ve_m_s=speed * math.sin(r))
+                       vn_m_s=float(v[0]), ve_m_s=float(v[1]))
 
 
 def _pass_at_the_end_of_lane_1(**kw):
@@ -96,15 +100,15 @@ def _pass_at_the_end_of_lane_1(**kw):
     north along a lane centred on east 0."""
     guidance = Guidance(synthetic_camera(), GuidanceConfig())
     guidance.lane = LaneLine(0.0, 0.0, 0.0, 0.0)
-    fp = FieldPass(CoverageConfig(lanes=2, **kw), guidance)
+    fp = FieldPass(CoverageConfig(**({"lanes": 2} | kw)), guidance)
     out = fp.steer(10.0, _pose(9.8, 0.0, 0.0), _output(10.0, halted="end of rows"))
     assert fp.phase is Phase.HEADLAND and out.steers and out.halted is None
     return fp, guidance
 
 
-def _drive_along(fp, t0, until_s, frames=None):
+def _drive_along(fp, t0, until_s, frames=None, water_ne=(0.0, 0.0)):
     """Move a perfect boat along the pass's path at its speed; ``frames(t)`` gives the
-    frame output seen at t (or None)."""
+    frame output seen at t (or None); ``water_ne`` shows in its velocity only."""
     frame, plan = fp.frame, fp.plan
     arc = plan.arc_m
     t, out = t0, None
@@ -117,7 +121,8 @@ def _drive_along(fp, t0, until_s, frames=None):
         n, e = frame.to_ned(x0, y0)
         if frames is not None and (seen := frames(t)) is not None:
             fp.saw_frame(seen)
-        out = fp.steer(t, _pose(n, e, yaw), _output(t, state=RowState.LOST))
+        out = fp.steer(t, _pose(n, e, yaw, water_ne=water_ne),
+                       _output(t, state=RowState.LOST))
         if fp.phase in (Phase.HELD, Phase.FOLLOWING, Phase.DONE):
             break
     return t, out
@@ -212,3 +217,22 @@ def test_a_turn_tells_the_current_from_its_drift_across_the_heading():
         v = 0.5 * h + (c - (c @ h) * h)
         obs.add(y, *v)
     assert obs.current_ne() == pytest.approx(c, abs=1e-9)
+
+
+def test_a_turn_after_one_in_a_current_goes_faster():
+    # 0.2 m/s of water along the rows: the next turn at 4 x 0.2 = 0.8 m/s (the cruise
+    # speed caps it), not 0.5 (SITL and the twin: carried 1 m off the path and held).
+    fp, guidance = _pass_at_the_end_of_lane_1(lanes=3)
+    assert fp.turn_speed_m_s == 0.5
+
+    def frames(t):
+        return _output(t, measured=True) if fp.phase is Phase.ENTERING else None
+
+    t, _ = _drive_along(fp, 10.0, 80.0, frames, water_ne=(-0.2, 0.0))
+    assert fp.phase is Phase.FOLLOWING and fp.lane == 1, (fp.phase, fp.reason)
+    guidance.lane = LaneLine(0.0, 0.3, 180.0, t)  # lane 2 runs south
+    fp.steer(t + 30, _pose(0.2, 0.3, 180.0), _output(t + 30, halted="end of rows"))
+    assert fp.phase is Phase.HEADLAND
+    assert fp.turn_speed_m_s == pytest.approx(0.8)
+    assert fp.plan is not None and fp.steer(t + 30.1, _pose(0.1, 0.3, 180.0), _output(
+        t + 30.1, state=RowState.LOST)).command.speed_m_s == pytest.approx(0.8)
