@@ -87,9 +87,10 @@ class CoverageConfig:
         for the steering to correct.
     turn_speed_m_s : float
         Speed through the headland and the turn; at least ``CURRENT_TURN_SPEED_RATIO``
-        times the current the last turn drifted in (up to the cruise speed): a turn
-        at 0.5 m/s in 0.2 m/s of water along the rows was carried 1 m off its path
-        and held, on SITL and the twin alike; at 0.8 m/s it completed.
+        times the current the last turn drifted in, or this one drifts in once its
+        heading has swept enough to tell (up to the cruise speed): a turn at 0.5 m/s
+        in 0.2 m/s of water along the rows was carried 1 m off its path and held, on
+        SITL and the twin alike; at 0.8 m/s it completed.
     min_runout_m : float
         Least straight before and after the turn (the boat lines up on it).
     lookahead_m : float
@@ -454,9 +455,7 @@ class FieldPass:
         self._travelled_m = 0.0
         self._last_xy = None
         self._drift = DriftObserver()
-        self.turn_speed_m_s = min(max(c.turn_speed_m_s,
-                                      CURRENT_TURN_SPEED_RATIO * self._water_m_s),
-                                  max(g.config.cruise_speed_m_s, c.turn_speed_m_s))
+        self.turn_speed_m_s = self._turn_speed_in(self._water_m_s)
         g.leave_lane()  # its line is the plan's now; the turn follows no lane
         self._set_phase(Phase.HEADLAND, t_s)
 
@@ -487,6 +486,10 @@ class FieldPass:
             return self._hold(out, self.reason or "")
         x, y = frame.to_lane(pose.north_m, pose.east_m)
         self._drift.add(math.radians(pose.yaw_deg), pose.vn_m_s, pose.ve_m_s)
+        water = self._drift.current_ne()
+        if water is not None:  # known once the heading has swept enough of the turn
+            self.turn_speed_m_s = max(self.turn_speed_m_s,
+                                      self._turn_speed_in(float(np.hypot(*water))))
         if self._last_xy is not None:
             self._travelled_m += math.hypot(x - self._last_xy[0], y - self._last_xy[1])
         self._last_xy = (x, y)
@@ -539,6 +542,13 @@ class FieldPass:
                               self.turn_speed_m_s, gc.max_heading_change_deg * 3,
                               gc.max_yaw_rate_deg_s * 2)
         return replace(out, command=cmd, phase=self.phase.value, halted=None)
+
+    def _turn_speed_in(self, water_m_s: float) -> float:
+        """The turn's speed in a current of ``water_m_s``: at least
+        ``CURRENT_TURN_SPEED_RATIO`` times it, up to the cruise speed."""
+        c = self.config
+        return min(max(c.turn_speed_m_s, CURRENT_TURN_SPEED_RATIO * water_m_s),
+                   max(self.guidance.config.cruise_speed_m_s, c.turn_speed_m_s))
 
     def _carried_by(self) -> str:
         """", carried by a 0.20 m/s current from 350 deg": what the turn's drift says of
