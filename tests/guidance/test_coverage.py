@@ -219,9 +219,9 @@ def test_a_turn_tells_the_current_from_its_drift_across_the_heading():
     assert obs.current_ne() == pytest.approx(c, abs=1e-9)
 
 
-def test_a_turn_after_one_in_a_current_goes_faster():
-    # 0.2 m/s of water along the rows: the next turn at 4 x 0.2 = 0.8 m/s (the cruise
-    # speed caps it), not 0.5 (SITL and the twin: carried 1 m off the path and held).
+def test_a_turn_in_a_current_goes_faster():
+    # 0.2 m/s of water along the rows: the turn at 4 x 0.2 = 0.8 m/s (the cruise speed
+    # caps it), not 0.5 (SITL and the twin: carried 1 m off the path and held).
     fp, guidance = _pass_at_the_end_of_lane_1(lanes=3)
     assert fp.turn_speed_m_s == 0.5
 
@@ -230,6 +230,8 @@ def test_a_turn_after_one_in_a_current_goes_faster():
 
     t, _ = _drive_along(fp, 10.0, 80.0, frames, water_ne=(-0.2, 0.0))
     assert fp.phase is Phase.FOLLOWING and fp.lane == 1, (fp.phase, fp.reason)
+    # Already within the first turn, once its heading had swept enough to tell.
+    assert fp.turn_speed_m_s == pytest.approx(0.8)
     guidance.lane = LaneLine(0.0, 0.3, 180.0, t)  # lane 2 runs south
     fp.steer(t + 30, _pose(0.2, 0.3, 180.0), _output(t + 30, halted="end of rows"))
     assert fp.phase is Phase.HEADLAND
