@@ -438,21 +438,25 @@ def _coverage(base, args: argparse.Namespace):  # type: ignore[no-untyped-def]
 
 
 def _warn_if_the_stop_outruns_the_view(camera, guidance) -> None:  # type: ignore[no-untyped-def]
-    """Tell the operator, before anything moves, when the boat cannot stop at the rows'
-    end it sees (``guidance.pipeline.end_of_rows_overrun``), and what speed would."""
+    """Tell the operator, before anything moves, when the boat cannot stop within the
+    camera's view (an end of the rows comes into sight only there), and what speed can."""
     import math
 
-    from paddypilot.guidance.pipeline import end_of_rows_overrun
+    from paddypilot.guidance.pipeline import (
+        speed_stopping_within_m,
+        stopping_distance_m,
+        view_reach_m,
+    )
 
-    overrun, stop, reach = end_of_rows_overrun(camera, guidance)
-    if overrun <= 0:
+    stop = stopping_distance_m(guidance.cruise_speed_m_s, guidance)
+    reach = view_reach_m(camera, guidance.feature_height_m)
+    if stop <= reach:
         return
-    a, t = guidance.stop_decel_m_s2, guidance.stop_latency_s
-    fits = -a * t + math.sqrt((a * t) ** 2 + 2 * a * reach)  # v t + v^2 / 2a = reach
+    fits = math.floor(speed_stopping_within_m(reach, guidance) * 10) / 10
     print(f"run: warning: at cruise_speed_m_s {guidance.cruise_speed_m_s:g} the boat needs "
           f"{stop:.1f} m to stop and the camera sees {reach:.1f} m ahead: it may run "
-          f"{overrun:.1f} m past the rows' end. Lower [guidance] cruise_speed_m_s to "
-          f"{math.floor(fits * 10) / 10:.1f} or pitch the camera up.", file=sys.stderr)
+          f"{stop - reach:.1f} m past the rows' end. Lower [guidance] cruise_speed_m_s to "
+          f"{fits:.1f} or pitch the camera up.", file=sys.stderr)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -752,8 +756,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         cfg.guidance.row_spacing_m if cfg else Scenario.row_spacing_m
     try:
         sc = Scenario(level=args.level, distance_m=args.distance, speed_m_s=args.speed,
-                      row_spacing_m=spacing, start_offset_m=args.start_offset
-                      if args.start_offset is not None else spacing / 3,
+                      row_spacing_m=spacing, start_offset_m=args.start_offset,
                       start_heading_deg=args.start_heading,
                       seed=args.seed, speedup=args.speedup, camera_fps=args.camera_fps,
                       current_m_s=args.current, current_from=args.current_from,

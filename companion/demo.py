@@ -72,7 +72,7 @@ class Scenario:
     level: str = "moderate"
     distance_m: float = 40.0
     speed_m_s: float = 0.8
-    start_offset_m: float = 0.10
+    start_offset_m: float | None = None  # None: a third of the row spacing
     start_heading_deg: float = 8.0
     seed: int = 1
     speedup: float | None = None  # None: as fast as the machine goes
@@ -100,6 +100,8 @@ class Scenario:
             raise ValueError("speed_m_s must be in [0.1, 2.0]")
         if not 0.1 <= self.row_spacing_m <= 1.5:
             raise ValueError("row_spacing_m must be in [0.1, 1.5] m")
+        if self.start_offset_m is None:  # (frozen: set once, here)
+            object.__setattr__(self, "start_offset_m", self.row_spacing_m / 3)
         if abs(self.start_offset_m) >= self.row_spacing_m / 2:
             raise ValueError("start_offset_m must start the boat inside the lane "
                              f"(|offset| < {self.row_spacing_m / 2} m)")
@@ -454,13 +456,6 @@ class BuiltinWorld:
         self.camera = self.comp.source
         self.dt = 1.0 / sc.physics_hz
 
-    def see_from_truth(self) -> None:
-        """Once the twin tells where the boat really is (SIMSTATE, as SITL does), the
-        camera sees from there, whatever its EKF reports (as in :func:`run_external`)."""
-        truth = self.operator.truth_pose
-        if self.camera.pose_provider is not truth and truth() is not None:
-            self.camera.pose_provider = truth
-
     def hold_at_start(self) -> None:
         """The operator holds the boat at the start of the lane."""
         self.sim.boat.s = replace(self.start)
@@ -482,6 +477,14 @@ class BuiltinWorld:
         self.sim.close()
 
 
+def _see_from_truth(camera: SyntheticCameraSource, gs: Any) -> None:
+    """Once the simulator tells where the boat really is (SIMSTATE: SITL and the twin
+    alike), the camera sees from there, whatever the EKF reports."""
+    # (==, not is: each attribute access makes a new bound method.)
+    if camera.pose_provider != gs.truth_pose and gs.truth_pose() is not None:
+        camera.pose_provider = gs.truth_pose
+
+
 def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
                 status=None, guidance: GuidanceConfig | None = None,  # type: ignore[no-untyped-def]
                 coverage: CoverageConfig | None = None) -> dict[str, Any]:
@@ -499,10 +502,10 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
                 # has control, so that the scenario starts where it says it does.
                 world.hold_at_start()
             world.tick()
-            world.see_from_truth()
+            _see_from_truth(world.camera, world.operator)
             if comp.commanding_since_s is not None:
                 boat = world.sim.boat
-                north, east, _ = boat.reported()
+                north, east = boat.reported_ne
                 vn, ve = boat.velocity_ne
                 track.add(clock.now(), placement, north, east, float(vn), float(ve),
                           comp.guiding, comp.field_pass.lane, comp.field_pass.phase.value,
@@ -595,11 +598,8 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
                 hook(control)
                 if control.stop:
                     break
-            if gs is not None and source.pose_provider is not gs.truth_pose and \
-                    gs.truth_pose() is not None:
-                # A simulator that tells where the boat really is (SITL): the camera
-                # sees from there, whatever the EKF believes.
-                source.pose_provider = gs.truth_pose
+            if gs is not None:
+                _see_from_truth(source, gs)
             if pose is None:
                 continue
             truth = gs.truth_pose() if gs is not None else None

@@ -241,7 +241,7 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
     off_l, off_r = float(gl.point_m @ normal), float(gr.point_m @ normal)
     spacing = abs(off_r - off_l) / span  # one lane's width
     # The lane of the span that holds the control point (the origin).
-    lane = min(max(math.floor(-min(off_l, off_r) / spacing), 0), span - 1) if span > 1 else 0
+    lane = min(max(math.floor(-min(off_l, off_r) / spacing), 0), span - 1)
     centre = GroundLine(normal * (min(off_l, off_r) + (lane + 0.5) * spacing), d)
     parallel_deg = math.degrees(math.acos(float(np.clip(gl.direction @ gr.direction, -1, 1))))
     lane_px = max(abs(right.x_bottom - left.x_bottom) / span, 1.0)

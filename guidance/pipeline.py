@@ -63,17 +63,28 @@ def stopping_distance_m(speed_m_s: float, config: GuidanceConfig) -> float:
     return speed_m_s * config.stop_latency_s + speed_m_s ** 2 / (2.0 * config.stop_decel_m_s2)
 
 
-def end_of_rows_overrun(cam: CameraModel, config: GuidanceConfig) -> tuple[float, float, float]:
-    """(overrun, stop, reach), m: how far past the rows' end a vehicle at
-    ``cruise_speed_m_s`` runs at worst, because its stop (:func:`stopping_distance_m`)
-    is longer than the camera's view reaches ahead of it (the top centre of the image
-    on the water, from the control point). Only an end seen stops the vehicle, and it
-    comes into view at the reach; 0 overrun when the stop fits in the view."""
-    stop = stopping_distance_m(config.cruise_speed_m_s, config)
+def speed_stopping_within_m(distance_m: float, config: GuidanceConfig) -> float:
+    """The speed whose :func:`stopping_distance_m` is ``distance_m``: the root of
+    ``v t + v^2 / (2 a) = d``, ``v = -a t + sqrt((a t)^2 + 2 a d)``."""
+    at = config.stop_decel_m_s2 * config.stop_latency_s
+    return -at + math.sqrt(at * at + 2.0 * config.stop_decel_m_s2 * distance_m)
+
+
+def view_reach_m(cam: CameraModel, plane_height_m: float = 0.0) -> float:
+    """How far ahead of the control point the camera sees the water (the image's top
+    centre), m; infinite when that pixel looks above the horizon. Only an end of the
+    rows seen stops the vehicle, and an end comes into view here."""
     ground, ok = cam.pixels_to_ground(np.array([[(cam.width_px - 1) / 2.0, 0.0]]),
-                                      config.feature_height_m)
-    reach = float(ground[0, 0]) if ok[0] else math.inf
-    return max(stop - reach, 0.0), stop, reach
+                                      plane_height_m)
+    return float(ground[0, 0]) if ok[0] else math.inf
+
+
+class RowsAhead(NamedTuple):
+    """How far along the lane the rows go on past the vehicle, m, and whether that is
+    where they were seen to end (False: the view's reach, rows going on past it)."""
+
+    distance_m: float
+    end_seen: bool
 
 
 class _RowsEnd(NamedTuple):
@@ -477,7 +488,7 @@ class Guidance:
         left = self._rows_left(t_s, pose)
         frames_coming = self._last_frame_t is not None and \
             t_s - self._last_frame_t <= self.config.lost_after_s
-        seen = left is not None and left[0] > 0 and \
+        seen = left is not None and left.distance_m > 0 and \
             self._along_to(self._rows_ends[-1], pose) > 0
         self.filter.coast_limit_s = self.config.coast_seen_rows_s \
             if seen and frames_coming else None
@@ -489,7 +500,7 @@ class Guidance:
         return (end.north_m - pose.north_m) * math.cos(r) + \
             (end.east_m - pose.east_m) * math.sin(r)
 
-    def _rows_left(self, t_s: float, pose: VehiclePose | None) -> tuple[float, bool] | None:
+    def _rows_left(self, t_s: float, pose: VehiclePose | None) -> RowsAhead | None:
         """How far along the lane the rows go on past the vehicle, and whether that is
         where they were seen to end: the median of where the last frames saw them end
         (one frame's stray far point, a weed past the end, does not carry the boat on).
@@ -508,8 +519,8 @@ class Guidance:
         ends = [e for e in self._rows_ends if newest - e.t_s <= ROWS_END_WINDOW_S]
         if len(ends) < ROWS_END_MIN_FRAMES:
             ends = list(self._rows_ends)[-ROWS_END_MIN_FRAMES:]
-        along = sorted((end.open_ahead_m, False) if end.open_ahead_m is not None else
-                       (self._along_to(end, pose), True) for end in ends)
+        along = sorted(RowsAhead(end.open_ahead_m, False) if end.open_ahead_m is not None
+                       else RowsAhead(self._along_to(end, pose), True) for end in ends)
         return along[len(along) // 2]
 
     def _update_current(self, t_s: float, m: Measurement, pose: VehiclePose | None) -> None:
@@ -529,9 +540,9 @@ class Guidance:
     def _output(self, m: Measurement | None, est: Estimate, pose: VehiclePose | None
                 ) -> GuidanceOutput:
         ahead = self._rows_left(est.t_s, pose)
-        left = ahead[0] if ahead is not None else None
-        if ahead is not None and ahead[1] and self.lane_committed and \
-                ahead[0] <= self._stopping_m(pose):
+        left = ahead.distance_m if ahead is not None else None
+        if ahead is not None and ahead.end_seen and self.lane_committed and \
+                ahead.distance_m <= self._stopping_m(pose):
             # (Only an end seen: at 1.5 m/s the stop takes as long as a 1.7 m view
             # reaches, and a view's reach taken for the end turned the boat into the
             # headland 2 m into a lane on SITL.)

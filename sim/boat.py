@@ -228,10 +228,15 @@ class Boat:
         s.roll_rad += k * (target_roll - s.roll_rad) * dt
         s.pitch_rad += k * (target_pitch - s.pitch_rad) * dt
 
+    @property
+    def reported_ne(self) -> tuple[float, float]:
+        """(north, east) as the autopilot's EKF would report them (no random draw: the
+        summary reads it without changing the twin's sequence of disturbances)."""
+        return self.s.north_m + float(self._bias[0]), self.s.east_m + float(self._bias[1])
+
     def reported(self) -> tuple[float, float, float]:
         """(north, east, yaw_rad) as the autopilot's EKF would report them."""
-        n = self.s.north_m + self._bias[0]
-        e = self.s.east_m + self._bias[1]
+        n, e = self.reported_ne
         noise = self.sensors.heading_noise_deg
         yaw = wrap_pi(self.s.yaw_rad + (math.radians(noise) * self.rng.standard_normal()
                                         if noise > 0 else 0.0))

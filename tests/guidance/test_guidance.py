@@ -710,3 +710,12 @@ def test_between_lanes_nothing_is_locked_restored_or_remembered():
     m = g.lock_lane(meas(xte=0.3), 0.4, pose)  # the neighbour of the planned lane
     assert m is not None and m.xte_m == pytest.approx(0.0)
     assert g.lane_restores == 0  # finding a planned lane's rows is no drift undone
+
+
+@pytest.mark.parametrize("distance_m", [0.3, 2.0, 5.0])
+def test_the_speed_that_stops_within_a_distance_stops_there(distance_m):
+    from paddypilot.guidance.pipeline import speed_stopping_within_m, stopping_distance_m
+
+    cfg = GuidanceConfig(stop_decel_m_s2=0.8, stop_latency_s=0.4)
+    v = speed_stopping_within_m(distance_m, cfg)
+    assert v > 0 and stopping_distance_m(v, cfg) == pytest.approx(distance_m)
