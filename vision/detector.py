@@ -36,6 +36,7 @@ from paddypilot.vision.clustering import (
 from paddypilot.vision.features import extract_feature_points
 from paddypilot.vision.indices import EXG_FULL_SCALE, INDICES, grey_index
 from paddypilot.vision.islands import remove_small_islands
+from paddypilot.vision.orientation import orientation_field, vanishing_point_from_orientation
 from paddypilot.vision.pencil import (
     find_vanishing_point,
     fit_pencil,
@@ -167,6 +168,8 @@ class DetectorConfig:
     guidance_max_gap_ratio: float = 1.6
     infer_missing_rows: bool = True
     vp_full_search_frames: int = 10
+    vp_orientation_prior: bool = True
+    orientation_cells_across: int = 64
     reference_height_px: int = 480
     keep_debug: bool = False
 
@@ -307,11 +310,8 @@ class CropRowDetector:
             age = previous.vp_search_age + 1 if previous is not None else 0
             near = previous.vanishing_point if previous is not None and \
                 age < cfg.vp_full_search_frames else None
-            chains, rows, spacing, vp, tracked = self._pencil_rows(hc, w_img, h_img, near)
-            if tracked and previous is not None and \
-                    len(rows) < max(2, len(previous.rows) - 1):
-                # Rows lost at the tracked VP: a peak near the last one, not this frame's.
-                chains, rows, spacing, vp, tracked = self._pencil_rows(hc, w_img, h_img)
+            chains, rows, spacing, vp, tracked = self._pencil_search(hc, grey, w_img, h_img,
+                                                                     near, previous)
             vp_age = age if tracked else 0
         else:
             spacing = row_spacing_model(hc, w_img)
@@ -334,15 +334,42 @@ class CropRowDetector:
         return Detection(w_img, h_img, rows, guidance, lane, candidates, method, int(k), t,
                          debug, vp, vp_age)
 
+    def _pencil_search(self, hc: StripClusters, grey: np.ndarray, w_img: int, h_img: int,
+                       near: np.ndarray | None, previous: Detection | None
+                       ) -> tuple[list[RowCluster], list[RowLine], SpacingModel,
+                                  np.ndarray | None, bool]:
+        """Rows of the pencil: tracked near the last frame's VP when there is one, else
+        about the VP the green's orientation gives (``vision.orientation``), else by the
+        points' own full search; the fitted VP, and whether the tracked search was
+        kept."""
+        cfg = self.config
+        if near is not None:
+            found = self._pencil_rows(hc, w_img, h_img, near=near)
+            # Rows lost at the tracked VP: a peak near the last one, not this frame's.
+            lost = previous is not None and len(found[1]) < max(2, len(previous.rows) - 1)
+            if found[4] and not lost:
+                return (*found[:4], True)
+        if cfg.vp_orientation_prior:
+            cells = orientation_field(grey, max(1, round(w_img / cfg.orientation_cells_across)))
+            prior = vanishing_point_from_orientation(cells, w_img, h_img)
+            if prior is not None:
+                found = self._pencil_rows(hc, w_img, h_img, prior=prior)
+                if len(found[1]) >= 2:
+                    return (*found[:4], False)
+                # The green's orientation misled (tyre marks across sparse seedlings,
+                # say): the points' own full search follows.
+        return (*self._pencil_rows(hc, w_img, h_img)[:4], False)
+
     def _pencil_rows(self, hc: StripClusters, w_img: int, h_img: int,
-                     near: np.ndarray | None = None
+                     near: np.ndarray | None = None, prior: np.ndarray | None = None
                      ) -> tuple[list[RowCluster], list[RowLine], SpacingModel,
                                 np.ndarray | None, bool]:
         """Rows of the pencil through the vanishing point the points vote for, searched
-        first ``near`` a given one; the fitted VP (homogeneous; None without a pencil),
-        and whether the search near ``near`` was kept."""
+        only ``near`` a given one, or about a ``prior``, or in full; the fitted VP
+        (homogeneous; None without a pencil), and whether a VP was found at all."""
         cfg = self.config
-        pencil = find_vanishing_point(hc.x, hc.y, w_img, near=near)
+        pencil = find_vanishing_point(hc.x, hc.y, w_img, near=near, prior=prior,
+                                      search_full=near is None)
         if pencil is None:
             return [], [], row_spacing_model(hc, w_img), None, False
         chains, spacing_ref = pencil_clusters(hc, pencil, w_img, cfg.pencil_min_strips,
@@ -352,14 +379,13 @@ class CropRowDetector:
         if len(chains) < 2:
             # One line does not make a pencil: the VP it was found with is unconstrained,
             # and a chance alignment of two weed patches looks just like it.
-            return [], [], spacing, None, pencil.tracked
-        tracked = pencil.tracked
+            return [], [], spacing, None, True
         pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref, cfg.outlier_frac)
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
         rows = pencil_row_lines(pencil, crossings, chains, h_img)
         fitted = sorted(zip(rows, chains, strict=True), key=lambda rc: rc[0].x_bottom)
         return ([c for _, c in fitted], [r for r, _ in fitted], spacing,
-                pencil.homogeneous, tracked)
+                pencil.homogeneous, True)
 
     def _rows(self, hc: StripClusters, spacing: SpacingModel, h_img: int,
               vp: np.ndarray | None) -> tuple[list[RowCluster], list[RowLine], np.ndarray | None]:

@@ -85,7 +85,9 @@ def project(x: np.ndarray, y: np.ndarray, x_ref: float, y_ref: float, d: np.ndar
     return x_ref + (x - x_ref + t * dy) / (1.0 + d * dy)
 
 
-_CHUNK_ELEMENTS = 1 << 14  # projections scored at once (see _grid_scores)
+_CHUNK_ELEMENTS = 1 << 14
+#: The window about a prior VP, in coarse-grid steps either side (see find_vanishing_point).
+PRIOR_WINDOW = 1.5  # projections scored at once (see _grid_scores)
 
 
 def _block_matrix(n_bins: int, block_bins: int) -> np.ndarray:
@@ -157,7 +159,9 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
                          bin_frac: float = 1 / 64, background_frac: float = 1 / 4,
                          max_tan: float = 1.0,
                          grid: tuple[int, int] = (16, 33), refinements: int = 3,
-                         near: np.ndarray | None = None) -> Pencil | None:
+                         near: np.ndarray | None = None,
+                         prior: np.ndarray | None = None,
+                         search_full: bool = True) -> Pencil | None:
     """The VP that bunches the points' projections most (step 1 of the module doc).
 
     Parameters
@@ -181,12 +185,20 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
         quarter of the work. If the best candidate of that grid lies on its edge the VP
         has moved further than the grid reaches and the full search runs instead, so a
         tracked VP never holds on to a local peak the points have left.
+    prior : (3,) ndarray, optional
+        A homogeneous VP from another cue (``vision.orientation``), used when there is
+        no ``near`` or its search was not kept: a grid 1.5 times the first
+        refinement's, about the prior, replaces the coarse search, and its best is
+        kept wherever it lies.
+    search_full : bool
+        False: return None instead of searching in full (or about ``prior``) when the
+        search near ``near`` was not kept, so that a caller can find a prior first.
 
     Returns
     -------
     Pencil or None
-        None with fewer than 4 points or no vertical extent. ``tracked`` says whether
-        the search near ``near`` was kept.
+        None with fewer than 4 points or no vertical extent (or see ``search_full``).
+        ``tracked`` says whether the search near ``near`` was kept.
     """
     # float32: the search is a few hundred thousand projections, and pixel accuracy is
     # all it needs.
@@ -233,6 +245,16 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
                        refinements, inside=True)
         if found is not None:
             return Pencil(x_ref, y_ref, *found, tracked=True)
+    if not search_full:
+        return None
+    start = _at_reference(prior, x_ref, y_ref) if prior is not None else None
+    if start is not None:
+        d0, t0 = min(max(start[0], 0.0), d_max), float(np.clip(start[1], -max_tan, max_tan))
+        wide = PRIOR_WINDOW
+        found = refine(*_around(d0, t0, wide * _step(coarse_d), wide * _step(coarse_t),
+                                d_max), refinements + 1)
+        assert found is not None
+        return Pencil(x_ref, y_ref, *found)
     full = refine(coarse_d, coarse_t, refinements + 1)
     assert full is not None  # (only a search that must stay inside its grid gives None)
     return Pencil(x_ref, y_ref, *full)
@@ -260,16 +282,32 @@ def _at_reference(vp: np.ndarray, x_ref: float, y_ref: float) -> tuple[float, fl
     return hw / below, (hx - x_ref * hw) / below
 
 
-def lattice_spacing(hist: np.ndarray, bin_px: float, min_px: float, max_px: float) -> float:
-    """Row spacing along the reference row: the lag of the histogram's highest
-    autocorrelation between ``min_px`` and ``max_px``, pixels."""
+def lattice_spacing(hist: np.ndarray, bin_px: float, min_px: float, max_px: float,
+                    harmonic_frac: float = 0.6) -> float:
+    """Row spacing along the reference row, pixels: the lag of the histogram's highest
+    autocorrelation peak between ``min_px`` and ``max_px``, or of a peak at a half or a
+    third of that lag holding ``harmonic_frac`` of its height.
+
+    A lattice of rows correlates at every multiple of its spacing, and a slightly
+    smeared histogram can correlate more at twice the spacing than at once; the
+    fundamental is the smallest lag that still correlates strongly. Without any peak
+    (an aperiodic scatter, whose autocorrelation only falls) the plain maximum."""
     h = hist - hist.mean()
     n_fft = 1 << int(2 * len(h) - 1).bit_length()
     f = np.fft.rfft(h, n_fft)
     ac = np.fft.irfft(f * np.conj(f), n_fft)[: len(h)]  # Wiener-Khinchin, no wrap-around
     lo = max(1, int(min_px / bin_px))
-    hi = min(len(ac), max(lo + 1, int(max_px / bin_px)))
-    return (lo + int(np.argmax(ac[lo:hi]))) * bin_px
+    hi = min(len(ac) - 1, max(lo + 1, int(max_px / bin_px)))
+    lags = np.arange(lo, hi)
+    peaks = lags[(ac[lags] > ac[lags - 1]) & (ac[lags] >= ac[lags + 1])]
+    if len(peaks) == 0:
+        return (lo + int(np.argmax(ac[lo:hi]))) * bin_px
+    best = int(peaks[np.argmax(ac[peaks])])
+    for k in (3, 2):
+        near = peaks[np.abs(peaks - best / k) <= max(1.0, 0.05 * best / k)]
+        if len(near) and ac[near].max() >= harmonic_frac * ac[best]:
+            return float(near[np.argmax(ac[near])]) * bin_px
+    return float(best) * bin_px
 
 
 def pencil_clusters(clusters: StripClusters, pencil: Pencil, width_px: int,
