@@ -54,6 +54,11 @@ from paddypilot.vision.rows import (
 from paddypilot.vision.threshold import OtsuResult, histogram, otsu2, otsu3
 from paddypilot.vision.vanishing import consistent_rows
 
+#: A regrouped pencil (see DetectorConfig.pencil_regroup_rounds) is kept when its row
+#: spacing is at most this share of the first one's: it found the lattice the first
+#: grouping saw as every other (or third) row.
+REGROUP_MAX_SPACING_RATIO = 0.7
+
 Method = Literal["auto", "otsu3", "otsu2"]
 METHODS = ("auto", "otsu3", "otsu2")
 Clustering = Literal["pencil", "paper"]
@@ -139,6 +144,25 @@ class DetectorConfig:
         full at least once in this many frames, whenever the tracked VP moved beyond
         its search grid, and whenever it gave fewer than two rows or two fewer than
         the previous frame; 1 searches every frame in full.
+    vp_orientation_prior : bool
+        Find the pencil's vanishing point first from the orientation of the green
+        (``vision.orientation``: the structure tensor of the grey index on cells
+        ``W / orientation_cells_across`` wide), then refine it on the feature points;
+        False: the points' own full search, as before (it has false maxima on real
+        fields, where the crowded far field bunches under a VP far above the image).
+    orientation_cells_across : int
+        Cells across the image for the orientation cue (64: 10 px at 640).
+    lowest_vp_frac : float
+        The lowest a vanishing point may lie, as a fraction of the image height from the
+        top, in the searches about a prior or tracked VP: a forward camera that sees the
+        horizon has its VP inside the image, with sky, trees and the far headland
+        above it, which then do not vote (``vision.pencil.find_vanishing_point``).
+    pencil_regroup_rounds : int
+        Times the rows are grouped again at the jointly fitted VP (more precise than the
+        searched one) and the pencil refitted; a regrouping is kept only when it finds a
+        finer lattice (``REGROUP_MAX_SPACING_RATIO``): under a VP a few pixels off, a
+        low camera's strong perspective smears every other row and the lattice comes
+        out at twice the spacing.
     keep_debug : bool
         Keep intermediate images and points in the result (for overlays).
     """
@@ -170,6 +194,8 @@ class DetectorConfig:
     vp_full_search_frames: int = 10
     vp_orientation_prior: bool = True
     orientation_cells_across: int = 64
+    lowest_vp_frac: float = 0.45
+    pencil_regroup_rounds: int = 1
     reference_height_px: int = 480
     keep_debug: bool = False
 
@@ -368,8 +394,10 @@ class CropRowDetector:
         only ``near`` a given one, or about a ``prior``, or in full; the fitted VP
         (homogeneous; None without a pencil), and whether a VP was found at all."""
         cfg = self.config
+        lowest = cfg.lowest_vp_frac * h_img if near is not None or prior is not None \
+            else None
         pencil = find_vanishing_point(hc.x, hc.y, w_img, near=near, prior=prior,
-                                      search_full=near is None)
+                                      search_full=near is None, lowest_vp_y_px=lowest)
         if pencil is None:
             return [], [], row_spacing_model(hc, w_img), None, False
         chains, spacing_ref = pencil_clusters(hc, pencil, w_img, cfg.pencil_min_strips,
@@ -381,6 +409,18 @@ class CropRowDetector:
             # and a chance alignment of two weed patches looks just like it.
             return [], [], spacing, None, True
         pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref, cfg.outlier_frac)
+        for _ in range(cfg.pencil_regroup_rounds):
+            # The fitted VP is better than the searched one: the rows' lattice, which is
+            # sensitive to it (every other row, at twice the spacing, under a VP a few
+            # pixels off), is found again there.
+            again, spacing_again = pencil_clusters(hc, pencil, w_img, cfg.pencil_min_strips,
+                                                   cfg.pencil_window_frac,
+                                                   cfg.pencil_separation_frac)
+            if len(again) < 2 or spacing_again > REGROUP_MAX_SPACING_RATIO * spacing_ref:
+                break  # kept only when it is a finer lattice: the first was a multiple
+            chains, spacing_ref = again, spacing_again
+            pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref,
+                                                   cfg.outlier_frac)
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
         rows = pencil_row_lines(pencil, crossings, chains, h_img)
         fitted = sorted(zip(rows, chains, strict=True), key=lambda rc: rc[0].x_bottom)

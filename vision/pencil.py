@@ -127,7 +127,7 @@ def _bunching(bins: np.ndarray, n_bins: int, blocks: np.ndarray) -> np.ndarray:
 
 def _grid_scores(x: np.ndarray, dy: np.ndarray, x_ref: float, d_axis: np.ndarray,
                  t_axis: np.ndarray, bin_px: float, lo: float, n_bins: int,
-                 blocks: np.ndarray) -> np.ndarray:
+                 blocks: np.ndarray, max_magnification: float) -> np.ndarray:
     """:func:`_bunching` of every VP candidate of the grid ``d_axis`` x ``t_axis``.
 
     The projection (:func:`project`) in histogram-bin units is
@@ -140,9 +140,15 @@ def _grid_scores(x: np.ndarray, dy: np.ndarray, x_ref: float, d_axis: np.ndarray
     (len(d_axis), len(t_axis)) ndarray
     """
     nd, nt = len(d_axis), len(t_axis)
-    g = np.float32(1.0 / bin_px) / (np.float32(1.0) + d_axis[:, None] * dy[None, :])
+    den = np.float32(1.0) + d_axis[:, None] * dy[None, :]
+    # Points above a candidate VP, or so close below it that the rows merge there
+    # (magnified more than max_magnification), see no row: they go to the dump bin.
+    seen = den >= np.float32(1.0 / max_magnification)
+    g = np.float32(1.0 / bin_px) / np.where(seen, den, np.float32(1.0))
     a = (x - np.float32(x_ref))[None, :] * g + np.float32((x_ref - lo) / bin_px + 1.0)
     b = dy[None, :] * g
+    a[~seen] = -1.0
+    b[~seen] = 0.0
     # Chunks of a few d values: the temporaries of one big batch are fresh pages every
     # call, and page faults then cost more than the arithmetic.
     per_chunk = max(1, _CHUNK_ELEMENTS // max(nt * len(x), 1))
@@ -161,7 +167,8 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
                          grid: tuple[int, int] = (16, 33), refinements: int = 3,
                          near: np.ndarray | None = None,
                          prior: np.ndarray | None = None,
-                         search_full: bool = True) -> Pencil | None:
+                         search_full: bool = True, lowest_vp_y_px: float | None = None,
+                         max_magnification: float = 4.0) -> Pencil | None:
     """The VP that bunches the points' projections most (step 1 of the module doc).
 
     Parameters
@@ -190,6 +197,15 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
         no ``near`` or its search was not kept: a grid 1.5 times the first
         refinement's, about the prior, replaces the coarse search, and its best is
         kept wherever it lies.
+    lowest_vp_y_px : float, optional
+        The lowest image row a VP may lie on (a horizon, or what a forward camera can
+        see): points above a candidate VP, or within its ``max_magnification`` band,
+        do not vote for it, so the sky, trees and the far headland above the rows
+        count for nothing. By default the VP lies above every point (below ``near`` or
+        ``prior`` when one is given), as on a camera that sees no horizon.
+    max_magnification : float
+        Points whose projection magnifies their offset more than this (the band below
+        the VP where rows merge) do not vote (see ``pencil_clusters``).
     search_full : bool
         False: return None instead of searching in full (or about ``prior``) when the
         search near ``near`` was not kept, so that a caller can find a prior first.
@@ -205,9 +221,15 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
     x, y = np.asarray(x, np.float32), np.asarray(y, np.float32)
     if len(x) < 4 or np.ptp(y) == 0:
         return None
-    x_ref, y_ref = width_px / 2.0, float(np.median(y))
-    # The VP lies above every point: 1 + d (y - y_ref) > 0 for the topmost y.
-    d_max = 0.9 / max(y_ref - float(y.min()), 1.0)
+    anchor = near if near is not None else prior
+    below = _below(y, anchor)
+    x_ref, y_ref = width_px / 2.0, float(np.median(below))
+    # The coarse grid spans VPs above every point (1 + d (y - y_ref) > 0 for the topmost
+    # y), or every point below a tracked or prior VP; its steps size the windows about
+    # such a VP. With a lowest VP, the windows may reach down to it.
+    d_top = 0.9 / max(y_ref - float(below.min()), 1.0)
+    d_max = d_top if lowest_vp_y_px is None else max(1.0 / max(y_ref - lowest_vp_y_px, 1.0),
+                                                      d_top)
     bin_px = bin_frac * width_px
     # Rows that reach the reference row do so within the image or a width beside it.
     lo, n_bins = -1.0 * width_px, int(3.0 / bin_frac)
@@ -216,7 +238,8 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
     dy = y - np.float32(y_ref)
 
     def best_of(d_axis: np.ndarray, t_axis: np.ndarray) -> tuple[int, int]:
-        score = _grid_scores(x, dy, x_ref, d_axis, t_axis, bin_px, lo, n_bins, blocks)
+        score = _grid_scores(x, dy, x_ref, d_axis, t_axis, bin_px, lo, n_bins, blocks,
+                             max_magnification)
         i, j = np.unravel_index(int(np.argmax(score)), score.shape)
         return int(i), int(j)
 
@@ -235,7 +258,7 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
                 d_axis, t_axis = _around(best_d, best_t, _step(d_axis), _step(t_axis), d_max)
         return best_d, best_t
 
-    coarse_d = np.linspace(0.0, d_max, grid[0], dtype=np.float32)
+    coarse_d = np.linspace(0.0, d_top, grid[0], dtype=np.float32)
     coarse_t = np.linspace(-max_tan, max_tan, grid[1], dtype=np.float32)
     start = _at_reference(near, x_ref, y_ref) if near is not None and refinements > 0 \
         else None
@@ -258,6 +281,16 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
     full = refine(coarse_d, coarse_t, refinements + 1)
     assert full is not None  # (only a search that must stay inside its grid gives None)
     return Pencil(x_ref, y_ref, *full)
+
+
+def _below(y: np.ndarray, vp: np.ndarray | None) -> np.ndarray:
+    """The rows ``y`` of the points below ``vp`` (all of them without one, or when fewer
+    than four lie below it): where the pencil's reference row and its grid come from."""
+    if vp is not None and vp[2] > 0:
+        below = y[y > vp[1] / vp[2]]
+        if len(below) >= 4:
+            return below
+    return y
 
 
 def _step(axis: np.ndarray) -> float:
