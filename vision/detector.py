@@ -336,7 +336,7 @@ class CropRowDetector:
             age = previous.vp_search_age + 1 if previous is not None else 0
             near = previous.vanishing_point if previous is not None and \
                 age < cfg.vp_full_search_frames else None
-            chains, rows, spacing, vp, tracked = self._pencil_search(hc, grey, w_img, h_img,
+            chains, rows, spacing, vp, tracked = self._pencil_search(hc, grey, mask, w_img, h_img,
                                                                      near, previous)
             vp_age = age if tracked else 0
         else:
@@ -360,7 +360,8 @@ class CropRowDetector:
         return Detection(w_img, h_img, rows, guidance, lane, candidates, method, int(k), t,
                          debug, vp, vp_age)
 
-    def _pencil_search(self, hc: StripClusters, grey: np.ndarray, w_img: int, h_img: int,
+    def _pencil_search(self, hc: StripClusters, grey: np.ndarray, mask: np.ndarray,
+                       w_img: int, h_img: int,
                        near: np.ndarray | None, previous: Detection | None
                        ) -> tuple[list[RowCluster], list[RowLine], SpacingModel,
                                   np.ndarray | None, bool]:
@@ -370,7 +371,7 @@ class CropRowDetector:
         kept."""
         cfg = self.config
         if near is not None:
-            found = self._pencil_rows(hc, w_img, h_img, near=near)
+            found = self._pencil_rows(hc, mask, w_img, h_img, near=near)
             # Rows lost at the tracked VP: a peak near the last one, not this frame's.
             lost = previous is not None and len(found[1]) < max(2, len(previous.rows) - 1)
             if found[4] and not lost:
@@ -379,14 +380,14 @@ class CropRowDetector:
             cells = orientation_field(grey, max(1, round(w_img / cfg.orientation_cells_across)))
             prior = vanishing_point_from_orientation(cells, w_img, h_img)
             if prior is not None:
-                found = self._pencil_rows(hc, w_img, h_img, prior=prior)
+                found = self._pencil_rows(hc, mask, w_img, h_img, prior=prior)
                 if len(found[1]) >= 2:
                     return (*found[:4], False)
                 # The green's orientation misled (tyre marks across sparse seedlings,
                 # say): the points' own full search follows.
-        return (*self._pencil_rows(hc, w_img, h_img)[:4], False)
+        return (*self._pencil_rows(hc, mask, w_img, h_img)[:4], False)
 
-    def _pencil_rows(self, hc: StripClusters, w_img: int, h_img: int,
+    def _pencil_rows(self, hc: StripClusters, mask: np.ndarray, w_img: int, h_img: int,
                      near: np.ndarray | None = None, prior: np.ndarray | None = None
                      ) -> tuple[list[RowCluster], list[RowLine], SpacingModel,
                                 np.ndarray | None, bool]:
@@ -402,7 +403,7 @@ class CropRowDetector:
             return [], [], row_spacing_model(hc, w_img), None, False
         chains, spacing_ref = pencil_clusters(hc, pencil, w_img, cfg.pencil_min_strips,
                                               cfg.pencil_window_frac,
-                                              cfg.pencil_separation_frac)
+                                              cfg.pencil_separation_frac, mass=mask)
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
         if len(chains) < 2:
             # One line does not make a pencil: the VP it was found with is unconstrained,
@@ -415,7 +416,7 @@ class CropRowDetector:
             # pixels off), is found again there.
             again, spacing_again = pencil_clusters(hc, pencil, w_img, cfg.pencil_min_strips,
                                                    cfg.pencil_window_frac,
-                                                   cfg.pencil_separation_frac)
+                                                   cfg.pencil_separation_frac, mass=mask)
             if len(again) < 2 or spacing_again > REGROUP_MAX_SPACING_RATIO * spacing_ref:
                 break  # kept only when it is a finer lattice: the first was a multiple
             chains, spacing_ref = again, spacing_again
