@@ -600,7 +600,13 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
 def _cmd_replay(args: argparse.Namespace) -> int:
     from paddypilot.companion.config import load_config
     from paddypilot.companion.parallel import ordered_map
-    from paddypilot.companion.replay import ReplayFile, recorded_frames, replay, replay_log_path
+    from paddypilot.companion.replay import (
+        ReplayFile,
+        TrackingStats,
+        recorded_frames,
+        replay,
+        replay_log_path,
+    )
     from paddypilot.guidance import GuidanceConfig
     from paddypilot.vision import DetectorConfig
 
@@ -632,9 +638,11 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         return 0
     recording = recordings[0]
     log = args.log or replay_log_path(recording)
+    stats = TrackingStats()
     try:
         _, _, total = recorded_frames(recording, args.fps)
-        run = replay(recording, camera, log, args.overlay, detector, guidance, args.fps)
+        run = replay(recording, camera, log, args.overlay, detector, guidance, args.fps,
+                     stats)
         done = 0
         for count in _progress(run, total, "replay", args.quiet):
             done = count
@@ -642,6 +650,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         raise SystemExit(f"replay: {e}") from None
     video = f", video {args.overlay}" if args.overlay else ""
     print(f"replayed {done} frames; log {log}{video}")
+    print(stats.describe())
     return 0
 
 

@@ -1,6 +1,7 @@
-"""One frame from image to guidance output, the same for ``run``, ``replay`` and
-``evaluate``: detect the rows, measure the lane around the vehicle (through the camera
-at the hull's attitude of the frame), lock it to the lane followed, filter, command."""
+"""One frame from image to guidance output, the same for ``run`` and ``replay``: detect
+the rows below the horizon the camera sees, measure the lane around the vehicle (through
+the camera at the hull's attitude of the frame), lock it to the lane followed, filter,
+command."""
 
 from __future__ import annotations
 
@@ -31,8 +32,12 @@ def process_frame(detector: CropRowDetector, guidance: Guidance, image: np.ndarr
     A detector fault on one frame must not stop guidance: it is reported in the result
     and the frame counts as one without rows."""
     h, w = image.shape[:2]
+    # Above the horizon and the band under it where rows merge, the camera sees no rows:
+    # the detector leaves it out (sky, trees, the far headland). A frame whose size the
+    # camera model cannot take raises here, as it does in guidance: not a frame's fault.
+    ground_top = guidance.ground_top_px(w, h, pose)
     try:
-        det = detector.detect(image, previous)
+        det = detector.detect(image, previous, ground_top)
     except Exception as e:  # any fault of one frame is reported, not raised
         return FrameResult(None, guidance.step(t_capture_s, None, pose),
                            f"{type(e).__name__}: {e}")

@@ -10,19 +10,21 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from paddypilot.companion.frame_path import process_frame
 from paddypilot.companion.record import annotate
 from paddypilot.companion.sinks import frame_record
 from paddypilot.companion.sources import Frame, ImageFolderSource, VideoFileSource
 from paddypilot.companion.telemetry_log import TelemetryLog
-from paddypilot.guidance import CameraModel, Guidance, GuidanceConfig
+from paddypilot.guidance import CameraModel, Guidance, GuidanceConfig, RowState
 from paddypilot.sim.clock import SimClock
 from paddypilot.vision import CropRowDetector, DetectorConfig
+from paddypilot.vision.metrics import d_bar
 
 
 def recorded_frames(path: Path, fps: float | None) -> tuple[Iterator[Frame], float, int]:
@@ -52,10 +54,70 @@ def recorded_frames(path: Path, fps: float | None) -> tuple[Iterator[Frame], flo
     return frames(), rate, total
 
 
+#: What the first this many seconds of a recording are left out of its tracking figures
+#: for: the detector's first full search and the filter's acquisition.
+SETTLE_S = 1.0
+
+
+@dataclass
+class TrackingStats:
+    """How steadily a recording was tracked after its first ``settle_s``: the share of
+    frames in which guidance was tracking the rows, and the frame-to-frame jitter of the
+    image's guidance line (d-bar between consecutive lines, Eq. 29-31, pixels)."""
+
+    settle_s: float = SETTLE_S
+    width_px: int = 0
+    frames: int = 0
+    tracking: int = 0
+    jitter_px: list[float] = field(default_factory=list)
+    _t0: float | None = None
+    _last: tuple[float, float] | None = None
+
+    def add(self, t_s: float, state: str, line: tuple[float, float] | None,
+            width_px: int, height_px: int) -> None:
+        """One frame at ``t_s``: guidance's row state and the image guidance line
+        (x at the top and bottom rows), None without one."""
+        self._t0 = t_s if self._t0 is None else self._t0
+        self.width_px = width_px
+        if line is not None and self._last is not None:
+            jump = d_bar(line[0], line[1], self._last[0], self._last[1], height_px)
+            if t_s - self._t0 >= self.settle_s:
+                self.jitter_px.append(jump)
+        self._last = line
+        if t_s - self._t0 < self.settle_s:
+            return
+        self.frames += 1
+        self.tracking += state == RowState.TRACKING.value
+
+    def summary(self) -> dict[str, float | int | None]:
+        j = np.asarray(self.jitter_px)
+        median = float(np.median(j)) if len(j) else None
+        return {"settle_s": self.settle_s, "frames": self.frames,
+                "tracking_frac": self.tracking / self.frames if self.frames else None,
+                "jitter_px_median": median,
+                "jitter_px_p90": float(np.percentile(j, 90)) if len(j) else None,
+                "jitter_width_frac_median": median / self.width_px
+                if median is not None and self.width_px else None}
+
+    def describe(self) -> str:
+        s = self.summary()
+        if not s["frames"]:
+            return f"no frames after the first {self.settle_s:.0f} s"
+        jitter = "no guidance line twice in a row" if s["jitter_px_median"] is None else (
+            f"guidance line jitter median {s['jitter_px_median']:.1f} px "
+            f"({100 * s['jitter_width_frac_median']:.2f} % of the width), "
+            f"p90 {s['jitter_px_p90']:.1f} px")
+        return (f"tracking in {100 * s['tracking_frac']:.1f} % of {s['frames']} frames "
+                f"after the first {self.settle_s:.0f} s; {jitter}")
+
+
 def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None = None,
            detector: DetectorConfig | None = None, guidance: GuidanceConfig | None = None,
-           fps: float | None = None) -> Iterator[int]:
-    """Process the recording; yields the frame count as it goes (for a progress bar)."""
+           fps: float | None = None, stats: TrackingStats | None = None) -> Iterator[int]:
+    """Process the recording; yields the frame count as it goes (for a progress bar).
+    ``stats``, when given, is filled with the tracking figures, which also end the
+    log (its ``end`` record's ``tracking``)."""
+    stats = stats if stats is not None else TrackingStats()
     detector = detector or DetectorConfig()
     guidance = guidance or GuidanceConfig()
     frames, rate, _ = recorded_frames(path, fps)
@@ -78,6 +140,8 @@ def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None
             if result.error:
                 record["error"] = result.error
             log.write(record)
+            line = (d.guidance.x_top, d.guidance.x_bottom) if d and d.guidance else None
+            stats.add(frame.t_capture_s, out.estimate.state.value, line, w, h)
             if overlay is not None and d is not None:
                 if writer is None:
                     writer = cv2.VideoWriter(str(overlay), cv2.VideoWriter_fourcc(*"mp4v"),
@@ -86,7 +150,8 @@ def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None
             n += 1
             yield n
     finally:
-        log.write({"type": "end", "frames": n, "lane_shifts": gd.lane_shifts})
+        log.write({"type": "end", "frames": n, "lane_shifts": gd.lane_shifts,
+                   "tracking": stats.summary()})
         log.close()
         if writer is not None:
             writer.release()

@@ -292,12 +292,16 @@ class Companion:
             self._camera_failed = False
             self.telemetry.announce("PADDYPILOT CAMERA OK")
         h, w = frame.image.shape[:2]
-        cam = self.guidance.camera
-        if abs(w * cam.height_px - h * cam.width_px) > max(w, h):  # not the camera's shape
+        try:
+            self.guidance.camera_for(w, h)  # another aspect than the calibration's
+        except ValueError as e:
             self.rejected_frames += 1
             if self.rejected_frames == 1:
+                cam = self.guidance.camera
                 self.telemetry.announce(f"PADDYPILOT FRAME {w}x{h} IS NOT THE CAMERA'S "
                                         f"{cam.width_px}x{cam.height_px}: SKIPPED", "warning")
+                if self.telemetry.console is not None:
+                    print(f"run: {e}", file=self.telemetry.console)
             return
         if self._last_frame_t is not None and frame.t_capture_s < self._last_frame_t:
             self.time_reversals += 1  # guidance holds its clock (never backwards)

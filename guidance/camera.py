@@ -59,6 +59,10 @@ def _rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
 
 
+#: Relative difference of two aspect ratios taken for the same (a 1280x720 and an 854x480
+#: frame differ by 0.06 %; 4:3 and 16:9 by 33 %).
+ASPECT_TOLERANCE = 0.01
+
 # Columns: the camera's x (right), y (down) and z (forward) axes in the vehicle frame
 # for a level, forward-looking camera.
 _LEVEL_CAMERA_AXES = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -87,6 +91,10 @@ class CameraModel:
     hull_roll_deg, hull_pitch_deg : float
         The vehicle's roll (right side down) and pitch (bow up) when the frame was taken
         (:meth:`with_hull_attitude`).
+    hfov_deg : float or None
+        Set when the intrinsics come from a horizontal field of view alone
+        (:meth:`from_hfov`): square pixels and a centred principal point, which hold at
+        any frame size (:meth:`with_size`).
     """
 
     width_px: int
@@ -104,6 +112,7 @@ class CameraModel:
     dist_coeffs: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
     hull_roll_deg: float = 0.0
     hull_pitch_deg: float = 0.0
+    hfov_deg: float | None = None
     _r_vc: np.ndarray = field(init=False, repr=False, compare=False)
     _p_v: np.ndarray = field(init=False, repr=False, compare=False)
 
@@ -155,6 +164,7 @@ class CameraModel:
             fy_px=f,
             cx_px=(width_px - 1) / 2.0,
             cy_px=(height_px - 1) / 2.0,
+            hfov_deg=hfov_deg,
             **pose,
         )
 
@@ -207,25 +217,32 @@ class CameraModel:
         return any(c != 0.0 for c in self.dist_coeffs)
 
     def with_size(self, width_px: int, height_px: int) -> CameraModel:
-        """The same camera with its intrinsics scaled to another image size."""
+        """The same camera for frames of another size.
+
+        Intrinsics from a field of view alone (``hfov_deg``) are made anew for the size:
+        square pixels, centred, whatever the aspect. Calibrated intrinsics are scaled,
+        which keeps them true only at the aspect they were calibrated at (a camera
+        set to 16:9 crops or bins its sensor differently from 4:3): another aspect
+        raises ValueError, saying what to set, rather than squeezing the geometry."""
+        if (width_px, height_px) == (self.width_px, self.height_px):
+            return self
+        if self.hfov_deg is not None:
+            return replace(self, width_px=width_px, height_px=height_px,
+                           fx_px=(width_px / 2.0) / math.tan(math.radians(self.hfov_deg) / 2),
+                           fy_px=(width_px / 2.0) / math.tan(math.radians(self.hfov_deg) / 2),
+                           cx_px=(width_px - 1) / 2.0, cy_px=(height_px - 1) / 2.0)
+        aspect, own = width_px / height_px, self.width_px / self.height_px
+        if abs(aspect / own - 1.0) > ASPECT_TOLERANCE:
+            raise ValueError(
+                f"frames are {width_px}x{height_px} (aspect {aspect:.3f}) but the camera's "
+                f"intrinsics are for {self.width_px}x{self.height_px} (aspect {own:.3f}): "
+                f"calibrate at the frames' size ('paddypilot calibrate'), or set the "
+                f"camera to deliver {self.width_px}x{self.height_px}, or give [camera] "
+                f"hfov_deg alone instead of fx_px/fy_px")
         sx, sy = width_px / self.width_px, height_px / self.height_px
-        return CameraModel(
-            width_px=width_px,
-            height_px=height_px,
-            fx_px=self.fx_px * sx,
-            fy_px=self.fy_px * sy,
-            cx_px=(self.cx_px + 0.5) * sx - 0.5,
-            cy_px=(self.cy_px + 0.5) * sy - 0.5,
-            height_m=self.height_m,
-            pitch_deg=self.pitch_deg,
-            roll_deg=self.roll_deg,
-            yaw_deg=self.yaw_deg,
-            forward_offset_m=self.forward_offset_m,
-            lateral_offset_m=self.lateral_offset_m,
-            dist_coeffs=self.dist_coeffs,
-            hull_roll_deg=self.hull_roll_deg,
-            hull_pitch_deg=self.hull_pitch_deg,
-        )
+        return replace(self, width_px=width_px, height_px=height_px, fx_px=self.fx_px * sx,
+                       fy_px=self.fy_px * sy, cx_px=(self.cx_px + 0.5) * sx - 0.5,
+                       cy_px=(self.cy_px + 0.5) * sy - 0.5)
 
     # -- projection -----------------------------------------------------------------------
     def pixels_to_rays(self, uv: np.ndarray) -> np.ndarray:
@@ -311,6 +328,42 @@ class CameraModel:
         r_cv = self._r_vc.T
         t = -r_cv @ self._p_v
         return self.camera_matrix @ np.column_stack((r_cv[:, 0], r_cv[:, 1], t))
+
+    def rows_merge_row_px(self, row_spacing_m: float, min_spacing_px: float,
+                          u_px: float | None = None, plane_height_m: float = 0.0) -> float:
+        """Image row, at column ``u_px`` (centre by default), above which rows
+        ``row_spacing_m`` apart on the water come closer than ``min_spacing_px`` in the
+        image: the band under the horizon where they merge, with the horizon above it.
+
+        The image spacing of two ground points a spacing apart across the view is
+        ``f s / z``, with ``z`` their depth along the optical axis; it shrinks
+        monotonically toward the horizon, so the row sought is found by bisection
+        between the horizon and the bottom of the image. ``-inf`` when the rows are
+        resolved up to the top of the image (a camera looking steeply down)."""
+        u = self.cx_px if u_px is None else u_px
+        h = self.height_px
+
+        def spacing_px(v: float) -> float:
+            xy, ok = self.pixels_to_ground(np.array([[u, v]]), plane_height_m)
+            if not ok[0]:
+                return 0.0
+            p = np.array([xy[0, 0], xy[0, 1], -plane_height_m])
+            depth = float((p - self._p_v) @ self._r_vc[:, 2])
+            return self.fx_px * row_spacing_m / max(depth, 1e-9)
+
+        top = max(self.horizon_row_px(u), 0.0)
+        if spacing_px(top + 1e-6) >= min_spacing_px:
+            return -math.inf
+        lo, hi = top, float(h - 1)
+        if spacing_px(hi) < min_spacing_px:
+            return hi
+        for _ in range(40):
+            mid = 0.5 * (lo + hi)
+            if spacing_px(mid) >= min_spacing_px:
+                hi = mid
+            else:
+                lo = mid
+        return hi
 
     def horizon_row_px(self, u_px: float | None = None) -> float:
         """Image row of the horizon at column ``u_px`` (centre by default), undistorted.

@@ -28,7 +28,10 @@ class CameraConfig:
         How ``pitch_deg`` is measured: depression below the horizon (the paper's 60 deg)
         or angle from straight down.
     width_px, height_px : int
-        Image size the intrinsics belong to; frames of another size are scaled to it.
+        Image size the calibrated intrinsics belong to; frames of another size at the
+        same aspect are scaled to it, another aspect is refused (see
+        ``CameraModel.with_size``). With ``hfov_deg`` alone any frame size works:
+        square pixels and a centred principal point at the frames' own size.
     fx_px, fy_px, cx_px, cy_px : float or None
         Calibrated intrinsics (``paddypilot calibrate`` writes them). When absent,
         ``hfov_deg`` gives square pixels and a centred principal point.
@@ -101,6 +104,11 @@ class GuidanceConfig:
         Project each frame's rows through the camera at the hull's roll and pitch when
         the frame was taken (the autopilot's ATTITUDE, interpolated to the capture): a
         boat pitching in waves otherwise misreads the rows' spacing and direction.
+    merged_rows_frac : float
+        Where rows come closer in the image than this fraction of its width (the band
+        under the horizon, computed from the camera at the frame's hull attitude,
+        ``CameraModel.rows_merge_row_px``), the detector looks at nothing: that band
+        and the sky, trees and far headland above it are left out. 0 turns it off.
     min_confidence : float
         Measurements below this confidence are not used.
     lost_after_s : float
@@ -208,6 +216,7 @@ class GuidanceConfig:
     row_spacing_tolerance: float = 0.2
     feature_height_m: float = 0.0
     hull_attitude: bool = True
+    merged_rows_frac: float = 0.01
     min_confidence: float = 0.25
     lost_after_s: float = 1.0
     coast_seen_rows_s: float = 4.0

@@ -141,6 +141,8 @@ PARALLEL_TOLERANCE_DEG = 5.0
 #: RMS distance of the other rows from the lattice of row positions, in row spacings,
 #: at which the lattice factor is exp(-1).
 LATTICE_TOLERANCE = 0.2
+#: Rows within this many spacings of the lane centre are checked against the lattice.
+LATTICE_REACH_SPACINGS = 2.5
 
 
 def _gauss(x: float, width: float) -> float:
@@ -152,8 +154,8 @@ def lattice_error(centre: GroundLine, others: Sequence[GroundLine], row_spacing_
     """RMS distance, in row spacings, of ``others`` from the nearest row position of
     the lattice a lane centred on ``centre`` implies (centre +- (k + 1/2) spacings),
     measured across the lane ``forward_m`` ahead of the control point, where the rows
-    are seen (extrapolating to the vehicle would magnify small angle errors); 0
-    without others."""
+    are seen (extrapolating to the vehicle would magnify small angle errors), over the
+    rows within ``LATTICE_REACH_SPACINGS`` of the centre; 0 without any."""
     if not others:
         return 0.0
     d = centre.direction
@@ -166,6 +168,13 @@ def lattice_error(centre: GroundLine, others: Sequence[GroundLine], row_spacing_
         return float((g.point_m + s * g.direction - centre.point_m) @ normal)
 
     rel = np.array([across(g) / row_spacing_m for g in others]) - 0.5
+    # The lane's neighbours only: a row k spacings out is off its place by k times any
+    # error of the spacing, of the camera's pitch or of the feature height (a forward
+    # camera sees ten rows and more), and a phantom row that could be taken for a lane
+    # row lies next to the lane.
+    rel = rel[np.abs(rel + 0.5) <= LATTICE_REACH_SPACINGS]
+    if len(rel) == 0:
+        return 0.0
     return float(np.sqrt(np.mean((rel - np.round(rel)) ** 2)))
 
 

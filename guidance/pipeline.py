@@ -231,6 +231,23 @@ class Guidance:
             return cam
         return cam.with_hull_attitude(pose.roll_deg, pose.pitch_deg)
 
+    def ground_top_px(self, width_px: int, height_px: int, pose: VehiclePose | None = None
+                      ) -> tuple[float, float] | None:
+        """The image line (its rows at the left and right edges) above which the rows
+        merge, for a frame of this size taken at ``pose`` (see
+        ``GuidanceConfig.merged_rows_frac``); None when the rows are resolved up to
+        the top of the image, or the band is turned off."""
+        c = self.config
+        if c.merged_rows_frac <= 0:
+            return None
+        cam = self.camera_for(width_px, height_px, pose)
+        min_px = c.merged_rows_frac * width_px
+        ends = [cam.rows_merge_row_px(c.row_spacing_m, min_px, u, c.feature_height_m)
+                for u in (0.0, width_px - 1.0)]
+        if all(e == -math.inf for e in ends):
+            return None
+        return (max(ends[0], 0.0), max(ends[1], 0.0))
+
     def choose_lane(self, rows: Sequence[RowLike], cam: CameraModel
                     ) -> tuple[tuple[RowLike, RowLike], tuple[GroundLine, GroundLine],
                                list[GroundLine], int] | None:

@@ -194,7 +194,7 @@ class DetectorConfig:
     vp_full_search_frames: int = 10
     vp_orientation_prior: bool = True
     orientation_cells_across: int = 64
-    lowest_vp_frac: float = 0.45
+    lowest_vp_frac: float = 0.4
     pencil_regroup_rounds: int = 1
     reference_height_px: int = 480
     keep_debug: bool = False
@@ -261,6 +261,22 @@ def level_of_exg(exg_value: float) -> float:
     return 255.0 * exg_value / EXG_FULL_SCALE
 
 
+def blank_above(grey: np.ndarray, line_px: tuple[float, float]) -> tuple[np.ndarray, int]:
+    """A copy of ``grey`` with 0 above the image line through (0, y_left) and
+    (W - 1, y_right), and the first image row any of the rest lies on."""
+    h, w = grey.shape
+    y_l, y_r = (min(max(v, 0.0), float(h)) for v in line_px)
+    out = grey.copy()
+    top = int(np.floor(min(y_l, y_r)))
+    out[:top] = 0
+    if y_l != y_r:  # a rolled camera: the line crosses the rows between its two ends
+        x = np.arange(w)
+        y_line = y_l + (y_r - y_l) * x / max(w - 1, 1)
+        for v in range(top, int(np.ceil(max(y_l, y_r)))):
+            out[v, y_line > v] = 0
+    return out, top
+
+
 def choose_classes(hist: np.ndarray, cfg: DetectorConfig) -> tuple[str, OtsuResult]:
     """Pick the threshold for one frame and apply the floors.
 
@@ -289,7 +305,8 @@ class CropRowDetector:
     def __init__(self, config: DetectorConfig | None = None) -> None:
         self.config = config or DetectorConfig()
 
-    def detect(self, bgr: np.ndarray, previous: Detection | None = None) -> Detection:
+    def detect(self, bgr: np.ndarray, previous: Detection | None = None,
+               ground_top_px: tuple[float, float] | None = None) -> Detection:
         """Rows and guidance line of one frame.
 
         Parameters
@@ -299,6 +316,13 @@ class CropRowDetector:
         previous : Detection, optional
             The last frame's detection, in a sequence: its vanishing point is where this
             frame's is searched first (``DetectorConfig.vp_full_search_frames``).
+        ground_top_px : (float, float), optional
+            The image line, as its rows at the left and right edges, above which no rows
+            can be seen (with a camera model: the horizon and the band under it where
+            the rows merge, ``guidance.Guidance.ground_top_px``). Everything above it is
+            left out, from the threshold's histogram on, and the vanishing point lies
+            above it. Without one (stills), points above the vanishing point found are
+            left out instead.
         """
         cfg = self.config
         if bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
@@ -316,8 +340,11 @@ class CropRowDetector:
             t0 = now
 
         grey = grey_index(bgr, cfg.index)
+        first_row = 0
+        if ground_top_px is not None:
+            grey, first_row = blank_above(grey, ground_top_px)
         lap("index")
-        hist = histogram(grey)
+        hist = histogram(grey[first_row:])
         method, otsu = choose_classes(hist, cfg)
         k = otsu.crop_threshold
         if cfg.index == "exg":
@@ -336,8 +363,8 @@ class CropRowDetector:
             age = previous.vp_search_age + 1 if previous is not None else 0
             near = previous.vanishing_point if previous is not None and \
                 age < cfg.vp_full_search_frames else None
-            chains, rows, spacing, vp, tracked = self._pencil_search(hc, grey, mask, w_img, h_img,
-                                                                     near, previous)
+            chains, rows, spacing, vp, tracked = self._pencil_search(
+                hc, grey, mask, w_img, h_img, near, previous, ground_top_px)
             vp_age = age if tracked else 0
         else:
             spacing = row_spacing_model(hc, w_img)
@@ -361,8 +388,9 @@ class CropRowDetector:
                          debug, vp, vp_age)
 
     def _pencil_search(self, hc: StripClusters, grey: np.ndarray, mask: np.ndarray,
-                       w_img: int, h_img: int,
-                       near: np.ndarray | None, previous: Detection | None
+                       w_img: int, h_img: int, near: np.ndarray | None,
+                       previous: Detection | None,
+                       ground_top_px: tuple[float, float] | None = None
                        ) -> tuple[list[RowCluster], list[RowLine], SpacingModel,
                                   np.ndarray | None, bool]:
         """Rows of the pencil: tracked near the last frame's VP when there is one, else
@@ -370,17 +398,24 @@ class CropRowDetector:
         points' own full search; the fitted VP, and whether the tracked search was
         kept."""
         cfg = self.config
+        lowest = cfg.lowest_vp_frac * h_img if ground_top_px is None \
+            else 0.5 * (ground_top_px[0] + ground_top_px[1])
         if near is not None:
-            found = self._pencil_rows(hc, mask, w_img, h_img, near=near)
+            found = self._pencil_rows(hc, mask, w_img, h_img, lowest, near=near)
             # Rows lost at the tracked VP: a peak near the last one, not this frame's.
             lost = previous is not None and len(found[1]) < max(2, len(previous.rows) - 1)
             if found[4] and not lost:
                 return (*found[:4], True)
         if cfg.vp_orientation_prior:
-            cells = orientation_field(grey, max(1, round(w_img / cfg.orientation_cells_across)))
-            prior = vanishing_point_from_orientation(cells, w_img, h_img)
+            cell_px = max(1, round(w_img / cfg.orientation_cells_across))
+            cells = orientation_field(grey, cell_px)
+            if ground_top_px is not None:
+                # Cells near the blanked band see its edge, not the rows.
+                cells = cells.below(ground_top_px, w_img, 2.0 * cell_px)
+            prior = vanishing_point_from_orientation(cells, w_img, h_img,
+                                                     lowest / h_img)
             if prior is not None:
-                found = self._pencil_rows(hc, mask, w_img, h_img, prior=prior)
+                found = self._pencil_rows(hc, mask, w_img, h_img, lowest, prior=prior)
                 if len(found[1]) >= 2:
                     return (*found[:4], False)
                 # The green's orientation misled (tyre marks across sparse seedlings,
@@ -388,15 +423,17 @@ class CropRowDetector:
         return (*self._pencil_rows(hc, mask, w_img, h_img)[:4], False)
 
     def _pencil_rows(self, hc: StripClusters, mask: np.ndarray, w_img: int, h_img: int,
-                     near: np.ndarray | None = None, prior: np.ndarray | None = None
+                     lowest: float | None = None, near: np.ndarray | None = None,
+                     prior: np.ndarray | None = None
                      ) -> tuple[list[RowCluster], list[RowLine], SpacingModel,
                                 np.ndarray | None, bool]:
         """Rows of the pencil through the vanishing point the points vote for, searched
         only ``near`` a given one, or about a ``prior``, or in full; the fitted VP
-        (homogeneous; None without a pencil), and whether a VP was found at all."""
+        (homogeneous; None without a pencil), and whether a VP was found at all.
+        ``lowest``: the lowest image row a tracked or prior VP may lie on."""
         cfg = self.config
-        lowest = cfg.lowest_vp_frac * h_img if near is not None or prior is not None \
-            else None
+        if near is None and prior is None:
+            lowest = None  # the points' own full search: a VP above them all
         pencil = find_vanishing_point(hc.x, hc.y, w_img, near=near, prior=prior,
                                       search_full=near is None, lowest_vp_y_px=lowest)
         if pencil is None:
@@ -410,6 +447,10 @@ class CropRowDetector:
             # and a chance alignment of two weed patches looks just like it.
             return [], [], spacing, None, True
         pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref, cfg.outlier_frac)
+        if not pencil.forward_visible(w_img):
+            # The fit left what a forward camera sees (lines parallel at 45 deg through
+            # a tree line's branches): no rows.
+            return [], [], spacing, None, True
         for _ in range(cfg.pencil_regroup_rounds):
             # The fitted VP is better than the searched one: the rows' lattice, which is
             # sensitive to it (every other row, at twice the spacing, under a VP a few
@@ -422,6 +463,8 @@ class CropRowDetector:
             chains, spacing_ref = again, spacing_again
             pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref,
                                                    cfg.outlier_frac)
+        if not pencil.forward_visible(w_img):
+            return [], [], spacing, None, True
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
         rows = pencil_row_lines(pencil, crossings, chains, h_img)
         fitted = sorted(zip(rows, chains, strict=True), key=lambda rc: rc[0].x_bottom)

@@ -38,6 +38,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from paddypilot.vision.pencil import max_vp_tan
+
 #: Parameters of the search grid (coarse d x t, then 7 x 7 refinements at half the step).
 COARSE_GRID = (6, 13)
 REFINEMENTS = 3
@@ -52,6 +54,14 @@ class OrientationField:
     y: np.ndarray
     a: np.ndarray
     b: np.ndarray
+
+    def below(self, line_px: tuple[float, float], width_px: int, margin_px: float
+              ) -> OrientationField:
+        """The cells more than ``margin_px`` below the image line through (0, y_left)
+        and (W - 1, y_right)."""
+        y_l, y_r = line_px
+        keep = self.y > y_l + (y_r - y_l) * self.x / max(width_px - 1, 1) + margin_px
+        return OrientationField(self.x[keep], self.y[keep], self.a[keep], self.b[keep])
 
 
 def orientation_field(grey: np.ndarray, cell_px: int, smooth_cells: float = 1.5,
@@ -116,11 +126,13 @@ def vanishing_point_from_orientation(field: OrientationField, width_px: int, hei
 
     Searched in the pencil's coordinates (``vision.pencil``): ``d = 1 / (y_ref - y_vp)``
     from 0 (a VP at infinity) to a VP ``lowest_vp_frac * H`` from the top, and
-    ``t = (x_vp - x_ref) d`` within +-``max_tan``, with the reference point at 0.6 of the
+    ``t = (x_vp - x_ref) d`` within what a forward camera sees (``vision.pencil.max_vp_tan``,
+    at most +-``max_tan``), with the reference point at 0.6 of the
     height, in the middle. None when no cell has an orientation.
     """
     if not np.any(field.a) and not np.any(field.b):
         return None
+    lowest_vp_frac = min(lowest_vp_frac, 0.55)  # the reference row lies at 0.6 H
     x_ref, y_ref = width_px / 2.0, 0.6 * height_px
     d_max = 1.0 / max(y_ref - lowest_vp_frac * height_px, 1.0)
     d_axis = np.linspace(0.0, d_max, grid[0])
@@ -133,6 +145,7 @@ def vanishing_point_from_orientation(field: OrientationField, width_px: int, hei
         d_safe = np.maximum(dd, 1e-3 / height_px)
         scores = orientation_scores(field, (x_ref + tt / d_safe).astype(np.float32),
                                     (y_ref - 1.0 / d_safe).astype(np.float32))
+        scores[np.abs(tt) > max_vp_tan(dd, width_px, max_tan)] = -np.inf
         k = int(np.argmax(scores))
         best_d, best_t = float(dd[k]), float(tt[k])
         if r < refinements:

@@ -32,6 +32,7 @@ histogram bin size serve the whole frame.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,6 +70,10 @@ class Pencil:
         """x where the ray from the VP through (x, y) crosses the reference row."""
         return project(x, y, self.x_ref, self.y_ref, self.d, self.t)
 
+    def forward_visible(self, width_px: int, max_tan: float = 1.0) -> bool:
+        """Whether a forward camera can see this VP (:func:`max_vp_tan`)."""
+        return abs(self.t) <= float(max_vp_tan(np.float64(self.d), width_px, max_tan))
+
     def spacing_model(self, spacing_ref_px: float, floor_px: float) -> SpacingModel:
         """s(y) for a row spacing ``spacing_ref_px`` on the reference row."""
         return SpacingModel(spacing_ref_px * (1.0 - self.d * self.y_ref),
@@ -83,6 +88,27 @@ def project(x: np.ndarray, y: np.ndarray, x_ref: float, y_ref: float, d: np.ndar
     and ``t`` broadcast against ``x`` and ``y`` (e.g. (M, 1) against (N,))."""
     dy = y - y_ref
     return x_ref + (x - x_ref + t * dy) / (1.0 + d * dy)
+
+
+#: The most a forward camera's axis is taken to turn from the rows it follows, deg, and
+#: its longest focal length, in image widths (a 37 deg lens); see :func:`max_vp_tan`.
+MAX_VIEW_HEADING_DEG = 35.0
+MAX_FOCAL_WIDTHS = 1.5
+
+
+def max_vp_tan(d: np.ndarray, width_px: int, max_tan: float = 1.0) -> np.ndarray:
+    """Largest ``|t|`` of a VP at inverse distance ``d`` that a forward camera sees.
+
+    A camera at pitch theta, turned psi from the rows, sees their VP on the horizon at
+    ``y_vp = c_y - f tan(theta)``, ``x_vp - c_x = f tan(psi) / cos(theta)``; with the
+    reference row near the image centre, ``1 / d = f tan(theta)`` and so
+    ``|t| = tan(psi) sqrt(1 + (f d)^2)``. Bounded by ``MAX_VIEW_HEADING_DEG`` and, for
+    the focal length, by ``MAX_FOCAL_WIDTHS``: rows that are parallel in the image
+    (``d = 0``, a camera looking straight down) lie within 35 deg of its vertical, and
+    can never come out as parallel lines at 45 deg through a tree line."""
+    f = MAX_FOCAL_WIDTHS * width_px
+    bound = math.tan(math.radians(MAX_VIEW_HEADING_DEG)) * np.sqrt(1.0 + (f * d) ** 2)
+    return np.minimum(bound, max_tan)
 
 
 _CHUNK_ELEMENTS = 1 << 14
@@ -223,6 +249,11 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
         return None
     anchor = near if near is not None else prior
     below = _below(y, anchor)
+    if len(below) < len(y):
+        # Only the points below the VP searched about can be on its rows: the tree
+        # line just above a horizon would bunch under a VP a little higher.
+        keep = y > anchor[1] / anchor[2]
+        x, y = x[keep], y[keep]
     x_ref, y_ref = width_px / 2.0, float(np.median(below))
     # The coarse grid spans VPs above every point (1 + d (y - y_ref) > 0 for the topmost
     # y), or every point below a tracked or prior VP; its steps size the windows about
@@ -240,6 +271,8 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
     def best_of(d_axis: np.ndarray, t_axis: np.ndarray) -> tuple[int, int]:
         score = _grid_scores(x, dy, x_ref, d_axis, t_axis, bin_px, lo, n_bins, blocks,
                              max_magnification)
+        seen = np.abs(t_axis)[None, :] <= max_vp_tan(d_axis, width_px, max_tan)[:, None]
+        score[~seen] = -np.inf  # (the t = 0 column is always seen)
         i, j = np.unravel_index(int(np.argmax(score)), score.shape)
         return int(i), int(j)
 
@@ -262,7 +295,8 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
     coarse_t = np.linspace(-max_tan, max_tan, grid[1], dtype=np.float32)
     start = _at_reference(near, x_ref, y_ref) if near is not None and refinements > 0 \
         else None
-    if start is not None and 0.0 <= start[0] <= d_max and abs(start[1]) <= max_tan:
+    if start is not None and 0.0 <= start[0] <= d_max and \
+            abs(start[1]) <= float(max_vp_tan(np.float64(start[0]), width_px, max_tan)):
         # The first refinement's grid about the last VP stands in for the coarse search.
         found = refine(*_around(*start, _step(coarse_d), _step(coarse_t), d_max),
                        refinements, inside=True)
@@ -272,7 +306,9 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
         return None
     start = _at_reference(prior, x_ref, y_ref) if prior is not None else None
     if start is not None:
-        d0, t0 = min(max(start[0], 0.0), d_max), float(np.clip(start[1], -max_tan, max_tan))
+        d0 = min(max(start[0], 0.0), d_max)
+        t_bound = float(max_vp_tan(np.float64(d0), width_px, max_tan))
+        t0 = float(np.clip(start[1], -t_bound, t_bound))
         wide = PRIOR_WINDOW
         found = refine(*_around(d0, t0, wide * _step(coarse_d), wide * _step(coarse_t),
                                 d_max), refinements + 1)

@@ -5,6 +5,7 @@ import itertools
 import os
 import socket
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -371,8 +372,10 @@ def test_frames_of_another_shape_and_reversed_time_are_counted(frames, tmp_path)
     cv2.imwrite(str(odd / "d.png"), g)  # all green
     link_cfg = LinkConfig(connection=f"udpout:127.0.0.1:{free_udp_port()}")
     link = MavLink(link_cfg)
+    # Calibrated intrinsics (not a field of view alone, which fits any frame size).
+    calibrated = replace(synthetic_camera(), hfov_deg=None)
     comp = Companion(RunConfig(link=link_cfg, dry_run=True),
-                     ImageFolderSource(odd, fps=0), link, synthetic_camera(),
+                     ImageFolderSource(odd, fps=0), link, calibrated,
                      guidance=GuidanceConfig(lost_after_s=0.2))
     while comp.step(0.0):
         pass

@@ -1,4 +1,5 @@
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -90,6 +91,32 @@ def test_with_size_scales_consistently():
     g = np.array([[1.2, 0.1]])
     np.testing.assert_allclose(small.ground_to_pixels(g)[0] + 0.5,
                                (c.ground_to_pixels(g)[0] + 0.5) / 2, atol=1e-9)
+
+
+def test_a_field_of_view_alone_fits_frames_of_any_aspect_with_square_pixels():
+    c = cam()  # from_hfov(640, 480, 60 deg)
+    wide = c.with_size(1280, 720)
+    assert wide.fx_px == wide.fy_px == pytest.approx(640.0 / math.tan(math.radians(30.0)))
+    assert (wide.cx_px, wide.cy_px) == (639.5, 359.5)
+
+
+def test_calibrated_intrinsics_refuse_another_aspect_saying_what_to_set():
+    c = replace(cam(), hfov_deg=None)  # as from 'paddypilot calibrate'
+    assert c.with_size(1280, 960).fx_px == pytest.approx(2 * c.fx_px)  # 4:3 scales
+    with pytest.raises(ValueError, match=r"1280x720 .* 640x480 .*calibrate.*hfov_deg"):
+        c.with_size(1280, 720)
+
+
+def test_rows_merge_under_the_horizon_of_a_low_camera_and_nowhere_for_a_steep_one():
+    low = CameraModel.from_hfov(1280, 720, 69.0, height_m=0.9, pitch_deg=15.0)
+    v = low.rows_merge_row_px(0.3, 12.8)
+    assert low.horizon_row_px() < v < 0.4 * 720
+    # There, two points a spacing apart across the view are 12.8 px apart.
+    xy, ok = low.pixels_to_ground(np.array([[low.cx_px, v]]))
+    assert ok[0]
+    uv, _ = low.ground_to_pixels(np.array([[xy[0, 0], -0.15], [xy[0, 0], 0.15]]))
+    assert abs(uv[1, 0] - uv[0, 0]) == pytest.approx(12.8, rel=0.02)
+    assert cam().rows_merge_row_px(0.3, 6.4) == -math.inf  # the paper's 60 deg camera
 
 
 def test_bad_values_raise_clear_errors():
