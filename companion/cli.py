@@ -306,26 +306,53 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 # -- calibrate -----------------------------------------------------------------------------
 def _add_calibrate(sub: argparse._SubParsersAction) -> None:
-    from paddypilot.companion import calibrate
+    from paddypilot.companion import calibrate, footage_calibration
 
     p = sub.add_parser(
-        "calibrate", help="camera intrinsics from chessboard photos -> [camera] TOML",
+        "calibrate", help="camera intrinsics from chessboard photos, or its mounting from "
+        "footage of the rows -> [camera] TOML",
         description="Calibrate the camera from photos of a printed chessboard and write a "
-        "[camera] section for paddypilot.toml. " + (calibrate.__doc__ or "").split("\n\n", 1)[1],
+        "[camera] section for paddypilot.toml. " + (calibrate.__doc__ or "").split("\n\n", 1)[1]
+        + "\nOr, with --from-footage, the mounting: "
+        + (footage_calibration.__doc__ or "").split("\n\n", 1)[1],
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="example: paddypilot calibrate shots/*.jpg --board 9x6 --square-mm 25 "
-        "--out camera.toml")
-    p.add_argument("images", nargs="+", type=Path, metavar="IMAGE_OR_DIR")
+        epilog="examples:\n  paddypilot calibrate shots/*.jpg --board 9x6 --square-mm 25 "
+        "--out camera.toml\n  paddypilot calibrate --from-footage lane.mp4 --height 0.9 "
+        "--intrinsics camera.toml --out paddypilot.toml")
+    p.add_argument("images", nargs="*", type=Path, metavar="IMAGE_OR_DIR",
+                   help="chessboard photos")
     p.add_argument("--board", type=parse_size, default=(9, 6), metavar="COLSxROWS",
                    help="inner corners of the chessboard (default 9x6)")
     p.add_argument("--square-mm", type=float, default=25.0, help="square size (default 25)")
+    p.add_argument("--from-footage", type=Path, metavar="VIDEO_OR_DIR",
+                   help="estimate pitch, roll and row spacing (or height) from a recording "
+                   "of the rows, taken with the camera mounted")
+    length = p.add_mutually_exclusive_group()
+    length.add_argument("--height", type=float, metavar="M",
+                        help="lens height above the water, m (gives the row spacing)")
+    length.add_argument("--row-spacing", type=float, metavar="M",
+                        help="distance between the rows, m (gives the height)")
+    source = p.add_mutually_exclusive_group()
+    source.add_argument("--intrinsics", type=Path, metavar="TOML",
+                        help="a [camera] section with fx_px... ('calibrate' from a "
+                        "chessboard) or hfov_deg")
+    source.add_argument("--hfov", type=float, metavar="DEG",
+                        help="horizontal field of view, when there is no calibration")
+    p.add_argument("--feature-height", type=float, default=0.0, metavar="M",
+                   help="height of the crop's foliage above the water, m: what the rows "
+                   "are seen at (default 0)")
     p.add_argument("--out", type=Path, help="write the section here (default: print it)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_calibrate)
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from paddypilot.companion.calibrate import calibrate, camera_section
 
+    if args.from_footage is not None:
+        return _calibrate_from_footage(args)
+    if not args.images:
+        raise SystemExit("calibrate: give chessboard photos, or --from-footage VIDEO_OR_DIR")
     try:
         c = calibrate(image_paths(args.images), args.board[0], args.board[1],
                       args.square_mm / 1000.0)
@@ -340,6 +367,57 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
               "now measure and fill in height_m and pitch_deg")
     else:
         print(text, end="")
+    return 0
+
+
+def _calibrate_from_footage(args: argparse.Namespace) -> int:
+    from paddypilot.companion.footage_calibration import (
+        FootageCalibration,
+        calibrate_from_footage,
+        intrinsics_from_hfov,
+        intrinsics_from_toml,
+    )
+
+    if args.images:
+        raise SystemExit("calibrate: --from-footage takes no chessboard photos")
+    if args.height is None and args.row_spacing is None:
+        raise SystemExit("calibrate --from-footage: give --height M (the lens above the "
+                         "water) or --row-spacing M (the rows' spacing), the one you know")
+    if args.intrinsics is None and args.hfov is None:
+        raise SystemExit("calibrate --from-footage: give --intrinsics camera.toml (from "
+                         "'paddypilot calibrate' with a chessboard) or --hfov DEG")
+    for name in ("height", "row_spacing", "hfov"):
+        v = getattr(args, name)
+        if v is not None and v <= 0:
+            raise SystemExit(f"calibrate: --{name.replace('_', '-')} must be > 0, got {v}")
+    try:
+        intrinsics = intrinsics_from_toml(args.intrinsics) if args.intrinsics else \
+            intrinsics_from_hfov(args.hfov)
+        result = FootageCalibration(args.from_footage, intrinsics)
+        run = calibrate_from_footage(args.from_footage, intrinsics, height_m=args.height,
+                                     row_spacing_m=args.row_spacing,
+                                     plane_height_m=args.feature_height, result=result)
+        bar = None
+        for done, total in run:
+            if bar is None:
+                bar = _progress(None, total or None, "calibrate", args.quiet)
+            bar.update(done - bar.n)
+        if bar is not None:
+            bar.close()
+    except ValueError as e:
+        raise SystemExit(f"calibrate: {e}") from None
+    text = result.section(args.feature_height)
+    m = result.mount
+    assert m is not None
+    summary = (f"pitch {m.pitch_deg:.2f} +- {m.pitch_sd_deg:.2f} deg, roll {m.roll_deg:.2f} "
+               f"+- {m.roll_sd_deg:.2f} deg, row spacing {m.row_spacing_m:.3f} m, height "
+               f"{m.height_m:.3f} m, from {m.frames} of {result.frames_read} frames")
+    if args.out:
+        args.out.write_text(text)
+        print(f"wrote {args.out}: {summary}")
+    else:
+        print(text, end="")
+        print(f"calibrate: {summary}", file=sys.stderr)
     return 0
 
 

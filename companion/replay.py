@@ -8,6 +8,7 @@ user tunes the detector and the guidance on their own field footage.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
@@ -37,11 +38,12 @@ def recorded_frames(path: Path, fps: float | None) -> tuple[Iterator[Frame], flo
     else:
         if not path.exists():
             raise ValueError(f"{path}: no such file")
-        src = VideoFileSource(path, fps=0, clock=clock)
-        rate = fps or src.fps or 30.0
+        src = VideoFileSource(path, fps=0, clock=clock)  # unpaced: every frame in turn
         cap = cv2.VideoCapture(str(path))
         total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        native = cap.get(cv2.CAP_PROP_FPS)  # the recording's clock (fps=0 above unpaces)
         cap.release()
+        rate = fps or (native if native and math.isfinite(native) and native > 0 else 30.0)
 
     def frames() -> Iterator[Frame]:
         while not src.exhausted:

@@ -1,0 +1,102 @@
+"""``calibrate --from-footage`` on synthetic recordings of known geometry (with waves), and
+``replay`` of a forward camera's recording with the camera it gave."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from paddypilot.companion.footage_calibration import (
+    FootageCalibration,
+    calibrate_from_footage,
+    intrinsics_from_hfov,
+)
+from paddypilot.sim.footage import FootageEffects, ForwardCamera, drive_footage, write_footage
+
+pytestmark = pytest.mark.slow
+
+HFOV = 69.0
+
+
+def footage(tmp_path, pitch, height, n=12, fps=5.0, size=(640, 360), name="lane.avi"):
+    cam = ForwardCamera(width_px=size[0], height_px=size[1], pitch_deg=pitch, height_m=height,
+                        hfov_deg=HFOV)
+    path = tmp_path / name
+    write_footage(path, drive_footage(n, seed=4, camera=cam, effects=FootageEffects(),
+                                      fps=fps), fps=fps)
+    return path
+
+
+@pytest.mark.parametrize(("pitch", "height", "pitch_tol_deg"), [
+    (15.0, 0.9, 1.0), (15.0, 1.5, 1.0), (35.0, 0.9, 1.0), (35.0, 1.5, 1.0), (55.0, 1.5, 1.0),
+    # Plants 0.18 m tall under a lens 0.9 m up, seen steeply: the rows the camera sees are
+    # foliage at heights that change with distance, not lines on one plane, and their
+    # VP sits above the horizon (measured +2.4 deg here, +0.9 deg with 0.06 m plants).
+    (55.0, 0.9, 3.5)])
+def test_pitch_and_spacing_from_footage_of_known_geometry(tmp_path, pitch, height,
+                                                          pitch_tol_deg):
+    path = footage(tmp_path, pitch, height, n=10, size=(960, 540))
+    result = FootageCalibration(path, intrinsics_from_hfov(HFOV))
+    for _ in calibrate_from_footage(path, result.intrinsics, height_m=height, result=result):
+        pass
+    m = result.mount
+    assert m is not None and m.frames >= 8
+    assert abs(m.pitch_deg - pitch) <= pitch_tol_deg
+    assert abs(m.row_spacing_m / 0.3 - 1.0) <= 0.05
+    assert abs(m.roll_deg) <= 1.5  # the mount has none; the hull rolls +-0.6 deg
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "paddypilot", *map(str, args)],
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_the_camera_it_writes_is_what_replay_tracks_with(tmp_path):
+    path = footage(tmp_path, 15.0, 0.9, n=45, fps=15.0)
+    cfg = tmp_path / "paddypilot.toml"
+    r = run_cli("calibrate", "--from-footage", path, "--row-spacing", 0.3, "--hfov", HFOV,
+                "--out", cfg, "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "pitch" in r.stdout and "[camera]" in cfg.read_text()
+    r = run_cli("replay", path, "--config", cfg, "--quiet")
+    assert r.returncode == 0, r.stderr
+    end = [json.loads(line) for line in (tmp_path / "lane.replay.jsonl").read_text()
+           .splitlines() if '"end"' in line][-1]
+    tracking = end["tracking"]
+    assert tracking["frames"] >= 25
+    assert tracking["tracking_frac"] >= 0.9
+    assert tracking["jitter_width_frac_median"] <= 0.01
+    assert "tracking in" in r.stdout
+
+
+def test_bad_input_gets_a_clear_error(tmp_path):
+    path = footage(tmp_path, 15.0, 0.9, n=2)
+    r = run_cli("calibrate", "--from-footage", path, "--hfov", HFOV)
+    assert r.returncode != 0 and "--height" in r.stderr and "--row-spacing" in r.stderr
+    r = run_cli("calibrate", "--from-footage", path, "--height", 0.9)
+    assert r.returncode != 0 and "--intrinsics" in r.stderr
+    r = run_cli("calibrate", "--from-footage", path, "--height", 0.9, "--row-spacing", 0.3,
+                "--hfov", HFOV)
+    assert r.returncode != 0 and "not allowed with" in r.stderr
+    # 4:3 intrinsics from a chessboard against 16:9 footage: refused, saying what to set.
+    cam = tmp_path / "camera.toml"
+    cam.write_text("[camera]\nwidth_px = 640\nheight_px = 480\nfx_px = 500.0\nfy_px = 500.0\n"
+                   "cx_px = 319.5\ncy_px = 239.5\n")
+    r = run_cli("calibrate", "--from-footage", path, "--height", 0.9, "--intrinsics", cam)
+    assert r.returncode != 0 and "aspect" in r.stderr and "hfov_deg" in r.stderr
+    r = run_cli("calibrate", "--from-footage", tmp_path / "missing.avi", "--height", 0.9,
+                "--hfov", HFOV)
+    assert r.returncode != 0 and "missing.avi" in r.stderr
+
+
+def test_a_recording_without_rows_is_refused(tmp_path):
+    import cv2
+
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for k in range(3):
+        cv2.imwrite(str(folder / f"{k}.png"), np.full((360, 640, 3), 90, np.uint8))
+    r = run_cli("calibrate", "--from-footage", folder, "--height", 0.9, "--hfov", HFOV)
+    assert r.returncode != 0 and "three rows" in r.stderr
