@@ -204,7 +204,8 @@ def evaluate(root: str | Path, methods: list[str], base: DetectorConfig | None =
     """Evaluate every method on every frame of a labelled folder.
 
     Yields ``(done, total, tallies)`` after each frame, keyed by (condition, method),
-    so that a caller can show progress; the last yield holds the final numbers. With
+    and, for a set of several conditions, by (``ALL_CONDITIONS``, method) for all its
+    frames, so that a caller can show progress; the last yield holds the final numbers. With
     ``workers`` > 1 (or a Dask ``scheduler``) the frames are scored in parallel and
     added up in order: the same numbers as one worker (but the timings)."""
     from dataclasses import replace
@@ -214,11 +215,23 @@ def evaluate(root: str | Path, methods: list[str], base: DetectorConfig | None =
     task = ScoreFrame(tuple(replace(base, method=m) for m in methods))
     tallies: dict[tuple[str, str], Tally] = defaultdict(Tally)
     yield 0, len(items), tallies
+    conditions = {label.condition for _, label in items}
     scores = ordered_map(task, items, workers, scheduler)
     for n, ((_, label), per_method) in enumerate(zip(items, scores, strict=True), 1):
         for m, score in zip(methods, per_method, strict=True):
             add_score(tallies[(label.condition, m)], score)
+            if len(conditions) > 1:
+                add_score(tallies[(ALL_CONDITIONS, m)], score)
         yield n, len(items), tallies
+
+
+#: The condition under which a set of several conditions is also tallied as a whole.
+ALL_CONDITIONS = "(all)"
+
+
+def _all_last(item: tuple[tuple[str, str], Tally]) -> tuple[bool, str, str]:
+    (cond, method), _ = item
+    return cond == ALL_CONDITIONS, cond, method
 
 
 def format_table(tallies: dict[tuple[str, str], Tally]) -> str:
@@ -230,7 +243,7 @@ def format_table(tallies: dict[tuple[str, str], Tally]) -> str:
     def f(v: float | int | None, fmt: str) -> str:
         return format(v, fmt) if v is not None else "-"
 
-    for (cond, method), t in sorted(tallies.items()):
+    for (cond, method), t in sorted(tallies.items(), key=_all_last):
         s = t.summary()
         lines.append(
             f"{cond:<14} {method:<6} {s['frames']:>6} {f(s['theta_deg'], '7.3f')} "
@@ -238,7 +251,8 @@ def format_table(tallies: dict[tuple[str, str], Tally]) -> str:
             f"{f(s['guidance_ok'], '7.3f')} {f(s['ms_median'], '6.2f')}")
     lines.append("theta: mean angle to the true row (deg, Eq. 28); d-bar: mean distance "
                  "(px, Eq. 29-31); guide: share of frames with the guidance line in tolerance")
-    pose = [(k, t.pose_summary()) for k, t in sorted(tallies.items()) if t.pose_frames]
+    pose = [(k, t.pose_summary()) for k, t in sorted(tallies.items(), key=_all_last)
+            if t.pose_frames]
     if pose:
         lines.append("")
         lines.append(f"{'condition':<14} {'method':<6} {'pose ok':>8} {'hdg p50':>8} "
