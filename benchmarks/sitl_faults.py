@@ -46,12 +46,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from paddypilot.companion.demo import RunControl, Scenario, run_external
 from paddypilot.companion.gate import LinkState
 from paddypilot.companion.link import LinkConfig
 from paddypilot.mavlink import ROVER_HOLD, mav
 from paddypilot.sim.ground_station import EARTH_RADIUS_M
 from paddypilot.sim.link_tap import LinkTap
+from paddypilot.sim.scenario import RunControl, Scenario, run_external
 from paddypilot.sim.sitl import SitlConfig, SitlProcess, reexec_in_private_network
 
 #: A GPS glitch of about 0.5 m to the east at the SITL home's latitude (deg of longitude).
@@ -384,7 +384,7 @@ def main() -> int:
     gcs = seen["operator"].vehicle
     track = seen["track"]
     truth_at = true_position(track, gcs.truth, seen["placement"])
-    r = report(hook, seen["comp"].telemetry.history, summary, track,
+    r = report(hook, seen["comp"].announcer.history, summary, track,
                args.out / "run.jsonl", list(zip(gcs.statustext_times, gcs.statustexts,
                                                 strict=True)),
                seen["comp"].guidance.position_jumps,

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from paddypilot.companion.demo import BuiltinWorld, Scenario
 from paddypilot.mavlink import ROVER_HOLD
+from paddypilot.sim.scenario import BuiltinWorld, Scenario
 
 
 def rss_mb() -> float:

@@ -58,7 +58,7 @@ COMPANION_COMPONENT_ID = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 REBOOT_BACKSTEP_MS = 1000
 OUTPUTS = ("attitude", "turn-rate", "velocity", "px4")
 
-#: Telemetry the loop needs, with the rate asked of the autopilot (Hz). HEARTBEAT too:
+#: Announcer the loop needs, with the rate asked of the autopilot (Hz). HEARTBEAT too:
 #: it carries the mode and the armed flag, and at ArduPilot's own 1 Hz a companion would
 #: go on commanding for up to a second after the operator took the vehicle (ArduPilot
 #: honours 5 Hz: a mode change is seen within 0.2 s).

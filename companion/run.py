@@ -8,7 +8,7 @@ freshest command when one is due. Each rule has one home:
   dry run): ``companion.gate``; the companion never changes the mode or arms;
 * what goes out and when (rate, keepalive, zero speed or a position target when the rows
   are lost or end): ``companion.commander``;
-* what the ground station and the console are told: ``companion.telemetry``;
+* what the ground station and the console are told: ``companion.announcer``;
 * where each frame is kept (log, recorder, preview): ``companion.sinks``.
 
 When the autopilot's heartbeat is lost, commanding stops at once (the autopilot's own
@@ -26,15 +26,15 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, TextIO
 
+from paddypilot.companion.announce import Announcer
 from paddypilot.companion.clock import Clock, RealClock
 from paddypilot.companion.commander import Commander
 from paddypilot.companion.frame_path import process_frame
 from paddypilot.companion.gate import CommandGate, LinkState
 from paddypilot.companion.link import OUTPUTS, POSE_FRESH_S, LinkConfig, MavLink
+from paddypilot.companion.run_log import RunLog
 from paddypilot.companion.sinks import FrameSinks, frame_record, pose_record
 from paddypilot.companion.sources import FrameSource
-from paddypilot.companion.telemetry import Telemetry
-from paddypilot.companion.telemetry_log import TelemetryLog
 from paddypilot.guidance import (
     CameraModel,
     CoverageConfig,
@@ -146,7 +146,7 @@ class Companion:
 
     def __init__(self, run: RunConfig, source: FrameSource, link: MavLink, camera: CameraModel,
                  detector: DetectorConfig | None = None, guidance: GuidanceConfig | None = None,
-                 clock: Clock | None = None, log: TelemetryLog | None = None,
+                 clock: Clock | None = None, log: RunLog | None = None,
                  status_stream: TextIO | None = None, recorder: Any = None,
                  preview: Any = None, coverage: CoverageConfig | None = None) -> None:
         self.cfg = run
@@ -160,11 +160,11 @@ class Companion:
         self.gate = CommandGate(link, run.dry_run)
         self.commander = Commander(link, self.clock, run.output, run.command_rate_hz,
                                    run.stop_action, run.brake_s)
-        self.telemetry = Telemetry(link, self.clock, run.telemetry_rate_hz, status_stream)
+        self.announcer = Announcer(link, self.clock, run.telemetry_rate_hz, status_stream)
         self.sinks = FrameSinks(log, recorder, preview, on_log_failure=lambda e:
-                                self.telemetry.announce(f"PADDYPILOT LOG WRITE FAILED ({e})",
+                                self.announcer.announce(f"PADDYPILOT LOG WRITE FAILED ({e})",
                                                         "error"))
-        self.telemetry.on_announce = lambda t, text, severity: self.sinks.write(
+        self.announcer.on_announce = lambda t, text, severity: self.sinks.write(
             {"type": "status", "t_s": t, "text": text, "severity": severity})
         self.row_state = RowState.SEARCHING
         self.last_output: GuidanceOutput | None = None
@@ -197,8 +197,8 @@ class Companion:
     def counters(self) -> Counters:
         c = self.commander.counts
         return Counters(self.frames, self.rejected_frames, self.time_reversals,
-                        self.detector_errors, c.commands, c.stops, self.telemetry.sent,
-                        self.telemetry.announced, c.latency_ms)
+                        self.detector_errors, c.commands, c.stops, self.announcer.sent,
+                        self.announcer.announced, c.latency_ms)
 
     @property
     def halted(self) -> bool:
@@ -220,7 +220,7 @@ class Companion:
         now = self.clock.now()
         if v.position_trusted != self._position_trusted:
             self._position_trusted = v.position_trusted
-            self.telemetry.announce("PADDYPILOT POSITION OK: TRACKING THE LANE LINE"
+            self.announcer.announce("PADDYPILOT POSITION OK: TRACKING THE LANE LINE"
                                     if v.position_trusted else
                                     "PADDYPILOT POSITION UNTRUSTED: VISION ONLY", "warning")
         if v.position_t_s is None or v.attitude_t_s is None or not v.position_trusted or \
@@ -247,18 +247,18 @@ class Companion:
         elif self._last_frame_t is not None and now - self._last_frame_t > \
                 CAMERA_FAILED_S and not self._camera_failed:
             self._camera_failed = True
-            self.telemetry.announce("PADDYPILOT CAMERA FAILED", "error")
+            self.announcer.announce("PADDYPILOT CAMERA FAILED", "error")
         if self.commander.due(fresh=False):
             # Fill a gap between frames (or their absence) with a command from the pose
             # now; guidance declares the rows lost when no frame has shown them for long.
             pose = self._pose()
             self._set_output(self.guidance.tick(self.clock.now(), pose), pose)
             self._send()
-        self.telemetry.tick(self.last_output,
+        self.announcer.tick(self.last_output,
                             len(self.last_detection.rows) if self.last_detection else 0,
                             {"lane": float(self.field_pass.lane),
                              "phase": float(self.field_pass.phase.code)})
-        self.telemetry.status_line(self._status_line())
+        self.announcer.status_line(self._status_line())
         return not self.source.exhausted
 
     def _update_gate(self) -> None:
@@ -278,11 +278,11 @@ class Companion:
         new = self.gate.state
         if new is LinkState.COMMANDING and self.commanding_since_s is None:
             self.commanding_since_s = self.clock.now()
-        self.telemetry.announce(*self.gate.announcement())
+        self.announcer.announce(*self.gate.announcement())
         if old in (LinkState.WAITING, LinkState.LINK_LOST) and \
                 new in (LinkState.ADVISORY, LinkState.COMMANDING):
             # The ground station may have missed the row state while the link was down.
-            self.telemetry.announce(f"PADDYPILOT ROWS {self.row_state.value.upper()}")
+            self.announcer.announce(f"PADDYPILOT ROWS {self.row_state.value.upper()}")
 
     def _process(self, frame) -> None:  # type: ignore[no-untyped-def]
         t0 = self.clock.now()
@@ -290,7 +290,7 @@ class Companion:
         age_s = max(0.0, t0 - frame.t_capture_s)  # how old the frame was when read
         if self._camera_failed:
             self._camera_failed = False
-            self.telemetry.announce("PADDYPILOT CAMERA OK")
+            self.announcer.announce("PADDYPILOT CAMERA OK")
         h, w = frame.image.shape[:2]
         try:
             self.guidance.camera_for(w, h)  # another aspect than the calibration's
@@ -298,10 +298,10 @@ class Companion:
             self.rejected_frames += 1
             if self.rejected_frames == 1:
                 cam = self.guidance.camera
-                self.telemetry.announce(f"PADDYPILOT FRAME {w}x{h} IS NOT THE CAMERA'S "
+                self.announcer.announce(f"PADDYPILOT FRAME {w}x{h} IS NOT THE CAMERA'S "
                                         f"{cam.width_px}x{cam.height_px}: SKIPPED", "warning")
-                if self.telemetry.console is not None:
-                    print(f"run: {e}", file=self.telemetry.console)
+                if self.announcer.console is not None:
+                    print(f"run: {e}", file=self.announcer.console)
             return
         if self._last_frame_t is not None and frame.t_capture_s < self._last_frame_t:
             self.time_reversals += 1  # guidance holds its clock (never backwards)
@@ -320,7 +320,7 @@ class Companion:
         if self.guidance.lane_restores != self._lane_restores:
             self._lane_restores = self.guidance.lane_restores
             if not self.halted:  # (a stopped boat drifting is not guided back)
-                self.telemetry.announce("PADDYPILOT OWN LANE FOUND AGAIN AFTER DRIFT",
+                self.announcer.announce("PADDYPILOT OWN LANE FOUND AGAIN AFTER DRIFT",
                                         "notice")
         now_pose = self._pose()
         # The command steers from where the vehicle is now (a lane line tracked in the
@@ -364,20 +364,20 @@ class Companion:
         if new is not self.row_state and out.phase not in PATH_PHASES:
             old = self.row_state
             if new is RowState.TRACKING and old in (RowState.SEARCHING, RowState.LOST):
-                self.telemetry.announce("PADDYPILOT ROWS ACQUIRED")
+                self.announcer.announce("PADDYPILOT ROWS ACQUIRED")
             elif new is RowState.LOST and out.halted is None:  # (a halt says why itself)
-                self.telemetry.announce("PADDYPILOT ROWS LOST: STOPPING", "warning")
+                self.announcer.announce("PADDYPILOT ROWS LOST: STOPPING", "warning")
         self.row_state = new
         if self.acquired_at_s is None and self.gate.state is LinkState.COMMANDING and \
                 new is RowState.TRACKING and self.guidance.lane_committed:
             self.acquired_at_s = self.clock.now()  # tracking, under way along a lane
         if self.guidance.position_jumps != self._position_jumps:
             self._position_jumps = self.guidance.position_jumps
-            self.telemetry.announce("PADDYPILOT POSITION JUMPED: LANE KEPT", "warning")
+            self.announcer.announce("PADDYPILOT POSITION JUMPED: LANE KEPT", "warning")
         if out.halted != self._halted:
             self._halted = out.halted
             if out.halted is not None:
-                self.telemetry.announce(f"PADDYPILOT {out.halted.upper()}: STOPPED",
+                self.announcer.announce(f"PADDYPILOT {out.halted.upper()}: STOPPED",
                                         "notice" if out.end_of_rows else "warning")
 
     def _pass_status(self) -> dict[str, str]:
@@ -396,14 +396,14 @@ class Companion:
             return
         self._phase = now
         if fp.phase is Phase.DONE:
-            self.telemetry.announce(f"PADDYPILOT FIELD DONE: {fp.lanes_completed} LANES",
+            self.announcer.announce(f"PADDYPILOT FIELD DONE: {fp.lanes_completed} LANES",
                                     "notice")
         elif fp.phase in (Phase.HELD, Phase.ENDED):
-            self.telemetry.announce(f"PADDYPILOT PASS {fp.phase.value.upper()} IN LANE "
+            self.announcer.announce(f"PADDYPILOT PASS {fp.phase.value.upper()} IN LANE "
                                     f"{fp.lane_label}: {(fp.reason or '').upper()}"[:50],
                                     "warning")
         else:
-            self.telemetry.announce(f"PADDYPILOT LANE {fp.lane_label}: "
+            self.announcer.announce(f"PADDYPILOT LANE {fp.lane_label}: "
                                     f"{fp.phase.value.upper()}")
 
     def _status_line(self) -> str:
@@ -454,8 +454,8 @@ class Companion:
         self.sinks.close()
         self.source.close()
         self.link.close()
-        if self.telemetry.console is not None:
-            print(file=self.telemetry.console)
+        if self.announcer.console is not None:
+            print(file=self.announcer.console)
         return 0
 
 

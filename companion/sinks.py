@@ -8,7 +8,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from paddypilot.companion.telemetry_log import TelemetryLog
+from paddypilot.companion.run_log import RunLog
 from paddypilot.guidance import GuidanceOutput, VehiclePose
 from paddypilot.vision import Detection
 
@@ -57,7 +57,7 @@ class FrameSinks:
     """The log, the recorder and the preview of a run; ``on_log_failure(error)`` is told
     the first time the log cannot be written."""
 
-    def __init__(self, log: TelemetryLog | None = None, recorder: Any = None,
+    def __init__(self, log: RunLog | None = None, recorder: Any = None,
                  preview: Any = None,
                  on_log_failure: Callable[[str], None] | None = None) -> None:
         self.log = log

@@ -1,4 +1,6 @@
-"""Frame sources: one interface for cameras, streams, files, folders and the synthetic camera.
+"""Frame sources: one interface for cameras, streams, files and folders (and, behind the
+same interface, ``sim``'s synthetic camera, which the desk's ``run`` opens for
+``synthetic:field.toml``: the boat's runtime never loads the simulator).
 
 ``--source`` takes:
 
@@ -7,8 +9,6 @@
 ``rtsp://...``, ``http://`` network stream through OpenCV's FFmpeg backend, live
 ``run.mp4``                 video file, replayed at its own fps (or ``fps``)
 ``frames/``, ``'*.jpg'``    image folder or glob, replayed at ``fps`` (default 10)
-``synthetic:field.toml``    the renderer of ``sim/``, drawing each frame from the pose
-                            the autopilot reports (``synthetic:`` alone: default field)
 ==========================  =========================================================
 
 Live sources are read by a grabber thread that keeps only the newest frame, so the loop
@@ -26,7 +26,6 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from collections import Counter
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -207,7 +206,7 @@ class LiveCaptureSource(FrameSource):
         self._thread.join(timeout=2.0)
 
 
-class _PacedSource(FrameSource):
+class PacedSource(FrameSource):
     """A finite sequence replayed at ``fps`` (0 = as fast as the loop asks)."""
 
     def __init__(self, fps: float, loop: bool, clock: Clock) -> None:
@@ -239,7 +238,7 @@ class _PacedSource(FrameSource):
         return True
 
 
-class VideoFileSource(_PacedSource):
+class VideoFileSource(PacedSource):
     """A recorded video, replayed at its own frame rate (or ``fps``), optionally looped.
 
     A file that disappears or fails mid-way is reopened with backoff; reading resumes at
@@ -312,7 +311,7 @@ class VideoFileSource(_PacedSource):
             self._cap.release()
 
 
-class ImageFolderSource(_PacedSource):
+class ImageFolderSource(PacedSource):
     """Images of a folder or glob in name order, at ``fps`` (default 10), optionally
     looped. Unreadable images are counted (``corrupt``) and skipped."""
 
@@ -356,16 +355,10 @@ class ImageFolderSource(_PacedSource):
 
 
 def open_source(spec: str, *, fps: float | None = None, loop: bool = False,
-                clock: Clock | None = None, pose_provider: Callable[[], object] | None = None,
-                expected_size: tuple[int, int] | None = None) -> FrameSource:
-    """The source named by ``spec`` (see the module docstring)."""
-    if spec.startswith("synthetic:") or spec == "synthetic":
-        from paddypilot.companion.synthetic import SyntheticCameraSource
-
-        if pose_provider is None:
-            raise ValueError("synthetic: needs the vehicle pose from the MAVLink link")
-        field_file = spec.partition(":")[2] or None
-        return SyntheticCameraSource(field_file, pose_provider, fps=fps or 30.0, clock=clock)
+                clock: Clock | None = None, expected_size: tuple[int, int] | None = None
+                ) -> FrameSource:
+    """The camera, stream, file or folder named by ``spec`` (see the module docstring;
+    the synthetic camera is ``sim``'s, chosen by the desk's ``run``)."""
     if spec.isdigit():
         return LiveCaptureSource(int(spec), clock, expected_size=expected_size)
     if spec.startswith(("rtsp://", "rtsps://", "http://", "https://", "udp://", "tcp://")) or \
@@ -380,4 +373,4 @@ def open_source(spec: str, *, fps: float | None = None, loop: bool = False,
             raise ValueError(f"{spec}: no such video file")
         return VideoFileSource(p, fps, loop, clock, expected_size)
     raise ValueError(f"{spec!r} is not a camera index, /dev/video path, stream URL, video "
-                     "file, image folder/glob or synthetic:FIELD.toml")
+                     "file or image folder/glob")

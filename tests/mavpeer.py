@@ -10,8 +10,8 @@ from collections import defaultdict
 
 from paddypilot.companion.link import LinkConfig, MavLink
 from paddypilot.companion.run import Companion, RunConfig
+from paddypilot.companion.run_log import RunLog
 from paddypilot.companion.sources import ImageFolderSource
-from paddypilot.companion.telemetry_log import TelemetryLog
 from paddypilot.guidance import GuidanceConfig
 from paddypilot.mavlink import ROVER_GUIDED as GUIDED  # noqa: F401 - re-exported for tests
 from paddypilot.mavlink import ROVER_HOLD as HOLD
@@ -93,7 +93,7 @@ class Rig:
         self.run = RunConfig(link=link, **run_kw)
         self.link = MavLink(self.run.link)
         self.log_path = tmp_path / "run.jsonl"
-        self.log = TelemetryLog(self.log_path, {"test": True})
+        self.log = RunLog(self.log_path, {"test": True})
         self.comp = Companion(self.run, ImageFolderSource(frames / "rows", fps=30, loop=True),
                               self.link, synthetic_camera(),
                               guidance=GuidanceConfig(lost_after_s=0.5, coast_seen_rows_s=0.5),

@@ -1,5 +1,5 @@
 """``python -m paddypilot`` is the ``paddypilot`` command."""
 
-from paddypilot.companion.cli import main
+from paddypilot.companion.desk.cli import main
 
 raise SystemExit(main())

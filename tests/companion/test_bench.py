@@ -5,8 +5,8 @@ import json
 
 import pytest
 
-from paddypilot.companion.bench import time_set
-from paddypilot.companion.cli import main
+from paddypilot.companion.desk.bench import time_set
+from paddypilot.companion.desk.cli import main
 from paddypilot.sim.dataset import synth_frames
 
 

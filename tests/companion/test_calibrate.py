@@ -5,8 +5,8 @@ import tomllib
 import cv2
 import numpy as np
 
-from paddypilot.companion.calibrate import board_points
-from paddypilot.companion.cli import main
+from paddypilot.companion.desk.calibrate import board_points
+from paddypilot.companion.desk.cli import main
 
 
 def render_board(k: np.ndarray, rvec, tvec, size=(640, 480), cols=9, rows=6, sq=0.025):

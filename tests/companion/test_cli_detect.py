@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from paddypilot.companion.cli import main
+from paddypilot.companion.desk.cli import main
 from paddypilot.sim.dataset import synth_dataset
 
 

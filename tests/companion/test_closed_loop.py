@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from paddypilot.companion.demo import Scenario, run_builtin, run_external
-from paddypilot.companion.telemetry_log import read_log
+from paddypilot.companion.run_log import read_log
 from paddypilot.sim.loopback import free_udp_port
+from paddypilot.sim.scenario import Scenario, run_builtin, run_external
 
 pytestmark = [pytest.mark.slow, pytest.mark.integration]  # closed-loop runs of the whole stack
 

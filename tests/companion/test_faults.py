@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 
 from paddypilot.companion.link import LinkConfig, MavLink
 from paddypilot.companion.run import Companion, RunConfig
+from paddypilot.companion.run_log import RunLog, read_log
 from paddypilot.companion.sources import FrameError, ImageFolderSource, normalise_frame
-from paddypilot.companion.telemetry_log import TelemetryLog, read_log
 from paddypilot.guidance import GuidanceConfig
 from paddypilot.sim.world import synthetic_camera
 from tests.mavpeer import GUIDED, HOLD, AutopilotPeer, Rig, free_udp_port, mav, mavutil
@@ -388,7 +388,7 @@ def test_frames_of_another_shape_and_reversed_time_are_counted(frames, tmp_path)
 def test_full_disk_is_reported_and_counted_not_raised():
     if not os.path.exists("/dev/full"):
         pytest.skip("no /dev/full here")
-    log = TelemetryLog("/dev/full", {"x": 1}, fsync_interval_s=0.0)
+    log = RunLog("/dev/full", {"x": 1}, fsync_interval_s=0.0)
     assert log.write({"type": "frame"}) is False
     assert log.write_errors >= 2 and log.last_error
     log.close()

@@ -5,11 +5,11 @@ from dataclasses import replace
 
 import pytest
 
-from paddypilot.companion.demo import BuiltinWorld, Scenario, run_builtin
 from paddypilot.companion.run import LinkState
-from paddypilot.companion.telemetry_log import read_log
+from paddypilot.companion.run_log import read_log
 from paddypilot.guidance import CoverageConfig
 from paddypilot.guidance.coverage import Phase
+from paddypilot.sim.scenario import BuiltinWorld, Scenario, run_builtin
 
 pytestmark = [pytest.mark.slow, pytest.mark.integration]  # closed-loop runs of the whole stack
 

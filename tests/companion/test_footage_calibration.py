@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from paddypilot.companion.footage_calibration import (
+from paddypilot.companion.desk.footage_calibration import (
     FootageCalibration,
     calibrate_from_footage,
     intrinsics_from_hfov,

@@ -5,8 +5,8 @@ import time
 
 import pytest
 
+from paddypilot.companion.run_log import read_log
 from paddypilot.companion.sources import ImageFolderSource
-from paddypilot.companion.telemetry_log import read_log
 from paddypilot.mavlink import (
     ACC_IGNORE,
     MASK_ATTITUDE_THRUST,

@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from paddypilot.companion.cli import main
-from paddypilot.companion.evaluate import evaluate
-from paddypilot.companion.parallel import check_workers, ordered_map
+from paddypilot.companion.desk.cli import main
+from paddypilot.companion.desk.evaluate import evaluate
+from paddypilot.companion.desk.parallel import check_workers, ordered_map
 from paddypilot.sim.dataset import synth_frames
 
 

@@ -4,8 +4,8 @@ import json
 
 import cv2
 
-from paddypilot.companion.cli import main
-from paddypilot.companion.telemetry_log import read_log
+from paddypilot.companion.desk.cli import main
+from paddypilot.companion.run_log import read_log
 from paddypilot.sim.dataset import synth_frames
 from paddypilot.vision import CropRowDetector
 

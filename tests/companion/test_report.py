@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from paddypilot.companion.cli import main
-from paddypilot.companion.demo import Scenario, run_builtin
-from paddypilot.companion.report import summarise_log
-from paddypilot.companion.telemetry_log import read_log
+from paddypilot.companion.desk.cli import main
+from paddypilot.companion.desk.report import summarise_log
+from paddypilot.companion.run_log import read_log
+from paddypilot.sim.scenario import Scenario, run_builtin
 
 pytestmark = pytest.mark.slow  # a closed-loop run to report on
 

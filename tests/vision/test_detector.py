@@ -6,7 +6,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from paddypilot.companion.evaluate import Tally, add_score, frame_score
+from paddypilot.companion.desk.evaluate import Tally, add_score, frame_score
 from paddypilot.guidance.camera import CameraModel
 from paddypilot.sim.dataset import drive_frames, synth_frames
 from paddypilot.sim.field import FieldLayout, generate_field

@@ -36,14 +36,14 @@ from typing import Any, Literal
 
 import numpy as np
 
+from paddypilot.companion.build import build_companion
 from paddypilot.companion.clock import RealClock
 from paddypilot.companion.link import LinkConfig, MavLink
-from paddypilot.companion.run import Companion, LinkState, RunConfig, header
-from paddypilot.companion.synthetic import SyntheticCameraSource
-from paddypilot.companion.telemetry_log import TelemetryLog
+from paddypilot.companion.run import Companion, LinkState, RunConfig
 from paddypilot.guidance import CoverageConfig, GuidanceConfig
 from paddypilot.guidance.coverage import lane_offsets_m
 from paddypilot.sim.boat import Disturbances
+from paddypilot.sim.camera_source import SyntheticCameraSource
 from paddypilot.sim.clock import SimClock
 from paddypilot.sim.loopback import free_udp_port
 from paddypilot.sim.world import FieldPlacement
@@ -398,13 +398,10 @@ def _companion(sc: Scenario, placement: FieldPlacement, mavlink: str, clock, out
                                    latency_s=sc.camera_latency_s if simulated else 0.0)
     guidance = replace(guidance or GuidanceConfig(), row_spacing_m=placement.row_spacing_m,
                        cruise_speed_m_s=sc.speed_m_s)
-    out.mkdir(parents=True, exist_ok=True)
-    coverage = sc.coverage(coverage)
-    log = TelemetryLog(out / "run.jsonl", header(run, source.camera, detector, guidance,
-                                                 coverage) |
-                       {"scenario": asdict(sc), "field": asdict(placement)})
-    return Companion(run, source, link, source.camera, detector, guidance, clock=clock, log=log,
-                     status_stream=status, coverage=coverage)
+    return build_companion(run, source, link, source.camera, detector, guidance,
+                           sc.coverage(coverage), log_path=out / "run.jsonl",
+                           header_extra={"scenario": asdict(sc), "field": asdict(placement)},
+                           clock=clock, status_stream=status)
 
 
 def field_at(sc: Scenario, north_m: float, east_m: float, yaw_deg: float) -> FieldPlacement:

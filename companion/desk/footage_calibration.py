@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from paddypilot.companion.replay import recorded_frames
+from paddypilot.companion.desk.replay import recorded_frames
 from paddypilot.guidance.camera import CameraModel
 from paddypilot.guidance.selfcal import FootageMount, MountEstimate, combine, mount_from_rows
 from paddypilot.vision import CropRowDetector, DetectorConfig

@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from paddypilot.companion.clock import Clock
-from paddypilot.companion.sources import Frame, _PacedSource
+from paddypilot.companion.sources import Frame, PacedSource
 from paddypilot.guidance import VehiclePose
 from paddypilot.sim.render import render_frame
 from paddypilot.sim.world import FieldPlacement, load_field, synthetic_camera
@@ -21,7 +21,7 @@ from paddypilot.sim.world import FieldPlacement, load_field, synthetic_camera
 PoseProvider = Callable[[], VehiclePose | None]
 
 
-class SyntheticCameraSource(_PacedSource):
+class SyntheticCameraSource(PacedSource):
     """Frames of a simulated field at ``fps``, drawn from the reported vehicle pose.
 
     ``jpeg_quality`` > 0 passes every frame through a real JPEG encode/decode, as a

@@ -1,18 +1,50 @@
-"""``paddypilot config --init``: a commented paddypilot.toml with every option and default.
-
-The text is generated from the configuration dataclasses themselves (their fields,
-defaults and the "Attributes" sections of their docstrings), so it cannot drift from
-what ``--config`` accepts.
-"""
+"""``paddypilot config``: write a commented paddypilot.toml, or check one."""
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import re
 import typing
+from pathlib import Path
 from typing import Any
 
 
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from paddypilot.companion.desk.cli import SUBCOMMANDS
+
+    p = sub.add_parser("config", help=SUBCOMMANDS["config"],
+                       description="--init writes every option with its default and a "
+                       "comment; --check validates a file (unknown keys, wrong types, "
+                       "impossible values) and says what is wrong.",
+                       epilog="examples: paddypilot config --init paddypilot.toml; "
+                       "paddypilot config --check paddypilot.toml")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--init", type=Path, metavar="FILE", help="write the template ('-': print)")
+    g.add_argument("--check", type=Path, metavar="FILE", help="validate a configuration file")
+    p.add_argument("--force", action="store_true", help="overwrite an existing file")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from paddypilot.companion.config import load_config
+
+    if args.init is not None:
+        if str(args.init) == "-":
+            print(template(), end="")
+            return 0
+        if args.init.exists() and not args.force:
+            raise SystemExit(f"config: {args.init} exists; use --force to overwrite it")
+        args.init.write_text(template())
+        print(f"wrote {args.init}: set [camera] height_m and pitch_deg before a real run")
+        return 0
+    cfg = load_config(args.check)  # raises ConfigError with the key and the value
+    note = "" if cfg.camera is not None else " (no [camera] yet: needed for 'run' on a vehicle)"
+    print(f"{args.check}: valid{note}")
+    return 0
+
+
+# -- the template ----------------------------------------------------------------------
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"

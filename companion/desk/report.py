@@ -10,6 +10,7 @@ one self-contained ``index.html``. Headless matplotlib (the ``plot`` extra).
 
 from __future__ import annotations
 
+import argparse
 import html
 import itertools
 import json
@@ -18,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from paddypilot.companion.telemetry_log import read_log
+from paddypilot.companion.run_log import read_log
 from paddypilot.guidance.pipeline import PATH_PHASES
 
 STATE_COLOURS = {"tracking": "#d8f0d8", "coasting": "#fff2c0", "lost": "#f6d0d0",
@@ -327,3 +328,40 @@ th{{text-align:left;padding-right:1em}}td,th{{border-bottom:1px solid #ddd}}</st
 """)
     (out / "summary.json").write_text(json.dumps(s, indent=1))
     return page
+
+
+# -- the subcommand ------------------------------------------------------------
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from paddypilot.companion.desk.cli import SUBCOMMANDS
+
+    p = sub.add_parser(
+        "report", help=SUBCOMMANDS["report"],
+        description="Read a telemetry log (run, replay or demo) and write PNG plots (errors "
+        "over time with the guidance state, trajectory over the rows, latency histogram, "
+        "confidence), summary.json and a self-contained index.html.",
+        epilog="example: paddypilot report runs/run-20261212-101500.jsonl --out report/")
+    p.add_argument("log", type=Path, metavar="RUN.jsonl")
+    p.add_argument("--out", type=Path, help="folder (default: RUN.report/ beside the log)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    import json
+
+    from paddypilot.companion.desk.report import build_report, format_text, summarise_log
+
+    out = args.out or args.log.with_suffix(".report")
+    try:
+        page = build_report(args.log, out)
+        s = summarise_log(args.log)
+    except (OSError, ValueError) as e:
+        raise SystemExit(f"report: {e}") from None
+    except ImportError:
+        raise SystemExit("report: needs matplotlib: pip install 'paddypilot[plot]'") from None
+    if args.json:
+        print(json.dumps(s))
+    else:
+        print(format_text(s))
+        print(f"report: {page}")
+    return 0

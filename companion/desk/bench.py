@@ -18,13 +18,16 @@ frames in the same loop.
 
 from __future__ import annotations
 
+import argparse
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
 
+from paddypilot.companion.desk.common import parse_size, sim_level
 from paddypilot.companion.sources import Frame, FrameSource
 from paddypilot.sim.dataset import drive_frames, synth_frames
 from paddypilot.vision import CropRowDetector, DetectorConfig
@@ -316,3 +319,44 @@ def format_bench(r: dict[str, object]) -> str:
         if key in r:
             lines.append(f"  {key:<40} {r[key]:7.2f}x")
     return "\n".join(lines)
+
+
+# -- the subcommand ------------------------------------------------------------
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from paddypilot.companion.desk.cli import SUBCOMMANDS
+
+    p = sub.add_parser(
+        "bench", help=SUBCOMMANDS["bench"],
+        description="Single-threaded per-stage median and p95 times of the detector on "
+        "rendered frames, and the 3-class threshold search against OpenCV's Otsu and "
+        "scikit-image's threshold_multiotsu on the same images, as ratios.")
+    p.add_argument("--size", type=parse_size, default=(640, 480), help="WxH (default 640x480)")
+    p.add_argument("--frames", type=int, default=30, help="frames (default 30)")
+    p.add_argument("--level", type=sim_level, metavar="LEVEL", default="moderate")
+    p.add_argument("--suite", action="store_true",
+                   help="also the speed goals' ratios: detect over a grey+Otsu pass for "
+                   "every level (and each --dataset), the tail, 320x240 over 640x480")
+    p.add_argument("--dataset", action="append", default=[], type=Path, metavar="DIR",
+                   help="a labelled folder for --suite (e.g. crdld-train); repeatable")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    import json
+
+    from paddypilot.companion.desk.bench import format_bench, format_suite, run_bench, run_suite
+
+    for d in args.dataset:
+        if not d.is_dir():
+            raise SystemExit(f"bench: --dataset {d}: no such folder")
+    r = run_bench(args.size[0], args.size[1], args.frames, args.level)
+    suite = run_suite(args.frames, datasets=tuple(map(str, args.dataset))) if args.suite \
+        else None
+    if args.json:
+        print(json.dumps(r | ({"suite": suite} if suite else {}), indent=1))
+    else:
+        print(format_bench(r))
+        if suite:
+            print(format_suite(suite))
+    return 0

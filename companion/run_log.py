@@ -33,7 +33,7 @@ def _clean(value: Any) -> Any:
     return value
 
 
-class TelemetryLog:
+class RunLog:
     """Append-only JSON Lines log with rotation."""
 
     def __init__(self, path: str | Path, header: dict[str, Any], max_bytes: int = 64 << 20,

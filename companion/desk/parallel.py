@@ -94,7 +94,7 @@ def _context() -> multiprocessing.context.BaseContext:
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["paddypilot.companion.evaluate", "paddypilot.sim.dataset"])
+    ctx.set_forkserver_preload(["paddypilot.companion.desk.evaluate", "paddypilot.sim.dataset"])
     return ctx
 
 

@@ -8,6 +8,7 @@ user tunes the detector and the guidance on their own field footage.
 
 from __future__ import annotations
 
+import argparse
 import math
 import time
 from collections.abc import Iterator
@@ -17,11 +18,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from paddypilot.companion.desk.common import add_parallel_options, progress
 from paddypilot.companion.frame_path import process_frame
 from paddypilot.companion.record import annotate
+from paddypilot.companion.run_log import RunLog
 from paddypilot.companion.sinks import frame_record
 from paddypilot.companion.sources import Frame, ImageFolderSource, VideoFileSource
-from paddypilot.companion.telemetry_log import TelemetryLog
 from paddypilot.guidance import CameraModel, Guidance, GuidanceConfig, RowState
 from paddypilot.sim.clock import SimClock
 from paddypilot.vision import CropRowDetector, DetectorConfig
@@ -125,7 +127,7 @@ def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None
     frames, rate, _ = recorded_frames(path, fps)
     det = CropRowDetector(detector)
     gd = Guidance(camera, guidance)
-    log = TelemetryLog(log_path, {"mode": "replay", "recording": str(path), "fps": rate,
+    log = RunLog(log_path, {"mode": "replay", "recording": str(path), "fps": rate,
                                   "camera": camera.to_dict(), "detector": asdict(detector),
                                   "guidance": asdict(guidance)})
     writer = None
@@ -178,3 +180,86 @@ class ReplayFile:
 def replay_log_path(recording: Path) -> Path:
     """Where the log of a replayed recording goes by default: beside it."""
     return recording.with_suffix(".replay.jsonl")
+
+
+# -- the subcommand ------------------------------------------------------------
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from paddypilot.companion.desk import replay
+    from paddypilot.companion.desk.cli import SUBCOMMANDS
+
+    p = sub.add_parser(
+        "replay", help=SUBCOMMANDS["replay"],
+        description=(replay.__doc__ or "").split("\n\n", 1)[1].replace("\n", " "),
+        epilog="example: paddypilot replay field.mp4 --config paddypilot.toml "
+        "--overlay out/annotated.mp4")
+    p.add_argument("recording", type=Path, nargs="+", metavar="VIDEO_OR_DIR",
+                   help="one recording, or many (each replayed on its own, in parallel)")
+    p.add_argument("--config", type=Path, help="paddypilot.toml ([camera], [detector], "
+                   "[guidance])")
+    p.add_argument("--synthetic-camera", action="store_true",
+                   help="use the synthetic camera of sim/ (for recordings of the simulator)")
+    p.add_argument("--fps", type=float, help="frame rate of a folder (default 10) or "
+                   "override of a video's")
+    p.add_argument("--log", type=Path, help="telemetry log to write (default: beside the "
+                   "recording, NAME.replay.jsonl)")
+    p.add_argument("--overlay", type=Path, metavar="OUT.mp4", help="annotated video")
+    add_parallel_options(p, "recordings")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from paddypilot.companion.config import load_config
+    from paddypilot.companion.desk.parallel import ordered_map
+    from paddypilot.companion.desk.replay import (
+        ReplayFile,
+        TrackingStats,
+        recorded_frames,
+        replay,
+        replay_log_path,
+    )
+    from paddypilot.guidance import GuidanceConfig
+    from paddypilot.vision import DetectorConfig
+
+    cfg = load_config(args.config) if args.config else None
+    if args.synthetic_camera:
+        from paddypilot.sim.world import synthetic_camera
+
+        camera = synthetic_camera()
+    elif cfg is not None and cfg.camera is not None:
+        camera = cfg.camera.model()
+    else:
+        raise SystemExit("replay: give --config with a [camera] section (or "
+                         "--synthetic-camera for recordings of the simulator)")
+    detector = cfg.detector if cfg else DetectorConfig()
+    guidance = cfg.guidance if cfg else GuidanceConfig()
+    recordings: list[Path] = args.recording
+    if len(recordings) > 1:
+        if args.log or args.overlay:
+            raise SystemExit("replay: --log and --overlay name one output: give one "
+                             "recording (with many, each log goes beside its recording)")
+        task = ReplayFile(camera, detector, guidance, args.fps)
+        try:
+            counts = ordered_map(task, recordings, args.workers, args.scheduler)
+            done = sum(progress(counts, len(recordings), "replay", args.quiet, "recording"))
+        except ValueError as e:
+            raise SystemExit(f"replay: {e}") from None
+        print(f"replayed {done} frames of {len(recordings)} recordings; logs beside them "
+              f"(NAME.replay.jsonl)")
+        return 0
+    recording = recordings[0]
+    log = args.log or replay_log_path(recording)
+    stats = TrackingStats()
+    try:
+        _, _, total = recorded_frames(recording, args.fps)
+        run = replay(recording, camera, log, args.overlay, detector, guidance, args.fps,
+                     stats)
+        done = 0
+        for count in progress(run, total, "replay", args.quiet):
+            done = count
+    except ValueError as e:
+        raise SystemExit(f"replay: {e}") from None
+    video = f", video {args.overlay}" if args.overlay else ""
+    print(f"replayed {done} frames; log {log}{video}")
+    print(stats.describe())
+    return 0

@@ -8,6 +8,7 @@ tolerance (d-bar below 0.3 x the local row spacing, as for rows).
 
 from __future__ import annotations
 
+import argparse
 import math
 from collections import defaultdict
 from collections.abc import Iterator
@@ -18,7 +19,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from paddypilot.companion.parallel import ordered_map
+from paddypilot.companion.desk.common import (
+    add_detector_options,
+    add_parallel_options,
+    detector_config,
+    progress,
+)
+from paddypilot.companion.desk.parallel import ordered_map
 from paddypilot.sim.labels import Label, dataset_items
 from paddypilot.vision import CropRowDetector, DetectorConfig, central_line
 from paddypilot.vision.metrics import d_bar, match_rows
@@ -269,3 +276,46 @@ def format_table(tallies: dict[tuple[str, str], Tally]) -> str:
                      f"and cross-track within {100 * POSE_XTE_TOL_M:.0f} cm of the truth "
                      "(single frames, unfiltered); hdg in deg, xte in cm")
     return "\n".join(lines)
+
+
+# -- the subcommand ------------------------------------------------------------
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from paddypilot.companion.desk.cli import SUBCOMMANDS
+
+    p = sub.add_parser(
+        "evaluate", help=SUBCOMMANDS["evaluate"],
+        description="Per condition and method: mean theta (Eq. 28, deg) and d-bar (Eq. "
+        "29-31, px) over matched rows, row recall and precision (a detection matches a "
+        "true row when its d-bar is under 0.3 x the local row spacing), and the share of "
+        "frames whose guidance line is within that tolerance.",
+        epilog="example: paddypilot evaluate out/strong --method otsu3 --method otsu2")
+    p.add_argument("dataset", type=Path, help="folder of images + label JSONs")
+    add_detector_options(p, many_methods=True)
+    add_parallel_options(p, "frames")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    import json
+
+    from paddypilot.companion.desk.evaluate import evaluate, format_table
+
+    methods = args.methods or ["otsu3", "otsu2"]
+    try:
+        run = evaluate(args.dataset, methods, detector_config(args, methods[0]),
+                       args.workers, args.scheduler)
+        first = next(run)
+        tallies = first[2]  # updated in place by every later step of the run
+        for _ in progress(run, first[1], "evaluate", args.quiet or args.json):
+            pass
+    except ValueError as e:
+        raise SystemExit(f"evaluate: {e}") from None
+    if args.json:
+        print(json.dumps({f"{c}/{m}": t.summary() for (c, m), t in sorted(tallies.items())},
+                         indent=1))
+    else:
+        print(format_table(tallies))
+    unreadable = sum(t.unreadable for t in tallies.values())
+    return 1 if unreadable else 0

@@ -18,7 +18,7 @@ from paddypilot.companion.link import MavLink
 from paddypilot.guidance import GuidanceOutput, RowState
 
 
-class Telemetry:
+class Announcer:
     """Announcements and periodic figures for the ground station and the console."""
 
     def __init__(self, link: MavLink, clock: Clock, rate_hz: float,

@@ -1,0 +1,148 @@
+"""What the desk subcommands share: argument types and options, the progress bar."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"640x480"`` -> (640, 480)."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must look like 640x480, got {text!r}") from None
+    if w < 2 or h < 2:
+        raise argparse.ArgumentTypeError(f"size must be at least 2x2, got {text!r}")
+    return w, h
+
+
+def sim_level(text: str) -> str:
+    """An interference level of the synthetic paddy (``sim.levels``), checked when one is
+    given: the boat's ``paddypilot run`` builds its parser without loading ``sim``."""
+    from paddypilot.sim.levels import LEVELS
+
+    if text not in LEVELS:
+        raise argparse.ArgumentTypeError(f"invalid level {text!r}: choose from "
+                                         f"{', '.join(LEVELS)}")
+    return text
+
+
+def progress(iterable, total: int, desc: str, quiet: bool = False,  # type: ignore[no-untyped-def]
+              unit: str = "frame"):
+    from tqdm import tqdm
+
+    return tqdm(iterable, total=total, desc=desc, unit=unit, disable=quiet, file=sys.stderr)
+
+
+def add_parallel_options(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help=f"processes over the {what} (default: this machine's cores; 1 = "
+                   "in this process); results identical and in the same order")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on a Dask distributed cluster instead (tcp://HOST:8786; "
+                   "needs paddypilot[cluster] on this machine and every worker)")
+
+
+
+def image_paths(inputs: Sequence[Path]) -> list[Path]:
+    """Files as given, and the images inside folders (sorted); missing paths kept so
+    that they are reported as unreadable, not silently dropped."""
+    from paddypilot.companion.sources import IMAGE_SUFFIXES
+
+    out: list[Path] = []
+    for p in inputs:
+        if p.is_dir():
+            out += sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
+        else:
+            out.append(p)
+    return out
+
+
+def add_detector_options(p: argparse.ArgumentParser, many_methods: bool = False) -> None:
+    from paddypilot.vision import METHODS
+    from paddypilot.vision.detector import CLUSTERINGS
+    from paddypilot.vision.indices import INDICES
+
+    if many_methods:
+        p.add_argument("--method", action="append", choices=METHODS, dest="methods",
+                       help="threshold method; repeat to compare (default: otsu3 and otsu2)")
+    else:
+        p.add_argument("--method", choices=METHODS, default=None,
+                       help="auto (default): 3 classes when green distractors are present, "
+                       "else 2; otsu3: the paper's treble-classification Otsu; otsu2: "
+                       "the paper's 'traditional' typical Otsu")
+    p.add_argument("--index", choices=INDICES, default=None,
+                   help="grey-level index (default exg, as in the paper)")
+    p.add_argument("--clustering", choices=CLUSTERINGS, default=None,
+                   help="pencil (default): rows as lines through one vanishing point all "
+                   "feature points vote for; paper: the paper's vertical clustering")
+    p.add_argument("--config", type=Path, default=None,
+                   help="TOML file whose [detector] section sets any DetectorConfig field")
+
+
+def detector_config(args: argparse.Namespace, method: str | None = None):  # type: ignore[no-untyped-def]
+    """DetectorConfig from --config, then --method / --index / --clustering on top."""
+    from dataclasses import replace
+
+    from paddypilot.companion.config import load_config
+
+    cfg = load_config(args.config).detector if args.config else None
+    from paddypilot.vision import DetectorConfig
+
+    cfg = cfg or DetectorConfig()
+    overrides = {}
+    m = method or getattr(args, "method", None)
+    if m:
+        overrides["method"] = m
+    if args.index:
+        overrides["index"] = args.index
+    if getattr(args, "clustering", None):
+        overrides["clustering"] = args.clustering
+    return replace(cfg, **overrides)
+
+
+
+def add_coverage_options(p: argparse.ArgumentParser, demo: bool = False) -> None:
+    """The [coverage] options: a pass over the field, lane after lane."""
+    g = p.add_argument_group(
+        "field pass ([coverage])",
+        "At the end of a lane's rows, run into the headland, turn into the next lane, find "
+        "its rows and follow it; after the last lane stop and hold. The turn is a U-turn "
+        "when lane-step x row spacing is at least twice the turn radius, else a bulb turn "
+        "(it needs --headland metres past the rows' end).")
+    g.add_argument("--lanes", type=int, default=None,
+                   help="lanes to follow (default 1: stop at the end of the first)")
+    g.add_argument("--lane-step", type=int, default=None,
+                   help="lanes from one followed lane to the next (default 1)")
+    g.add_argument("--first-turn", choices=("right", "left"), default=None,
+                   help="side of the first turn; the turns alternate (default right)")
+    g.add_argument("--headland", type=float, dest="headland_m", default=None,
+                   help="room past the rows' end for the turn, m (default 5)")
+    g.add_argument("--turn-radius", type=float, dest="turn_radius_m", default=None,
+                   help="radius the turn is planned with, m (default 1.3: the twin's and "
+                   "SITL motorboat's tightest 0.97 m with a margin)")
+    if not demo:
+        g.add_argument("--start-lane", type=int, default=None,
+                       help="resume an interrupted pass in this lane (1 = the first; put the "
+                       "boat in it, headed the way it is followed)")
+
+
+def coverage_from_args(base, args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    """[coverage] from the config with the command line's options on top."""
+    from dataclasses import replace
+
+    keys = {"lanes": "lanes", "lane_step": "lane_step", "first_turn": "first_turn",
+            "headland_m": "headland_m", "turn_radius_m": "turn_radius_m"}
+    over = {k: getattr(args, a) for k, a in keys.items() if getattr(args, a, None) is not None}
+    if getattr(args, "start_lane", None) is not None:
+        lanes = over.get("lanes", base.lanes)
+        if not 1 <= args.start_lane <= lanes:
+            raise ValueError(f"--start-lane must be a lane of the pass, 1 to {lanes}, got "
+                             f"{args.start_lane}")
+        over["start_lane"] = args.start_lane - 1
+    return replace(base, **over)
+
+

@@ -1,0 +1,149 @@
+"""``paddypilot demo``: the closed loop on a laptop (the twin or SITL)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from paddypilot.companion.desk.common import add_coverage_options, sim_level
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from paddypilot.companion.desk.cli import SUBCOMMANDS
+    from paddypilot.sim import scenario as demo
+
+    p = sub.add_parser(
+        "demo", help=SUBCOMMANDS["demo"],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Run a closed-loop scenario: GUIDED, arm, follow the lane to the end of "
+        "the rows, stop, and print a summary (true cross-track error, time in lane, "
+        "detection rate, latency, command rate); writes the telemetry log and a plot.\n\n"
+        + (demo.__doc__ or "").split("\n\n", 1)[1],
+        epilog="examples:\n  paddypilot demo\n  paddypilot demo --level strong --distance 20 "
+        "--json\n  paddypilot demo --autopilot sitl --current 0.15   # starts ArduPilot SITL\n"
+        "  paddypilot demo --autopilot tcp:127.0.0.1:5760 --operator tcp:127.0.0.1:5762\n"
+        "                                    # an autopilot started by hand")
+    p.add_argument("--level", type=sim_level, metavar="LEVEL", default="moderate")
+    p.add_argument("--distance", type=float, default=40.0, help="metres of rows (default 40)")
+    p.add_argument("--speed", type=float, default=0.8, help="cruise speed, m/s (default 0.8)")
+    p.add_argument("--row-spacing", type=float, default=None, metavar="M",
+                   help="distance between the field's crop rows, m (default: --config's "
+                   "[guidance] row_spacing_m, else 0.30)")
+    p.add_argument("--start-offset", type=float, default=None,
+                   help="start this far right of the lane centre, m (default: a third of "
+                   "the row spacing, 0.10 at 0.30)")
+    p.add_argument("--start-heading", type=float, default=8.0,
+                   help="start turned this far right of the rows, deg (default 8)")
+    p.add_argument("--speedup", type=float, default=None,
+                   help="cap simulated time at this many times real time (default: as fast "
+                   "as the machine goes; results do not depend on it)")
+    p.add_argument("--camera-fps", type=float, default=10.0, help="synthetic camera rate")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--current", type=float, default=0.0, metavar="M_S",
+                   help="a water current, m/s (default 0); across the rows unless "
+                   "--current-from says otherwise")
+    p.add_argument("--current-from", choices=("right", "left", "ahead", "behind"),
+                   default="right", help="where the current comes from, seen from the boat "
+                   "in the first lane: a side (across the rows), or ahead / behind (along "
+                   "them; the lanes of a pass then alternate head and following current); "
+                   "default right")
+    p.add_argument("--calm", action="store_true",
+                   help="no wind and no waves (default: motorboat.parm's wind 3 m/s and "
+                   "waves, on the twin as on SITL)")
+    p.add_argument("--autopilot", metavar="CONNECTION",
+                   help="run against an external autopilot instead, in real time: a "
+                   "pymavlink connection string, or 'sitl' to start ArduPilot Rover SITL "
+                   "(../shared/sitl or $PADDYPILOT_SITL) in a private network namespace")
+    p.add_argument("--sitl-param", action="append", default=[], metavar="SIM_NAME=VALUE",
+                   help="with --autopilot sitl: a simulator parameter of the world (SIM_*, "
+                   "e.g. SIM_GPS1_NOISE=0.5, SIM_WIND_DIR=90); repeat for more")
+    p.add_argument("--operator", metavar="CONNECTION",
+                   help="with --autopilot CONNECTION: a second link of the autopilot (e.g. "
+                   "SITL's SERIAL1, tcp:127.0.0.1:5762) on which a simulated operator arms "
+                   "and engages GUIDED; without it, engage GUIDED from your ground station "
+                   "(the companion never does)")
+    p.add_argument("--config", type=Path, help="paddypilot.toml whose [detector] and "
+                   "[guidance] the companion uses (the scenario's row spacing and speed go "
+                   "on top)")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="log and plot folder")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    add_coverage_options(p, demo=True)
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    import json
+    from dataclasses import replace
+
+    from paddypilot.companion.config import load_config
+    from paddypilot.guidance import CoverageConfig
+    from paddypilot.sim.scenario import Scenario, format_summary, run_builtin, run_external
+
+    cfg = load_config(args.config) if args.config else None
+    spacing = args.row_spacing if args.row_spacing is not None else \
+        cfg.guidance.row_spacing_m if cfg else Scenario.row_spacing_m
+    try:
+        sc = Scenario(level=args.level, distance_m=args.distance, speed_m_s=args.speed,
+                      row_spacing_m=spacing, start_offset_m=args.start_offset,
+                      start_heading_deg=args.start_heading,
+                      seed=args.seed, speedup=args.speedup, camera_fps=args.camera_fps,
+                      current_m_s=args.current, current_from=args.current_from,
+                      calm=args.calm, **{k: v for k, v in (
+                          ("lanes", args.lanes), ("lane_step", args.lane_step),
+                          ("first_turn", args.first_turn), ("headland_m", args.headland_m))
+                          if v is not None})
+    except ValueError as e:
+        raise SystemExit(f"demo: {e}") from None
+    if not args.json:
+        print(f"demo: {sc.level}, {sc.distance_m:.0f} m of rows {sc.row_spacing_m:.2f} m "
+              "apart; building the field...", file=sys.stderr)
+    coverage = cfg.coverage if cfg else None
+    if args.turn_radius_m is not None:
+        coverage = replace(coverage or CoverageConfig(), turn_radius_m=args.turn_radius_m)
+    settings = {"detector": cfg.detector if cfg else None,
+                "guidance": cfg.guidance if cfg else None, "coverage": coverage}
+    try:
+        if args.autopilot == "sitl":
+            summary = _demo_on_sitl(sc, args, settings)
+        elif args.autopilot:
+            summary = run_external(sc, args.autopilot, args.out, operator=args.operator,
+                                   **settings)
+        else:
+            summary = run_builtin(sc, args.out, **settings)
+    except (TimeoutError, RuntimeError) as e:
+        raise SystemExit(f"demo: {e}") from None
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(format_summary(summary))
+        print(f"  log {args.out / 'run.jsonl'}, plot {args.out / 'demo.png'}")
+    return 0
+
+
+def _demo_on_sitl(sc, args: argparse.Namespace, settings: dict) -> dict:  # type: ignore[no-untyped-def]
+    """Start ArduPilot SITL in a private network namespace, run the scenario, stop it."""
+    from paddypilot.sim.scenario import run_external
+    from paddypilot.sim.sitl import SitlConfig, SitlProcess, reexec_in_private_network
+
+    params = sc.sitl_params(-sc.start_heading_deg)
+    for item in args.sitl_param:
+        name, _, value = item.partition("=")
+        if not name.startswith("SIM_") or not value:
+            raise SystemExit(f"demo: --sitl-param takes SIM_NAME=VALUE (the simulated world, "
+                             f"never the vehicle's settings), got {item!r}")
+        try:
+            params[name] = float(value)
+        except ValueError:
+            raise SystemExit(f"demo: --sitl-param {item!r}: not a number") from None
+    reexec_in_private_network()  # returns inside the namespace (or re-executes into it)
+    # The current is on from the start, across the rows the boat will be laid on (it
+    # boots facing north); the demo aims it exactly once the field is laid.
+    with SitlProcess(SitlConfig(params=params)) as sitl:
+        if not args.json:
+            print(f"demo: ArduPilot SITL {sitl.binary} on {sitl.connection}; waiting for "
+                  "its EKF (about 45 s)...", file=sys.stderr)
+        summary = run_external(sc, sitl.connection, args.out,
+                               operator=sitl.connection_for(1), **settings)
+    summary["autopilot"] = "sitl"
+    return summary
