@@ -45,8 +45,7 @@ from paddypilot.guidance import (
     RowState,
     VehiclePose,
 )
-from paddypilot.guidance.coverage import Phase
-from paddypilot.guidance.pipeline import PATH_PHASES
+from paddypilot.guidance.types import PATH_PHASES, Phase
 from paddypilot.vision import CropRowDetector, Detection, DetectorConfig
 
 #: A live source that delivers nothing for this long counts as a failed camera.

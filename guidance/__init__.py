@@ -14,9 +14,9 @@ from paddypilot.guidance.control import (
 )
 from paddypilot.guidance.coverage import CoverageConfig, FieldPass
 from paddypilot.guidance.filter import Estimate, GuidanceFilter, RowState
+from paddypilot.guidance.follower import Guidance
 from paddypilot.guidance.measurement import ImageRow, Measurement, measure, project_row
-from paddypilot.guidance.pipeline import Guidance, GuidanceOutput
-from paddypilot.guidance.tracker import VehiclePose
+from paddypilot.guidance.types import GuidanceOutput, VehiclePose
 
 __all__ = [
     "CameraConfig",

@@ -1,6 +1,6 @@
 """Whole-field coverage: lane after lane, with a turn in the headland between them.
 
-The boat follows a lane by vision (``guidance.pipeline``). At the end of its rows,
+The boat follows a lane by vision (``guidance.follower``). At the end of its rows,
 if lanes are left, :class:`FieldPass` takes over: it runs the boat out into the headland
 along the lane line it has tracked in the autopilot's local frame, turns it into the
 planned next lane, and steers it along that lane's predicted centre line until vision
@@ -40,8 +40,9 @@ from typing import Literal
 import numpy as np
 
 from paddypilot.guidance.control import SteeringCommand
-from paddypilot.guidance.pipeline import Guidance, GuidanceOutput, LaneLine, Phase
-from paddypilot.guidance.tracker import VehiclePose
+from paddypilot.guidance.follower import Guidance
+from paddypilot.guidance.lane_lock import LaneState
+from paddypilot.guidance.types import GuidanceOutput, LaneLine, Phase, VehiclePose
 
 #: Points of a planned path per metre.
 PATH_POINTS_PER_M = 20
@@ -329,31 +330,6 @@ def pursuit_command(pose_xy: tuple[float, float], yaw_rad: float, carrot: tuple[
 
 
 @dataclass(frozen=True)
-class LaneFrame:
-    """Lane coordinates of a finished lane in local NED: origin at its rows' end on its
-    centre line, x along it (``yaw_deg``), y to its right."""
-
-    north_m: float
-    east_m: float
-    yaw_deg: float
-
-    def to_lane(self, north_m: float, east_m: float) -> tuple[float, float]:
-        r = math.radians(self.yaw_deg)
-        dn, de = north_m - self.north_m, east_m - self.east_m
-        return dn * math.cos(r) + de * math.sin(r), -dn * math.sin(r) + de * math.cos(r)
-
-    def to_ned(self, x_m: float, y_m: float) -> tuple[float, float]:
-        r = math.radians(self.yaw_deg)
-        return (self.north_m + x_m * math.cos(r) - y_m * math.sin(r),
-                self.east_m + x_m * math.sin(r) + y_m * math.cos(r))
-
-    def next_lane(self, step_m: float, side: int, t_s: float) -> LaneLine:
-        """The next lane's predicted centre line: ``step_m`` to the ``side``, reversed."""
-        n, e = self.to_ned(0.0, side * step_m)
-        return LaneLine(n, e, (self.yaw_deg + 180.0) % 360.0, t_s)
-
-
-@dataclass(frozen=True)
 class Turn:
     """One headland manoeuvre, for the log and the summary."""
 
@@ -376,7 +352,7 @@ class FieldPass:
         self.phase = Phase.FOLLOWING
         self.reason: str | None = None  # why the pass holds, or ended
         self.turns: list[Turn] = []
-        self.frame: LaneFrame | None = None
+        self.frame: LaneLine | None = None
         self.plan: TurnPlan | None = None
         self._progress_i = 0
         self._travelled_m = 0.0
@@ -446,7 +422,7 @@ class FieldPass:
         along = line.along_from(pose)
         ahead = max(out.rows_left_m or 0.0, 0.0)
         r = math.radians(line.yaw_deg)
-        self.frame = LaneFrame(line.north_m + (along + ahead) * math.cos(r),
+        self.frame = LaneLine(line.north_m + (along + ahead) * math.cos(r),
                                line.east_m + (along + ahead) * math.sin(r), line.yaw_deg)
         x0, _ = self.frame.to_lane(pose.north_m, pose.east_m)
         self.plan = plan_turn(step, side, c.turn_radius_m, c.headland_m, c.entry_search_m,
@@ -611,7 +587,7 @@ class FieldPass:
             self._jumps = self.guidance.position_jumps
             self._seen.clear()
         if self.phase is Phase.FOLLOWING and line is not None and \
-                not self.guidance.lane_planned and out.estimate.accepted and \
+                self.guidance.lanes.state is not LaneState.PLANNED and out.estimate.accepted and \
                 (not self._seen or self._seen[-1][0] != line.t_s):
             self._seen.append((line.t_s, line.north_m, line.east_m))
             del self._seen[:-LINE_FIT_POINTS]

@@ -35,7 +35,8 @@ import numpy as np
 
 from paddypilot.guidance.config import GuidanceConfig
 from paddypilot.guidance.measurement import Measurement
-from paddypilot.guidance.tracker import LaneLineFilter, VehiclePose
+from paddypilot.guidance.tracker import LaneLineFilter
+from paddypilot.guidance.types import VehiclePose
 
 #: While coasting, the rates of the error filters decay with this time constant (s).
 COAST_RATE_DECAY_S = 0.3

@@ -30,9 +30,10 @@ lever arm (p - a) . f stays short and the two states stay nearly uncorrelated.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
+
+from paddypilot.guidance.types import VehiclePose
 
 #: The anchor is moved to the vehicle when it is this far from it (m).
 REANCHOR_M = 1.0
@@ -41,41 +42,6 @@ REANCHOR_M = 1.0
 def wrap_deg(a: float) -> float:
     """Angle in (-180, 180] degrees."""
     return (a + 180.0) % 360.0 - 180.0
-
-
-@dataclass(frozen=True)
-class VehiclePose:
-    """The vehicle's state in the autopilot's local NED frame at one moment.
-
-    ``yaw_deg`` clockwise from north; ``vn_m_s``, ``ve_m_s`` the velocity over ground;
-    ``roll_deg`` (right side down) and ``pitch_deg`` (bow up) the hull's attitude."""
-
-    north_m: float
-    east_m: float
-    yaw_deg: float
-    vn_m_s: float = 0.0
-    ve_m_s: float = 0.0
-    roll_deg: float = 0.0
-    pitch_deg: float = 0.0
-
-    @property
-    def position(self) -> np.ndarray:
-        return np.array([self.north_m, self.east_m])
-
-    @property
-    def ground_speed_m_s(self) -> float:
-        return math.hypot(self.vn_m_s, self.ve_m_s)
-
-    @property
-    def forward_speed_m_s(self) -> float:
-        """Speed over ground along the heading (what makes a rudder bite)."""
-        y = math.radians(self.yaw_deg)
-        return self.vn_m_s * math.cos(y) + self.ve_m_s * math.sin(y)
-
-    @property
-    def course_deg(self) -> float:
-        """Direction of travel over ground (meaningless at rest)."""
-        return math.degrees(math.atan2(self.ve_m_s, self.vn_m_s)) % 360.0
 
 
 def _forward(theta: float) -> np.ndarray:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from paddypilot.companion.run_log import read_log
-from paddypilot.guidance.pipeline import PATH_PHASES
+from paddypilot.guidance.types import PATH_PHASES
 
 STATE_COLOURS = {"tracking": "#d8f0d8", "coasting": "#fff2c0", "lost": "#f6d0d0",
                  "searching": "#e8e8e8"}

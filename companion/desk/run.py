@@ -70,7 +70,7 @@ def _warn_if_the_stop_outruns_the_view(camera, guidance) -> None:  # type: ignor
     camera's view (an end of the rows comes into sight only there), and what speed can."""
     import math
 
-    from paddypilot.guidance.pipeline import (
+    from paddypilot.guidance.rows_end import (
         speed_stopping_within_m,
         stopping_distance_m,
         view_reach_m,

@@ -8,7 +8,7 @@ import pytest
 from paddypilot.companion.run import LinkState
 from paddypilot.companion.run_log import read_log
 from paddypilot.guidance import CoverageConfig
-from paddypilot.guidance.coverage import Phase
+from paddypilot.guidance.types import Phase
 from paddypilot.sim.scenario import BuiltinWorld, Scenario, run_builtin
 
 pytestmark = [pytest.mark.slow, pytest.mark.integration]  # closed-loop runs of the whole stack

@@ -8,7 +8,6 @@ import pytest
 from paddypilot.guidance import CoverageConfig, FieldPass, Guidance, GuidanceConfig
 from paddypilot.guidance.control import SteeringCommand
 from paddypilot.guidance.coverage import (
-    Phase,
     lane_offsets_m,
     plan_turn,
     pursuit_command,
@@ -16,8 +15,7 @@ from paddypilot.guidance.coverage import (
     turn_side,
 )
 from paddypilot.guidance.filter import Estimate, RowState
-from paddypilot.guidance.pipeline import GuidanceOutput, LaneLine
-from paddypilot.guidance.tracker import VehiclePose
+from paddypilot.guidance.types import GuidanceOutput, LaneLine, Phase, VehiclePose
 from paddypilot.sim.world import synthetic_camera
 
 
@@ -99,7 +97,7 @@ def _pass_at_the_end_of_lane_1(**kw):
     """A two-lane pass whose boat reaches the end of the rows at north 10 m, heading
     north along a lane centred on east 0."""
     guidance = Guidance(synthetic_camera(), GuidanceConfig())
-    guidance.lane = LaneLine(0.0, 0.0, 0.0, 0.0)
+    guidance.lanes.lane = LaneLine(0.0, 0.0, 0.0, 0.0)
     fp = FieldPass(CoverageConfig(**({"lanes": 2} | kw)), guidance)
     out = fp.steer(10.0, _pose(9.8, 0.0, 0.0), _output(10.0, halted="end of rows"))
     assert fp.phase is Phase.HEADLAND and out.steers and out.halted is None
@@ -232,7 +230,7 @@ def test_a_turn_in_a_current_goes_faster():
     assert fp.phase is Phase.FOLLOWING and fp.lane == 1, (fp.phase, fp.reason)
     # Already within the first turn, once its heading had swept enough to tell.
     assert fp.turn_speed_m_s == pytest.approx(0.8)
-    guidance.lane = LaneLine(0.0, 0.3, 180.0, t)  # lane 2 runs south
+    guidance.lanes.lane = LaneLine(0.0, 0.3, 180.0, t)  # lane 2 runs south
     fp.steer(t + 30, _pose(0.2, 0.3, 180.0), _output(t + 30, halted="end of rows"))
     assert fp.phase is Phase.HEADLAND
     assert fp.turn_speed_m_s == pytest.approx(0.8)

@@ -16,6 +16,7 @@ from paddypilot.guidance import (
     pure_pursuit,
     stanley,
 )
+from paddypilot.guidance.lane_lock import LaneState
 from paddypilot.sim.dataset import SynthCamera
 from paddypilot.sim.field import FieldLayout, generate_field
 from paddypilot.sim.levels import appearance_for
@@ -219,7 +220,7 @@ def test_lane_lock_follows_the_tracked_lane_across_a_row():
     cam = SynthCamera().model(640, 480)
     g = Guidance(cam, GuidanceConfig(row_spacing_m=0.30))
     g.filter.step(0.0, Measurement(0.0, 0.14, 0.3, 0.9, {}))
-    g.lane_committed = True  # under way along this lane
+    g.lanes.state = LaneState.COMMITTED  # under way along this lane
     # The boat drifted onto the row: the camera now sees the next lane, 0.30 m over.
     m = g.lock_lane(Measurement(0.0, 0.145 - 0.30, 0.3, 0.9, {}))
     assert m.xte_m == pytest.approx(0.145) and g.lane_shifts == 1
@@ -284,7 +285,7 @@ def test_a_lane_whose_rows_were_missed_is_measured_between_the_rows_either_side(
 
 
 def test_lane_line_in_the_local_frame_round_trips_and_moves_with_the_vehicle():
-    from paddypilot.guidance.pipeline import LaneLine
+    from paddypilot.guidance.types import LaneLine
 
     # Vehicle at (10, 5) heading 30 deg; rows point 4 deg right of it, lane 0.1 m right.
     lane = LaneLine.from_estimate(VehiclePose(10.0, 5.0, 30.0), 4.0, 0.10, 0.0)
@@ -663,12 +664,12 @@ def test_a_glimpse_the_filter_would_not_use_neither_moves_nor_loses_the_lane():
     """A measurement below min_confidence (rows seen askew at a turn's end) two lanes
     from the remembered line must not hold the boat as 'lane lost', nor shift the lane;
     one the filter would use, that far off, is the lane lost."""
-    from paddypilot.guidance.pipeline import LaneLine
+    from paddypilot.guidance.types import LaneLine
 
     g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
     pose = VehiclePose(0.0, 0.0, 0.0, 0.5, 0.0)
-    g.lane = LaneLine(0.0, 0.0, 0.0, 0.0)  # the lane's centre under the boat
-    g.lane_committed = True
+    g.lanes.lane = LaneLine(0.0, 0.0, 0.0, 0.0)  # the lane's centre under the boat
+    g.lanes.state = LaneState.COMMITTED
     glimpse = meas(xte=0.6, conf=0.5 * g.config.min_confidence)
     assert g.lock_lane(glimpse, 0.1, pose) is glimpse
     assert not g.lane_lost and g.lane_restores == 0
@@ -680,7 +681,7 @@ def test_entering_a_planned_lane_takes_the_rows_nearest_its_predicted_line():
     the neighbour's centre 0.04 m away: 0.7 lanes from the prediction, outside the lock's
     whole-lane tolerance. The planned lane is the one nearest the prediction: the
     measurement is moved one lane over, to it."""
-    from paddypilot.guidance.pipeline import LaneLine
+    from paddypilot.guidance.types import LaneLine
 
     g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
     pose = VehiclePose(0.0, 0.0, 0.0, 0.5, 0.0)
@@ -694,12 +695,12 @@ def test_between_lanes_nothing_is_locked_restored_or_remembered():
     """A field pass in the headland and the turn follows no lane: rows seen askew there
     neither 'restore' the finished lane (on SITL a dozen times a turn, each told to the
     ground station) nor become a lane memory; entering the next lane locks again."""
-    from paddypilot.guidance.pipeline import LaneLine
+    from paddypilot.guidance.types import LaneLine
 
     g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
     pose = VehiclePose(0.0, 0.0, 0.0, 0.5, 0.0)
-    g.lane = LaneLine(0.0, 0.0, 0.0, 0.0)  # the finished lane's centre under the boat
-    g.lane_committed = True
+    g.lanes.lane = LaneLine(0.0, 0.0, 0.0, 0.0)  # the finished lane's centre under the boat
+    g.lanes.state = LaneState.COMMITTED
     g.leave_lane()
     askew = meas(xte=0.3)  # a lane off the finished one's line
     assert g.lock_lane(askew, 0.1, pose) is askew
@@ -714,7 +715,7 @@ def test_between_lanes_nothing_is_locked_restored_or_remembered():
 
 @pytest.mark.parametrize("distance_m", [0.3, 2.0, 5.0])
 def test_the_speed_that_stops_within_a_distance_stops_there(distance_m):
-    from paddypilot.guidance.pipeline import speed_stopping_within_m, stopping_distance_m
+    from paddypilot.guidance.rows_end import speed_stopping_within_m, stopping_distance_m
 
     cfg = GuidanceConfig(stop_decel_m_s2=0.8, stop_latency_s=0.4)
     v = speed_stopping_within_m(distance_m, cfg)
