@@ -40,6 +40,7 @@ from typing import Literal
 import numpy as np
 
 from paddypilot.guidance.control import SteeringCommand
+from paddypilot.guidance.current import DriftObserver
 from paddypilot.guidance.follower import Guidance
 from paddypilot.guidance.lane_lock import LaneState
 from paddypilot.guidance.types import GuidanceOutput, LaneLine, Phase, VehiclePose
@@ -285,35 +286,6 @@ def plan_turn(step_m: float, side: int, radius_m: float, headland_m: float,
 
 
 # -- following a path -----------------------------------------------------------------------
-class DriftObserver:
-    """The water's current from a turning boat's drift, by least squares.
-
-    Rover holds the speed over ground *along* the heading (its controllers regulate the
-    EKF velocity dotted with the heading), so the current shows only across it: with
-    ``n`` the heading's normal, ``n . c = n . v`` for the velocity over ground ``v``.
-    As the heading sweeps through a turn, each sample fixes ``c`` in another direction
-    and both of its components are determined (the boat's sideslip in a turn is taken
-    as small)."""
-
-    def __init__(self) -> None:
-        self._nn = np.zeros((2, 2))
-        self._nv = np.zeros(2)
-
-    def add(self, yaw_rad: float, vn_m_s: float, ve_m_s: float) -> None:
-        n = np.array([-math.sin(yaw_rad), math.cos(yaw_rad)])
-        self._nn += np.outer(n, n)
-        self._nv += n * float(n @ np.array([vn_m_s, ve_m_s]))
-
-    def current_ne(self, min_spread: float = 0.1) -> np.ndarray | None:
-        """(north, east) m/s, or None until the headings are spread enough: the smaller
-        eigenvalue of the normals' scatter, over the samples, at least ``min_spread``
-        (0.1: about 37 deg of heading swept evenly)."""
-        count = float(np.trace(self._nn))
-        if count == 0 or np.linalg.eigvalsh(self._nn)[0] / count < min_spread:
-            return None
-        return np.linalg.solve(self._nn, self._nv)
-
-
 def pursuit_command(pose_xy: tuple[float, float], yaw_rad: float, carrot: tuple[float, float],
                     speed_m_s: float, max_heading_change_deg: float, max_yaw_rate_deg_s: float
                     ) -> SteeringCommand:

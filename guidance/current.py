@@ -1,4 +1,9 @@
-"""The water's current across the lane, observed from what the camera sees.
+"""The water's current: one home for the two ways guidance observes it.
+
+:class:`CurrentObserver`: across the lane being followed, from what the camera sees
+(below). :class:`DriftObserver`: both components, from a turning boat's drift over
+ground (a field pass's headland turn, where no lane is seen).
+
 
 A boat in a cross current moves sideways over the lane faster or slower than its heading
 explains. With ``e`` the cross-track error (positive: the lane centre to the right of
@@ -82,3 +87,32 @@ class CurrentObserver:
         self._x, self._p, self._t_s, self._input_m_s = x, p, t_s, u_sin_h
         self.current_m_s = float(x[1])
         return self.current_m_s
+
+
+class DriftObserver:
+    """The water's current from a turning boat's drift, by least squares.
+
+    Rover holds the speed over ground *along* the heading (its controllers regulate the
+    EKF velocity dotted with the heading), so the current shows only across it: with
+    ``n`` the heading's normal, ``n . c = n . v`` for the velocity over ground ``v``.
+    As the heading sweeps through a turn, each sample fixes ``c`` in another direction
+    and both of its components are determined (the boat's sideslip in a turn is taken
+    as small)."""
+
+    def __init__(self) -> None:
+        self._nn = np.zeros((2, 2))
+        self._nv = np.zeros(2)
+
+    def add(self, yaw_rad: float, vn_m_s: float, ve_m_s: float) -> None:
+        n = np.array([-math.sin(yaw_rad), math.cos(yaw_rad)])
+        self._nn += np.outer(n, n)
+        self._nv += n * float(n @ np.array([vn_m_s, ve_m_s]))
+
+    def current_ne(self, min_spread: float = 0.1) -> np.ndarray | None:
+        """(north, east) m/s, or None until the headings are spread enough: the smaller
+        eigenvalue of the normals' scatter, over the samples, at least ``min_spread``
+        (0.1: about 37 deg of heading swept evenly)."""
+        count = float(np.trace(self._nn))
+        if count == 0 or np.linalg.eigvalsh(self._nn)[0] / count < min_spread:
+            return None
+        return np.linalg.solve(self._nn, self._nv)

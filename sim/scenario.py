@@ -42,6 +42,7 @@ from paddypilot.companion.link import LinkConfig, MavLink
 from paddypilot.companion.run import Companion, LinkState, RunConfig
 from paddypilot.guidance import CoverageConfig, GuidanceConfig
 from paddypilot.guidance.coverage import lane_offsets_m
+from paddypilot.guidance.track_figures import percentile, track_figures
 from paddypilot.sim.boat import Disturbances
 from paddypilot.sim.camera_source import SyntheticCameraSource
 from paddypilot.sim.clock import SimClock
@@ -237,20 +238,20 @@ def summarise(track: Track, comp: Companion, placement: FieldPlacement, sc: Scen
     guided_until = float(along[stopped[0]]) if len(stopped) else \
         (float(along[-1]) if len(along) else 0.0)
     reached = guided_until >= placement.row_length_m - 1.0
+    after, whole = track_figures(xte[settled]), track_figures(xte[window], 2 * half_lane)
     return {
         "scenario": asdict(sc),
-        "rms_xte_m": float(np.sqrt(np.mean(xte[settled] ** 2))) if settled.any() else None,
-        "max_xte_m": float(np.abs(xte[settled]).max()) if settled.any() else None,
-        "max_xte_all_m": float(np.abs(xte[window]).max()) if window.any() else None,
-        "in_lane_fraction": float(np.mean(np.abs(xte[window]) < half_lane))
-        if window.any() else 0.0,
+        "rms_xte_m": after.rms_m,
+        "max_xte_m": after.max_m,
+        "max_xte_all_m": whole.max_m,
+        "in_lane_fraction": whole.in_lane_fraction or 0.0,
         "acquisition_s": None if acquired is None or comp.commanding_since_s is None
         else acquired - comp.commanding_since_s,
         "lane_at_acquisition": lane_acquired,
         "lane_followed": lane,
         "detection_rate": comp.frames_with_lane / frames,
-        "latency_ms_p50": float(np.percentile(lat, 50)) if len(lat) else None,
-        "latency_ms_p95": float(np.percentile(lat, 95)) if len(lat) else None,
+        "latency_ms_p50": percentile(lat, 50),
+        "latency_ms_p95": percentile(lat, 95),
         "command_rate_hz": (c.commands + c.stops) / max(comp.commanding_s, 1e-9),
         "frames": c.frames,
         "guided_until_m": guided_until,
@@ -316,9 +317,9 @@ def pass_figures(track: Track, comp: Companion, placement: FieldPlacement, sc: S
             "lane": i + 1,
             # How much of the lane's rows it followed (a lane cut short shows here).
             "followed_m": float(np.ptp(along[window])),
-            "rms_xte_m": float(np.sqrt(np.mean(settled ** 2))) if settled.size else None,
-            "max_xte_m": float(np.abs(settled).max()) if settled.size else None,
-            "in_lane_fraction": float(np.mean(np.abs(e) < spacing / 2)),
+            "rms_xte_m": track_figures(settled).rms_m,
+            "max_xte_m": track_figures(settled).max_m,
+            "in_lane_fraction": track_figures(e, spacing).in_lane_fraction,
             "entry_xte_m": entry})
     t0 = comp.commanding_since_s or 0.0  # times from when the companion took control
     turns = [asdict(tr) | {"started_s": round(tr.started_s - t0, 2),
@@ -340,9 +341,9 @@ def pass_figures(track: Track, comp: Companion, placement: FieldPlacement, sc: S
         settled = np.concatenate(settled_all) if settled_all else np.zeros(0)
         inside = np.concatenate(window_all) if window_all else np.zeros(0)
         figures |= {
-            "rms_xte_m": float(np.sqrt(np.mean(settled ** 2))) if settled.size else None,
-            "max_xte_m": float(np.abs(settled).max()) if settled.size else None,
-            "in_lane_fraction": float(np.mean(np.abs(inside) < spacing / 2))
+            "rms_xte_m": track_figures(settled).rms_m,
+            "max_xte_m": track_figures(settled).max_m,
+            "in_lane_fraction": track_figures(inside, spacing).in_lane_fraction
             if inside.size else 0.0}
         figures |= _last_lane_end(track, placement, sc, fp.lane)
     return figures

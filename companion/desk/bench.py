@@ -229,8 +229,10 @@ def loop_latency(frames: list[np.ndarray], n_commands: int = 100, fps: float = 1
     import subprocess
     import sys
 
+    from paddypilot.companion.build import build_companion
     from paddypilot.companion.link import LinkConfig, MavLink
-    from paddypilot.companion.run import Companion, LinkState, RunConfig
+    from paddypilot.companion.run import LinkState, RunConfig
+    from paddypilot.guidance import GuidanceConfig
     from paddypilot.sim.loopback import free_udp_port
     from paddypilot.sim.world import synthetic_camera
 
@@ -242,8 +244,9 @@ def loop_latency(frames: list[np.ndarray], n_commands: int = 100, fps: float = 1
     try:
         link_cfg = LinkConfig(connection=f"udpout:127.0.0.1:{port}")
         h, w = frames[0].shape[:2]
-        comp = Companion(RunConfig(link=link_cfg), _ExposedFrames(frames, fps),
-                         MavLink(link_cfg), synthetic_camera(w, h))
+        comp = build_companion(RunConfig(link=link_cfg), _ExposedFrames(frames, fps),
+                               MavLink(link_cfg), synthetic_camera(w, h), DetectorConfig(),
+                               GuidanceConfig())
         detect_ms: list[float] = []
         seen = 0
         end = time.perf_counter() + timeout_s

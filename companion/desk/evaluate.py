@@ -26,6 +26,7 @@ from paddypilot.companion.desk.common import (
     progress,
 )
 from paddypilot.companion.desk.parallel import ordered_map
+from paddypilot.guidance.track_figures import percentile
 from paddypilot.sim.labels import Label, dataset_items
 from paddypilot.vision import CropRowDetector, DetectorConfig, central_line
 from paddypilot.vision.metrics import d_bar, match_rows
@@ -78,12 +79,9 @@ class Tally:
         h, x = np.asarray(self.heading_abs_err), np.asarray(self.xte_abs_err)
         ok = int(np.sum((h <= POSE_HEADING_TOL_DEG) & (x <= POSE_XTE_TOL_M)))
 
-        def pct(a: np.ndarray, q: float) -> float | None:
-            return float(np.percentile(a, q)) if len(a) else None
-
         return {"pose_frames": self.pose_frames, "pose_within_tol": ok / self.pose_frames,
-                "heading_err_deg_p50": pct(h, 50), "heading_err_deg_p95": pct(h, 95),
-                "xte_err_m_p50": pct(x, 50), "xte_err_m_p95": pct(x, 95)}
+                "heading_err_deg_p50": percentile(h, 50), "heading_err_deg_p95": percentile(h, 95),
+                "xte_err_m_p50": percentile(x, 50), "xte_err_m_p95": percentile(x, 95)}
 
 
 #: A frame's guidance is "within tolerance" of the true pose at these errors (issue 4).

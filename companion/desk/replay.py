@@ -25,6 +25,7 @@ from paddypilot.companion.run_log import RunLog
 from paddypilot.companion.sinks import frame_record
 from paddypilot.companion.sources import Frame, ImageFolderSource, VideoFileSource
 from paddypilot.guidance import CameraModel, Guidance, GuidanceConfig, RowState
+from paddypilot.guidance.track_figures import percentile
 from paddypilot.sim.clock import SimClock
 from paddypilot.vision import CropRowDetector, DetectorConfig
 from paddypilot.vision.metrics import d_bar
@@ -99,7 +100,7 @@ class TrackingStats:
         return {"settle_s": self.settle_s, "frames": self.frames,
                 "tracking_frac": self.tracking / self.frames if self.frames else None,
                 "jitter_px_median": median,
-                "jitter_px_p90": float(np.percentile(j, 90)) if len(j) else None,
+                "jitter_px_p90": percentile(j, 90),
                 "jitter_width_frac_median": median / self.width_px
                 if median is not None and self.width_px else None}
 

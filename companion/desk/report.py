@@ -20,14 +20,11 @@ from typing import Any
 import numpy as np
 
 from paddypilot.companion.run_log import read_log
+from paddypilot.guidance.track_figures import percentile, track_figures
 from paddypilot.guidance.types import PATH_PHASES
 
 STATE_COLOURS = {"tracking": "#d8f0d8", "coasting": "#fff2c0", "lost": "#f6d0d0",
                  "searching": "#e8e8e8"}
-
-
-def _pct(a: np.ndarray, q: float) -> float | None:
-    return float(np.percentile(a, q)) if len(a) else None
 
 
 def summarise_log(path: str | Path) -> dict[str, Any]:
@@ -69,11 +66,11 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
         "distance_m": distance,
         "detection_rate": len(used) / len(frames),
         "xte_m_mean": float(xte.mean()) if len(xte) else None,
-        "xte_m_rms": float(np.sqrt(np.mean(xte**2))) if len(xte) else None,
-        "xte_m_abs_p95": _pct(np.abs(xte), 95),
+        "xte_m_rms": track_figures(xte).rms_m,
+        "xte_m_abs_p95": percentile(np.abs(xte), 95),
         "heading_err_deg_mean": float(hdg.mean()) if len(hdg) else None,
-        "heading_err_deg_abs_p95": _pct(np.abs(hdg), 95),
-        "latency_ms_p50": _pct(lat, 50), "latency_ms_p95": _pct(lat, 95),
+        "heading_err_deg_abs_p95": percentile(np.abs(hdg), 95),
+        "latency_ms_p50": percentile(lat, 50), "latency_ms_p95": percentile(lat, 95),
         "latency_ms_max": float(lat.max()) if len(lat) else None,
         "commands": sum(1 for f in frames if f.get("command")),
         "time_in_state_s": {k: round(v, 3) for k, v in sorted(states.items())},
@@ -107,9 +104,9 @@ def _lanes_and_turns(frames: list[dict[str, Any]], t0: float
                 and phase not in PATH_PHASES:
             turns[-1] |= {"ended_s": t, "outcome": "entered lane " + str(lane + 1)
                           if phase == "following" else phase}
-    figures = [{"lane": k + 1, "frames": len(v),
-                "xte_m_rms": float(np.sqrt(np.mean(np.square(v)))),
-                "xte_m_abs_max": float(np.max(np.abs(v)))} for k, v in sorted(lanes.items())]
+    figures = [{"lane": k + 1, "frames": f.samples, "xte_m_rms": f.rms_m,
+                "xte_m_abs_max": f.max_m}
+               for k, f in ((k, track_figures(v)) for k, v in sorted(lanes.items()))]
     for tr in turns:
         tr["duration_s"] = None if tr["ended_s"] is None else \
             round(tr["ended_s"] - tr["started_s"], 2)

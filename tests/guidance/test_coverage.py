@@ -198,7 +198,7 @@ def test_the_last_lane_ends_the_pass_stopped():
 
 
 def test_a_turn_tells_the_current_from_its_drift_across_the_heading():
-    from paddypilot.guidance.coverage import DriftObserver
+    from paddypilot.guidance.current import DriftObserver
 
     # 0.2 m/s of water from 350 deg (flowing to 170 deg); Rover holds 0.5 m/s over
     # ground along the heading, so only the part across the heading shows.
