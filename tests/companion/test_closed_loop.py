@@ -11,9 +11,10 @@ from paddypilot.companion.run_log import read_log
 from paddypilot.sim.loopback import free_udp_port
 from paddypilot.sim.scenario import Scenario, run_builtin, run_external
 
-pytestmark = [pytest.mark.slow, pytest.mark.integration]  # closed-loop runs of the whole stack
+pytestmark = pytest.mark.integration  # closed loops of the whole stack (slow ones marked so)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("level", ["weak", "moderate", "strong"])
 def test_short_run_stays_in_lane_and_stops_at_the_end(level, tmp_path):
     s = run_builtin(Scenario(level=level, distance_m=5.0, seed=3), tmp_path)
@@ -27,6 +28,7 @@ def test_short_run_stays_in_lane_and_stops_at_the_end(level, tmp_path):
     assert (tmp_path / "demo.png").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spacing_m", [0.2, 0.5])
 def test_the_demo_follows_rows_of_another_spacing(spacing_m, tmp_path):
     """``demo --row-spacing``: the field, the companion's configured spacing and the start
@@ -65,6 +67,7 @@ def test_the_scenario_current_comes_from_where_it_says(side, from_deg):
         Scenario(current_from="below")
 
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_the_speedup(tmp_path):
     fast = run_builtin(Scenario(distance_m=5.0, seed=5), tmp_path / "fast")
     slow = run_builtin(Scenario(distance_m=5.0, seed=5, speedup=3.0), tmp_path / "slow")
@@ -73,6 +76,7 @@ def test_results_do_not_depend_on_the_speedup(tmp_path):
         assert fast[key] == pytest.approx(slow[key], rel=1e-6, abs=1e-9), key
 
 
+@pytest.mark.slow
 def test_demo_against_an_external_autopilot_process(tmp_path):
     """``paddypilot sim`` in its own process (its simulated operator engages GUIDED from a
     ground-station link of its own), driven by ``demo --autopilot`` in real time."""

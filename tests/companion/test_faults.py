@@ -452,30 +452,47 @@ def test_never_commands_outside_guided_armed_and_stops_on_loss(frames, tmp_path_
             assert after and after[0]["command"]["kind"] in ("stop", "hold"), events
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
-@given(st.lists(st.one_of(st.binary(max_size=300),
-                          st.tuples(st.integers(0, 200), st.integers(0, 255))),
-                min_size=1, max_size=20))
-def test_fuzzed_byte_streams_never_raise_out_of_the_link(chunks):
-    """Random bytes and mutated real packets into the receive path: nothing escapes."""
+@pytest.fixture(scope="module")
+def fuzz_link():
+    """One link on a socket for every fuzzed stream (not one socket per example)."""
     port = free_udp_port()
     link = MavLink(LinkConfig(connection=f"udpin:127.0.0.1:{port}"))
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    yield link, tx, port
+    tx.close()
+    link.close()
+
+
+@pytest.mark.integration
+@settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
+@given(st.lists(st.one_of(st.binary(max_size=300),
+                          st.tuples(st.integers(0, 200), st.integers(0, 255))),
+                min_size=1, max_size=20))
+def test_fuzzed_byte_streams_never_raise_out_of_the_link(fuzz_link, chunks):
+    """Random bytes and mutated real packets into the receive path: nothing escapes, and
+    the link still reads the next good heartbeat and attitude after them."""
+    link, tx, port = fuzz_link
     m = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     good = bytearray(m.attitude_encode(1, 0.1, 0.2, 0.3, 0, 0, 0).pack(m) +
                      m.heartbeat_encode(11, 3, 129, 15, 4).pack(m))
-    try:
-        for c in chunks:
-            if isinstance(c, tuple):
-                pos, val = c
-                data = bytearray(good)
-                data[pos % len(data)] = val
-                data = bytes(data)
-            else:
-                data = c
-            tx.sendto(data, ("127.0.0.1", port))
-            link.poll()
+    for c in chunks:
+        if isinstance(c, tuple):
+            pos, val = c
+            data = bytearray(good)
+            data[pos % len(data)] = val
+            data = bytes(data)
+        else:
+            data = c
+        tx.sendto(data, ("127.0.0.1", port))
         link.poll()
-    finally:
-        tx.close()
-        link.close()
+    # The autopilot's next messages (it sends them over and over: a garbage frame may
+    # swallow the first as its own payload) are read again.
+    before = link.vehicle.last_heartbeat_s
+    good_again = m.heartbeat_encode(11, 3, 129, 15, 4).pack(m)
+    for _ in range(20):
+        tx.sendto(good_again, ("127.0.0.1", port))
+        time.sleep(0.005)
+        link.poll()
+        if link.vehicle.last_heartbeat_s not in (None, before):
+            break
+    assert link.vehicle.last_heartbeat_s not in (None, before)

@@ -11,9 +11,10 @@ from paddypilot.guidance import CoverageConfig
 from paddypilot.guidance.types import Phase
 from paddypilot.sim.scenario import BuiltinWorld, Scenario, run_builtin
 
-pytestmark = [pytest.mark.slow, pytest.mark.integration]  # closed-loop runs of the whole stack
+pytestmark = pytest.mark.integration  # closed loops of the whole stack (slow ones marked so)
 
 
+@pytest.mark.slow
 def test_two_lanes_in_closed_loop(tmp_path):
     s = run_builtin(Scenario(distance_m=6.0, lanes=2, seed=2), tmp_path)
     assert s["lanes_completed"] == 2 and s["turns"] == 1, s
@@ -70,6 +71,7 @@ def _stopped(world):
     return (vn * vn + ve * ve) ** 0.5 < 0.1
 
 
+@pytest.mark.slow
 def test_a_stale_position_in_the_turn_holds_and_tells_the_ground_station(tmp_path):
     world = _world_at_the_turn(tmp_path)
     try:
@@ -82,6 +84,7 @@ def test_a_stale_position_in_the_turn_holds_and_tells_the_ground_station(tmp_pat
         world.close()
 
 
+@pytest.mark.slow
 def test_rows_missing_in_the_new_lane_hold_and_tell_the_ground_station(tmp_path):
     world = _world_at_the_turn(tmp_path)
     try:
@@ -94,6 +97,7 @@ def test_rows_missing_in_the_new_lane_hold_and_tell_the_ground_station(tmp_path)
         world.close()
 
 
+@pytest.mark.slow
 def test_a_turn_that_overruns_holds_and_tells_the_ground_station(tmp_path):
     world = _world_at_the_turn(tmp_path, overrun_factor=1.0, overrun_slack_s=1.0)
     try:
@@ -109,6 +113,7 @@ def test_a_turn_that_overruns_holds_and_tells_the_ground_station(tmp_path):
         world.close()
 
 
+@pytest.mark.slow
 def test_an_operator_taking_over_in_the_turn_ends_the_pass(tmp_path):
     world = _world_at_the_turn(tmp_path)
     try:

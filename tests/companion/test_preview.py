@@ -19,7 +19,7 @@ from paddypilot.sim.loopback import free_tcp_port
 from paddypilot.sim.world import synthetic_camera
 from tests.mavpeer import free_udp_port
 
-pytestmark = [pytest.mark.slow, pytest.mark.integration]  # a browser and a running loop
+pytestmark = pytest.mark.integration  # a browser and a running loop (the slow ones are marked so)
 
 
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
@@ -65,6 +65,7 @@ def dump_dom(chromium, url, tmp_path, budget_ms=3000) -> str:
     return r.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.browser
 def test_page_loads_stream_shows_frames_and_numbers_update(chromium, running, tmp_path):
     host, port = running.sinks.preview.address

@@ -16,7 +16,7 @@ from paddypilot.companion.sources import VideoFileSource
 from paddypilot.sim.dataset import synth_frames
 from tests.mavpeer import GUIDED, AutopilotPeer, free_udp_port
 
-pytestmark = [pytest.mark.slow, pytest.mark.integration]  # real processes and signals
+pytestmark = pytest.mark.integration  # real processes and signals (the slow ones are marked so)
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +49,7 @@ def wait_for_records(logs: Path, n: int, timeout_s: float = 20.0) -> Path:
     raise AssertionError("the run wrote no log")
 
 
+@pytest.mark.slow
 def test_kill_9_leaves_a_log_of_whole_lines(folder, tmp_path):
     port = free_udp_port()
     proc = start(folder, tmp_path, port, "--dry-run")
@@ -67,6 +68,7 @@ def test_kill_9_leaves_a_log_of_whole_lines(folder, tmp_path):
     assert any(r.get("measurement") for r in records[1:])
 
 
+@pytest.mark.slow
 def test_sigterm_stops_the_vehicle_flushes_and_exits_0(folder, tmp_path):
     port = free_udp_port()
     peer = AutopilotPeer(port)

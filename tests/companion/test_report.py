@@ -8,9 +8,8 @@ from paddypilot.companion.desk.report import summarise_log
 from paddypilot.companion.run_log import read_log
 from paddypilot.sim.scenario import Scenario, run_builtin
 
-pytestmark = pytest.mark.slow  # a closed-loop run to report on
 
-
+@pytest.mark.slow
 def test_report_of_a_closed_loop_run_matches_the_log(tmp_path, capsys):
     run_builtin(Scenario(distance_m=4.0, seed=2), tmp_path / "run")
     log = tmp_path / "run" / "run.jsonl"

@@ -17,9 +17,6 @@ from paddypilot.sim.responses import (
     turn_rate_metrics,
 )
 
-pytestmark = pytest.mark.slow  # the full response protocol on the twin
-
-
 TRACE = Path(__file__).resolve().parents[1] / "data" / "sitl" / "responses.csv"
 SPEEDS = ("0.4", "0.8", "1.2")
 STEPS = [f"{d}{a}@{v}" for v in SPEEDS for a in (5, 20, 45) for d in ("step+", "back-")]
@@ -41,6 +38,7 @@ def close(twin_value: float, sitl_value: float, rel: float) -> bool:
     return abs(twin_value - sitl_value) <= rel * abs(sitl_value)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("segment", STEPS)
 def test_heading_steps_match_sitl_within_20_percent(sitl, twin, segment):
     a, b = heading_step_metrics(sitl, segment), heading_step_metrics(twin, segment)
@@ -52,6 +50,7 @@ def test_heading_steps_match_sitl_within_20_percent(sitl, twin, segment):
     assert b.settled == pytest.approx(1.0, abs=0.03)
 
 
+@pytest.mark.slow  # the twin's run of the scripted manoeuvres (module fixture)
 @pytest.mark.parametrize("segment", ["speed->0.4", "speed->1.2", "speed->0.8", "speed->0"])
 def test_speed_steps_match_sitl_within_20_percent(sitl, twin, segment):
     a, b = speed_step_metrics(sitl, segment), speed_step_metrics(twin, segment)
@@ -60,6 +59,7 @@ def test_speed_steps_match_sitl_within_20_percent(sitl, twin, segment):
     assert abs(b.overshoot - a.overshoot) <= max(0.2 * a.overshoot, 0.02), (a, b)
 
 
+@pytest.mark.slow  # the twin's run of the scripted manoeuvres (module fixture)
 @pytest.mark.parametrize("segment", ["rate+10@0.8", "rate-20@0.8"])
 def test_turn_rates_match_sitl(sitl, twin, segment):
     # A rudder boat at 0.8 m/s meets about 3/4 of a turn-rate demand, on both.
@@ -67,6 +67,7 @@ def test_turn_rates_match_sitl(sitl, twin, segment):
     assert close(b, a, 0.1), (a, b)
 
 
+@pytest.mark.slow  # the twin's run of the scripted manoeuvres (module fixture)
 def test_waves_roll_and_pitch_the_hull_as_on_sitl(sitl, twin):
     for col in ("pitch_deg", "roll_deg"):
         a = np.array([getattr(s, col) for s in sitl])
