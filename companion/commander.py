@@ -29,7 +29,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from paddypilot.companion.clock import Clock
-from paddypilot.companion.link import POSE_FRESH_S, MavLink
+from paddypilot.companion.link import MavLink
+from paddypilot.companion.vehicle import POSE_FRESH_S
 from paddypilot.guidance import GuidanceOutput
 
 KEEPALIVE_PERIODS = 1.5

@@ -7,46 +7,27 @@ the vehicle's system (its id learned from the autopilot's heartbeat unless confi
 heartbeating as ``MAV_TYPE_ONBOARD_CONTROLLER`` / ``MAV_AUTOPILOT_INVALID`` so that no
 ground station mistakes it for a vehicle.
 
-Guidance outputs (see ``../shared/mavlink-conventions.md``, "Verified against a real
-ArduPilot Rover SITL"):
-
-``attitude`` (default)
-    SET_ATTITUDE_TARGET, type_mask 0x07 (body rates ignored): absolute heading as a yaw
-    quaternion + thrust = speed / WP_SPEED (ArduPilot: speed = thrust x WP_SPEED).
-``turn-rate``
-    SET_ATTITUDE_TARGET, type_mask 0x83 (attitude, roll and pitch rate ignored): body
-    yaw rate + thrust.
-``velocity``
-    SET_POSITION_TARGET_LOCAL_NED in LOCAL_NED, type_mask 0x09C7: velocity along the
-    target heading + absolute yaw (needs the EKF origin). Never BODY_NED with relative
-    yaw, which the firmware re-applies on every message: a runaway turn.
-``px4``
-    SET_POSITION_TARGET_LOCAL_NED in BODY_NED, type_mask 0x05C7: forward velocity + yaw
-    rate, for PX4 OFFBOARD (which needs a stream above 2 Hz).
+The guidance setpoints themselves are ``companion.setpoints``'s.
 
 Setpoints are never acknowledged; their effect is seen in ATTITUDE / VFR_HUD.
 """
 
 from __future__ import annotations
 
-import bisect
-import math
 import socket
-from collections import Counter, deque
-from dataclasses import dataclass, field
+from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 
 from paddypilot.companion.clock import Clock, RealClock
-from paddypilot.guidance import VehiclePose
+from paddypilot.companion.setpoints import guidance_setpoint
+from paddypilot.companion.vehicle import (
+    AutopilotTime,
+    VehicleState,
+)
 from paddypilot.mavlink import (
-    MASK_ATTITUDE_THRUST,
     MASK_POSITION,
-    MASK_VEL_YAW,
-    MASK_VEL_YAW_RATE,
-    MASK_YAW_RATE_THRUST,
     NOT_AUTOPILOT_TYPES,
-    PX4_MAIN_MODE_OFFBOARD,
-    ROVER_GUIDED,
     STEERED_VEHICLE_TYPES,
     mav,
     mavutil,
@@ -56,9 +37,8 @@ from paddypilot.mavlink import (
 COMPANION_COMPONENT_ID = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 #: The autopilot's boot clock stepping back by more than this (ms) is a reboot.
 REBOOT_BACKSTEP_MS = 1000
-OUTPUTS = ("attitude", "turn-rate", "velocity", "px4")
 
-#: Announcer the loop needs, with the rate asked of the autopilot (Hz). HEARTBEAT too:
+#: Telemetry the loop needs, with the rate asked of the autopilot (Hz). HEARTBEAT too:
 #: it carries the mode and the armed flag, and at ArduPilot's own 1 Hz a companion would
 #: go on commanding for up to a second after the operator took the vehicle (ArduPilot
 #: honours 5 Hz: a mode change is seen within 0.2 s).
@@ -74,177 +54,6 @@ STREAMS_HZ = {
 }
 
 
-#: The autopilot's position, velocity and attitude count as the vehicle's for this long
-#: after they arrived (it streams them at 20 Hz on request).
-POSE_FRESH_S = 0.5
-
-
-def yaw_quaternion(yaw_deg: float) -> list[float]:
-    """(w, x, y, z) of a pure yaw rotation, as SET_ATTITUDE_TARGET.q wants it."""
-    h = math.radians(yaw_deg) / 2.0
-    return [math.cos(h), 0.0, 0.0, math.sin(h)]
-
-
-def mode_name(autopilot: int, vehicle_type: int, custom_mode: int) -> str:
-    """Human name of a flight mode (pymavlink's tables), or its number."""
-    if autopilot == mav.MAV_AUTOPILOT_PX4:
-        main = (custom_mode >> 16) & 0xFF
-        return "OFFBOARD" if main == PX4_MAIN_MODE_OFFBOARD else f"PX4:{main}"
-    table = mavutil.mode_mapping_bynumber(vehicle_type) or {}
-    return table.get(custom_mode, str(custom_mode))
-
-
-#: Seconds of attitude and position kept to look up the pose at a frame's capture.
-POSE_HISTORY_S = 2.0
-
-
-class AutopilotTime:
-    """The autopilot's clock (``time_boot_ms``) mapped onto ours.
-
-    offset = min(arrival - boot time) over the last ``window`` messages: the least
-    delayed message best shows when the autopilot stamped it. A boot time that goes
-    back (a reboot) starts over."""
-
-    def __init__(self, window: int = 200) -> None:
-        self._offsets: deque[float] = deque(maxlen=window)
-        self._last_boot_s: float | None = None
-
-    def local(self, boot_ms: int, arrival_s: float) -> float:
-        boot_s = boot_ms / 1000.0
-        if self._last_boot_s is not None and boot_s < self._last_boot_s - 1.0:
-            self._offsets.clear()
-        self._last_boot_s = boot_s
-        self._offsets.append(arrival_s - boot_s)
-        return boot_s + min(self._offsets)
-
-
-class _Series:
-    """A short history of time-stamped samples (tuples), interpolated linearly."""
-
-    def __init__(self) -> None:
-        self.t: deque[float] = deque()
-        self.v: deque[tuple[float, ...]] = deque()
-
-    def add(self, t: float, values: tuple[float, ...]) -> None:
-        if self.t and t <= self.t[-1]:
-            if t < self.t[-1] - 1.0:  # a new timeline (autopilot rebooted)
-                self.t.clear()
-                self.v.clear()
-            else:
-                return
-        self.t.append(t)
-        self.v.append(values)
-        while self.t and self.t[0] < t - POSE_HISTORY_S:
-            self.t.popleft()
-            self.v.popleft()
-
-    def at(self, t: float) -> tuple[float, ...] | None:
-        """Values at ``t`` (clamped to the oldest and newest samples)."""
-        if not self.t:
-            return None
-        i = bisect.bisect_left(self.t, t)
-        if i == 0:
-            return self.v[0]
-        if i >= len(self.t):
-            return self.v[-1]
-        t0, t1 = self.t[i - 1], self.t[i]
-        a = (t - t0) / (t1 - t0)
-        return tuple(x0 + a * (x1 - x0) for x0, x1 in zip(self.v[i - 1], self.v[i], strict=True))
-
-
-@dataclass
-class VehicleState:
-    """What the companion knows of the vehicle, from its messages."""
-
-    system_id: int | None = None
-    component_id: int | None = None
-    autopilot: int | None = None
-    vehicle_type: int | None = None
-    custom_mode: int | None = None
-    armed: bool = False
-    last_heartbeat_s: float | None = None
-    heartbeats: int = 0
-    yaw_deg: float | None = None
-    yaw_rate_deg_s: float | None = None
-    roll_deg: float = 0.0
-    pitch_deg: float = 0.0
-    attitude_t_s: float | None = None
-    north_m: float | None = None
-    east_m: float | None = None
-    vn_m_s: float = 0.0
-    ve_m_s: float = 0.0
-    position_t_s: float | None = None
-    groundspeed_m_s: float | None = None
-    #: What the autopilot says of its position estimate: EKF_STATUS_REPORT flags and
-    #: GPS_RAW_INT fix type (None until reported; a vehicle that reports neither is
-    #: taken at its word).
-    ekf_flags: int | None = None
-    gps_fix_type: int | None = None
-    wp_speed_m_s: float | None = None
-    #: The last heartbeat from the autopilot's ids that named a vehicle paddypilot does
-    #: not steer (a copter, a plane), and when (our clock).
-    wrong_vehicle_type: int | None = None
-    wrong_vehicle_s: float | None = None
-    boot_ms: int | None = None
-    last_message_s: float | None = None
-    #: When the autopilot last spoke again after a pause of ``quiet_s`` in its streams
-    #: (or after its boot clock stepped back): the mode and armed flag heard before
-    #: then may be those of an autopilot that has since rebooted.
-    spoke_again_s: float | None = None
-    params: dict[str, float] = field(default_factory=dict)
-    #: (roll, pitch, unwrapped yaw) and (north, east, vn, ve) by the time the autopilot
-    #: measured them, on our clock.
-    attitudes: _Series = field(default_factory=_Series, repr=False)
-    positions: _Series = field(default_factory=_Series, repr=False)
-
-    @property
-    def mode(self) -> str:
-        if self.custom_mode is None or self.autopilot is None or self.vehicle_type is None:
-            return "unknown"
-        return mode_name(self.autopilot, self.vehicle_type, self.custom_mode)
-
-    @property
-    def in_guidance_mode(self) -> bool:
-        """GUIDED on ArduPilot, OFFBOARD on PX4."""
-        if self.custom_mode is None:
-            return False
-        if self.autopilot == mav.MAV_AUTOPILOT_PX4:
-            return (self.custom_mode >> 16) & 0xFF == PX4_MAIN_MODE_OFFBOARD
-        return self.custom_mode == ROVER_GUIDED
-
-    @property
-    def position_trusted(self) -> bool:
-        """The local position can be believed: the EKF has an absolute horizontal
-        position and velocity, is not holding a constant position nor flagging a GPS
-        glitch, and the GPS has a 3D fix. A GPS that drops out makes the EKF dead-reckon
-        and, on ArduPilot, fall back to DCM: the position then drifts metres."""
-        good = mav.ESTIMATOR_POS_HORIZ_ABS | mav.ESTIMATOR_VELOCITY_HORIZ
-        bad = mav.ESTIMATOR_CONST_POS_MODE | mav.ESTIMATOR_GPS_GLITCH
-        ekf_ok = self.ekf_flags is None or (self.ekf_flags & good == good
-                                            and not self.ekf_flags & bad)
-        gps_ok = self.gps_fix_type is None or self.gps_fix_type >= mav.GPS_FIX_TYPE_3D_FIX
-        return ekf_ok and gps_ok
-
-    def pose(self) -> tuple[float, float, float] | None:
-        """(north_m, east_m, yaw_deg) once position and attitude are known."""
-        if self.north_m is None or self.east_m is None or self.yaw_deg is None:
-            return None
-        return self.north_m, self.east_m, self.yaw_deg
-
-    def latest(self) -> VehiclePose | None:
-        """The newest pose with velocity and hull attitude, once both are known."""
-        if self.north_m is None or self.east_m is None or self.yaw_deg is None:
-            return None
-        return VehiclePose(self.north_m, self.east_m, self.yaw_deg, self.vn_m_s,
-                           self.ve_m_s, self.roll_deg, self.pitch_deg)
-
-    def pose_at(self, t_s: float) -> VehiclePose | None:
-        """The pose at ``t_s`` on our clock (a frame's capture), interpolated between the
-        autopilot's samples, which are stamped with its own measurement time."""
-        att, pos = self.attitudes.at(t_s), self.positions.at(t_s)
-        if att is None or pos is None:
-            return None
-        return VehiclePose(pos[0], pos[1], att[2] % 360.0, pos[2], pos[3], att[0], att[1])
 
 
 @dataclass(frozen=True)
@@ -466,69 +275,64 @@ class MavLink:
             return
         self.stats["rx_" + kind] += 1
         now = self.clock()
-        v = self.vehicle
         if kind == "HEARTBEAT":
-            if msg.type in NOT_AUTOPILOT_TYPES or msg.autopilot == mav.MAV_AUTOPILOT_INVALID:
-                self.stats["other_heartbeats"] += 1
-                return
-            src, comp = msg.get_srcSystem(), msg.get_srcComponent()
-            if not self._configured(src, comp):
+            self._handle_heartbeat(msg, now)
+        elif not self._is_autopilot(msg):
+            self.stats["ignored_foreign"] += 1
+        else:
+            self._heard(now)
+            self._handle_stream(kind, msg, now)
+
+    def _handle_heartbeat(self, msg, now: float) -> None:  # type: ignore[no-untyped-def]
+        """A heartbeat: the autopilot to follow (learned, or changed after a silence),
+        its vehicle type, mode and armed flag."""
+        v = self.vehicle
+        if msg.type in NOT_AUTOPILOT_TYPES or msg.autopilot == mav.MAV_AUTOPILOT_INVALID:
+            self.stats["other_heartbeats"] += 1
+            return
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if not self._configured(src, comp):
+            self.stats["foreign_heartbeats"] += 1
+            return
+        steered = msg.type in STEERED_VEHICLE_TYPES
+        silent = v.last_heartbeat_s is not None and \
+            now - v.last_heartbeat_s > self.config.heartbeat_timeout_s
+        if v.system_id is not None and (src, comp) != (v.system_id, v.component_id):
+            # A boat heard beside the copter that was learned first is the one to
+            # follow; a copter beside the boat is someone else's vehicle.
+            better = steered and v.vehicle_type not in STEERED_VEHICLE_TYPES
+            if not (silent or v.last_heartbeat_s is None or better):
                 self.stats["foreign_heartbeats"] += 1
                 return
-            steered = msg.type in STEERED_VEHICLE_TYPES
-            silent = v.last_heartbeat_s is not None and \
-                now - v.last_heartbeat_s > self.config.heartbeat_timeout_s
-            if v.system_id is not None and (src, comp) != (v.system_id, v.component_id):
-                # A boat heard beside the copter that was learned first is the one to
-                # follow; a copter beside the boat is someone else's vehicle.
-                better = steered and v.vehicle_type not in STEERED_VEHICLE_TYPES
-                if not (silent or v.last_heartbeat_s is None or better):
-                    self.stats["foreign_heartbeats"] += 1
-                    return
-                self.stats["autopilot_changed"] += 1  # re-learn after a silent spell
-            if v.system_id != src or silent:
-                # Another autopilot, or the same one back after a silence in which it may
-                # have rebooted and forgotten the message intervals: ask again.
-                self._streams_requested_for = None
-            v.system_id, v.component_id = src, comp
-            if self._conn is not None and self.config.system_id is None:
-                self._conn.mav.srcSystem = src  # speak as part of the vehicle's system
-            if not steered:
-                self.stats["wrong_vehicle_heartbeats"] += 1
-                v.wrong_vehicle_type, v.wrong_vehicle_s = int(msg.type), now
-            v.autopilot, v.vehicle_type = msg.autopilot, msg.type
-            v.custom_mode = msg.custom_mode
-            v.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-            self._heard(now)
-            v.last_heartbeat_s = now
-            v.heartbeats += 1
-            return
-        if not self._is_autopilot(msg):
-            self.stats["ignored_foreign"] += 1
-            return
+            self.stats["autopilot_changed"] += 1  # re-learn after a silent spell
+        if v.system_id != src or silent:
+            # Another autopilot, or the same one back after a silence in which it may
+            # have rebooted and forgotten the message intervals: ask again.
+            self._streams_requested_for = None
+        v.system_id, v.component_id = src, comp
+        if self._conn is not None and self.config.system_id is None:
+            self._conn.mav.srcSystem = src  # speak as part of the vehicle's system
+        if not steered:
+            self.stats["wrong_vehicle_heartbeats"] += 1
+            v.wrong_vehicle_type, v.wrong_vehicle_s = int(msg.type), now
+        v.autopilot, v.vehicle_type = msg.autopilot, msg.type
+        v.custom_mode = msg.custom_mode
+        v.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
         self._heard(now)
+        v.last_heartbeat_s = now
+        v.heartbeats += 1
+
+    def _handle_stream(self, kind: str, msg, now: float) -> None:  # type: ignore[no-untyped-def]
+        """One of the autopilot's streamed messages, an answer or a text."""
+        v = self.vehicle
         if kind == "ATTITUDE":
-            yaw = math.degrees(msg.yaw)
-            if v.attitudes.v:  # unwrapped, so that it interpolates across north
-                last = v.attitudes.v[-1][2]
-                yaw = last + (yaw - last + 180.0) % 360.0 - 180.0
-            v.yaw_deg = yaw % 360.0
-            v.yaw_rate_deg_s = math.degrees(msg.yawspeed)
-            v.roll_deg, v.pitch_deg = math.degrees(msg.roll), math.degrees(msg.pitch)
-            v.attitude_t_s = now
             if v.boot_ms is not None and msg.time_boot_ms < v.boot_ms - REBOOT_BACKSTEP_MS:
                 self.stats["autopilot_rebooted"] += 1
                 self._streams_requested_for = None  # a rebooted autopilot forgot them
                 v.spoke_again_s = now
-            v.boot_ms = msg.time_boot_ms
-            v.attitudes.add(self._autopilot_time.local(msg.time_boot_ms, now),
-                            (v.roll_deg, v.pitch_deg, yaw))
+            v.add_attitude(msg, now, self._autopilot_time.local(msg.time_boot_ms, now))
         elif kind == "LOCAL_POSITION_NED":
-            v.north_m, v.east_m = float(msg.x), float(msg.y)
-            v.vn_m_s, v.ve_m_s = float(msg.vx), float(msg.vy)
-            v.position_t_s = now
-            v.positions.add(self._autopilot_time.local(msg.time_boot_ms, now),
-                            (v.north_m, v.east_m, v.vn_m_s, v.ve_m_s))
+            v.add_position(msg, now, self._autopilot_time.local(msg.time_boot_ms, now))
         elif kind == "VFR_HUD":
             v.groundspeed_m_s = float(msg.groundspeed)
         elif kind == "EKF_STATUS_REPORT":
@@ -611,39 +415,18 @@ class MavLink:
 
     def send_guidance(self, output: str, *, heading_change_deg: float, yaw_rate_deg_s: float,
                       speed_m_s: float) -> bool:
-        """One guidance setpoint of the chosen ``output`` kind (see the module docstring).
+        """One guidance setpoint of the chosen ``output`` kind (``companion.setpoints``).
 
         The absolute target heading is the current yaw (ATTITUDE) plus the heading
         change, recomputed on every call."""
-        ts, tc = self._target()
         v = self.vehicle
-        t_ms = self._time_boot_ms()
-        wp_speed = v.wp_speed_m_s if v.wp_speed_m_s and v.wp_speed_m_s > 0 else None
         if output in ("attitude", "velocity") and v.yaw_deg is None:
             self.stats["no_attitude_for_setpoint"] += 1
             return False
-        if output == "attitude":
-            thrust = max(-1.0, min(1.0, speed_m_s / wp_speed)) if wp_speed else 0.0
-            q = yaw_quaternion((v.yaw_deg or 0.0) + heading_change_deg)
-            return self._send("set_attitude_target_send", t_ms, ts, tc, MASK_ATTITUDE_THRUST,
-                              q, 0.0, 0.0, 0.0, thrust)
-        if output == "turn-rate":
-            thrust = max(-1.0, min(1.0, speed_m_s / wp_speed)) if wp_speed else 0.0
-            return self._send("set_attitude_target_send", t_ms, ts, tc, MASK_YAW_RATE_THRUST,
-                              [1.0, 0.0, 0.0, 0.0], 0.0, 0.0,
-                              math.radians(yaw_rate_deg_s), thrust)
-        if output == "velocity":
-            yaw = math.radians((v.yaw_deg or 0.0) + heading_change_deg)
-            return self._send("set_position_target_local_ned_send", t_ms, ts, tc,
-                              mav.MAV_FRAME_LOCAL_NED, MASK_VEL_YAW, 0.0, 0.0, 0.0,
-                              speed_m_s * math.cos(yaw), speed_m_s * math.sin(yaw), 0.0,
-                              0.0, 0.0, 0.0, yaw, 0.0)
-        if output == "px4":
-            return self._send("set_position_target_local_ned_send", t_ms, ts, tc,
-                              mav.MAV_FRAME_BODY_NED, MASK_VEL_YAW_RATE, 0.0, 0.0, 0.0,
-                              speed_m_s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                              math.radians(yaw_rate_deg_s))
-        raise ValueError(f"unknown output {output!r}; choose one of {OUTPUTS}")
+        wp_speed = v.wp_speed_m_s if v.wp_speed_m_s and v.wp_speed_m_s > 0 else None
+        sender, fields = guidance_setpoint(output, v.yaw_deg or 0.0, wp_speed,
+                                           heading_change_deg, yaw_rate_deg_s, speed_m_s)
+        return self._send(sender, self._time_boot_ms(), *self._target(), *fields)
 
     def send_hold_position(self, north_m: float, east_m: float) -> bool:
         """A position target in LOCAL_NED: ArduPilot drives there (WP sub-mode, no 3 s

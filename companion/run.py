@@ -8,7 +8,7 @@ freshest command when one is due. Each rule has one home:
   dry run): ``companion.gate``; the companion never changes the mode or arms;
 * what goes out and when (rate, keepalive, zero speed or a position target when the rows
   are lost or end): ``companion.commander``;
-* what the ground station and the console are told: ``companion.announcer``;
+* what the ground station and the console are told: ``companion.announce``;
 * where each frame is kept (log, recorder, preview): ``companion.sinks``.
 
 When the autopilot's heartbeat is lost, commanding stops at once (the autopilot's own
@@ -31,10 +31,12 @@ from paddypilot.companion.clock import Clock, RealClock
 from paddypilot.companion.commander import Commander
 from paddypilot.companion.frame_path import process_frame
 from paddypilot.companion.gate import CommandGate, LinkState
-from paddypilot.companion.link import OUTPUTS, POSE_FRESH_S, LinkConfig, MavLink
+from paddypilot.companion.link import LinkConfig, MavLink
 from paddypilot.companion.run_log import RunLog
+from paddypilot.companion.setpoints import OUTPUTS
 from paddypilot.companion.sinks import FrameSinks, frame_record, pose_record
 from paddypilot.companion.sources import FrameSource
+from paddypilot.companion.vehicle import POSE_FRESH_S
 from paddypilot.guidance import (
     CameraModel,
     CoverageConfig,

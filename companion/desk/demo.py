@@ -78,7 +78,8 @@ def main(args: argparse.Namespace) -> int:
 
     from paddypilot.companion.config import load_config
     from paddypilot.guidance import CoverageConfig
-    from paddypilot.sim.scenario import Scenario, format_summary, run_builtin, run_external
+    from paddypilot.sim.scenario import Scenario, run_builtin, run_external
+    from paddypilot.sim.summary import format_summary
 
     cfg = load_config(args.config) if args.config else None
     spacing = args.row_spacing if args.row_spacing is not None else \

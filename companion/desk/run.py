@@ -14,7 +14,7 @@ from paddypilot.companion.desk.common import (
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from paddypilot.companion.desk.cli import SUBCOMMANDS
-    from paddypilot.companion.link import OUTPUTS
+    from paddypilot.companion.setpoints import OUTPUTS
 
     p = sub.add_parser(
         "run", help=SUBCOMMANDS["run"],

@@ -2,7 +2,7 @@
 
 import pytest
 
-from paddypilot.companion.link import AutopilotTime, VehicleState
+from paddypilot.companion.vehicle import AutopilotTime, VehicleState
 
 
 def test_autopilot_time_maps_by_the_least_delayed_message():
