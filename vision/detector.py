@@ -38,11 +38,11 @@ from paddypilot.vision.indices import EXG_FULL_SCALE, INDICES, grey_index
 from paddypilot.vision.islands import remove_small_islands
 from paddypilot.vision.orientation import orientation_field, vanishing_point_from_orientation
 from paddypilot.vision.pencil import (
-    find_vanishing_point,
     fit_pencil,
     pencil_clusters,
     pencil_row_lines,
 )
+from paddypilot.vision.pencil_search import find_vanishing_point
 from paddypilot.vision.rows import (
     CentreLine,
     RowLine,

@@ -6,12 +6,12 @@ import pytest
 from paddypilot.vision.clustering import RowCluster, StripClusters
 from paddypilot.vision.pencil import (
     Pencil,
-    find_vanishing_point,
     fit_pencil,
     pencil_clusters,
     pencil_row_lines,
     project,
 )
+from paddypilot.vision.pencil_search import find_vanishing_point
 
 W, H, STRIP = 640, 480, 20
 STRIP_Y = np.arange(H // STRIP) * STRIP + (STRIP - 1) / 2.0
