@@ -12,8 +12,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from paddypilot.companion.run import Companion
-from paddypilot.guidance.coverage import lane_offsets_m
 from paddypilot.guidance.track_figures import percentile, track_figures
+from paddypilot.guidance.turns import lane_offsets_m
 from paddypilot.sim.world import FieldPlacement
 
 if TYPE_CHECKING:

@@ -7,14 +7,9 @@ import pytest
 
 from paddypilot.guidance import CoverageConfig, FieldPass, Guidance, GuidanceConfig
 from paddypilot.guidance.control import SteeringCommand
-from paddypilot.guidance.coverage import (
-    lane_offsets_m,
-    plan_turn,
-    pursuit_command,
-    turn_depth_m,
-    turn_side,
-)
+from paddypilot.guidance.coverage import pursuit_command
 from paddypilot.guidance.filter import Estimate, RowState
+from paddypilot.guidance.turns import lane_offsets_m, plan_turn, turn_depth_m, turn_side
 from paddypilot.guidance.types import GuidanceOutput, LaneLine, Phase, VehiclePose
 from paddypilot.sim.world import synthetic_camera
 
