@@ -153,76 +153,109 @@ def find_vanishing_point(x: np.ndarray, y: np.ndarray, width_px: int,
     x, y = np.asarray(x, np.float32), np.asarray(y, np.float32)
     if len(x) < 4 or np.ptp(y) == 0:
         return None
-    anchor = near if near is not None else prior
-    below = _below(y, anchor)
-    if len(below) < len(y):
-        # Only the points below the VP searched about can be on its rows: the tree
-        # line just above a horizon would bunch under a VP a little higher.
-        keep = y > anchor[1] / anchor[2]
-        x, y = x[keep], y[keep]
-    x_ref, y_ref = width_px / 2.0, float(np.median(below))
-    # The coarse grid spans VPs above every point (1 + d (y - y_ref) > 0 for the topmost
-    # y), or every point below a tracked or prior VP; its steps size the windows about
-    # such a VP. With a lowest VP, the windows may reach down to it.
-    d_top = 0.9 / max(y_ref - float(below.min()), 1.0)
-    d_max = d_top if lowest_vp_y_px is None else max(1.0 / max(y_ref - lowest_vp_y_px, 1.0),
-                                                      d_top)
-    bin_px = bin_frac * width_px
-    # Rows that reach the reference row do so within the image or a width beside it.
-    lo, n_bins = -1.0 * width_px, int(3.0 / bin_frac)
-    background_bins = max(1, round(background_frac / bin_frac))
-    blocks = _block_matrix(n_bins, background_bins)
-    dy = y - np.float32(y_ref)
+    search = _Search(x, y, width_px, near if near is not None else prior, bin_frac,
+                     background_frac, max_tan, grid, lowest_vp_y_px, max_magnification)
+    if near is not None and refinements > 0:
+        found = search.tracked(near, refinements)
+        if found is not None:
+            return found
+    if not search_full:
+        return None
+    if prior is not None:
+        found = search.about(prior, refinements + 1)
+        if found is not None:
+            return found
+    return search.full(refinements + 1)
 
-    def best_of(d_axis: np.ndarray, t_axis: np.ndarray) -> tuple[int, int]:
-        score = _grid_scores(x, dy, x_ref, d_axis, t_axis, bin_px, lo, n_bins, blocks,
-                             max_magnification)
-        seen = np.abs(t_axis)[None, :] <= max_vp_tan(d_axis, width_px, max_tan)[:, None]
-        score[~seen] = -np.inf  # (the t = 0 column is always seen)
-        i, j = np.unravel_index(int(np.argmax(score)), score.shape)
-        return int(i), int(j)
 
-    def refine(d_axis: np.ndarray, t_axis: np.ndarray, rounds: int, inside: bool = False
-               ) -> tuple[float, float] | None:
+class _Search:
+    """One frame's VP search: the points (those below ``anchor``, a tracked or prior VP,
+    when it is given: the tree line just above a horizon would bunch under a VP a little
+    higher), the reference point, the domain and the grids of
+    :func:`find_vanishing_point`."""
+
+    def __init__(self, x: np.ndarray, y: np.ndarray, width_px: int, anchor: np.ndarray | None,
+                 bin_frac: float, background_frac: float, max_tan: float,
+                 grid: tuple[int, int], lowest_vp_y_px: float | None,
+                 max_magnification: float) -> None:
+        below = _below(y, anchor)
+        if len(below) < len(y):
+            keep = y > anchor[1] / anchor[2]  # type: ignore[index]
+            x, y = x[keep], y[keep]
+        self.x, self.width_px, self.max_tan = x, width_px, max_tan
+        self.max_magnification = max_magnification
+        self.x_ref, self.y_ref = width_px / 2.0, float(np.median(below))
+        self.dy = y - np.float32(self.y_ref)
+        # The coarse grid spans VPs above every point (1 + d (y - y_ref) > 0 for the
+        # topmost y), or every point below a tracked or prior VP; its steps size the
+        # windows about such a VP. With a lowest VP, the windows may reach down to it.
+        d_top = 0.9 / max(self.y_ref - float(below.min()), 1.0)
+        self.d_max = d_top if lowest_vp_y_px is None else \
+            max(1.0 / max(self.y_ref - lowest_vp_y_px, 1.0), d_top)
+        self.coarse_d = np.linspace(0.0, d_top, grid[0], dtype=np.float32)
+        self.coarse_t = np.linspace(-max_tan, max_tan, grid[1], dtype=np.float32)
+        self.bin_px = bin_frac * width_px
+        # Rows that reach the reference row do so within the image or a width beside it.
+        self.lo, self.n_bins = -1.0 * width_px, int(3.0 / bin_frac)
+        self.blocks = _block_matrix(self.n_bins, max(1, round(background_frac / bin_frac)))
+
+    def tracked(self, near: np.ndarray, rounds: int) -> Pencil | None:
+        """The first refinement's grid about the last VP stands in for the coarse search;
+        None when the VP is not about it (a best on the grid's edge)."""
+        start = _at_reference(near, self.x_ref, self.y_ref)
+        if start is None or not 0.0 <= start[0] <= self.d_max or \
+                abs(start[1]) > self._t_bound(start[0]):
+            return None
+        found = self.refine(*_around(*start, _step(self.coarse_d), _step(self.coarse_t),
+                                     self.d_max), rounds, inside=True)
+        return None if found is None else Pencil(self.x_ref, self.y_ref, *found, tracked=True)
+
+    def about(self, prior: np.ndarray, rounds: int) -> Pencil | None:
+        """A grid ``PRIOR_WINDOW`` times the first refinement's about ``prior``, its best
+        kept wherever it lies; None for a prior not above the reference row."""
+        start = _at_reference(prior, self.x_ref, self.y_ref)
+        if start is None:
+            return None
+        d0 = min(max(start[0], 0.0), self.d_max)
+        t0 = float(np.clip(start[1], -self._t_bound(d0), self._t_bound(d0)))
+        w = PRIOR_WINDOW
+        found = self.refine(*_around(d0, t0, w * _step(self.coarse_d),
+                                     w * _step(self.coarse_t), self.d_max), rounds)
+        assert found is not None
+        return Pencil(self.x_ref, self.y_ref, *found)
+
+    def full(self, rounds: int) -> Pencil:
+        found = self.refine(self.coarse_d, self.coarse_t, rounds)
+        assert found is not None  # (only a search that must stay inside its grid gives None)
+        return Pencil(self.x_ref, self.y_ref, *found)
+
+    def refine(self, d_axis: np.ndarray, t_axis: np.ndarray, rounds: int,
+               inside: bool = False) -> tuple[float, float] | None:
         """The best of ``rounds`` grids, each 7 x 7 at half the step about the last best;
         ``inside``: None if the first grid's best lies on an edge of it that is not the
         search domain's (the peak may lie beyond the grid)."""
         for r in range(rounds):
-            i, j = best_of(d_axis, t_axis)
+            i, j = self._best_of(d_axis, t_axis)
             if inside and r == 0 and (j in (0, len(t_axis) - 1) or (
-                    i in (0, len(d_axis) - 1) and 0.0 < float(d_axis[i]) < d_max)):
+                    i in (0, len(d_axis) - 1) and 0.0 < float(d_axis[i]) < self.d_max)):
                 return None
             best_d, best_t = float(d_axis[i]), float(t_axis[j])
             if r < rounds - 1:
-                d_axis, t_axis = _around(best_d, best_t, _step(d_axis), _step(t_axis), d_max)
+                d_axis, t_axis = _around(best_d, best_t, _step(d_axis), _step(t_axis),
+                                         self.d_max)
         return best_d, best_t
 
-    coarse_d = np.linspace(0.0, d_top, grid[0], dtype=np.float32)
-    coarse_t = np.linspace(-max_tan, max_tan, grid[1], dtype=np.float32)
-    start = _at_reference(near, x_ref, y_ref) if near is not None and refinements > 0 \
-        else None
-    if start is not None and 0.0 <= start[0] <= d_max and \
-            abs(start[1]) <= float(max_vp_tan(np.float64(start[0]), width_px, max_tan)):
-        # The first refinement's grid about the last VP stands in for the coarse search.
-        found = refine(*_around(*start, _step(coarse_d), _step(coarse_t), d_max),
-                       refinements, inside=True)
-        if found is not None:
-            return Pencil(x_ref, y_ref, *found, tracked=True)
-    if not search_full:
-        return None
-    start = _at_reference(prior, x_ref, y_ref) if prior is not None else None
-    if start is not None:
-        d0 = min(max(start[0], 0.0), d_max)
-        t_bound = float(max_vp_tan(np.float64(d0), width_px, max_tan))
-        t0 = float(np.clip(start[1], -t_bound, t_bound))
-        wide = PRIOR_WINDOW
-        found = refine(*_around(d0, t0, wide * _step(coarse_d), wide * _step(coarse_t),
-                                d_max), refinements + 1)
-        assert found is not None
-        return Pencil(x_ref, y_ref, *found)
-    full = refine(coarse_d, coarse_t, refinements + 1)
-    assert full is not None  # (only a search that must stay inside its grid gives None)
-    return Pencil(x_ref, y_ref, *full)
+    def _best_of(self, d_axis: np.ndarray, t_axis: np.ndarray) -> tuple[int, int]:
+        score = _grid_scores(self.x, self.dy, self.x_ref, d_axis, t_axis, self.bin_px,
+                             self.lo, self.n_bins, self.blocks, self.max_magnification)
+        seen = np.abs(t_axis)[None, :] <= \
+            max_vp_tan(d_axis, self.width_px, self.max_tan)[:, None]
+        score[~seen] = -np.inf  # (the t = 0 column is always seen)
+        i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+        return int(i), int(j)
+
+    def _t_bound(self, d: float) -> float:
+        return float(max_vp_tan(np.float64(d), self.width_px, self.max_tan))
 
 
 def _below(y: np.ndarray, vp: np.ndarray | None) -> np.ndarray:
