@@ -5,9 +5,9 @@ from paddypilot.vision.detector import (
     CropRowDetector,
     Detection,
     DetectorConfig,
-    choose_classes,
 )
 from paddypilot.vision.rows import CentreLine, RowLine, central_line
+from paddypilot.vision.threshold import choose_classes
 
 __all__ = [
     "METHODS",

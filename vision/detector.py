@@ -34,7 +34,7 @@ from paddypilot.vision.clustering import (
     vertical_clusters,
 )
 from paddypilot.vision.features import extract_feature_points
-from paddypilot.vision.indices import EXG_FULL_SCALE, INDICES, grey_index
+from paddypilot.vision.indices import INDICES, grey_index
 from paddypilot.vision.islands import remove_small_islands
 from paddypilot.vision.orientation import orientation_field, vanishing_point_from_orientation
 from paddypilot.vision.pencil import (
@@ -51,7 +51,7 @@ from paddypilot.vision.rows import (
     infer_missing_rows,
     infer_outer_row,
 )
-from paddypilot.vision.threshold import OtsuResult, histogram, otsu2, otsu3
+from paddypilot.vision.threshold import crop_threshold, histogram
 from paddypilot.vision.vanishing import consistent_rows
 
 #: A regrouped pencil (see DetectorConfig.pencil_regroup_rounds) is kept when its row
@@ -256,11 +256,6 @@ class Detection:
         return sum(self.timings_ms.values())
 
 
-def level_of_exg(exg_value: float) -> float:
-    """Grey level of an ExG value under the fixed ExG mapping of ``vision.indices``."""
-    return 255.0 * exg_value / EXG_FULL_SCALE
-
-
 def blank_above(grey: np.ndarray, line_px: tuple[float, float]) -> tuple[np.ndarray, int]:
     """A copy of ``grey`` with 0 above the image line through (0, y_left) and
     (W - 1, y_right), and the first image row any of the rest lies on."""
@@ -275,28 +270,6 @@ def blank_above(grey: np.ndarray, line_px: tuple[float, float]) -> tuple[np.ndar
         for v in range(top, int(np.ceil(max(y_l, y_r)))):
             out[v, y_line > v] = 0
     return out, top
-
-
-def choose_classes(hist: np.ndarray, cfg: DetectorConfig) -> tuple[str, OtsuResult]:
-    """Pick the threshold for one frame and apply the floors.
-
-    ``otsu3`` and ``otsu2`` are used as configured. ``auto`` runs the three-class
-    search and keeps it only when its middle class looks like a green distractor layer
-    (duckweed, eutrophic water, light weeds): a real share of the pixels, green on
-    average, with a clearly greener top class above it. Otherwise, on soil or clear
-    water, the middle class is made of the crop's own paler pixels (leaf edges,
-    shade), and splitting it off only thins the rows: two classes are used.
-    """
-    if cfg.method == "otsu2":
-        return "otsu2", otsu2(hist)
-    r3 = otsu3(hist)
-    if cfg.method == "otsu3":
-        return "otsu3", r3
-    p_mid, m_mid, m_top = r3.class_prob[1], r3.class_mean[1], r3.class_mean[2]
-    distractor = (p_mid >= cfg.auto_min_middle_prob
-                  and m_mid >= level_of_exg(cfg.auto_min_middle_exg)
-                  and m_top >= level_of_exg(cfg.auto_min_top_exg))
-    return ("otsu3", r3) if distractor else ("otsu2", otsu2(hist))
 
 
 class CropRowDetector:
@@ -344,13 +317,7 @@ class CropRowDetector:
         if ground_top_px is not None:
             grey, first_row = blank_above(grey, ground_top_px)
         lap("index")
-        hist = histogram(grey[first_row:])
-        method, otsu = choose_classes(hist, cfg)
-        k = otsu.crop_threshold
-        if cfg.index == "exg":
-            k = max(k, int(np.ceil(level_of_exg(cfg.crop_min_exg))) - 1)
-        if otsu.eta < cfg.min_eta:
-            k = 255  # no separable crop class: nothing is crop
+        method, otsu, k = crop_threshold(histogram(grey[first_row:]), cfg)
         lap("threshold")
         mask = (grey > k).view(np.uint8)
         mask = remove_small_islands(mask, island_px)
@@ -358,7 +325,7 @@ class CropRowDetector:
         points = extract_feature_points(mask, strip_h, cfg.strip_mu)
         lap("features")
         hc = horizontal_clusters(points, w_img, cfg.cluster_alpha, cfg.split_width_frac)
-        vp, vp_age = None, 0
+        vp_age = 0
         if cfg.clustering == "pencil":
             age = previous.vp_search_age + 1 if previous is not None else 0
             near = previous.vanishing_point if previous is not None and \
@@ -367,11 +334,7 @@ class CropRowDetector:
                 hc, grey, mask, w_img, h_img, near, previous, ground_top_px)
             vp_age = age if tracked else 0
         else:
-            spacing = row_spacing_model(hc, w_img)
-            chains, rows, vp = self._rows(hc, spacing, h_img, None)
-            if cfg.vanishing_refine and vp is not None:
-                spacing = row_spacing_model(hc, w_img, vanishing_point=vp)
-                chains, rows, vp = self._rows(hc, spacing, h_img, vp)
+            chains, rows, spacing, vp = self._paper_rows(hc, w_img, h_img)
         lap("clustering")
         candidates = infer_outer_row(infer_missing_rows(rows), w_img) \
             if cfg.infer_missing_rows else rows
@@ -470,6 +433,17 @@ class CropRowDetector:
         fitted = sorted(zip(rows, chains, strict=True), key=lambda rc: rc[0].x_bottom)
         return ([c for _, c in fitted], [r for r, _ in fitted], spacing,
                 pencil.homogeneous, True)
+
+    def _paper_rows(self, hc: StripClusters, w_img: int, h_img: int
+                    ) -> tuple[list[RowCluster], list[RowLine], SpacingModel, np.ndarray | None]:
+        """The paper's vertical clustering, once more with the vanishing point of the
+        first pass as a prior (``DetectorConfig.vanishing_refine``)."""
+        spacing = row_spacing_model(hc, w_img)
+        chains, rows, vp = self._rows(hc, spacing, h_img, None)
+        if self.config.vanishing_refine and vp is not None:
+            spacing = row_spacing_model(hc, w_img, vanishing_point=vp)
+            chains, rows, vp = self._rows(hc, spacing, h_img, vp)
+        return chains, rows, spacing, vp
 
     def _rows(self, hc: StripClusters, spacing: SpacingModel, h_img: int,
               vp: np.ndarray | None) -> tuple[list[RowCluster], list[RowLine], np.ndarray | None]:

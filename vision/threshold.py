@@ -13,9 +13,15 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+
+from paddypilot.vision.indices import EXG_FULL_SCALE
+
+if TYPE_CHECKING:
+    from paddypilot.vision.detector import DetectorConfig
 
 LEVELS = 256
 
@@ -158,3 +164,44 @@ def otsu3(hist: np.ndarray) -> OtsuResult:
     i1, i2 = np.divmod(ties, n)
     return _result(hist, (int(ks[_tie_mean(i1)]), int(ks[_tie_mean(i2)])),
                    float(best - m_g * m_g), var_g)
+
+
+# -- the crop threshold of a frame -------------------------------------------------------
+def level_of_exg(exg_value: float) -> float:
+    """Grey level of an ExG value under the fixed ExG mapping of ``vision.indices``."""
+    return 255.0 * exg_value / EXG_FULL_SCALE
+
+
+def crop_threshold(hist: np.ndarray, cfg: DetectorConfig) -> tuple[str, OtsuResult, int]:
+    """(method, Otsu result, crop threshold level) of a frame's histogram: pixels above
+    the level are crop. The ExG floor ``crop_min_exg`` applies, and a frame without a
+    separable crop class (``min_eta``) has none."""
+    method, otsu = choose_classes(hist, cfg)
+    k = otsu.crop_threshold
+    if cfg.index == "exg":
+        k = max(k, int(np.ceil(level_of_exg(cfg.crop_min_exg))) - 1)
+    if otsu.eta < cfg.min_eta:
+        k = 255  # no separable crop class: nothing is crop
+    return method, otsu, k
+
+
+def choose_classes(hist: np.ndarray, cfg: DetectorConfig) -> tuple[str, OtsuResult]:
+    """Pick the threshold for one frame and apply the floors.
+
+    ``otsu3`` and ``otsu2`` are used as configured. ``auto`` runs the three-class
+    search and keeps it only when its middle class looks like a green distractor layer
+    (duckweed, eutrophic water, light weeds): a real share of the pixels, green on
+    average, with a clearly greener top class above it. Otherwise, on soil or clear
+    water, the middle class is made of the crop's own paler pixels (leaf edges,
+    shade), and splitting it off only thins the rows: two classes are used.
+    """
+    if cfg.method == "otsu2":
+        return "otsu2", otsu2(hist)
+    r3 = otsu3(hist)
+    if cfg.method == "otsu3":
+        return "otsu3", r3
+    p_mid, m_mid, m_top = r3.class_prob[1], r3.class_mean[1], r3.class_mean[2]
+    distractor = (p_mid >= cfg.auto_min_middle_prob
+                  and m_mid >= level_of_exg(cfg.auto_min_middle_exg)
+                  and m_top >= level_of_exg(cfg.auto_min_top_exg))
+    return ("otsu3", r3) if distractor else ("otsu2", otsu2(hist))
