@@ -136,6 +136,7 @@ def test_run_refuses_a_field_pass_it_cannot_do_before_anything_starts(tmp_path, 
     assert not (tmp_path / "runs").exists()
 
 
+@pytest.mark.slow  # seconds of real time on loopback
 @pytest.mark.parametrize(("cruise", "warned"), [(0.8, False), (2.0, True)])
 def test_run_warns_when_the_boat_cannot_stop_within_what_it_sees(cruise, warned, tmp_path,
                                                                  capsys):

@@ -55,6 +55,7 @@ def test_total_silence_stops_commanding_within_1_5_s(rig):
     assert last - t_dead < 1.5
 
 
+@pytest.mark.slow  # seconds of real time on loopback
 def test_a_pause_of_the_autopilots_stream_sends_nothing_into_the_gap(rig):
     """An autopilot that reboots goes quiet first: setpoints stop after ``quiet_s``
     (0.5 s), long before the link is declared lost, and resume when it speaks again."""
@@ -72,6 +73,7 @@ def test_a_pause_of_the_autopilots_stream_sends_nothing_into_the_gap(rig):
     assert not any("LINK LOST" in t for t in _statustexts(rig.peer))
 
 
+@pytest.mark.slow  # seconds of real time on loopback
 def test_an_autopilot_that_streams_again_before_it_heartbeats_is_not_commanded(rig):
     """A rebooted ArduPilot may stream before its first heartbeat (SITL did, 1.6 s
     after a restart, while GUIDED and armed were 1.7 s old): what it said before it went
@@ -189,6 +191,7 @@ def _bare_receive_s(n_messages: int, rounds: int = 10) -> float:
     return float(np.median(per_message)) * n_messages
 
 
+@pytest.mark.slow  # seconds of real time on loopback
 def test_flood_of_unrelated_messages_keeps_the_loop_responsive(rig):
     """300 unrelated messages a turn cost the loop no more than receiving them costs
     pymavlink itself (both measured in the same run: the turn's own cost, and the

@@ -48,6 +48,7 @@ def test_identity_streams_and_advisory_outside_guided(rig):
     assert any("ADVISORY" in t for t in texts)
 
 
+@pytest.mark.slow  # seconds of real time on loopback
 def test_guided_and_armed_commands_at_rate_with_right_fields(rig):
     rig.peer.mode, rig.peer.armed = GUIDED, True
     rig.spin(1.0)
@@ -82,6 +83,7 @@ def test_disarm_stops_commanding(rig):
     assert rig.peer.count("SET_ATTITUDE_TARGET", t0) == 0
 
 
+@pytest.mark.slow  # seconds of real time on loopback
 def test_rows_lost_sends_stop(rig, frames):
     rig.peer.mode, rig.peer.armed = GUIDED, True
     rig.spin_until_commanding()
@@ -95,6 +97,7 @@ def test_rows_lost_sends_stop(rig, frames):
     assert any("ROWS LOST" in m.text for m in rig.peer.received["STATUSTEXT"])
 
 
+@pytest.mark.slow  # seconds of real time on loopback
 def test_heartbeat_loss_stops_commanding_though_the_streams_flow(frames, tmp_path):
     r = Rig(frames, tmp_path, link_kw={"heartbeat_timeout_s": 1.5})
     try:
