@@ -81,24 +81,23 @@ class CoverageConfig:
     turn_speed_m_s : float
         Speed through the headland and the turn; at least ``CURRENT_TURN_SPEED_RATIO``
         times the current the last turn drifted in, or this one drifts in once its
-        heading has swept enough to tell (up to the cruise speed): a turn at 0.5 m/s
-        in 0.2 m/s of water along the rows was carried 1 m off its path and held, on
-        SITL and the twin alike; at 0.8 m/s it completed.
+        heading has swept enough to tell (up to the cruise speed): a turn not much
+        faster than the water is carried off its path.
     min_runout_m : float
         Least straight before and after the turn (the boat lines up on it).
     lookahead_m : float
         Pure-pursuit look-ahead along the path. The boat's heading lags about a second
-        at turn speed: with 0.8 m it came out of the bulb 20 deg behind the path on
-        SITL and swung 11-14 cm off the entry in a current; 1.3 m leads it out.
+        at turn speed: a look-ahead much shorter than that second's travel brings it
+        out of the turn behind the path and swinging.
     entry_search_m : float
         The new lane's rows must be locked onto within this distance past its start.
     entry_frames : int
         Frames in a row that must track the new lane before vision takes over.
     lined_up_m, lined_up_deg : float
         ... and the boat must be lined up on the entry, within this distance of the path
-        and this angle of its direction over ground (or among the rows already): handed
-        over while still swinging out of the turn, vision had a boat 5-14 cm off and
-        heading away (SITL, twin).
+        and this angle of its direction over ground (or among the rows already): a boat
+        handed over while still swinging out of the turn starts its lane off the centre
+        and heading away.
     max_path_error_m : float
         Largest distance from the planned path before the pass holds.
     overrun_factor : float

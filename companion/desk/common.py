@@ -104,7 +104,6 @@ def detector_config(args: argparse.Namespace, method: str | None = None):  # typ
     return replace(cfg, **overrides)
 
 
-
 def add_coverage_options(p: argparse.ArgumentParser, demo: bool = False) -> None:
     """The [coverage] options: a pass over the field, lane after lane."""
     g = p.add_argument_group(
@@ -113,17 +112,20 @@ def add_coverage_options(p: argparse.ArgumentParser, demo: bool = False) -> None
         "its rows and follow it; after the last lane stop and hold. The turn is a U-turn "
         "when lane-step x row spacing is at least twice the turn radius, else a bulb turn "
         "(it needs --headland metres past the rows' end).")
+    from paddypilot.guidance import CoverageConfig
+
+    d = CoverageConfig()  # the defaults the help quotes: [coverage]'s own
     g.add_argument("--lanes", type=int, default=None,
-                   help="lanes to follow (default 1: stop at the end of the first)")
+                   help=f"lanes to follow (default {d.lanes}: stop at the end of the first)")
     g.add_argument("--lane-step", type=int, default=None,
-                   help="lanes from one followed lane to the next (default 1)")
+                   help=f"lanes from one followed lane to the next (default {d.lane_step})")
     g.add_argument("--first-turn", choices=("right", "left"), default=None,
-                   help="side of the first turn; the turns alternate (default right)")
+                   help=f"side of the first turn; the turns alternate (default {d.first_turn})")
     g.add_argument("--headland", type=float, dest="headland_m", default=None,
-                   help="room past the rows' end for the turn, m (default 5)")
+                   help=f"room past the rows' end for the turn, m (default {d.headland_m:g})")
     g.add_argument("--turn-radius", type=float, dest="turn_radius_m", default=None,
-                   help="radius the turn is planned with, m (default 1.3: the twin's and "
-                   "SITL motorboat's tightest 0.97 m with a margin)")
+                   help=f"radius the turn is planned with, m (default {d.turn_radius_m:g}: "
+                   "the twin's and SITL motorboat's tightest 0.97 m with a margin)")
     if not demo:
         g.add_argument("--start-lane", type=int, default=None,
                        help="resume an interrupted pass in this lane (1 = the first; put the "
