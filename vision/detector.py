@@ -19,9 +19,10 @@ Treble-Classification Otsu and Double-Dimensional Clustering Method", Remote Sen
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
+import cv2
 import numpy as np
 
 from paddypilot.vision.clustering import (
@@ -163,6 +164,12 @@ class DetectorConfig:
         finer lattice (``REGROUP_MAX_SPACING_RATIO``): under a VP a few pixels off, a
         low camera's strong perspective smears every other row and the lattice comes
         out at twice the spacing.
+    work_width_px : int
+        Frames wider than this are detected on a copy resized to it, the aspect kept
+        (the paper downsampled its 1280x960 frames to 640x480), and the rows come back
+        in the frame's own pixels; 0 works at whatever size the camera delivers. The
+        strips, islands and cells scale with the working size, so a 1280x720 camera
+        costs what a 640x360 one does.
     keep_debug : bool
         Keep intermediate images and points in the result (for overlays).
     """
@@ -192,6 +199,7 @@ class DetectorConfig:
     guidance_max_gap_ratio: float = 1.6
     infer_missing_rows: bool = True
     vp_full_search_frames: int = 10
+    work_width_px: int = 640
     vp_orientation_prior: bool = True
     orientation_cells_across: int = 64
     lowest_vp_frac: float = 0.4
@@ -215,6 +223,9 @@ class DetectorConfig:
                      "pencil_separation_frac"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.work_width_px < 0:
+            raise ValueError(f"work_width_px must be >= 0 (0: the frame's own width), got "
+                             f"{self.work_width_px}")
         if not 0.0 <= self.crop_min_exg < 1.0:
             raise ValueError(f"crop_min_exg must be in [0, 1), got {self.crop_min_exg}")
 
@@ -254,6 +265,25 @@ class Detection:
     @property
     def total_ms(self) -> float:
         return sum(self.timings_ms.values())
+
+    def scaled(self, width_px: int, height_px: int) -> Detection:
+        """The same detection in pixels of an image of another size (the frame it was
+        found in at the working width, ``DetectorConfig.work_width_px``, and back);
+        ``debug`` stays as it was."""
+        if (width_px, height_px) == (self.width_px, self.height_px):
+            return self
+        sx, sy = width_px / self.width_px, height_px / self.height_px
+        rows = [r.scaled(sx, sy, height_px) for r in self.rows]
+        lane_rows = [r.scaled(sx, sy, height_px) for r in self.lane_rows]
+        guidance = self.guidance.scaled(sx, sy, height_px) if self.guidance else None
+        lane = (lane_rows[guidance.left], lane_rows[guidance.right]) if guidance else None
+        vp = None
+        if self.vanishing_point is not None:
+            hx, hy, hw = (float(v) for v in self.vanishing_point)
+            vp = np.array([sx * hx + (0.5 * sx - 0.5) * hw, sy * hy + (0.5 * sy - 0.5) * hw,
+                           hw])
+        return replace(self, width_px=width_px, height_px=height_px, rows=rows,
+                       guidance=guidance, lane=lane, lane_rows=lane_rows, vanishing_point=vp)
 
 
 def blank_above(grey: np.ndarray, line_px: tuple[float, float]) -> tuple[np.ndarray, int]:
@@ -297,10 +327,29 @@ class CropRowDetector:
             above it. Without one (stills), points above the vanishing point found are
             left out instead.
         """
-        cfg = self.config
         if bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
             raise ValueError(f"expected an (H, W, 3) uint8 BGR image, got {bgr.shape} "
                              f"{bgr.dtype}")
+        h, w = bgr.shape[:2]
+        work_w = self.config.work_width_px
+        if not 0 < work_w < w:
+            return self._detect(bgr, previous, ground_top_px)
+        t0 = time.perf_counter()
+        work_h = max(1, round(h * work_w / w))
+        small = cv2.resize(bgr, (work_w, work_h), interpolation=cv2.INTER_AREA)
+        resize_ms = (time.perf_counter() - t0) * 1e3
+        s = work_h / h
+        ground = None if ground_top_px is None else \
+            tuple((v + 0.5) * s - 0.5 for v in ground_top_px)
+        det = self._detect(small, previous.scaled(work_w, work_h) if previous else None,
+                           ground)  # type: ignore[arg-type]
+        det.timings_ms["resize"] = resize_ms
+        return det.scaled(w, h)
+
+    def _detect(self, bgr: np.ndarray, previous: Detection | None,
+                ground_top_px: tuple[float, float] | None) -> Detection:
+        """:meth:`detect` at the image's own size."""
+        cfg = self.config
         h_img, w_img = bgr.shape[:2]
         strip_h, island_px = cfg.scaled_px(h_img)
         t: dict[str, float] = {}

@@ -44,6 +44,14 @@ class RowLine:
         return {"x_top": round(self.x_top, 2), "x_bottom": round(self.x_bottom, 2),
                 "points": self.points}
 
+    def scaled(self, sx: float, sy: float, height_px: int) -> RowLine:
+        """The same line in an image scaled by (sx, sy) to ``height_px`` rows (pixel
+        centres map as ``(u + 0.5) s - 0.5``)."""
+        x_top, x_bottom = _scaled_ends(self.x_top, self.slope, sx, sy, height_px)
+        return RowLine(x_top, x_bottom, height_px, self.points, self.residual_px * sx,
+                       (self.y_min_px + 0.5) * sy - 0.5, (self.y_max_px + 0.5) * sy - 0.5,
+                       self.inferred)
+
 
 @dataclass(frozen=True)
 class CentreLine:
@@ -62,6 +70,22 @@ class CentreLine:
 
     def as_dict(self) -> dict[str, float]:
         return {"x_top": round(self.x_top, 2), "x_bottom": round(self.x_bottom, 2)}
+
+    def scaled(self, sx: float, sy: float, height_px: int) -> CentreLine:
+        """The same line in an image scaled by (sx, sy) (see :meth:`RowLine.scaled`)."""
+        slope = (self.x_bottom - self.x_top) / max(self.height_px - 1, 1)
+        x_top, x_bottom = _scaled_ends(self.x_top, slope, sx, sy, height_px)
+        return CentreLine(x_top, x_bottom, height_px, self.left, self.right)
+
+
+def _scaled_ends(x_top: float, slope: float, sx: float, sy: float, height_px: int
+                 ) -> tuple[float, float]:
+    """x at the top and bottom rows of a scaled image of the line x = x_top + slope y."""
+    def x_at_scaled_row(v: float) -> float:
+        y = (v + 0.5) / sy - 0.5  # the source row the scaled row v shows
+        return (x_top + slope * y + 0.5) * sx - 0.5
+
+    return x_at_scaled_row(0.0), x_at_scaled_row(height_px - 1.0)
 
 
 def fit_row(cluster: RowCluster, height_px: int, outlier_px: float | None = None) -> RowLine:

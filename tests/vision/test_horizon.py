@@ -90,3 +90,34 @@ def test_parallel_slanted_stripes_never_come_out_as_rows_at_45_deg():
     angles = [math.degrees(math.atan2(r.x_bottom - r.x_top, 479)) for r in d.rows]
     slanted = [a for a in angles if abs(abs(a) - 45.0) < 8.0]
     assert len(slanted) < 3, angles
+
+
+def test_a_wide_frame_is_detected_at_the_working_width_and_answered_in_its_own_pixels():
+    wide = ForwardCamera(width_px=1280, height_px=720)
+    frames = list(drive_footage(3, seed=5, camera=wide, effects=FootageEffects(), fps=10.0))
+    det = CropRowDetector(DetectorConfig())  # work_width_px 640
+    previous = None
+    for f in frames:
+        d = det.detect(f.image, previous)
+        assert (d.width_px, d.height_px) == (1280, 720) and "resize" in d.timings_ms
+        assert all(r.height_px == 720 for r in d.rows)
+        # In the frame's own pixels: against its truth (1280x720), rows and guidance.
+        m = matched(d, f.truth, 720, 1280)
+        assert len(m.pairs) >= 7 and m.n_false_positive == 0
+        assert guidance_ok(d, f.truth, 720, lane_px(f.truth, 720))
+        previous = d
+    assert previous.vp_search_age == 2  # tracked from frame to frame across the scaling
+
+
+def test_a_detection_scaled_there_and_back_is_the_same():
+    f = next(iter(drive_footage(1, seed=5, camera=CAMERA, effects=FootageEffects())))
+    d = CropRowDetector(DetectorConfig()).detect(f.image)
+    back = d.scaled(1280, 720).scaled(640, 360)
+    for a, b in zip(d.rows, back.rows, strict=True):
+        assert a.x_top == pytest.approx(b.x_top) and a.x_bottom == pytest.approx(b.x_bottom)
+        assert a.y_min_px == pytest.approx(b.y_min_px)
+    assert back.guidance.x_bottom == pytest.approx(d.guidance.x_bottom)
+    vp, vp2 = d.vanishing_point, back.vanishing_point
+    assert vp[:2] / vp[2] == pytest.approx(vp2[:2] / vp2[2])
+    with pytest.raises(ValueError, match="work_width_px"):
+        DetectorConfig(work_width_px=-1)
