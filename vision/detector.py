@@ -39,6 +39,7 @@ from paddypilot.vision.indices import INDICES, grey_index
 from paddypilot.vision.islands import remove_small_islands
 from paddypilot.vision.orientation import orientation_field, vanishing_point_from_orientation
 from paddypilot.vision.pencil import (
+    CropMass,
     fit_pencil,
     pencil_clusters,
     pencil_row_lines,
@@ -59,6 +60,9 @@ from paddypilot.vision.vanishing import consistent_rows
 #: spacing is at most this share of the first one's: it found the lattice the first
 #: grouping saw as every other (or third) row.
 REGROUP_MAX_SPACING_RATIO = 0.7
+#: The crop mask is sampled about this many pixels across for the rows' mass
+#: (``vision.pencil.CropMass``): every second pixel of a 640 px frame.
+MASS_SAMPLES_ACROSS = 320
 
 Method = Literal["auto", "otsu3", "otsu2"]
 METHODS = ("auto", "otsu3", "otsu2")
@@ -410,10 +414,11 @@ class CropRowDetector:
         points' own full search; the fitted VP, and whether the tracked search was
         kept."""
         cfg = self.config
+        mass = CropMass.of(mask, max(1, round(w_img / MASS_SAMPLES_ACROSS)))
         lowest = cfg.lowest_vp_frac * h_img if ground_top_px is None \
             else 0.5 * (ground_top_px[0] + ground_top_px[1])
         if near is not None:
-            found = self._pencil_rows(hc, mask, w_img, h_img, lowest, near=near)
+            found = self._pencil_rows(hc, mass, w_img, h_img, lowest, near=near)
             # Rows lost at the tracked VP: a peak near the last one, not this frame's.
             lost = previous is not None and len(found[1]) < max(2, len(previous.rows) - 1)
             if found[4] and not lost:
@@ -427,14 +432,14 @@ class CropRowDetector:
             prior = vanishing_point_from_orientation(cells, w_img, h_img,
                                                      lowest / h_img)
             if prior is not None:
-                found = self._pencil_rows(hc, mask, w_img, h_img, lowest, prior=prior)
+                found = self._pencil_rows(hc, mass, w_img, h_img, lowest, prior=prior)
                 if len(found[1]) >= 2:
                     return (*found[:4], False)
                 # The green's orientation misled (tyre marks across sparse seedlings,
                 # say): the points' own full search follows.
-        return (*self._pencil_rows(hc, mask, w_img, h_img)[:4], False)
+        return (*self._pencil_rows(hc, mass, w_img, h_img)[:4], False)
 
-    def _pencil_rows(self, hc: StripClusters, mask: np.ndarray, w_img: int, h_img: int,
+    def _pencil_rows(self, hc: StripClusters, mass: CropMass, w_img: int, h_img: int,
                      lowest: float | None = None, near: np.ndarray | None = None,
                      prior: np.ndarray | None = None
                      ) -> tuple[list[RowCluster], list[RowLine], SpacingModel,
@@ -452,7 +457,7 @@ class CropRowDetector:
             return [], [], row_spacing_model(hc, w_img), None, False
         chains, spacing_ref = pencil_clusters(hc, pencil, w_img, cfg.pencil_min_strips,
                                               cfg.pencil_window_frac,
-                                              cfg.pencil_separation_frac, mass=mask)
+                                              cfg.pencil_separation_frac, mass=mass)
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
         if len(chains) < 2:
             # One line does not make a pencil: the VP it was found with is unconstrained,
@@ -467,10 +472,11 @@ class CropRowDetector:
             # The fitted VP is better than the searched one: the rows' lattice, which is
             # sensitive to it (every other row, at twice the spacing, under a VP a few
             # pixels off), is found again there.
-            again, spacing_again = pencil_clusters(hc, pencil, w_img, cfg.pencil_min_strips,
-                                                   cfg.pencil_window_frac,
-                                                   cfg.pencil_separation_frac, mass=mask)
-            if len(again) < 2 or spacing_again > REGROUP_MAX_SPACING_RATIO * spacing_ref:
+            again, spacing_again = pencil_clusters(
+                hc, pencil, w_img, cfg.pencil_min_strips, cfg.pencil_window_frac,
+                cfg.pencil_separation_frac, mass=mass,
+                finer_than_px=REGROUP_MAX_SPACING_RATIO * spacing_ref)
+            if len(again) < 2:
                 break  # kept only when it is a finer lattice: the first was a multiple
             chains, spacing_ref = again, spacing_again
             pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref,

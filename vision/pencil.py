@@ -140,8 +140,8 @@ def pencil_clusters(clusters: StripClusters, pencil: Pencil, width_px: int,
                     min_points: int = 5, window_frac: float = 0.2,
                     min_separation_frac: float = 0.6, max_magnification: float = 4.0,
                     bin_frac: float = 1 / 256, spacing_range_frac: tuple[float, float]
-                    = (1 / 24, 2 / 3), mass: np.ndarray | None = None
-                    ) -> tuple[list[RowCluster], float]:
+                    = (1 / 24, 2 / 3), mass: CropMass | None = None,
+                    finer_than_px: float | None = None) -> tuple[list[RowCluster], float]:
     """Rows of a pencil: peaks of the projections' histogram (step 2 of the module doc).
 
     Parameters
@@ -163,14 +163,18 @@ def pencil_clusters(clusters: StripClusters, pencil: Pencil, width_px: int,
     spacing_range_frac : (float, float)
         Range of S searched, fractions of the width (from 1/24: a forward camera that
         sees the horizon has ten rows and more across the image).
-    mass : (H, W) ndarray of {0, 1}, optional
-        The crop mask. When given, the histogram is of its pixels, projected alike
+    mass : CropMass, optional
+        The crop mask's pixels. When given, the histogram is of them, projected alike
         (:func:`mass_projection`), and the points only join the rows it shows: a large
         plant's leaves give feature points on both sides of its row, whose histogram
         has two peaks a row apart and a lattice of half the spacing, while its green
         mass has one broad peak on the row (the lattice spacing on the real sets comes
         out within 15 % of the truth in 90 % of the frames against 66 % from the
         points).
+
+    finer_than_px : float, optional
+        Only a lattice finer than this is wanted: with a spacing above it, no rows are
+        grouped (an empty list and the spacing).
 
     Returns
     -------
@@ -193,6 +197,8 @@ def pencil_clusters(clusters: StripClusters, pencil: Pencil, width_px: int,
         hist = np.bincount(b, minlength=n_bins).astype(float)
     spacing = lattice_spacing(hist, bin_px, spacing_range_frac[0] * width_px,
                               spacing_range_frac[1] * width_px)
+    if finer_than_px is not None and spacing > finer_than_px:
+        return [], spacing
     sigma_bins = max(window_frac * spacing / bin_px / 2.0, 1.0)
     half = int(3 * sigma_bins)
     kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma_bins) ** 2)
@@ -212,19 +218,29 @@ def pencil_clusters(clusters: StripClusters, pencil: Pencil, width_px: int,
     return rows, spacing
 
 
-def mass_projection(mask: np.ndarray, pencil: Pencil, lo: float, bin_px: float, n_bins: int,
-                    max_magnification: float, step: int = 2) -> np.ndarray:
-    """Histogram (n_bins,) of a binary mask's pixels projected through the pencil's VP
-    onto its reference row, from ``lo`` in bins of ``bin_px``: the paper's vertical
-    projection of the strips, taken along the pencil's rays. Every ``step``-th pixel
-    across and down (the plants are many pixels wide); pixels above the VP or within
-    its ``max_magnification`` band are left out, as the points are."""
-    ys, xs = np.nonzero(mask[::step, ::step])
-    ys = ys.astype(np.float32) * step
-    xs = xs.astype(np.float32) * step
-    den = 1.0 + pencil.d * (ys - pencil.y_ref)
+@dataclass(frozen=True)
+class CropMass:
+    """The crop mask as sampled pixels (every ``step``-th across and down: plants are
+    many pixels wide), for :func:`mass_projection`; ``x``, ``y`` (N,) float32 pixels."""
+
+    x: np.ndarray
+    y: np.ndarray
+
+    @classmethod
+    def of(cls, mask: np.ndarray, step: int) -> CropMass:
+        ys, xs = np.nonzero(mask[::step, ::step])
+        return cls(xs.astype(np.float32) * step, ys.astype(np.float32) * step)
+
+
+def mass_projection(mass: CropMass, pencil: Pencil, lo: float, bin_px: float, n_bins: int,
+                    max_magnification: float) -> np.ndarray:
+    """Histogram (n_bins,) of the crop's pixels projected through the pencil's VP onto
+    its reference row, from ``lo`` in bins of ``bin_px``: the paper's vertical
+    projection of the strips, taken along the pencil's rays. Pixels above the VP or
+    within its ``max_magnification`` band are left out, as the points are."""
+    den = 1.0 + pencil.d * (mass.y - pencil.y_ref)
     ok = den > 1.0 / max_magnification
-    c = pencil.project(xs[ok], ys[ok])
+    c = pencil.project(mass.x[ok], mass.y[ok])
     b = np.clip(((c - lo) / bin_px).astype(np.int64), 0, n_bins - 1)
     return np.bincount(b, minlength=n_bins).astype(float)
 
