@@ -348,16 +348,8 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
                     gs.engage()
             pose = comp.link.vehicle.latest()
             if placement is None:
-                if comp.link_state is LinkState.COMMANDING and pose is not None:
-                    placement = field_at(sc, pose.north_m, pose.east_m, pose.yaw_deg)
-                    source.placement = placement
-                    comp.log_field(asdict(placement))
-                    if on_field is not None:
-                        on_field(placement)
-                    if gs is not None and sc.current_m_s > 0:
-                        gs.set_param("SIM_TIDE_DIR", sc.current_from_deg(
-                            placement.row_heading_deg))
-                elif clock.now() - wall0 > wait_s:
+                placement = _lay_field(sc, comp, source, gs, on_field)
+                if placement is None and clock.now() - wall0 > wait_s:
                     raise TimeoutError(f"{connection}: no armed GUIDED vehicle with attitude "
                                        f"and local position within {wait_s:.0f} s")
                 continue
@@ -370,11 +362,7 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
                 _see_from_truth(source, gs)
             if pose is None:
                 continue
-            truth = gs.truth_pose() if gs is not None else None
-            track.add(clock.now(), placement, pose.north_m, pose.east_m, pose.vn_m_s,
-                      pose.ve_m_s, comp.guiding, comp.field_pass.lane,
-                      comp.field_pass.phase.value,
-                      None if truth is None else (truth.north_m, truth.east_m))
+            _record(track, clock.now(), placement, comp, pose, gs)
             if track.at_rest_past_end(placement, done, comp.halted) and \
                     comp.counters.stops > 0:
                 break
@@ -396,6 +384,34 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
         summary["ground_station"] = telemetry
     plot_track(track, placement, out / "demo.png")
     return summary
+
+
+def _lay_field(sc: Scenario, comp: Companion, source: SyntheticCameraSource, gs: Any,
+               on_field: Callable[[FieldPlacement], None] | None) -> FieldPlacement | None:
+    """The field laid where the vehicle is once the companion commands it (None before):
+    the camera sees it, the log and ``on_field`` are told, and the simulator's current
+    is aimed across (or along) it."""
+    pose = comp.link.vehicle.latest()
+    if comp.link_state is not LinkState.COMMANDING or pose is None:
+        return None
+    placement = field_at(sc, pose.north_m, pose.east_m, pose.yaw_deg)
+    source.placement = placement
+    comp.log_field(asdict(placement))
+    if on_field is not None:
+        on_field(placement)
+    if gs is not None and sc.current_m_s > 0:
+        gs.set_param("SIM_TIDE_DIR", sc.current_from_deg(placement.row_heading_deg))
+    return placement
+
+
+def _record(track: Track, t_s: float, placement: FieldPlacement, comp: Companion, pose: Any,
+            gs: Any) -> None:
+    """One sample of the track: the reported pose, and the truth where the simulator
+    tells it (SIMSTATE)."""
+    truth = gs.truth_pose() if gs is not None else None
+    track.add(t_s, placement, pose.north_m, pose.east_m, pose.vn_m_s, pose.ve_m_s,
+              comp.guiding, comp.field_pass.lane, comp.field_pass.phase.value,
+              None if truth is None else (truth.north_m, truth.east_m))
 
 
 def _telemetry_seen(gs) -> dict[str, Any]:  # type: ignore[no-untyped-def]

@@ -236,21 +236,44 @@ def build_report(path: str | Path, out: str | Path) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     s = summarise_log(path)
     _, records = read_log(path)
     frames = [r for r in records if r.get("type") == "frame"]
+    images = [_plot_errors(out, frames), _plot_confidence(out, frames),
+              _plot_latency(out, frames)]
+    trajectory = _plot_trajectory(out, frames, s["field"])
+    if trajectory:
+        images.append(trajectory)
+    page = _write_page(out, path, s, images)
+    (out / "summary.json").write_text(json.dumps(s, indent=1))
+    return page
+
+
+def _times(frames: list[dict[str, Any]]) -> np.ndarray:
     t = np.array([f["t_capture_s"] for f in frames])
-    t = t - t[0]
-    states = [f["estimate"]["state"] for f in frames]
-    nan = float("nan")
+    return t - t[0]
+
+
+def _save(fig, out: Path, name: str) -> str:  # type: ignore[no-untyped-def]
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(out / name, dpi=100)
+    plt.close(fig)
+    return name
+
+
+def _plot_errors(out: Path, frames: list[dict[str, Any]]) -> str:
+    """The estimated errors over time, on bands of guidance's state."""
+    import matplotlib.pyplot as plt
+
+    t, states = _times(frames), [f["estimate"]["state"] for f in frames]
 
     def series(key: str, scale: float = 1.0) -> np.ndarray:
-        return np.array([f["estimate"][key] * scale if f["estimate"][key] is not None else nan
-                         for f in frames])
+        return np.array([f["estimate"][key] * scale if f["estimate"][key] is not None
+                         else float("nan") for f in frames])
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
     for ax, y, label in ((a1, series("xte_m", 100), "cross-track error (cm)"),
@@ -260,19 +283,23 @@ def build_report(path: str | Path, out: str | Path) -> Path:
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     a2.set_xlabel("time (s); bands: green tracking, yellow coasting, red lost, grey searching")
-    fig.tight_layout()
-    fig.savefig(out / "errors.png", dpi=100)
-    plt.close(fig)
+    return _save(fig, out, "errors.png")
+
+
+def _plot_confidence(out: Path, frames: list[dict[str, Any]]) -> str:
+    import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(10, 2.6))
-    ax.plot(t, [f["estimate"]["confidence"] for f in frames], lw=0.8)
+    ax.plot(_times(frames), [f["estimate"]["confidence"] for f in frames], lw=0.8)
     ax.set_ylim(0, 1)
     ax.set_ylabel("confidence")
     ax.set_xlabel("time (s)")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(out / "confidence.png", dpi=100)
-    plt.close(fig)
+    return _save(fig, out, "confidence.png")
+
+
+def _plot_latency(out: Path, frames: list[dict[str, Any]]) -> str:
+    import matplotlib.pyplot as plt
 
     lat = [f["command"]["latency_ms"] for f in frames
            if f.get("command") and "latency_ms" in f["command"]]
@@ -281,32 +308,33 @@ def build_report(path: str | Path, out: str | Path) -> Path:
         ax.hist(lat, bins=40)
     ax.set_xlabel("capture -> MAVLink latency (ms)")
     ax.set_ylabel("commands")
-    fig.tight_layout()
-    fig.savefig(out / "latency.png", dpi=100)
-    plt.close(fig)
+    return _save(fig, out, "latency.png")
 
-    images = ["errors.png", "confidence.png", "latency.png"]
-    poses = np.array([(f["pose"]["north_m"], f["pose"]["east_m"]) for f in frames
-                      if f.get("pose")])
-    if len(poses):
-        fig, ax = plt.subplots(figsize=(6, 8))
-        if s["field"]:
-            from paddypilot.sim.world import FieldPlacement
 
-            pl = FieldPlacement(**s["field"])
-            for y in pl.layout.row_y_m - pl.lane_offset_m:
-                a, b = pl.to_ned(0.0, y), pl.to_ned(pl.row_length_m, y)
-                ax.plot([a[1], b[1]], [a[0], b[0]], color="#3a8a3a", lw=1.5)
-        _trajectory(ax, frames)
-        ax.set_xlabel("east (m)")
-        ax.set_ylabel("north (m)")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out / "trajectory.png", dpi=100)
-        plt.close(fig)
-        images.append("trajectory.png")
+def _plot_trajectory(out: Path, frames: list[dict[str, Any]], field: dict[str, Any] | None
+                     ) -> str | None:
+    """The track over the field's rows (a simulated field's, when the log has one)."""
+    import matplotlib.pyplot as plt
 
+    if not any(f.get("pose") for f in frames):
+        return None
+    fig, ax = plt.subplots(figsize=(6, 8))
+    if field:
+        from paddypilot.sim.world import FieldPlacement
+
+        pl = FieldPlacement(**field)
+        for y in pl.layout.row_y_m - pl.lane_offset_m:
+            a, b = pl.to_ned(0.0, y), pl.to_ned(pl.row_length_m, y)
+            ax.plot([a[1], b[1]], [a[0], b[0]], color="#3a8a3a", lw=1.5)
+    _trajectory(ax, frames)
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=8)
+    return _save(fig, out, "trajectory.png")
+
+
+def _write_page(out: Path, log: str | Path, s: dict[str, Any], images: list[str]) -> Path:
     rows = "\n".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>"
                      for k, v in summary_rows(s))
     if len(s["lanes"]) > 1 or s["turns"]:
@@ -320,10 +348,9 @@ def build_report(path: str | Path, out: str | Path) -> Path:
 <html><head><meta charset="utf-8"><title>paddypilot run report</title>
 <style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto}}
 th{{text-align:left;padding-right:1em}}td,th{{border-bottom:1px solid #ddd}}</style></head>
-<body><h1>paddypilot run report</h1><p>{html.escape(str(path))}</p>
+<body><h1>paddypilot run report</h1><p>{html.escape(str(log))}</p>
 <table>{rows}</table>{imgs}</body></html>
 """)
-    (out / "summary.json").write_text(json.dumps(s, indent=1))
     return page
 
 
