@@ -319,17 +319,11 @@ class FieldPass:
         if self._last_xy is not None:
             self._travelled_m += math.hypot(x - self._last_xy[0], y - self._last_xy[1])
         self._last_xy = (x, y)
-        # Progress along the path: the nearest point ahead of the last one (a window, so
-        # that the bulb's crossing of itself is never taken for a jump ahead).
         pts, arc = plan.points, plan.arc_m
-        i0 = self._progress_i
-        window = np.flatnonzero((arc >= arc[i0]) & (arc <= arc[i0] + 2.0 * c.lookahead_m))
-        d = np.hypot(pts[window, 0] - x, pts[window, 1] - y)
-        i = int(window[np.argmin(d)])
-        self._progress_i = i
+        i, off_m = self._progress(x, y)
         s = arc[i]
-        if float(d.min()) > c.max_path_error_m:
-            self._held(f"{float(d.min()):.1f} m off the turn path{self._carried_by()}", t_s)
+        if off_m > c.max_path_error_m:
+            self._held(f"{off_m:.1f} m off the turn path{self._carried_by()}", t_s)
             return self._hold(out, self.reason or "")
         planned_s = plan.length_m / self.turn_speed_m_s
         elapsed = t_s - (self.turns[-1].started_s if self.turns else t_s)
@@ -349,25 +343,43 @@ class FieldPass:
                 return self._hold(out, self.reason or "")
             course_err = abs((self._course_rad(pose) - math.radians(frame.yaw_deg))
                              % (2 * math.pi) - math.pi)  # the entry runs back along -x
-            lined_up = float(d.min()) <= c.lined_up_m and \
-                math.degrees(course_err) <= c.lined_up_deg
+            lined_up = off_m <= c.lined_up_m and math.degrees(course_err) <= c.lined_up_deg
             handed = self._maybe_hand_over(t_s, out, lined_up or x <= 0.0)
             if handed is not None:
                 return handed
             if i >= len(pts) - 2 or x < -c.entry_search_m:  # at the path's end
                 self._held(f"rows not found in lane {self.lane + 2}", t_s)
                 return self._hold(out, self.reason or "")
-        j = int(np.searchsorted(arc, s + c.lookahead_m))
-        carrot = pts[min(j, len(pts) - 1)]
-        if j >= len(pts):  # past the path's end: aim beyond it, straight on
-            carrot = pts[-1] + (pts[-1] - pts[-2]) / max(
-                float(np.hypot(*(pts[-1] - pts[-2]))), 1e-9) * c.lookahead_m
+        carrot = self._carrot(s)
         gc = self.guidance.config
         cmd = pursuit_command((x, y), self._course_rad(pose) - math.radians(frame.yaw_deg),
                               (float(carrot[0]), float(carrot[1])),
                               self.turn_speed_m_s, gc.max_heading_change_deg * 3,
                               gc.max_yaw_rate_deg_s * 2)
         return replace(out, command=cmd, phase=self.phase.value, halted=None)
+
+    def _progress(self, x: float, y: float) -> tuple[int, float]:
+        """The path point the boat at lane coordinates (x, y) has reached, and how far off
+        the path it is: the nearest point ahead of the last one (a window, so that the
+        bulb's crossing of itself is never taken for a jump ahead)."""
+        assert self.plan is not None
+        pts, arc, i0 = self.plan.points, self.plan.arc_m, self._progress_i
+        window = np.flatnonzero((arc >= arc[i0]) &
+                                (arc <= arc[i0] + 2.0 * self.config.lookahead_m))
+        d = np.hypot(pts[window, 0] - x, pts[window, 1] - y)
+        self._progress_i = int(window[np.argmin(d)])
+        return self._progress_i, float(d.min())
+
+    def _carrot(self, s_m: float) -> np.ndarray:
+        """The pursuit's aim, a look-ahead along the path from arc length ``s_m`` (past
+        the path's end: beyond it, straight on)."""
+        assert self.plan is not None
+        pts, arc, ahead = self.plan.points, self.plan.arc_m, self.config.lookahead_m
+        j = int(np.searchsorted(arc, s_m + ahead))
+        if j < len(pts):
+            return pts[j]
+        last = pts[-1] - pts[-2]
+        return pts[-1] + last / max(float(np.hypot(*last)), 1e-9) * ahead
 
     def _turn_speed_in(self, water_m_s: float) -> float:
         """The turn's speed in a current of ``water_m_s``: at least
