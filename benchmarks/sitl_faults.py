@@ -212,6 +212,58 @@ def true_position(track: Any, truth: list[tuple[float, float, float]], placement
     return at
 
 
+def _fault_row(hook: FaultHook, f: Fault, nxt: float, t: list[float], xte: list[float],
+               spacing: float, comp_history: list[tuple[float, str]], track: Any,
+               gcs_texts: list[tuple[float, str]], truth_xte: list[float | None]
+               ) -> dict[str, Any]:
+    """One fault's row of the table: from its injection (``f.at_s``, s after the
+    companion took control) to the next fault's (``nxt``)."""
+    t0 = hook.t0_wall or 0.0
+    window = [k for k, tk in enumerate(t) if f.at_s <= tk < nxt]
+    before = [k for k, tk in enumerate(t) if f.at_s - 2.0 <= tk < f.at_s]
+    after = [k for k, tk in enumerate(t) if nxt - 2.0 <= tk < nxt]
+    reaction = next(((tt - t0 - f.at_s, text) for tt, text in comp_history
+                     if f.at_s <= tt - t0 < nxt and text.startswith("PADDYPILOT")), None)
+    worst = max(window, key=lambda k: abs(track.xte[k])) if window else None
+    at_rest = next((t[k] - f.at_s for k in window if abs(track.speed[k]) < 0.1), None)
+    speeds = {f"+{d}s": round(track.speed[k], 2) for d in (1, 2, 3, 4, 6, 8)
+              for k in [next((k for k in window if t[k] >= f.at_s + d), None)]
+              if k is not None}
+    lo, hi = t0 + f.at_s, t0 + nxt
+    forbidden = [r for r in hook.tap.forbidden() if lo <= r.t_s < hi]
+    sent_while_not_guided = [r for r in hook.tap.setpoints
+                             if lo <= r.t_s < hi and not (r.guided and r.armed)]
+    autopilot = [(round(tt - t0 - f.at_s, 2), text) for tt, text in gcs_texts
+                 if lo <= tt < hi and not text.startswith("PADDYPILOT")]
+    row = {
+        "fault": f.name, "injected_at_s": f.at_s, "lasted_s": f.duration_s,
+        "first_reaction": None if reaction is None else
+        {"after_s": round(reaction[0], 2), "statustext": reaction[1]},
+        "autopilot_said": autopilot[:4],
+        "worst_xte_m": None if worst is None else round(track.xte[worst], 3),
+        "worst_true_xte_m": max((round(truth_xte[k], 3) for k in window
+                                 if truth_xte[k] is not None), key=abs, default=None),
+        "speed_then_m_s": None if worst is None else round(track.speed[worst], 2),
+        "at_rest_after_s": None if at_rest is None else round(at_rest, 2),
+        "speed_along_m_s": speeds,
+        "setpoints_while_forbidden": len(forbidden),
+        "setpoints_in_the_news_window": len(sent_while_not_guided) - len(forbidden),
+        "lane_before": _lane(sum(xte[k] for k in before) / len(before), spacing)
+        if before else None,
+        "lane_after": _lane(sum(xte[k] for k in after) / len(after), spacing)
+        if after else None,
+    }
+    if f.name == "wrong vehicle" and hook.copter_heartbeats:
+        heard = (hook.copter_heartbeats[0] + 0.05,
+                 hook.copter_heartbeats[-1] + HEARTBEAT_TIMEOUT_S)
+        row["copter_heartbeats"] = len(hook.copter_heartbeats)
+        row["setpoints_while_copter_heard"] = sum(
+            1 for r in hook.tap.setpoints if heard[0] <= r.t_s < heard[1])
+    if f.name == "autopilot reboot":
+        row.update(_reboot(hook, lo, hi))
+    return row
+
+
 def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict[str, Any],
            track: Any, log_path: Path, gcs_texts: list[tuple[float, str]],
            jumps: int, truth_xte: list[float | None]) -> dict[str, Any]:
@@ -225,49 +277,8 @@ def report(hook: FaultHook, comp_history: list[tuple[float, str]], summary: dict
     for i, f in enumerate(hook.faults):
         nxt = hook.faults[i + 1].at_s if i + 1 < len(hook.faults) else \
             (t[-1] + 1.0 if t else f.at_s + 15.0)
-        window = [k for k, tk in enumerate(t) if f.at_s <= tk < nxt]
-        before = [k for k, tk in enumerate(t) if f.at_s - 2.0 <= tk < f.at_s]
-        after = [k for k, tk in enumerate(t) if nxt - 2.0 <= tk < nxt]
-        reaction = next(((tt - t0 - f.at_s, text) for tt, text in comp_history
-                         if f.at_s <= tt - t0 < nxt and text.startswith("PADDYPILOT")), None)
-        worst = max(window, key=lambda k: abs(track.xte[k])) if window else None
-        at_rest = next((t[k] - f.at_s for k in window if abs(track.speed[k]) < 0.1), None)
-        speeds = {f"+{d}s": round(track.speed[k], 2) for d in (1, 2, 3, 4, 6, 8)
-                  for k in [next((k for k in window if t[k] >= f.at_s + d), None)]
-                  if k is not None}
-        lo, hi = t0 + f.at_s, t0 + nxt
-        forbidden = [r for r in hook.tap.forbidden() if lo <= r.t_s < hi]
-        sent_while_not_guided = [r for r in hook.tap.setpoints
-                                 if lo <= r.t_s < hi and not (r.guided and r.armed)]
-        autopilot = [(round(tt - t0 - f.at_s, 2), text) for tt, text in gcs_texts
-                     if lo <= tt < hi and not text.startswith("PADDYPILOT")]
-        row = {
-            "fault": f.name, "injected_at_s": f.at_s, "lasted_s": f.duration_s,
-            "first_reaction": None if reaction is None else
-            {"after_s": round(reaction[0], 2), "statustext": reaction[1]},
-            "autopilot_said": autopilot[:4],
-            "worst_xte_m": None if worst is None else round(track.xte[worst], 3),
-            "worst_true_xte_m": max((round(truth_xte[k], 3) for k in window
-                                     if truth_xte[k] is not None), key=abs, default=None),
-            "speed_then_m_s": None if worst is None else round(track.speed[worst], 2),
-            "at_rest_after_s": None if at_rest is None else round(at_rest, 2),
-            "speed_along_m_s": speeds,
-            "setpoints_while_forbidden": len(forbidden),
-            "setpoints_in_the_news_window": len(sent_while_not_guided) - len(forbidden),
-            "lane_before": _lane(sum(xte[k] for k in before) / len(before), spacing)
-            if before else None,
-            "lane_after": _lane(sum(xte[k] for k in after) / len(after), spacing)
-            if after else None,
-        }
-        if f.name == "wrong vehicle" and hook.copter_heartbeats:
-            heard = (hook.copter_heartbeats[0] + 0.05,
-                     hook.copter_heartbeats[-1] + HEARTBEAT_TIMEOUT_S)
-            row["copter_heartbeats"] = len(hook.copter_heartbeats)
-            row["setpoints_while_copter_heard"] = sum(
-                1 for r in hook.tap.setpoints if heard[0] <= r.t_s < heard[1])
-        if f.name == "autopilot reboot":
-            row.update(_reboot(hook, lo, hi))
-        rows.append(row)
+        rows.append(_fault_row(hook, f, nxt, t, xte, spacing, comp_history, track,
+                               gcs_texts, truth_xte))
     lines = log_path.read_text().splitlines()
     torn = 0
     for line in lines:

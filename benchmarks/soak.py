@@ -34,6 +34,35 @@ def rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+FAULTS = ("garbage", "camera_stall", "autopilot_silence", "flood")
+
+
+def inject_fault(world: BuiltinWorld, kind: str, fault_no: int, now_s: float,
+                 silent_until_s: float) -> float:
+    """Inject one fault of ``kind``; returns until when the autopilot stays silent."""
+    link = world.sim.links[0]
+    if kind == "garbage":
+        rng = np.random.default_rng(fault_no)
+        for _ in range(100):
+            link.write(rng.integers(0, 256, 120).astype(np.uint8).tobytes())
+    elif kind == "camera_stall":
+        world.camera.stall(2.0)
+    elif kind == "autopilot_silence":
+        return now_s + 2.0
+    else:
+        for _ in range(3000):
+            link.mav.debug_send(0, 1, 0.0)
+    return silent_until_s
+
+
+def restart_lap(world: BuiltinWorld) -> None:
+    """The operator puts the boat in HOLD and takes it back to the start of the lane."""
+    world.operator.set_mode(ROVER_HOLD)
+    world.hold_at_start()
+    world.sim.target = type(world.sim.target)()
+    world.sim.hold_point = None
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--minutes", type=float, default=30.0, help="simulated minutes")
@@ -54,19 +83,9 @@ def main() -> int:
     while clock.now() < end_s:
         now = clock.now()
         if now >= next_fault:
-            kind = ("garbage", "camera_stall", "autopilot_silence", "flood")[fault_no % 4]
+            kind = FAULTS[fault_no % len(FAULTS)]
             faults.append((round(now, 1), kind))
-            if kind == "garbage":
-                rng = np.random.default_rng(fault_no)
-                for _ in range(100):
-                    sim.links[0].write(rng.integers(0, 256, 120).astype(np.uint8).tobytes())
-            elif kind == "camera_stall":
-                world.camera.stall(2.0)
-            elif kind == "autopilot_silence":
-                silent_until = now + 2.0
-            else:
-                for _ in range(3000):
-                    sim.links[0].mav.debug_send(0, 1, 0.0)
+            silent_until = inject_fault(world, kind, fault_no, now, silent_until)
             fault_no += 1
             next_fault += 60.0
         if comp.link_state.value != "commanding" and laps == 0 and comp.counters.commands == 0:
@@ -84,11 +103,8 @@ def main() -> int:
         parked_since = (parked_since or now) if parked else None
         if parked_since is not None and now - parked_since > 3.0:
             parked_since = None
-            laps += 1  # the operator takes the boat back to the start of the lane
-            world.operator.set_mode(ROVER_HOLD)
-            world.hold_at_start()
-            sim.target = type(sim.target)()
-            sim.hold_point = None
+            laps += 1
+            restart_lap(world)
         if rss_after_warmup is None and now > 120.0:
             rss_after_warmup = rss_mb()
     wall = time.perf_counter() - wall0

@@ -126,66 +126,79 @@ class LinkTap:
                 next_try = time.monotonic() + self.RECONNECT_S
                 if self._up is not None:
                     sel.register(self._up, selectors.EVENT_READ, "up")
-            with self._lock:
-                inject, self._inject = self._inject, []
-                down = self._down
-            if inject and down is not None:
-                try:
-                    down.sendall(b"".join(inject))
-                except OSError:
-                    pass
+            self._send_injected()
             for key, _ in sel.select(timeout=0.05):
                 if key.data == "listen":
-                    conn, _ = self._listen.accept()
-                    with self._lock:
-                        if time.monotonic() < self._refuse_until or self._down is not None:
-                            conn.close()
-                            continue
-                        self._down = conn
-                    sel.register(conn, selectors.EVENT_READ, "down")
+                    self._accept(sel)
                 elif key.data == "up":
-                    assert self._up is not None
-                    try:
-                        data = self._up.recv(65536)
-                    except OSError:
-                        data = b""
-                    if not data:  # the autopilot went away: wait for it, link kept
-                        sel.unregister(self._up)
-                        self._up.close()
-                        self._up = None
-                        self.upstream_outages.append((time.monotonic(), None))
+                    if not self._from_autopilot(sel):
                         break
-                    self._note_autopilot(data)
-                    with self._lock:
-                        down = self._down
-                    if down is not None:
-                        try:
-                            down.sendall(data)
-                        except OSError:
-                            pass
-                else:  # the companion's side
-                    sock = key.fileobj
-                    try:
-                        data = sock.recv(65536)  # type: ignore[union-attr]
-                    except OSError:
-                        data = b""
-                    with self._lock:
-                        current = sock is self._down
-                    if not data or not current:
-                        sel.unregister(sock)
-                        sock.close()  # type: ignore[union-attr]
-                        with self._lock:
-                            if current:
-                                self._down = None
-                        continue
-                    self._note_companion(data)
-                    if self._up is None:
-                        continue
-                    try:
-                        self._up.sendall(data)
-                    except OSError:
-                        pass  # the autopilot going away shows on its side's read
+                else:
+                    self._from_companion(sel, key.fileobj)  # type: ignore[arg-type]
         sel.close()
+
+    @staticmethod
+    def _send(sock: socket.socket | None, data: bytes) -> None:
+        """Send, where a side that went away shows on its own read, not here."""
+        if sock is not None and data:
+            try:
+                sock.sendall(data)
+            except OSError:
+                pass
+
+    def _send_injected(self) -> None:
+        with self._lock:
+            inject, self._inject = self._inject, []
+            down = self._down
+        self._send(down, b"".join(inject))
+
+    def _accept(self, sel: selectors.BaseSelector) -> None:
+        """The companion connecting: one at a time, none while the link is cut."""
+        conn, _ = self._listen.accept()
+        with self._lock:
+            if time.monotonic() < self._refuse_until or self._down is not None:
+                conn.close()
+                return
+            self._down = conn
+        sel.register(conn, selectors.EVENT_READ, "down")
+
+    def _from_autopilot(self, sel: selectors.BaseSelector) -> bool:
+        """Relay the autopilot's bytes; False when it went away (wait for it, the
+        companion's link kept)."""
+        assert self._up is not None
+        try:
+            data = self._up.recv(65536)
+        except OSError:
+            data = b""
+        if not data:
+            sel.unregister(self._up)
+            self._up.close()
+            self._up = None
+            self.upstream_outages.append((time.monotonic(), None))
+            return False
+        self._note_autopilot(data)
+        with self._lock:
+            down = self._down
+        self._send(down, data)
+        return True
+
+    def _from_companion(self, sel: selectors.BaseSelector, sock: socket.socket) -> None:
+        """Relay the companion's bytes; a closed or superseded connection is dropped."""
+        try:
+            data = sock.recv(65536)
+        except OSError:
+            data = b""
+        with self._lock:
+            current = sock is self._down
+        if not data or not current:
+            sel.unregister(sock)
+            sock.close()
+            with self._lock:
+                if current:
+                    self._down = None
+            return
+        self._note_companion(data)
+        self._send(self._up, data)
 
     def _reconnect(self) -> socket.socket | None:
         """The autopilot's side again, once it listens; what the companion was told is

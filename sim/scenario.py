@@ -285,8 +285,18 @@ def run_builtin(sc: Scenario, out: Path, detector: DetectorConfig | None = None,
     finally:
         wall = time.perf_counter() - wall0
         world.close()
-    summary = summarise(track, comp, placement, sc, wall, clock.now())
-    summary["autopilot"] = "built-in"
+    return _summary(track, comp, placement, sc, wall, clock.now(), "built-in", out)
+
+
+def _summary(track: Track, comp: Companion, placement: FieldPlacement, sc: Scenario,
+             wall_s: float, sim_s: float, autopilot: str, out: Path,
+             ground_station: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The run's figures (:func:`summarise`), which autopilot it was against and what
+    the ground station saw of the telemetry; the track's plot goes to ``out``."""
+    summary = summarise(track, comp, placement, sc, wall_s, sim_s)
+    summary["autopilot"] = autopilot
+    if ground_station is not None:
+        summary["ground_station"] = ground_station
     plot_track(track, placement, out / "demo.png")
     return summary
 
@@ -363,11 +373,7 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
             if pose is None:
                 continue
             _record(track, clock.now(), placement, comp, pose, gs)
-            if track.at_rest_past_end(placement, done, comp.halted) and \
-                    comp.counters.stops > 0:
-                break
-            if comp.commanding_since_s is not None and \
-                    clock.now() - comp.commanding_since_s > sc.time_limit_s:
+            if _run_over(sc, comp, track, placement, done, clock.now()):
                 break
     finally:
         wall = time.perf_counter() - wall0
@@ -378,12 +384,17 @@ def run_external(sc: Scenario, connection: str, out: Path, detector: DetectorCon
             gs.close()
     if placement is None:
         raise TimeoutError(f"{connection}: guidance never started")
-    summary = summarise(track, comp, placement, sc, wall, wall)
-    summary["autopilot"] = connection
-    if telemetry is not None:
-        summary["ground_station"] = telemetry
-    plot_track(track, placement, out / "demo.png")
-    return summary
+    return _summary(track, comp, placement, sc, wall, wall, connection, out, telemetry)
+
+
+def _run_over(sc: Scenario, comp: Companion, track: Track, placement: FieldPlacement,
+              rest_since: list[float], now_s: float) -> bool:
+    """Over: guidance stopped the boat and it came to rest past the end (or where it
+    halted), or the scenario's time is up."""
+    if track.at_rest_past_end(placement, rest_since, comp.halted) and comp.counters.stops > 0:
+        return True
+    return comp.commanding_since_s is not None and \
+        now_s - comp.commanding_since_s > sc.time_limit_s
 
 
 def _lay_field(sc: Scenario, comp: Companion, source: SyntheticCameraSource, gs: Any,

@@ -109,14 +109,7 @@ def summarise(track: Track, comp: Companion, placement: FieldPlacement, sc: Scen
     lat = np.asarray(comp.counters.latency_ms)
     c = comp.counters
     frames = max(c.frames, 1)
-    speed = np.asarray(track.speed)
-    # Where the boat first came to rest once guidance had stopped it (a stopped boat in a
-    # current drifts on slowly: that is not how far it ran).
-    rest = np.flatnonzero((t >= until) & (np.abs(speed) < 0.05)) if len(stopped) else []
-    rest_along = float(along[rest[0]]) if len(rest) else None
-    guided_until = float(along[stopped[0]]) if len(stopped) else \
-        (float(along[-1]) if len(along) else 0.0)
-    reached = guided_until >= placement.row_length_m - 1.0
+    ends = _stop_figures(track, placement, stopped)
     after, whole = track_figures(xte[settled]), track_figures(xte[window], 2 * half_lane)
     return {
         "scenario": asdict(sc),
@@ -133,19 +126,35 @@ def summarise(track: Track, comp: Companion, placement: FieldPlacement, sc: Scen
         "latency_ms_p95": percentile(lat, 95),
         "command_rate_hz": (c.commands + c.stops) / max(comp.commanding_s, 1e-9),
         "frames": c.frames,
-        "guided_until_m": guided_until,
-        "reached_end": reached,
-        "stopped_at_end": reached and rest_along is not None
-        and rest_along <= placement.row_length_m + 0.5,
-        "stopped_past_end_m": rest_along - placement.row_length_m
-        if reached and rest_along is not None else None,
-        "distance_m": guided_until - float(start),
+        **ends,
+        "distance_m": ends["guided_until_m"] - float(start),
         "lane_shifts": comp.guidance.lane_shifts,
         **_estimate_figures(track),
         "sim_time_s": sim_s,
         "wall_time_s": wall_s,
         "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
     } | pass_figures(track, comp, placement, sc, lane)
+
+
+def _stop_figures(track: Track, placement: FieldPlacement, stopped: np.ndarray
+                  ) -> dict[str, Any]:
+    """How far guidance took the boat along the rows (to the first sample ``stopped``
+    where it no longer guided), and where the boat came to rest against their end."""
+    along, t, speed = np.asarray(track.along), np.asarray(track.t), np.asarray(track.speed)
+    # Where the boat first came to rest once guidance had stopped it (a stopped boat in a
+    # current drifts on slowly: that is not how far it ran).
+    rest = np.flatnonzero((t >= t[stopped[0]]) & (np.abs(speed) < 0.05)) \
+        if len(stopped) else []
+    rest_along = float(along[rest[0]]) if len(rest) else None
+    guided_until = float(along[stopped[0]]) if len(stopped) else \
+        (float(along[-1]) if len(along) else 0.0)
+    reached = guided_until >= placement.row_length_m - 1.0
+    return {"guided_until_m": guided_until,
+            "reached_end": reached,
+            "stopped_at_end": reached and rest_along is not None
+            and rest_along <= placement.row_length_m + 0.5,
+            "stopped_past_end_m": rest_along - placement.row_length_m
+            if reached and rest_along is not None else None}
 
 
 def _estimate_figures(track: Track) -> dict[str, Any]:
@@ -170,36 +179,14 @@ def pass_figures(track: Track, comp: Companion, placement: FieldPlacement, sc: S
     fp = comp.field_pass
     spacing = placement.row_spacing_m
     offsets = lane_offsets_m(sc.lanes, sc.lane_step, spacing, sc.first_turn)
-    along, xte, t = np.asarray(track.along), np.asarray(track.xte), np.asarray(track.t)
-    lanes_seen, phase = np.asarray(track.lane, int), np.asarray(track.phase)
+    along, t = np.asarray(track.along), np.asarray(track.t)
     acquired = comp.acquired_at_s if comp.acquired_at_s is not None else math.inf
     in_rows = (along >= 0) & (along <= placement.row_length_m)
-    per_lane, wrong, settled_all, window_all = [], 0, [], []
-    for i in range(fp.config.start_lane, sc.lanes):
-        window = (lanes_seen == i) & (phase == "following") & in_rows & (t >= acquired)
-        if not window.any():
-            continue
-        # The pass plans its lanes from the one it followed first; a boat at lane i's
-        # centre (offsets[i] to the right) has xte = -offsets[i] (``lane_xte_m``).
-        e = xte[window] + offsets[i] - first_lane_followed * spacing
-        # Where the boat was against the lane planned when vision took over from the turn.
-        handed = np.flatnonzero((lanes_seen == i) & (phase == "following"))
-        entry = float(xte[handed[0]] + offsets[i] - first_lane_followed * spacing) \
-            if i > fp.config.start_lane and len(handed) else None
-        travelled = np.abs(along[window] - along[window][0])
-        settled = e[travelled >= SETTLE_DISTANCE_M]
-        if i > 0 and settled.size and round(float(np.median(settled)) / spacing) != 0:
-            wrong += 1  # settled in a neighbour of the lane planned
-        settled_all.append(settled)
-        window_all.append(e)
-        per_lane.append({
-            "lane": i + 1,
-            # How much of the lane's rows it followed (a lane cut short shows here).
-            "followed_m": float(np.ptp(along[window])),
-            "rms_xte_m": track_figures(settled).rms_m,
-            "max_xte_m": track_figures(settled).max_m,
-            "in_lane_fraction": track_figures(e, spacing).in_lane_fraction,
-            "entry_xte_m": entry})
+    per_lane = [lane for i in range(fp.config.start_lane, sc.lanes)
+                if (lane := _lane_figures(track, i, offsets[i] - first_lane_followed * spacing,
+                                          spacing, in_rows & (t >= acquired),
+                                          first=i == fp.config.start_lane)) is not None]
+    wrong = sum(lane.wrong_lane for lane in per_lane if lane.lane > 1)
     t0 = comp.commanding_since_s or 0.0  # times from when the companion took control
     turns = [asdict(tr) | {"started_s": round(tr.started_s - t0, 2),
                            "ended_s": None if tr.ended_s is None else round(tr.ended_s - t0, 2)}
@@ -214,11 +201,11 @@ def pass_figures(track: Track, comp: Companion, placement: FieldPlacement, sc: S
         "turn_log": turns,
         "pass_phase": fp.phase.value,
         "pass_reason": fp.reason,
-        "lanes": per_lane,
+        "lanes": [lane.to_json() for lane in per_lane],
     }
     if sc.lanes > 1:
-        settled = np.concatenate(settled_all) if settled_all else np.zeros(0)
-        inside = np.concatenate(window_all) if window_all else np.zeros(0)
+        settled = np.concatenate([lane.settled_xte_m for lane in per_lane] or [np.zeros(0)])
+        inside = np.concatenate([lane.xte_m for lane in per_lane] or [np.zeros(0)])
         figures |= {
             "rms_xte_m": track_figures(settled).rms_m,
             "max_xte_m": track_figures(settled).max_m,
@@ -226,6 +213,54 @@ def pass_figures(track: Track, comp: Companion, placement: FieldPlacement, sc: S
             if inside.size else 0.0}
         figures |= _last_lane_end(track, placement, sc, fp.lane)
     return figures
+
+
+@dataclass(frozen=True)
+class LaneFigures:
+    """One lane of a field pass: the cross-track errors against the lane planned (m,
+    in order; ``settled_xte_m`` after ``SETTLE_DISTANCE_M`` of it) and where vision
+    took over from the turn (``entry_xte_m``, None for the first lane)."""
+
+    lane: int                   # 1-based
+    followed_m: float           # how much of the lane's rows it followed
+    xte_m: np.ndarray
+    settled_xte_m: np.ndarray
+    entry_xte_m: float | None
+    spacing_m: float
+
+    @property
+    def wrong_lane(self) -> bool:
+        """Settled in a neighbour of the lane planned."""
+        return bool(self.settled_xte_m.size) and \
+            round(float(np.median(self.settled_xte_m)) / self.spacing_m) != 0
+
+    def to_json(self) -> dict[str, Any]:
+        settled = track_figures(self.settled_xte_m)
+        return {"lane": self.lane, "followed_m": self.followed_m,
+                "rms_xte_m": settled.rms_m, "max_xte_m": settled.max_m,
+                "in_lane_fraction": track_figures(self.xte_m, self.spacing_m)
+                .in_lane_fraction,
+                "entry_xte_m": self.entry_xte_m}
+
+
+def _lane_figures(track: Track, lane: int, planned_offset_m: float, spacing_m: float,
+                  eligible: np.ndarray, first: bool) -> LaneFigures | None:
+    """Lane ``lane``'s figures while the pass followed it (samples ``eligible``: in the
+    rows, after the acquisition), or None if it never did. The pass plans its lanes
+    from the one it followed first; a boat at the lane's centre, ``planned_offset_m``
+    to the right of that, has xte = -planned_offset_m (``lane_xte_m``)."""
+    along, xte = np.asarray(track.along), np.asarray(track.xte)
+    following = (np.asarray(track.lane, int) == lane) & (np.asarray(track.phase) == "following")
+    window = following & eligible
+    if not window.any():
+        return None
+    e = xte[window] + planned_offset_m
+    handed = np.flatnonzero(following)  # where vision took over from the turn
+    entry = None if first or not len(handed) else float(xte[handed[0]] + planned_offset_m)
+    travelled = np.abs(along[window] - along[window][0])
+    return LaneFigures(lane=lane + 1, followed_m=float(np.ptp(along[window])), xte_m=e,
+                       settled_xte_m=e[travelled >= SETTLE_DISTANCE_M], entry_xte_m=entry,
+                       spacing_m=spacing_m)
 
 
 def _last_lane_end(track: Track, placement: FieldPlacement, sc: Scenario, last: int

@@ -21,7 +21,7 @@ import numpy as np
 from paddypilot.vision.indices import EXG_FULL_SCALE
 
 if TYPE_CHECKING:
-    from paddypilot.vision.detector import DetectorConfig
+    from paddypilot.vision.config import DetectorConfig
 
 LEVELS = 256
 

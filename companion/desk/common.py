@@ -63,7 +63,7 @@ def image_paths(inputs: Sequence[Path]) -> list[Path]:
 
 def add_detector_options(p: argparse.ArgumentParser, many_methods: bool = False) -> None:
     from paddypilot.vision import METHODS
-    from paddypilot.vision.detector import CLUSTERINGS
+    from paddypilot.vision.config import CLUSTERINGS
     from paddypilot.vision.indices import INDICES
 
     if many_methods:

@@ -51,6 +51,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--calm", action="store_true",
                    help="no wind and no waves (default: motorboat.parm's wind 3 m/s and "
                    "waves, on the twin as on SITL)")
+    _add_autopilot_options(p)
+    p.add_argument("--config", type=Path, help="paddypilot.toml whose [detector] and "
+                   "[guidance] the companion uses (the scenario's row spacing and speed go "
+                   "on top)")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="log and plot folder")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    add_coverage_options(p, demo=True)
+    p.set_defaults(func=main)
+
+
+def _add_autopilot_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--autopilot", metavar="CONNECTION",
                    help="run against an external autopilot instead, in real time: a "
                    "pymavlink connection string, or 'sitl' to start ArduPilot Rover SITL "
@@ -63,13 +74,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "SITL's SERIAL1, tcp:127.0.0.1:5762) on which a simulated operator arms "
                    "and engages GUIDED; without it, engage GUIDED from your ground station "
                    "(the companion never does)")
-    p.add_argument("--config", type=Path, help="paddypilot.toml whose [detector] and "
-                   "[guidance] the companion uses (the scenario's row spacing and speed go "
-                   "on top)")
-    p.add_argument("--out", type=Path, default=Path("out/demo"), help="log and plot folder")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    add_coverage_options(p, demo=True)
-    p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
