@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any, Literal, TextIO
 
 from paddypilot.companion.announce import Announcer
+from paddypilot.companion.capture import CaptureConfig
 from paddypilot.companion.clock import Clock, RealClock
 from paddypilot.companion.commander import Commander
 from paddypilot.companion.frame_path import process_frame
@@ -61,9 +62,12 @@ class RunConfig:
     Attributes
     ----------
     source : str
-        Camera index, /dev/videoN, stream URL, video file, image folder/glob, synthetic:F.
+        Camera index, video device (/dev/video0 or a link to it: /dev/rowcam,
+        /dev/v4l/by-id/...), stream URL, video file, image folder/glob, synthetic:F.
     link : LinkConfig
         The autopilot's link: the ``[run.link]`` table.
+    capture : CaptureConfig
+        What a live camera is asked for (size, rate, format, exposure): ``[run.capture]``.
     output : {"attitude", "turn-rate", "velocity", "px4"}
         Guidance message kind (see companion.link).
     command_rate_hz : float
@@ -94,6 +98,7 @@ class RunConfig:
 
     source: str = "0"
     link: LinkConfig = field(default_factory=LinkConfig)
+    capture: CaptureConfig = field(default_factory=CaptureConfig)
     output: Literal["attitude", "turn-rate", "velocity", "px4"] = "attitude"
     command_rate_hz: float = 10.0
     telemetry_rate_hz: float = 2.0

@@ -5,7 +5,9 @@ same interface, ``sim``'s synthetic camera, which the desk's ``run`` opens for
 ``--source`` takes:
 
 ==========================  =========================================================
-``0``, ``/dev/video0``      V4L2/USB/CSI device (index or path), live
+``0``, ``/dev/video0``      V4L2/USB/CSI device (index, or any path to the device:
+                            ``/dev/rowcam``, ``/dev/v4l/by-id/...``), live; asked for
+                            ``[run.capture]``'s size, rate, format and exposure
 ``rtsp://...``, ``http://`` network stream through OpenCV's FFmpeg backend, live
 ``run.mp4``                 video file, replayed at its own fps (or ``fps``)
 ``frames/``, ``'*.jpg'``    image folder or glob, replayed at ``fps`` (default 10)
@@ -25,16 +27,25 @@ import math
 import threading
 import time
 from abc import ABC, abstractmethod
-from collections import Counter
-from dataclasses import dataclass
+from collections import Counter, deque
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from paddypilot.companion.capture import (
+    CaptureConfig,
+    Delivered,
+    apply_capture,
+    capture_mismatches,
+    video_device,
+)
 from paddypilot.companion.clock import Clock, RealClock
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+#: Frames over which a live camera's delivered rate is measured.
+FPS_WINDOW_FRAMES = 60
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm", ".mjpeg", ".mjpg")
 
 
@@ -110,6 +121,10 @@ class FrameSource(ABC):
     def close(self) -> None:  # noqa: B027 - sources without resources need nothing
         pass
 
+    def describe(self) -> dict[str, object]:
+        """What the source is, for the run log's header."""
+        return {"kind": type(self).__name__}
+
     @property
     def exhausted(self) -> bool:
         """True when a finite source has nothing more to give."""
@@ -139,11 +154,21 @@ class LiveCaptureSource(FrameSource):
     """A camera device or network stream, read by a grabber thread (newest frame only)."""
 
     def __init__(self, target: int | str, clock: Clock | None = None,
-                 stall_s: float = 2.0, expected_size: tuple[int, int] | None = None) -> None:
+                 stall_s: float = 2.0, expected_size: tuple[int, int] | None = None,
+                 capture: CaptureConfig | None = None,
+                 api_preference: int = cv2.CAP_ANY) -> None:
         super().__init__(clock)
         self.target = target
         self.stall_s = stall_s
         self.expected_size = expected_size
+        self.capture = capture or CaptureConfig()
+        self.api_preference = api_preference
+        #: What the camera reported at its last opening, and how that differs from
+        #: ``capture`` (see companion.capture); None until it first opens.
+        self.delivered: Delivered | None = None
+        self.mismatches: list[str] = []
+        self._grabbed_s: deque[float] = deque(maxlen=FPS_WINDOW_FRAMES)
+        self._opened = threading.Event()
         self._latest: Frame | None = None
         self._cond = threading.Condition()
         self._stop = threading.Event()
@@ -154,22 +179,26 @@ class LiveCaptureSource(FrameSource):
         backoff = Backoff(self.clock)
         cap = None
         last_ok = self.clock.now()
+        just_opened = False
         while not self._stop.is_set():
             if cap is None:
                 if not backoff.ready():
                     time.sleep(0.05)
                     continue
-                cap = cv2.VideoCapture(self.target)
-                if not cap.isOpened():
-                    cap.release()
-                    cap = None
-                    self.stats["open_failed"] += 1
+                cap = self._open()
+                if cap is None:
                     backoff.failed()
                     continue
-                self.stats["opened"] += 1
                 last_ok = self.clock.now()
+                just_opened = True
             ok, img = cap.read()
             t = self.clock.now()
+            if ok and just_opened and self.delivered is not None and img is not None:
+                # A frame's own size outranks what the driver reports.
+                self.mismatches = capture_mismatches(self.capture, self.delivered,
+                                                     (img.shape[1], img.shape[0]))
+                just_opened = False
+                self._opened.set()
             if not ok:
                 if t - last_ok > self.stall_s:
                     self.stats["stalled"] += 1
@@ -181,6 +210,7 @@ class LiveCaptureSource(FrameSource):
                 continue
             last_ok = t
             backoff.succeeded()
+            self._grabbed_s.append(t)
             try:
                 img = normalise_frame(img, self.expected_size)
             except FrameError as e:
@@ -193,6 +223,35 @@ class LiveCaptureSource(FrameSource):
                 self._cond.notify_all()
         if cap is not None:
             cap.release()
+
+    def _open(self) -> cv2.VideoCapture | None:
+        """The capture, opened and set up as ``capture`` asks (None if it does not open)."""
+        cap = cv2.VideoCapture(self.target, self.api_preference)
+        if not cap.isOpened():
+            cap.release()
+            self.stats["open_failed"] += 1
+            return None
+        self.stats["opened"] += 1
+        self.delivered = apply_capture(cap, self.capture)
+        return cap
+
+    def wait_first_frame(self, timeout_s: float) -> bool:
+        """Wait until the camera has opened and delivered a frame (then ``delivered``
+        and ``mismatches`` say what it gives); False if it has not within ``timeout_s``."""
+        return self._opened.wait(timeout_s)
+
+    @property
+    def measured_fps(self) -> float | None:
+        """Frames per second the camera delivered over its last ``FPS_WINDOW_FRAMES``
+        frames (counting those the loop never took), None before two."""
+        t = list(self._grabbed_s)
+        return (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else None
+
+    def describe(self) -> dict[str, object]:
+        return {"kind": "live", "target": str(self.target),
+                "asked": {k: v for k, v in asdict(self.capture).items() if v is not None},
+                "delivered": None if self.delivered is None else self.delivered.to_json(),
+                "mismatches": self.mismatches}
 
     def read(self, timeout_s: float = 0.0) -> Frame | None:
         with self._cond:
@@ -355,15 +414,19 @@ class ImageFolderSource(PacedSource):
 
 
 def open_source(spec: str, *, fps: float | None = None, loop: bool = False,
-                clock: Clock | None = None, expected_size: tuple[int, int] | None = None
-                ) -> FrameSource:
+                clock: Clock | None = None, expected_size: tuple[int, int] | None = None,
+                capture: CaptureConfig | None = None) -> FrameSource:
     """The camera, stream, file or folder named by ``spec`` (see the module docstring;
-    the synthetic camera is ``sim``'s, chosen by the desk's ``run``)."""
+    the synthetic camera is ``sim``'s, chosen by the desk's ``run``); ``capture`` is
+    what a camera or stream is asked for."""
     if spec.isdigit():
-        return LiveCaptureSource(int(spec), clock, expected_size=expected_size)
-    if spec.startswith(("rtsp://", "rtsps://", "http://", "https://", "udp://", "tcp://")) or \
-            spec.startswith("/dev/video"):
-        return LiveCaptureSource(spec, clock, expected_size=expected_size)
+        return LiveCaptureSource(int(spec), clock, expected_size=expected_size,
+                                 capture=capture)
+    if spec.startswith("/dev/"):
+        return LiveCaptureSource(video_device(spec), clock, expected_size=expected_size,
+                                 capture=capture, api_preference=cv2.CAP_V4L2)
+    if spec.startswith(("rtsp://", "rtsps://", "http://", "https://", "udp://", "tcp://")):
+        return LiveCaptureSource(spec, clock, expected_size=expected_size, capture=capture)
     p = Path(spec)
     if p.is_dir() or any(ch in spec for ch in "*?[") or p.suffix.lower() in IMAGE_SUFFIXES:
         return ImageFolderSource(spec, fps if fps is not None else 10.0, loop, clock,
@@ -372,5 +435,5 @@ def open_source(spec: str, *, fps: float | None = None, loop: bool = False,
         if not p.exists():
             raise ValueError(f"{spec}: no such video file")
         return VideoFileSource(p, fps, loop, clock, expected_size)
-    raise ValueError(f"{spec!r} is not a camera index, /dev/video path, stream URL, video "
-                     "file or image folder/glob")
+    raise ValueError(f"{spec!r} is not a camera index, video device (/dev/...), stream URL, "
+                     "video file or image folder/glob")

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import re
+import textwrap
+import types
 import typing
 from pathlib import Path
 from typing import Any
@@ -56,18 +58,34 @@ def _toml_value(v: Any) -> str:
 
 
 def _field_docs(cls: type) -> dict[str, str]:
-    """First line of each attribute's description in a NumPy-style docstring."""
-    doc = cls.__doc__ or ""
+    """Each attribute's whole description in a NumPy-style docstring (its lines joined)."""
     docs: dict[str, str] = {}
-    lines = doc.splitlines()
+    lines = (cls.__doc__ or "").splitlines()
     for i, line in enumerate(lines):
         m = re.match(r"\s{4}([a-z_0-9, ]+) : (.+)$", line)
         if not m:
             continue
-        desc = lines[i + 1].strip() if i + 1 < len(lines) else ""
+        desc = []
+        for more in lines[i + 1:]:
+            if not more.startswith(" " * 8) or not more.strip():
+                break
+            desc.append(more.strip())
         for name in m.group(1).split(","):
-            docs[name.strip()] = desc or m.group(2)
+            docs[name.strip()] = " ".join(desc) or m.group(2)
     return docs
+
+
+def _choices(hint: Any) -> tuple[Any, ...]:
+    """The values a ``Literal`` type (or an optional one) allows; () for other types."""
+    if typing.get_origin(hint) is typing.Literal:
+        return typing.get_args(hint)
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return next((c for a in typing.get_args(hint) if (c := _choices(a))), ())
+    return ()
+
+
+#: A key's comment goes above it, wrapped, when it would not fit beside it.
+COMMENT_WIDTH = 88
 
 
 def section_text(name: str, cls: type, required_note: str = "") -> str:
@@ -79,19 +97,28 @@ def section_text(name: str, cls: type, required_note: str = "") -> str:
     for f in dataclasses.fields(cls):
         if not f.init or dataclasses.is_dataclass(hints[f.name]):
             continue  # a table of its own
-        doc = docs.get(f.name, "")
-        kind = getattr(hints[f.name], "__name__", str(hints[f.name])).replace("typing.", "")
-        comment = f"  # {doc}" if doc else f"  # {kind}"
+        doc = docs.get(f.name) or \
+            getattr(hints[f.name], "__name__", str(hints[f.name])).replace("typing.", "")
+        choices = _choices(hints[f.name])
+        if choices and not all(f'"{c}"' in doc for c in choices):
+            doc += " Choices: " + ", ".join(f'"{c}"' for c in choices) + "."
         if f.default is dataclasses.MISSING:
-            out.append(f"{f.name} = ...  # required:{comment.removeprefix('  #')}")
+            line, doc = f"{f.name} = ...", f"required: {doc}"
         elif f.default is None:
-            out.append(f"# {f.name} ={comment} (unset by default)")
+            line, doc = f"# {f.name} =", f"{doc} (unset by default)"
         else:
-            out.append(f"{f.name} = {_toml_value(f.default)}{comment}")
+            line = f"{f.name} = {_toml_value(f.default)}"
+        if len(line) + 4 + len(doc) <= COMMENT_WIDTH:
+            out.append(f"{line}  # {doc}")
+        else:
+            out += textwrap.wrap(doc, COMMENT_WIDTH, initial_indent="# ", break_on_hyphens=False,
+                                 subsequent_indent="# ")
+            out.append(line)
     return "\n".join(out)
 
 
 def template() -> str:
+    from paddypilot.companion.capture import CaptureConfig
     from paddypilot.companion.link import LinkConfig
     from paddypilot.companion.run import RunConfig
     from paddypilot.guidance.config import CameraConfig, GuidanceConfig
@@ -105,6 +132,8 @@ def template() -> str:
         section_text("run", RunConfig),
         "",
         section_text("run.link", LinkConfig),
+        "",
+        section_text("run.capture", CaptureConfig),
         "",
         "# Required on a vehicle: uncomment, measure height_m and pitch_deg, and run",
         "# 'paddypilot calibrate' for the intrinsics (or give hfov_deg).",

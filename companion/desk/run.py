@@ -11,6 +11,10 @@ from paddypilot.companion.desk.common import (
     coverage_from_args,
 )
 
+#: How long ``run`` waits for a live camera's first frame before it goes on without
+#: saying what the camera delivers.
+CAMERA_FIRST_FRAME_S = 5.0
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from paddypilot.companion.desk.cli import SUBCOMMANDS
@@ -36,8 +40,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "  paddypilot run --source 0 --mavlink /dev/ttyAMA0,921600 --config paddypilot.toml\n"
         "  paddypilot run --source field.mp4 --mavlink udpin:0.0.0.0:14550 --dry-run\n"
         "  paddypilot run --source synthetic:field.toml --mavlink udpout:127.0.0.1:14551")
-    p.add_argument("--source", help="camera index, /dev/videoN, stream URL, video file, image "
+    p.add_argument("--source", help="camera index, video device (/dev/video0, a udev link "
+                   "such as /dev/rowcam, /dev/v4l/by-id/...), stream URL, video file, image "
                    "folder or glob, or synthetic:FIELD.toml (default 0)")
+    p.add_argument("--capture-size", type=_size, metavar="WxH",
+                   help="ask the camera for this frame size, e.g. 1280x720 ([run.capture] "
+                   "width_px, height_px; default the driver's)")
+    p.add_argument("--capture-fps", type=float, metavar="FPS",
+                   help="ask the camera for this frame rate ([run.capture] fps)")
+    p.add_argument("--capture-fourcc", metavar="CODE",
+                   help="ask the camera for this pixel format: MJPG (full size at 30 fps "
+                   "over USB 2) or YUYV ([run.capture] fourcc)")
+    p.add_argument("--capture-exposure", metavar="auto|VALUE", type=_exposure,
+                   help="auto exposure, or a manual one in the driver's units "
+                   "([run.capture] exposure)")
     p.add_argument("--mavlink", help="pymavlink connection string: udpin:HOST:PORT, "
                    "udpout:HOST:PORT, tcp:HOST:PORT or /dev/ttyX,BAUD")
     p.add_argument("--config", type=Path, help="paddypilot.toml ([run], [camera], "
@@ -63,6 +79,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_coverage_options(p)
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.set_defaults(func=main)
+
+
+def _size(text: str) -> tuple[int, int]:
+    width, sep, height = text.lower().partition("x")
+    if not sep or not width.isdigit() or not height.isdigit():
+        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 1280x720")
+    return int(width), int(height)
+
+
+def _exposure(text: str) -> str | float:
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected auto or a number") from None
 
 
 def _warn_if_the_stop_outruns_the_view(camera, guidance) -> None:  # type: ignore[no-untyped-def]
@@ -110,9 +142,10 @@ def main(args: argparse.Namespace) -> int:
     if args.record or run.record:
         from paddypilot.companion.record import VideoRecorder
 
-        recorder = VideoRecorder(log_path, fps=run.source_fps or 10.0)
+        recorder = VideoRecorder(log_path, fps=run.source_fps or run.capture.fps or 10.0)
     comp = build_companion(run, source, link, camera, cfg.detector, cfg.guidance, coverage,
-                           log_path=log_path, status_stream=None if args.quiet else sys.stderr,
+                           log_path=log_path, header_extra={"source": source.describe()},
+                           status_stream=None if args.quiet else sys.stderr,
                            recorder=recorder, preview=preview)
     install_signal_handlers(comp)
     print(f"paddypilot run: source {run.source}, autopilot {run.link.connection}, output "
@@ -137,6 +170,12 @@ def _settings(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     try:
         if args.mavlink is not None:
             overrides["link"] = replace(cfg.run.link, connection=args.mavlink)
+        capture = {k: v for k, v in (("fps", args.capture_fps), ("fourcc", args.capture_fourcc),
+                                     ("exposure", args.capture_exposure)) if v is not None}
+        if args.capture_size is not None:
+            capture["width_px"], capture["height_px"] = args.capture_size
+        if capture:
+            overrides["capture"] = replace(cfg.run.capture, **capture)
         run = replace(cfg.run, **overrides)
     except ValueError as e:
         raise ConfigError(f"[run]: {e}") from None
@@ -152,7 +191,7 @@ def _open_source(run, link):  # type: ignore[no-untyped-def]
     """The frame source ``run.source`` names: a camera, stream, file or folder, or the
     simulator's synthetic camera (drawn from the pose the autopilot reports), the one
     piece of ``sim`` the boat's command loads, and only when asked for."""
-    from paddypilot.companion.sources import open_source
+    from paddypilot.companion.sources import LiveCaptureSource, open_source
 
     spec = run.source
     try:
@@ -161,9 +200,28 @@ def _open_source(run, link):  # type: ignore[no-untyped-def]
 
             return SyntheticCameraSource(spec.partition(":")[2] or None, link.vehicle.latest,
                                          fps=run.source_fps or 30.0)
-        return open_source(spec, fps=run.source_fps, loop=run.loop_source)
+        source = open_source(spec, fps=run.source_fps, loop=run.loop_source,
+                             capture=run.capture)
     except (OSError, ValueError) as e:
         raise SystemExit(f"run: {e}") from None
+    if isinstance(source, LiveCaptureSource):
+        _say_what_the_camera_gives(source)
+    return source
+
+
+def _say_what_the_camera_gives(source) -> None:  # type: ignore[no-untyped-def]
+    """Wait for the camera's first frame and tell the operator what it delivers, and
+    what it does not of what was asked (a camera not there yet is reopened by the
+    source, with backoff: the run goes on)."""
+    if not source.wait_first_frame(CAMERA_FIRST_FRAME_S):
+        print(f"run: warning: no frame from {source.target} within {CAMERA_FIRST_FRAME_S:g} "
+              "s; still trying", file=sys.stderr)
+        return
+    got = source.delivered
+    print(f"run: camera {source.target}: {got.width_px}x{got.height_px} {got.fourcc or '?'} "
+          f"{got.fps:g} fps ({got.backend})", file=sys.stderr)
+    for mismatch in source.mismatches:
+        print(f"run: warning: camera: {mismatch}", file=sys.stderr)
 
 
 def _configured_camera(cfg):  # type: ignore[no-untyped-def]

@@ -65,6 +65,8 @@ def test_kill_9_leaves_a_log_of_whole_lines(folder, tmp_path):
     assert len(lines) > 15
     records = [json.loads(line) for line in lines]  # every line parses
     assert records[0]["type"] == "header" and records[0]["camera"]["height_m"] == 1.5
+    assert records[0]["source"] == {"kind": "ImageFolderSource"}
+    assert records[0]["run"]["capture"]["width_px"] is None  # the driver's choice
     assert any(r.get("measurement") for r in records[1:])
 
 
