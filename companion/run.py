@@ -86,8 +86,8 @@ class RunConfig:
         Log size at which it rotates.
     tlog : bool
         Also write a MAVLink .tlog of the link beside the log.
-    record : str
-        Keep raw and annotated video beside the log.
+    record : bool
+        Keep raw and annotated video beside the log (``--record``).
     stop_action : {"zero-speed", "hold-position"}
         What to do after braking when the rows are lost: keep sending zero speed with
         the heading held, or a position target on the spot (skid-steered boats only: a
@@ -108,7 +108,7 @@ class RunConfig:
     log_dir: str = "runs"
     log_max_mb: float = 64.0
     tlog: bool = False
-    record: str | None = None
+    record: bool = False
     stop_action: Literal["zero-speed", "hold-position"] = "zero-speed"
     brake_s: float = 1.5
 

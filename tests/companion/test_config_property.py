@@ -99,7 +99,8 @@ def test_every_key_takes_a_valid_value_or_names_what_is_wrong(data):
 def test_every_key_refuses_a_value_of_the_wrong_kind(section, key, hint):
     origin = get_origin(hint)
     is_text = hint is str or origin is Literal or str in get_args(hint)
-    bad = 3.5 if is_text else "three"
+    is_number = hint in (int, float) or float in get_args(hint) or int in get_args(hint)
+    bad = [3] if is_text and is_number else 3.5 if is_text else "three"
     with pytest.raises(ConfigError) as e:
         parse_config(document(section, key, bad))
     assert f"[{section}]" in str(e.value) and key in str(e.value) and str(bad) in str(e.value)
@@ -115,3 +116,11 @@ def test_the_autopilot_link_is_a_table_of_the_run_section():
         parse_config({"run": {"link": {"mavlink": "tcp:127.0.0.1:5760"}}})
     with pytest.raises(ConfigError, match=r"\[run.link\] quiet_s = 2.0: need 0 < quiet_s"):
         parse_config({"run": {"link": {"quiet_s": 2.0}}})
+
+
+def test_record_is_a_switch_not_a_string():
+    from paddypilot.companion.config import ConfigError, parse_config
+
+    assert parse_config({"run": {"record": True}}).run.record is True
+    with pytest.raises(ConfigError, match=r"\[run\] record = 'no': expected true or false"):
+        parse_config({"run": {"record": "no"}})
