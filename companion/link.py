@@ -397,8 +397,13 @@ class MavLink:
         for msg_id, hz in STREAMS_HZ.items():
             self._send("command_long_send", ts, tc, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                        msg_id, 1e6 / hz, 0, 0, 0, 0, 0)
-        self._send("param_request_read_send", ts, tc, b"WP_SPEED", -1)
+        self.request_param("WP_SPEED")
         self._streams_requested_for = self.vehicle.system_id
+
+    def request_param(self, name: str) -> bool:
+        """PARAM_REQUEST_READ of ``name``; the answer lands in ``vehicle.params``."""
+        ts, tc = self._target()
+        return self._send("param_request_read_send", ts, tc, name.encode(), -1)
 
     def command_long(self, command: int, *params: float) -> bool:
         ts, tc = self._target()

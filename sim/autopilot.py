@@ -33,7 +33,9 @@ real ArduPilot Rover SITL" of ``../shared/mavlink-conventions.md``:
   echoed back (ArduPilot's routing);
 * GUIDED is refused ("Flight mode change failed") until the EKF is ready
   (``ekf_delay_s`` after start, about 30 s on SITL), and the local position appears
-  ``origin_delay_s`` after start.
+  ``origin_delay_s`` after start; EKF_STATUS_REPORT and GPS_RAW_INT say so as SITL's do
+  (flags 0xa7, constant-position mode, until the EKF is ready; GPS fix 6 once the
+  origin exists, none before).
 
 The boat is steered as Rover steers it: heading -> turn rate -> rudder, speed -> throttle
 (``sim.rover_control``), on the hull of ``sim.boat``.
@@ -68,13 +70,24 @@ EARTH_RADIUS_M = 6378137.0
 
 DEFAULT_STREAMS_HZ = {"HEARTBEAT": 1.0, "ATTITUDE": 4.0, "LOCAL_POSITION_NED": 4.0,
                       "GLOBAL_POSITION_INT": 2.0, "VFR_HUD": 2.0, "SYS_STATUS": 1.0,
-                      "GPS_GLOBAL_ORIGIN": 0.2}
+                      "GPS_GLOBAL_ORIGIN": 0.2, "EKF_STATUS_REPORT": 1.0,
+                      "GPS_RAW_INT": 1.0}
 MSG_IDS = {"ATTITUDE": mav.MAVLINK_MSG_ID_ATTITUDE,
            "LOCAL_POSITION_NED": mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
            "GLOBAL_POSITION_INT": mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
            "VFR_HUD": mav.MAVLINK_MSG_ID_VFR_HUD, "SYS_STATUS": mav.MAVLINK_MSG_ID_SYS_STATUS,
            "HEARTBEAT": mav.MAVLINK_MSG_ID_HEARTBEAT, "SIMSTATE": mav.MAVLINK_MSG_ID_SIMSTATE,
-           "GPS_GLOBAL_ORIGIN": mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN}
+           "GPS_GLOBAL_ORIGIN": mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
+           "EKF_STATUS_REPORT": mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+           "GPS_RAW_INT": mav.MAVLINK_MSG_ID_GPS_RAW_INT}
+#: EKF_STATUS_REPORT flags as SITL's motorboat reports them while its EKF settles
+#: (attitude, velocities, vertical position, constant-position mode: no GPS used yet)
+#: and once it is ready (horizontal positions, relative and absolute, and their
+#: predictions added; constant-position mode gone).
+EKF_FLAGS_SETTLING = 0xA7
+EKF_FLAGS_READY = 0x33F
+#: GPS_RAW_INT fix type SITL's simulated GPS reports (RTK fixed).
+GPS_FIX_SITL = 6
 
 
 @dataclass
@@ -461,6 +474,19 @@ class SimAutopilot:
             return None
         lat, lon = self._lat_lon_e7(0.0, 0.0)
         return self.conn.mav.gps_global_origin_encode(lat, lon, 0)
+
+    def _msg_ekf_status_report(self):  # type: ignore[no-untyped-def]
+        ready = self.clock.now() >= self.ekf_ready_at_s
+        return self.conn.mav.ekf_status_report_encode(
+            EKF_FLAGS_READY if ready else EKF_FLAGS_SETTLING, 0.01, 0.01, 0.01, 0.01, 0.0)
+
+    def _msg_gps_raw_int(self):  # type: ignore[no-untyped-def]
+        n, e, _ = self.boat.reported()
+        lat, lon = self._lat_lon_e7(n, e)
+        fixed = self.clock.now() >= self.origin_at_s
+        return self.conn.mav.gps_raw_int_encode(
+            int(self.clock.now() * 1e6), GPS_FIX_SITL if fixed else 0, lat, lon, 0, 121, 65535,
+            int(100 * math.hypot(*self.boat.velocity_ne)), 65535, 10 if fixed else 0)
 
     def _msg_vfr_hud(self):  # type: ignore[no-untyped-def]
         hdg = int(math.degrees(self.boat.s.yaw_rad) % 360)

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 SUBCOMMANDS = {
     "demo": "the whole loop on a laptop: simulated boat, camera and autopilot",
     "run": "the companion: camera in, MAVLink guidance out",
+    "doctor": "check camera, autopilot link, config and disk before the boat moves",
     "sim": "the simulated autopilot (ArduPilot Rover, boat frame) on a socket",
     "synth": "render a labelled synthetic paddy dataset",
     "detect": "detect crop rows in images",

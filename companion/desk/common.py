@@ -19,6 +19,42 @@ def parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def exposure(text: str) -> str | float:
+    """``"auto"`` or a manual exposure (a number, the driver's units)."""
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected auto or a number") from None
+
+
+def add_capture_options(p: argparse.ArgumentParser) -> None:
+    """What a live camera is asked for: ``[run.capture]`` (companion.capture)."""
+    p.add_argument("--capture-size", type=parse_size, metavar="WxH",
+                   help="ask the camera for this frame size, e.g. 1280x720 ([run.capture] "
+                   "width_px, height_px; default the driver's)")
+    p.add_argument("--capture-fps", type=float, metavar="FPS",
+                   help="ask the camera for this frame rate ([run.capture] fps)")
+    p.add_argument("--capture-fourcc", metavar="CODE",
+                   help="ask the camera for this pixel format: MJPG (full size at 30 fps "
+                   "over USB 2) or YUYV ([run.capture] fourcc)")
+    p.add_argument("--capture-exposure", metavar="auto|VALUE", type=exposure,
+                   help="auto exposure, or a manual one in the driver's units "
+                   "([run.capture] exposure)")
+
+
+def capture_from_args(base, args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    """``base`` (a CaptureConfig) with the --capture-* options given on top."""
+    from dataclasses import replace
+
+    given = {k: v for k, v in (("fps", args.capture_fps), ("fourcc", args.capture_fourcc),
+                               ("exposure", args.capture_exposure)) if v is not None}
+    if args.capture_size is not None:
+        given["width_px"], given["height_px"] = args.capture_size
+    return replace(base, **given)
+
+
 def sim_level(text: str) -> str:
     """An interference level of the synthetic paddy (``sim.levels``), checked when one is
     given: the boat's ``paddypilot run`` builds its parser without loading ``sim``."""

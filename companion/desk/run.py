@@ -7,7 +7,9 @@ import sys
 from pathlib import Path
 
 from paddypilot.companion.desk.common import (
+    add_capture_options,
     add_coverage_options,
+    capture_from_args,
     coverage_from_args,
 )
 
@@ -43,17 +45,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--source", help="camera index, video device (/dev/video0, a udev link "
                    "such as /dev/rowcam, /dev/v4l/by-id/...), stream URL, video file, image "
                    "folder or glob, or synthetic:FIELD.toml (default 0)")
-    p.add_argument("--capture-size", type=_size, metavar="WxH",
-                   help="ask the camera for this frame size, e.g. 1280x720 ([run.capture] "
-                   "width_px, height_px; default the driver's)")
-    p.add_argument("--capture-fps", type=float, metavar="FPS",
-                   help="ask the camera for this frame rate ([run.capture] fps)")
-    p.add_argument("--capture-fourcc", metavar="CODE",
-                   help="ask the camera for this pixel format: MJPG (full size at 30 fps "
-                   "over USB 2) or YUYV ([run.capture] fourcc)")
-    p.add_argument("--capture-exposure", metavar="auto|VALUE", type=_exposure,
-                   help="auto exposure, or a manual one in the driver's units "
-                   "([run.capture] exposure)")
+    add_capture_options(p)
     p.add_argument("--mavlink", help="pymavlink connection string: udpin:HOST:PORT, "
                    "udpout:HOST:PORT, tcp:HOST:PORT or /dev/ttyX,BAUD")
     p.add_argument("--config", type=Path, help="paddypilot.toml ([run], [camera], "
@@ -79,22 +71,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_coverage_options(p)
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.set_defaults(func=main)
-
-
-def _size(text: str) -> tuple[int, int]:
-    width, sep, height = text.lower().partition("x")
-    if not sep or not width.isdigit() or not height.isdigit():
-        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 1280x720")
-    return int(width), int(height)
-
-
-def _exposure(text: str) -> str | float:
-    if text == "auto":
-        return text
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected auto or a number") from None
 
 
 def _warn_if_the_stop_outruns_the_view(camera, guidance) -> None:  # type: ignore[no-untyped-def]
@@ -170,12 +146,7 @@ def _settings(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     try:
         if args.mavlink is not None:
             overrides["link"] = replace(cfg.run.link, connection=args.mavlink)
-        capture = {k: v for k, v in (("fps", args.capture_fps), ("fourcc", args.capture_fourcc),
-                                     ("exposure", args.capture_exposure)) if v is not None}
-        if args.capture_size is not None:
-            capture["width_px"], capture["height_px"] = args.capture_size
-        if capture:
-            overrides["capture"] = replace(cfg.run.capture, **capture)
+        overrides["capture"] = capture_from_args(cfg.run.capture, args)
         run = replace(cfg.run, **overrides)
     except ValueError as e:
         raise ConfigError(f"[run]: {e}") from None

@@ -64,3 +64,58 @@ def test_two_short_lanes_on_the_real_firmware(tmp_path):
                  "PADDYPILOT LANE 1/2: ENTERING", "PADDYPILOT LANE 2/2: FOLLOWING",
                  "PADDYPILOT FIELD DONE: 2 LANES"):
         assert text in said, said
+
+
+#: Run inside the private network namespace: SITL, then ``paddypilot doctor`` against it
+#: until its EKF has settled (about 30 s after start), printing the last report.
+DOCTOR_ON_SITL = """
+import json, subprocess, sys, time
+from paddypilot.sim.sitl import SitlProcess, reexec_in_private_network
+reexec_in_private_network()  # already in one: brings its loopback up
+source, config = sys.argv[1], sys.argv[2]
+with SitlProcess() as sitl:
+    end = time.monotonic() + 120
+    while True:
+        r = subprocess.run([sys.executable, "-m", "paddypilot", "doctor", "--json", "--source",
+                            source, "--config", config, "--mavlink", sitl.connection,
+                            "--sample", "2", "--timeout", "20"], capture_output=True, text=True)
+        report = json.loads(r.stdout)
+        settled = any(c["name"] == "position estimate" and c["status"] == "pass"
+                      for c in report["checks"])
+        if settled or time.monotonic() > end:
+            print(json.dumps({"code": r.returncode, "report": report}))
+            break
+        time.sleep(3)
+"""
+
+
+def test_doctor_on_the_real_firmware(tmp_path):
+    _sitl_or_skip()
+    import cv2
+
+    from paddypilot.sim.dataset import synth_frames
+
+    video = tmp_path / "field.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 15, (640, 480))
+    for img, _ in synth_frames(30, "weak", seed=2):
+        writer.write(img)
+    writer.release()
+    config = tmp_path / "p.toml"
+    config.write_text("[camera]\nheight_m = 1.5\npitch_deg = 60.0\nhfov_deg = 60.0\n"
+                      f"[run]\nlog_dir = \"{tmp_path / 'runs'}\"\n")
+    script = tmp_path / "doctor_on_sitl.py"
+    script.write_text(DOCTOR_ON_SITL)
+    flags = ["-n"] if subprocess.run(["id", "-u"], capture_output=True,
+                                     text=True).stdout.strip() == "0" else ["-rn"]
+    r = subprocess.run(["unshare", *flags, sys.executable, str(script), str(video),
+                        str(config)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    checks = {f"{c['area']}: {c['name']}": c for c in out["report"]["checks"]}
+    assert checks["link: heartbeat"]["found"].startswith("ArduPilot surface_boat"), checks
+    for name in ("link: vehicle", "link: position estimate", "link: local position",
+                 "link: GPS", "link: ATTITUDE rate", "link: LOCAL_POSITION_NED rate",
+                 "link: guided timeout", "config: output", "config: speed limit"):
+        assert checks[name]["status"] == "pass", checks[name]
+    assert checks["link: mode"]["found"] == "MANUAL, disarmed", checks["link: mode"]
+    assert out["code"] == 0 and out["report"]["ok"], checks
