@@ -60,9 +60,9 @@ from paddypilot.vision.vanishing import consistent_rows
 #: spacing is at most this share of the first one's: it found the lattice the first
 #: grouping saw as every other (or third) row.
 REGROUP_MAX_SPACING_RATIO = 0.7
-#: The crop mask is sampled about this many pixels across for the rows' mass
-#: (``vision.pencil.CropMass``): every second pixel of a 640 px frame.
-MASS_SAMPLES_ACROSS = 320
+#: The crop mask is sampled every this many pixels across for the rows' mass
+#: (``vision.pencil.CropMass``): 320 samples of a frame at the 640 px working width.
+MASS_SAMPLE_STRIDE_PX = 2
 
 @dataclass
 class Detection:
@@ -238,7 +238,7 @@ class CropRowDetector:
         points' own full search; the fitted VP, and whether the tracked search was
         kept."""
         cfg = self.config
-        mass = CropMass.of(mask, max(1, round(w_img / MASS_SAMPLES_ACROSS)))
+        mass = CropMass.of(mask, MASS_SAMPLE_STRIDE_PX)
         lowest = cfg.lowest_vp_frac * h_img if ground_top_px is None \
             else 0.5 * (ground_top_px[0] + ground_top_px[1])
         if near is not None:

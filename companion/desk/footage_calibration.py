@@ -70,7 +70,8 @@ def calibrate_from_footage(recording: Path, intrinsics: CameraModel, *,
                            max_frames: int = MAX_FRAMES, result: FootageCalibration | None = None
                            ) -> Iterator[tuple[int, int]]:
     """Estimate the mount from ``recording``; yields (frames read, frames in it) as it
-    goes, and fills ``result`` (``result.mount``) at the end.
+    goes, and fills ``result`` (``result.mount``) at the end. ``detector`` defaults to
+    the paper's settings at the footage's own resolution.
 
     Raises ValueError for a recording that cannot be read, frames whose aspect the
     intrinsics do not fit (``CameraModel.with_size`` says what to set), or no frame
@@ -81,7 +82,9 @@ def calibrate_from_footage(recording: Path, intrinsics: CameraModel, *,
     result = result if result is not None else FootageCalibration(recording, intrinsics)
     frames, _, total = recorded_frames(recording, None)
     stride = max(1, total // max_frames) if total > 0 else 1
-    det = CropRowDetector(detector or DetectorConfig())
+    # Offline, the rows are found at the footage's own resolution (work_width_px 0),
+    # where their spacing and vanishing point are measured most finely.
+    det = CropRowDetector(detector or DetectorConfig(work_width_px=0))
     estimates: list[MountEstimate] = []
     camera: CameraModel | None = None
     previous = None
