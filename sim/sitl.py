@@ -151,6 +151,9 @@ class SitlConfig:
         ``-I``: ports are 5760 + 10 * instance.
     home : str
         ``lat,lon,alt,heading`` of the start.
+    serial0 : str or None
+        SERIAL0 on a serial device instead of TCP 5760: ``--serial0 uart:PATH:BAUD``
+        (e.g. the autopilot's end of a :class:`sim.serial_pair.SerialPair`).
     """
 
     binary: Path | None = None
@@ -160,6 +163,7 @@ class SitlConfig:
     speedup: float = 1.0
     instance: int = 0
     home: str = DEFAULT_HOME
+    serial0: str | None = None
 
     def port(self, serial: int = 0) -> int:
         return SERIAL_PORTS[serial] + 10 * self.instance
@@ -192,6 +196,9 @@ class SitlProcess:
         return self.connection_for(0)
 
     def connection_for(self, serial: int) -> str:
+        if serial == 0 and self.config.serial0 is not None:
+            raise ValueError(f"SERIAL0 is {self.config.serial0}: the companion opens the "
+                             "other end of that line")
         return f"tcp:127.0.0.1:{self.config.port(serial)}"
 
     @property
@@ -214,13 +221,16 @@ class SitlProcess:
         cmd = [str(self.binary), "--model", c.model, "--speedup", f"{c.speedup:g}",
                f"-I{c.instance}", "-w", "--home", home or c.home,
                "--defaults", ",".join(defaults)]
+        if c.serial0 is not None:
+            cmd += ["--serial0", c.serial0]
         assert self.log_path is not None
         with open(self.log_path, "ab") as log:
             self.process = subprocess.Popen(cmd, cwd=self.workdir, stdout=log,
                                             stderr=subprocess.STDOUT,
                                             start_new_session=True)
         self.started_s = time.monotonic()
-        self._wait_for_port(c.port(0), timeout_s)
+        # SERIAL1's TCP port opens in any case (SERIAL0's only when it is not a device).
+        self._wait_for_port(c.port(0 if c.serial0 is None else 1), timeout_s)
         return self
 
     def _wait_for_port(self, port: int, timeout_s: float) -> None:

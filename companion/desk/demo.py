@@ -69,6 +69,10 @@ def _add_autopilot_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sitl-param", action="append", default=[], metavar="SIM_NAME=VALUE",
                    help="with --autopilot sitl: a simulator parameter of the world (SIM_*, "
                    "e.g. SIM_GPS1_NOISE=0.5, SIM_WIND_DIR=90); repeat for more")
+    p.add_argument("--sitl-serial", type=int, metavar="BAUD",
+                   help="with --autopilot sitl: the companion's link is a serial line at "
+                   "BAUD (a pseudo-terminal pair paced at that rate, on SITL's SERIAL0) "
+                   "instead of TCP, as a UART or USB adapter on the boat")
     p.add_argument("--operator", metavar="CONNECTION",
                    help="with --autopilot CONNECTION: a second link of the autopilot (e.g. "
                    "SITL's SERIAL1, tcp:127.0.0.1:5762) on which a simulated operator arms "
@@ -128,7 +132,10 @@ def main(args: argparse.Namespace) -> int:
 
 def _demo_on_sitl(sc, args: argparse.Namespace, settings: dict) -> dict:  # type: ignore[no-untyped-def]
     """Start ArduPilot SITL in a private network namespace, run the scenario, stop it."""
+    from contextlib import ExitStack
+
     from paddypilot.sim.scenario import run_external
+    from paddypilot.sim.serial_pair import SerialPair
     from paddypilot.sim.sitl import SitlConfig, SitlProcess, reexec_in_private_network
 
     params = sc.sitl_params(-sc.start_heading_deg)
@@ -142,13 +149,22 @@ def _demo_on_sitl(sc, args: argparse.Namespace, settings: dict) -> dict:  # type
         except ValueError:
             raise SystemExit(f"demo: --sitl-param {item!r}: not a number") from None
     reexec_in_private_network()  # returns inside the namespace (or re-executes into it)
-    # The current is on from the start, across the rows the boat will be laid on (it
-    # boots facing north); the demo aims it exactly once the field is laid.
-    with SitlProcess(SitlConfig(params=params)) as sitl:
+    with ExitStack() as stack:
+        serial0 = None
+        if args.sitl_serial is not None:
+            line = stack.enter_context(SerialPair(args.sitl_serial))
+            serial0 = f"uart:{line.autopilot_path}:{args.sitl_serial}"
+        # The current is on from the start, across the rows the boat will be laid on (it
+        # boots facing north); the demo aims it exactly once the field is laid.
+        sitl = stack.enter_context(SitlProcess(SitlConfig(params=params, serial0=serial0)))
+        connection = sitl.connection if serial0 is None else \
+            f"{line.companion_path},{args.sitl_serial}"
         if not args.json:
-            print(f"demo: ArduPilot SITL {sitl.binary} on {sitl.connection}; waiting for "
-                  "its EKF (about 45 s)...", file=sys.stderr)
-        summary = run_external(sc, sitl.connection, args.out,
-                               operator=sitl.connection_for(1), **settings)
+            print(f"demo: ArduPilot SITL {sitl.binary}, the companion on {connection}; "
+                  "waiting for its EKF (about 45 s)...", file=sys.stderr)
+        summary = run_external(sc, connection, args.out, operator=sitl.connection_for(1),
+                               **settings)
     summary["autopilot"] = "sitl"
+    if serial0 is not None:
+        summary["link"] = {"serial_baud": args.sitl_serial, **line.bytes_relayed}
     return summary

@@ -119,3 +119,21 @@ def test_doctor_on_the_real_firmware(tmp_path):
         assert checks[name]["status"] == "pass", checks[name]
     assert checks["link: mode"]["found"] == "MANUAL, disarmed", checks["link: mode"]
     assert out["code"] == 0 and out["report"]["ok"], checks
+
+
+def test_a_serial_link_to_the_real_firmware(tmp_path):
+    """The companion on a serial line at a TELEM port's default 57600 baud (a pty pair
+    paced at that rate on SITL's SERIAL0): the single-lane targets hold."""
+    _sitl_or_skip()
+    r = subprocess.run([sys.executable, "-m", "paddypilot", "demo", "--autopilot", "sitl",
+                        "--sitl-serial", "57600", "--distance", "10", "--level", "moderate",
+                        "--json", "--out", str(tmp_path)], capture_output=True, text=True,
+                       timeout=420)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert s["link"]["serial_baud"] == 57600 and s["link"]["to_autopilot"] > 0, s["link"]
+    assert s["in_lane_fraction"] == 1.0, s
+    assert s["rms_xte_m"] <= 0.05 and s["max_xte_m"] <= 0.10, s
+    assert s["reached_end"] and s["stopped_at_end"], s
+    header = json.loads((tmp_path / "run.jsonl").read_text().splitlines()[0])
+    assert header["run"]["link"]["connection"].endswith(",57600"), header["run"]["link"]
