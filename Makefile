@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-dev
 
-.PHONY: test test-fast demo demo-sitl lint bench browser clean venv
+.PHONY: test test-fast demo demo-sitl lint bench browser clean venv install
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -47,6 +47,19 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+
+# On the boat's computer, as root: the companion in a venv of its own at $(PREFIX), a
+# commented config at $(CONFIG) if there is none, and the systemd unit and udev rules
+# (`paddypilot service`; SERVICE_ARGS e.g. "--camera 046d:0825 --autopilot 2dae:1016").
+PREFIX ?= /opt/paddypilot
+CONFIG ?= /etc/paddypilot/paddypilot.toml
+SERVICE_ARGS ?=
+install:
+	$(PY) -m venv $(PREFIX)/.venv
+	$(PREFIX)/.venv/bin/python -m pip install -q --upgrade pip
+	$(PREFIX)/.venv/bin/python -m pip install -q .
+	@test -f $(CONFIG) || { mkdir -p $(dir $(CONFIG)) && $(PREFIX)/.venv/bin/paddypilot config --init $(CONFIG); }
+	$(PREFIX)/.venv/bin/paddypilot service --config $(CONFIG) $(SERVICE_ARGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -16,6 +16,7 @@ SUBCOMMANDS = {
     "demo": "the whole loop on a laptop: simulated boat, camera and autopilot",
     "run": "the companion: camera in, MAVLink guidance out",
     "doctor": "check camera, autopilot link, config and disk before the boat moves",
+    "service": "install the systemd unit and udev rules that start run on boot",
     "sim": "the simulated autopilot (ArduPilot Rover, boat frame) on a socket",
     "synth": "render a labelled synthetic paddy dataset",
     "detect": "detect crop rows in images",
