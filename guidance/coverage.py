@@ -69,8 +69,9 @@ class CoverageConfig:
         Side of the first turn; the turns alternate, so every next lane lies on the same
         side of the first.
     start_lane : int
-        The lane the pass starts in (0 = the first), to resume an interrupted pass: the
-        boat is put in that lane, headed the way that lane is followed.
+        The lane the pass starts in (1 = the first, as the ground station's "lane n/N"
+        counts), to resume an interrupted pass: the boat is put in that lane, headed the
+        way that lane is followed.
     headland_m : float
         Room past the rows' end for the turn (the straight run-out is what the turn
         leaves of it).
@@ -111,7 +112,7 @@ class CoverageConfig:
     lanes: int = 1
     lane_step: int = 1
     first_turn: Literal["right", "left"] = "right"
-    start_lane: int = 0
+    start_lane: int = 1
     headland_m: float = 5.0
     turn_radius_m: float = 1.3
     turn_speed_m_s: float = 0.5
@@ -133,9 +134,9 @@ class CoverageConfig:
             raise ValueError(f"lane_step must be >= 1, got {self.lane_step}")
         if self.first_turn not in ("right", "left"):
             raise ValueError(f"first_turn must be right or left, got {self.first_turn!r}")
-        if not 0 <= self.start_lane < self.lanes:
-            raise ValueError(f"start_lane must be in [0, lanes - 1 = {self.lanes - 1}], got "
-                             f"{self.start_lane}")
+        if not 1 <= self.start_lane <= self.lanes:
+            raise ValueError(f"start_lane must be a lane of the pass, 1 to lanes = "
+                             f"{self.lanes}, got {self.start_lane}")
         for name in ("headland_m", "turn_radius_m", "turn_speed_m_s", "lookahead_m",
                      "entry_search_m", "max_path_error_m", "overrun_factor", "lined_up_m",
                      "lined_up_deg"):
@@ -146,6 +147,11 @@ class CoverageConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.entry_frames < 1:
             raise ValueError(f"entry_frames must be >= 1, got {self.entry_frames}")
+
+    @property
+    def start_index(self) -> int:
+        """``start_lane`` counted from 0, as the pass numbers its lanes inside."""
+        return self.start_lane - 1
 
     def check_fits(self, row_spacing_m: float) -> None:
         """Raise ValueError when the turn does not fit in the headland."""
@@ -198,7 +204,7 @@ class FieldPass:
         self.config = config
         self.guidance = guidance
         config.check_fits(guidance.config.row_spacing_m)
-        self.lane = config.start_lane
+        self.lane = config.start_index
         self.phase = Phase.FOLLOWING
         self.reason: str | None = None  # why the pass holds, or ended
         self.turns: list[Turn] = []
@@ -217,7 +223,7 @@ class FieldPass:
 
     @property
     def lanes_completed(self) -> int:
-        done = self.lane - self.config.start_lane
+        done = self.lane - self.config.start_index
         return done + (self.phase is Phase.DONE)
 
     @property

@@ -95,7 +95,7 @@ def summarise(track: Track, comp: Companion, placement: FieldPlacement, sc: Scen
     stopped = np.flatnonzero(after & ~guiding)
     until = t[stopped[0]] if len(stopped) else math.inf
     # (a field pass: the first lane only; pass_figures has the others)
-    first_lane = (np.asarray(track.lane) == comp.field_pass.config.start_lane) & \
+    first_lane = (np.asarray(track.lane) == comp.field_pass.config.start_index) & \
         (np.asarray(track.phase) == "following")
     window = after & (t < until) & (along >= 0) & (along <= placement.row_length_m) & \
         first_lane
@@ -182,17 +182,17 @@ def pass_figures(track: Track, comp: Companion, placement: FieldPlacement, sc: S
     along, t = np.asarray(track.along), np.asarray(track.t)
     acquired = comp.acquired_at_s if comp.acquired_at_s is not None else math.inf
     in_rows = (along >= 0) & (along <= placement.row_length_m)
-    per_lane = [lane for i in range(fp.config.start_lane, sc.lanes)
+    per_lane = [lane for i in range(fp.config.start_index, sc.lanes)
                 if (lane := _lane_figures(track, i, offsets[i] - first_lane_followed * spacing,
                                           spacing, in_rows & (t >= acquired),
-                                          first=i == fp.config.start_lane)) is not None]
+                                          first=i == fp.config.start_index)) is not None]
     wrong = sum(lane.wrong_lane for lane in per_lane if lane.lane > 1)
     t0 = comp.commanding_since_s or 0.0  # times from when the companion took control
     turns = [asdict(tr) | {"started_s": round(tr.started_s - t0, 2),
                            "ended_s": None if tr.ended_s is None else round(tr.ended_s - t0, 2)}
              for tr in fp.turns]
     figures: dict[str, Any] = {
-        "lanes_planned": sc.lanes - fp.config.start_lane,
+        "lanes_planned": sc.lanes - fp.config.start_index,
         "lanes_completed": fp.lanes_completed,
         "wrong_lane_entries": wrong,
         "turns": sum(tr["outcome"] == "entered" for tr in turns),

@@ -165,7 +165,7 @@ def add_coverage_options(p: argparse.ArgumentParser, demo: bool = False) -> None
     if not demo:
         g.add_argument("--start-lane", type=int, default=None,
                        help="resume an interrupted pass in this lane (1 = the first; put the "
-                       "boat in it, headed the way it is followed)")
+                       "boat in it, headed the way it is followed; [coverage] start_lane)")
 
 
 def coverage_from_args(base, args: argparse.Namespace):  # type: ignore[no-untyped-def]
@@ -180,7 +180,7 @@ def coverage_from_args(base, args: argparse.Namespace):  # type: ignore[no-untyp
         if not 1 <= args.start_lane <= lanes:
             raise ValueError(f"--start-lane must be a lane of the pass, 1 to {lanes}, got "
                              f"{args.start_lane}")
-        over["start_lane"] = args.start_lane - 1
+        over["start_lane"] = args.start_lane
     return replace(base, **over)
 
 

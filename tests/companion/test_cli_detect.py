@@ -136,6 +136,19 @@ def test_run_refuses_a_field_pass_it_cannot_do_before_anything_starts(tmp_path, 
     assert not (tmp_path / "runs").exists()
 
 
+def test_the_start_lane_counts_from_1_in_the_config_as_on_the_command_line():
+    import argparse
+
+    from paddypilot.companion.config import parse_config
+    from paddypilot.companion.desk.common import coverage_from_args
+
+    from_file = parse_config({"coverage": {"lanes": 3, "start_lane": 2}}).coverage
+    given = argparse.Namespace(lanes=3, lane_step=None, first_turn=None, headland_m=None,
+                               turn_radius_m=None, start_lane=2)
+    assert coverage_from_args(parse_config({}).coverage, given) == from_file
+    assert from_file.start_index == 1  # the second lane, inside the pass
+
+
 @pytest.mark.slow  # seconds of real time on loopback
 @pytest.mark.parametrize(("cruise", "warned"), [(0.8, False), (2.0, True)])
 def test_run_warns_when_the_boat_cannot_stop_within_what_it_sees(cruise, warned, tmp_path,

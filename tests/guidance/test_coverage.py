@@ -54,7 +54,9 @@ def test_a_headland_too_short_for_the_turn_is_a_clear_error():
     CoverageConfig(lanes=2, lane_step=9, headland_m=3.0).check_fits(0.3)  # a U-turn fits
     CoverageConfig(lanes=1, headland_m=0.5).check_fits(0.3)  # no turn at all
     with pytest.raises(ValueError, match="start_lane"):
-        CoverageConfig(lanes=2, start_lane=2)
+        CoverageConfig(lanes=2, start_lane=3)
+    with pytest.raises(ValueError, match="start_lane"):
+        CoverageConfig(lanes=2, start_lane=0)  # lanes count from 1
 
 
 def test_pure_pursuit_turns_towards_the_carrot():
@@ -186,7 +188,7 @@ def test_the_operator_taking_over_ends_the_pass():
 
 def test_the_last_lane_ends_the_pass_stopped():
     guidance = Guidance(synthetic_camera(), GuidanceConfig())
-    fp = FieldPass(CoverageConfig(lanes=3, start_lane=2), guidance)  # resumed in lane 3
+    fp = FieldPass(CoverageConfig(lanes=3, start_lane=3), guidance)  # resumed in lane 3
     out = fp.steer(5.0, _pose(0.0, 0.0, 0.0), _output(5.0, halted="end of rows"))
     assert fp.phase is Phase.DONE and out.halted == "end of rows" and not out.steers
     assert fp.lanes_completed == 1
