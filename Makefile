@@ -40,7 +40,7 @@ demo: $(STAMP)
 # The same scenario on the real ArduPilot Rover firmware (SITL in a private network
 # namespace; ../shared/sitl or $$PADDYPILOT_SITL).
 demo-sitl: $(STAMP)
-	$(BIN)/paddypilot demo --autopilot sitl
+	$(BIN)/paddypilot demo --mavlink sitl
 
 bench: $(STAMP)
 	$(BIN)/paddypilot bench --suite $(if $(wildcard ../shared/datasets/crdld-train),--dataset ../shared/datasets/crdld-train)
@@ -50,7 +50,7 @@ lint: $(STAMP)
 
 # On the boat's computer, as root: the companion in a venv of its own at $(PREFIX), a
 # commented config at $(CONFIG) if there is none, and the systemd unit and udev rules
-# (`paddypilot service`; SERVICE_ARGS e.g. "--camera 046d:0825 --autopilot 2dae:1016").
+# (`paddypilot service`; SERVICE_ARGS e.g. "--camera-usb 046d:0825 --autopilot-usb 2dae:1016").
 PREFIX ?= /opt/paddypilot
 CONFIG ?= /etc/paddypilot/paddypilot.toml
 SERVICE_ARGS ?=

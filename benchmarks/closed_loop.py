@@ -37,7 +37,7 @@ def run_case(autopilot: str, level: str, current: float, repeat: int, out: Path,
            "--current", f"{abs(current):g}",
            "--current-from", "right" if current >= 0 else "left", "--out", str(folder)]
     if autopilot == "sitl":
-        cmd += ["--autopilot", "sitl"]
+        cmd += ["--mavlink", "sitl"]
     if config is not None:
         cmd += ["--config", str(config)]
     cmd += ["--speed", f"{speed_m_s:g}", *(extra or [])]

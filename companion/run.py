@@ -94,6 +94,9 @@ class RunConfig:
         rudder boat cannot turn on the spot and drives loops to reach it).
     brake_s : float
         Zero-speed commands for this long before holding the position.
+    preview : str
+        HOST:PORT of a read-only live page for setting up the camera (annotated MJPEG
+        and figures), e.g. "127.0.0.1:8080"; unset = none.
     """
 
     source: str = "0"
@@ -111,6 +114,7 @@ class RunConfig:
     record: bool = False
     stop_action: Literal["zero-speed", "hold-position"] = "zero-speed"
     brake_s: float = 1.5
+    preview: str | None = None
 
     def __post_init__(self) -> None:
         if self.stop_action not in ("hold-position", "zero-speed"):

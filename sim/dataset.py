@@ -164,15 +164,17 @@ def synth_frames(n: int, level: str, seed: int, width_px: int = 640, height_px: 
 
 
 def write_dataset(outdir: str | Path, frames: Iterator[tuple[np.ndarray, Label]],
-                  jpeg_quality: int, overlay: bool = False,
+                  jpeg_quality: int, overlay: str | Path | None = None,
                   meta: dict[str, object] | None = None) -> Iterator[Path]:
-    """Write frames as JPEG + label JSON (and overlays), then ``index.json``.
+    """Write frames as JPEG + label JSON (and, into the folder ``overlay``, each with its
+    truth drawn), then ``index.json``.
 
     Yields each image path as it is written, so a caller can show progress."""
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
-    if overlay:
-        (out / "overlay").mkdir(exist_ok=True)
+    overlay_dir = Path(overlay) if overlay is not None else None
+    if overlay_dir is not None:
+        overlay_dir.mkdir(parents=True, exist_ok=True)
     names = []
     for img, label in frames:
         path = out / label.image
@@ -181,9 +183,9 @@ def write_dataset(outdir: str | Path, frames: Iterator[tuple[np.ndarray, Label]]
             raise OSError(f"JPEG encoding failed for {path}")
         path.write_bytes(buf.tobytes())
         write_label(path.with_suffix(".json"), label)
-        if overlay:
+        if overlay_dir is not None:
             decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR)
-            cv2.imwrite(str(out / "overlay" / (path.stem + ".png")), draw_truth(decoded, label))
+            cv2.imwrite(str(overlay_dir / (path.stem + ".png")), draw_truth(decoded, label))
         names.append(label.image)
         yield path
     index = {"format": "paddypilot-labels-v1", "images": names, **(meta or {})}
@@ -191,7 +193,7 @@ def write_dataset(outdir: str | Path, frames: Iterator[tuple[np.ndarray, Label]]
 
 
 def synth_dataset(outdir: str | Path, n: int, level: str, seed: int, width_px: int = 640,
-                  height_px: int = 480, overlay: bool = False,
+                  height_px: int = 480, overlay: str | Path | None = None,
                   camera: SynthCamera | None = None, mapper: Mapper = map) -> Iterator[Path]:
     """Render and write a labelled set; yields each image path as it is written."""
     camera = camera or SynthCamera()

@@ -335,13 +335,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "scikit-image's threshold_multiotsu on the same images, as ratios.")
     p.add_argument("--size", type=parse_size, default=(640, 480), help="WxH (default 640x480)")
     p.add_argument("--frames", type=int, default=30, help="frames (default 30)")
-    p.add_argument("--level", type=sim_level, metavar="LEVEL", default="moderate")
+    p.add_argument("--level", type=sim_level, metavar="LEVEL", default="moderate",
+                   help="interference of the synthetic frames timed (default moderate)")
     p.add_argument("--suite", action="store_true",
                    help="also the speed goals' ratios: detect over a grey+Otsu pass for "
                    "every level (and each --dataset), the tail, 320x240 over 640x480")
     p.add_argument("--dataset", action="append", default=[], type=Path, metavar="DIR",
                    help="a labelled folder for --suite (e.g. crdld-train); repeatable")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the timings as JSON")
     p.set_defaults(func=main)
 
 

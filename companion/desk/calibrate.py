@@ -25,7 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from paddypilot.companion.desk.common import image_paths, parse_size, progress
+from paddypilot.companion.desk.common import add_renamed, image_paths, parse_size, progress
 
 
 @dataclass(frozen=True)
@@ -113,8 +113,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         + (footage_calibration.__doc__ or "").split("\n\n", 1)[1],
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples:\n  paddypilot calibrate shots/*.jpg --board 9x6 --square-mm 25 "
-        "--out camera.toml\n  paddypilot calibrate --from-footage lane.mp4 --height 0.9 "
-        "--intrinsics camera.toml --out paddypilot.toml")
+        "--write camera.toml\n  paddypilot calibrate --from-footage lane.mp4 --height 0.9 "
+        "--intrinsics camera.toml --write paddypilot.toml")
     p.add_argument("images", nargs="*", type=Path, metavar="IMAGE_OR_DIR",
                    help="chessboard photos")
     p.add_argument("--board", type=parse_size, default=(9, 6), metavar="COLSxROWS",
@@ -137,7 +137,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--feature-height", type=float, default=0.0, metavar="M",
                    help="height of the crop's foliage above the water, m: what the rows "
                    "are seen at (default 0)")
-    p.add_argument("--out", type=Path, help="write the section here (default: print it)")
+    p.add_argument("--write", type=Path, metavar="FILE",
+                   help="write the section(s) to FILE (default: print them)")
+    add_renamed(p, out="--write")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
 
@@ -157,9 +159,9 @@ def main(args: argparse.Namespace) -> int:
     for r in c.images_rejected:
         print(f"calibrate: skipped {r}", file=sys.stderr)
     text = camera_section(c)
-    if args.out:
-        args.out.write_text(text)
-        print(f"wrote {args.out} (RMS {c.rms_px:.3f} px from {c.images_used} images); "
+    if args.write:
+        args.write.write_text(text)
+        print(f"wrote {args.write} (RMS {c.rms_px:.3f} px from {c.images_used} images); "
               "now measure and fill in height_m and pitch_deg")
     else:
         print(text, end="")
@@ -208,9 +210,9 @@ def _calibrate_from_footage(args: argparse.Namespace) -> int:
     summary = (f"pitch {m.pitch_deg:.2f} +- {m.pitch_sd_deg:.2f} deg, roll {m.roll_deg:.2f} "
                f"+- {m.roll_sd_deg:.2f} deg, row spacing {m.row_spacing_m:.3f} m, height "
                f"{m.height_m:.3f} m, from {m.frames} of {result.frames_read} frames")
-    if args.out:
-        args.out.write_text(text)
-        print(f"wrote {args.out}: {summary}")
+    if args.write:
+        args.write.write_text(text)
+        print(f"wrote {args.write}: {summary}")
     else:
         print(text, end="")
         print(f"calibrate: {summary}", file=sys.stderr)

@@ -19,6 +19,25 @@ def parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+class _Renamed(argparse.Action):
+    """An option's old name: refused, naming the new one."""
+
+    def __init__(self, option_strings, dest, new: str, **kwargs) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(option_strings, dest, nargs="?", help=argparse.SUPPRESS, **kwargs)
+        self.new = new
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:  # type: ignore[no-untyped-def]
+        parser.error(f"{option_string} is now {self.new}")
+
+
+def add_renamed(p: argparse.ArgumentParser, **renamed: str) -> None:
+    """Refuse each old option name (``old_name="--new-name"``), saying the new one: one
+    name per concept across the subcommands, and an old script fails loudly."""
+    for old, new in renamed.items():
+        p.add_argument("--" + old.replace("_", "-"), action=_Renamed, new=new,
+                       dest=f"renamed_{old}", default=None)
+
+
 def exposure(text: str) -> str | float:
     """``"auto"`` or a manual exposure (a number, the driver's units)."""
     if text == "auto":

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from paddypilot.companion.desk.common import add_coverage_options, sim_level
+from paddypilot.companion.desk.common import add_coverage_options, add_renamed, sim_level
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -21,10 +21,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "detection rate, latency, command rate); writes the telemetry log and a plot.\n\n"
         + (demo.__doc__ or "").split("\n\n", 1)[1],
         epilog="examples:\n  paddypilot demo\n  paddypilot demo --level strong --distance 20 "
-        "--json\n  paddypilot demo --autopilot sitl --current 0.15   # starts ArduPilot SITL\n"
-        "  paddypilot demo --autopilot tcp:127.0.0.1:5760 --operator tcp:127.0.0.1:5762\n"
+        "--json\n  paddypilot demo --mavlink sitl --current 0.15   # starts ArduPilot SITL\n"
+        "  paddypilot demo --mavlink tcp:127.0.0.1:5760 --gcs tcp:127.0.0.1:5762\n"
         "                                    # an autopilot started by hand")
-    p.add_argument("--level", type=sim_level, metavar="LEVEL", default="moderate")
+    p.add_argument("--level", type=sim_level, metavar="LEVEL", default="moderate",
+                   help="interference of the synthetic paddy: weak, moderate or strong "
+                   "(default moderate)")
     p.add_argument("--distance", type=float, default=40.0, help="metres of rows (default 40)")
     p.add_argument("--speed", type=float, default=0.8, help="cruise speed, m/s (default 0.8)")
     p.add_argument("--row-spacing", type=float, default=None, metavar="M",
@@ -39,7 +41,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="cap simulated time at this many times real time (default: as fast "
                    "as the machine goes; results do not depend on it)")
     p.add_argument("--camera-fps", type=float, default=10.0, help="synthetic camera rate")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int, default=1,
+                   help="seed of the field, the camera's noise and the waves (default 1)")
     p.add_argument("--current", type=float, default=0.0, metavar="M_S",
                    help="a water current, m/s (default 0); across the rows unless "
                    "--current-from says otherwise")
@@ -62,22 +65,23 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_autopilot_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--autopilot", metavar="CONNECTION",
+    p.add_argument("--mavlink", metavar="CONNECTION",
                    help="run against an external autopilot instead, in real time: a "
                    "pymavlink connection string, or 'sitl' to start ArduPilot Rover SITL "
                    "(../shared/sitl or $PADDYPILOT_SITL) in a private network namespace")
     p.add_argument("--sitl-param", action="append", default=[], metavar="SIM_NAME=VALUE",
-                   help="with --autopilot sitl: a simulator parameter of the world (SIM_*, "
+                   help="with --mavlink sitl: a simulator parameter of the world (SIM_*, "
                    "e.g. SIM_GPS1_NOISE=0.5, SIM_WIND_DIR=90); repeat for more")
     p.add_argument("--sitl-serial", type=int, metavar="BAUD",
-                   help="with --autopilot sitl: the companion's link is a serial line at "
+                   help="with --mavlink sitl: the companion's link is a serial line at "
                    "BAUD (a pseudo-terminal pair paced at that rate, on SITL's SERIAL0) "
                    "instead of TCP, as a UART or USB adapter on the boat")
-    p.add_argument("--operator", metavar="CONNECTION",
-                   help="with --autopilot CONNECTION: a second link of the autopilot (e.g. "
+    p.add_argument("--gcs", metavar="CONNECTION",
+                   help="with --mavlink CONNECTION: a second link of the autopilot (e.g. "
                    "SITL's SERIAL1, tcp:127.0.0.1:5762) on which a simulated operator arms "
                    "and engages GUIDED; without it, engage GUIDED from your ground station "
                    "(the companion never does)")
+    add_renamed(p, autopilot="--mavlink", operator="--gcs")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -113,11 +117,10 @@ def main(args: argparse.Namespace) -> int:
     settings = {"detector": cfg.detector if cfg else None,
                 "guidance": cfg.guidance if cfg else None, "coverage": coverage}
     try:
-        if args.autopilot == "sitl":
+        if args.mavlink == "sitl":
             summary = _demo_on_sitl(sc, args, settings)
-        elif args.autopilot:
-            summary = run_external(sc, args.autopilot, args.out, operator=args.operator,
-                                   **settings)
+        elif args.mavlink:
+            summary = run_external(sc, args.mavlink, args.out, operator=args.gcs, **settings)
         else:
             summary = run_builtin(sc, args.out, **settings)
     except (TimeoutError, RuntimeError) as e:

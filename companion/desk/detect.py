@@ -30,7 +30,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         '"guidance": {"x_top", "x_bottom"} or null}; x_top is x at y = 0, x_bottom at '
         "y = H - 1. Unreadable files are reported and skipped; the exit code is 1 if any.",
         epilog="example: paddypilot detect field/*.jpg --json --overlay out/overlay")
-    p.add_argument("inputs", nargs="+", type=Path, metavar="IMAGE_OR_DIR")
+    p.add_argument("inputs", nargs="+", type=Path, metavar="IMAGE_OR_DIR",
+                   help="images, or folders of them")
     add_detector_options(p)
     p.add_argument("--json", action="store_true", help="JSON Lines on stdout")
     p.add_argument("--overlay", type=Path, metavar="OUTDIR",

@@ -364,7 +364,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "over time with the guidance state, trajectory over the rows, latency histogram, "
         "confidence), summary.json and a self-contained index.html.",
         epilog="example: paddypilot report runs/run-20261212-101500.jsonl --out report/")
-    p.add_argument("log", type=Path, metavar="RUN.jsonl")
+    p.add_argument("log", type=Path, metavar="RUN.jsonl",
+                   help="a run's telemetry log (run, demo or replay wrote it)")
     p.add_argument("--out", type=Path, help="folder (default: RUN.report/ beside the log)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=main)

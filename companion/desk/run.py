@@ -62,12 +62,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log-dir", help="folder of the telemetry logs (default runs/)")
     p.add_argument("--tlog", action="store_true", default=None, help="also write a .tlog")
     p.add_argument("--record", action="store_true", default=None,
-                   help="keep raw and annotated video beside the log")
+                   help="keep raw and annotated video beside the log ([run] record)")
+    p.add_argument("--telemetry-rate", type=float, dest="telemetry_rate_hz", metavar="HZ",
+                   help="NAMED_VALUE_FLOAT rate to the ground station ([run] "
+                   "telemetry_rate_hz)")
+    p.add_argument("--log-max-mb", type=float, metavar="MB",
+                   help="size at which the log rotates ([run] log_max_mb)")
+    p.add_argument("--stop-action", choices=("zero-speed", "hold-position"),
+                   help="after braking on lost rows: zero speed, heading held, or a "
+                   "position target (skid-steered boats only) ([run] stop_action)")
+    p.add_argument("--brake", type=float, dest="brake_s", metavar="S",
+                   help="zero-speed commands for this long before holding ([run] brake_s)")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--preview", metavar="HOST:PORT",
                    help="serve a read-only live page (annotated MJPEG stream and figures) "
                    "for setting up the camera, e.g. 127.0.0.1:8080; 0.0.0.0:8080 to reach "
-                   "it from another device")
+                   "it from another device ([run] preview)")
     add_coverage_options(p)
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.set_defaults(func=main)
@@ -108,14 +118,14 @@ def main(args: argparse.Namespace) -> int:
         source = _open_source(run, link)
         camera = source.camera or _configured_camera(cfg)
         _warn_if_the_stop_outruns_the_view(camera, cfg.guidance)
-        preview = _preview(args.preview) if args.preview else None
+        preview = _preview(run.preview) if run.preview else None
     except BaseException:
         for part in (source, link):
             if part is not None:
                 part.close()
         raise
     recorder = None
-    if args.record or run.record:
+    if run.record:
         from paddypilot.companion.record import VideoRecorder
 
         recorder = VideoRecorder(log_path, fps=run.source_fps or run.capture.fps or 10.0)
@@ -140,8 +150,9 @@ def _settings(args: argparse.Namespace):  # type: ignore[no-untyped-def]
 
     cfg = load_config(args.config) if args.config else Config(DetectorConfig(), None,
                                                               GuidanceConfig(), RunConfig())
-    keys = ("source", "output", "command_rate_hz", "dry_run", "source_fps",
-            "loop_source", "log_dir", "tlog")
+    keys = ("source", "output", "command_rate_hz", "dry_run", "source_fps", "loop_source",
+            "log_dir", "tlog", "record", "preview", "telemetry_rate_hz", "log_max_mb",
+            "stop_action", "brake_s")
     overrides = {k: getattr(args, k) for k in keys if getattr(args, k) is not None}
     try:
         if args.mavlink is not None:

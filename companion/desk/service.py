@@ -133,7 +133,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description=__doc__.split("\n\n", 1)[1] if __doc__ else "",
         epilog="examples:\n"
         "  sudo .venv/bin/paddypilot service --config /etc/paddypilot/paddypilot.toml \\\n"
-        "       --camera 046d:0825 --autopilot 2dae:1016 --enable\n"
+        "       --camera-usb 046d:0825 --autopilot-usb 2dae:1016 --enable\n"
         "  paddypilot service --config paddypilot.toml --uart ttyAMA0 --root /tmp/look\n"
         "then set in the config: [run] source = \"/dev/rowcam\", [run.link] connection = "
         "\"/dev/autopilot,921600\"")
@@ -142,9 +142,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--user", default="paddypilot",
                    help="the system user it runs as (default paddypilot; create it with "
                    "`useradd --system paddypilot`)")
-    p.add_argument("--camera", type=UsbId.parse, metavar="VENDOR:PRODUCT[:SERIAL]",
+    p.add_argument("--camera-usb", type=UsbId.parse, metavar="VENDOR:PRODUCT[:SERIAL]",
                    help="the camera's USB id -> /dev/rowcam")
-    p.add_argument("--autopilot", type=UsbId.parse, metavar="VENDOR:PRODUCT[:SERIAL]",
+    p.add_argument("--autopilot-usb", type=UsbId.parse, metavar="VENDOR:PRODUCT[:SERIAL]",
                    help="the autopilot's USB id -> /dev/autopilot")
     p.add_argument("--uart", metavar="KERNEL_NAME",
                    help="or the autopilot on a UART, e.g. ttyAMA0 (a Pi's GPIO 14/15) -> "
@@ -159,8 +159,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def main(args: argparse.Namespace) -> int:
     from paddypilot.companion.config import load_config
 
-    if args.autopilot is not None and args.uart is not None:
-        raise SystemExit("service: --autopilot (USB) or --uart, not both")
+    if args.autopilot_usb is not None and args.uart is not None:
+        raise SystemExit("service: --autopilot-usb or --uart, not both")
     cfg = load_config(args.config)  # a config the service cannot start with is refused now
     _warn_about_names(cfg, args)
     try:
@@ -168,11 +168,11 @@ def main(args: argparse.Namespace) -> int:
     except KeyError:
         print(f"service: warning: no user {args.user!r}: create it with `sudo useradd "
               f"--system --home /var/lib/paddypilot {args.user}`", file=sys.stderr)
-    waits = [n for n, given in ((CAMERA_LINK, args.camera),
-                                (AUTOPILOT_LINK, args.autopilot or args.uart)) if given]
+    waits = [n for n, given in ((CAMERA_LINK, args.camera_usb),
+                                (AUTOPILOT_LINK, args.autopilot_usb or args.uart)) if given]
     written = []
     for rel, text in ((UNIT_PATH, unit(exec_start(args.config), args.user, waits)),
-                      (RULES_PATH, udev_rules(args.camera, args.autopilot, args.uart))):
+                      (RULES_PATH, udev_rules(args.camera_usb, args.autopilot_usb, args.uart))):
         path = args.root / rel
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(text)
@@ -191,11 +191,11 @@ def main(args: argparse.Namespace) -> int:
 
 def _warn_about_names(cfg, args: argparse.Namespace) -> None:  # type: ignore[no-untyped-def]
     """The config should use the names the rules make."""
-    if args.camera is not None and cfg.run.source != f"/dev/{CAMERA_LINK}":
+    if args.camera_usb is not None and cfg.run.source != f"/dev/{CAMERA_LINK}":
         print(f"service: warning: [run] source is {cfg.run.source!r}; the rules name the "
               f"camera /dev/{CAMERA_LINK}", file=sys.stderr)
     connection = cfg.run.link.connection
-    if (args.autopilot is not None or args.uart is not None) and \
+    if (args.autopilot_usb is not None or args.uart is not None) and \
             not connection.startswith(f"/dev/{AUTOPILOT_LINK}"):
         print(f"service: warning: [run.link] connection is {connection!r}; the rules name "
               f"the autopilot /dev/{AUTOPILOT_LINK} (e.g. \"/dev/{AUTOPILOT_LINK},921600\")",

@@ -21,9 +21,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "(wind, waves, current) of paddypilot.sim.world")
     p.add_argument("--mavlink", default="udpin:127.0.0.1:14551",
                    help="where to listen (default udpin:127.0.0.1:14551)")
-    p.add_argument("--speedup", type=float, default=1.0)
-    p.add_argument("--start-offset", type=float, default=0.10)
-    p.add_argument("--start-heading", type=float, default=8.0)
+    p.add_argument("--speedup", type=float, default=1.0,
+                   help="simulated seconds per wall second (default 1: real time)")
+    p.add_argument("--start-offset", type=float, default=0.10, metavar="M",
+                   help="start this far right of the lane centre, m (default 0.10)")
+    p.add_argument("--start-heading", type=float, default=8.0, metavar="DEG",
+                   help="start turned this far right of the rows, deg (default 8)")
     p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     p.add_argument("--engage", action="store_true",
                    help="a simulated operator arms the boat and engages GUIDED, from a ground "

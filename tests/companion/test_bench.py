@@ -29,7 +29,7 @@ def test_a_sets_ratios_are_its_medians_over_the_same_runs_baseline():
 
 @pytest.mark.slow
 def test_bench_suite_json_covers_every_level_and_the_given_dataset(tmp_path, capsys):
-    assert main(["synth", str(tmp_path), "--n", "2", "--level", "weak", "--size", "160x120",
+    assert main(["synth", str(tmp_path), "--frames", "2", "--level", "weak", "--size", "160x120",
                  "--quiet", "--workers", "1"]) == 0
     capsys.readouterr()
     assert main(["bench", "--frames", "2", "--size", "160x120", "--suite", "--dataset",

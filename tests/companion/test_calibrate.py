@@ -35,7 +35,7 @@ def test_calibration_recovers_the_focal_length(tmp_path, capsys):
     (tmp_path / "junk.png").write_bytes(b"not a png")
     out = tmp_path / "cam.toml"
     assert main(["calibrate", str(tmp_path), "--board", "9x6", "--square-mm", "25",
-                 "--out", str(out)]) == 0
+                 "--write", str(out)]) == 0
     cam = tomllib.loads(out.read_text())["camera"]
     assert abs(cam["fx_px"] - 600) < 6 and abs(cam["cy_px"] - 240) < 6
     assert "height_m" not in cam  # mounting must be measured, never defaulted

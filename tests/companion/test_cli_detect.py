@@ -1,5 +1,6 @@
 """The detect / evaluate / synth commands, through the real CLI entry point."""
 
+import argparse
 import json
 
 import cv2
@@ -80,7 +81,7 @@ def test_config_file_sets_detector(small_set, tmp_path, capsys):
 def test_synth_cli_deterministic(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     for d in (a, b):
-        assert main(["synth", str(d), "--n", "2", "--level", "strong", "--seed", "3",
+        assert main(["synth", str(d), "--frames", "2", "--level", "strong", "--seed", "3",
                      "--size", "160x120", "--quiet"]) == 0
     ia = cv2.imread(str(a / "0001.jpg"))
     ib = cv2.imread(str(b / "0001.jpg"))
@@ -164,3 +165,48 @@ def test_run_warns_when_the_boat_cannot_stop_within_what_it_sees(cruise, warned,
     assert ("needs 2.6 m to stop and the camera sees 2.0 m ahead" in err) is warned, err
     if warned:
         assert "Lower [guidance] cruise_speed_m_s to 1.7" in err, err
+
+
+@pytest.mark.parametrize(("argv", "said"), [
+    (["demo", "--autopilot", "sitl"], "--autopilot is now --mavlink"),
+    (["demo", "--operator", "tcp:127.0.0.1:5762"], "--operator is now --gcs"),
+    (["synth", "out", "--n", "5"], "--n is now --frames"),
+    (["calibrate", "shots", "--out", "camera.toml"], "--out is now --write")])
+def test_an_old_option_name_is_refused_naming_the_new_one(argv, said, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2 and said in capsys.readouterr().err
+
+
+def test_every_option_of_every_subcommand_has_help():
+    from paddypilot.companion.desk.cli import SUBCOMMANDS, build_parser
+
+    for name in SUBCOMMANDS:
+        parser = build_parser(name)
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        for action in sub.choices[name]._actions:
+            if action.help == argparse.SUPPRESS or isinstance(action, argparse._HelpAction):
+                continue
+            option = "/".join(action.option_strings) or action.dest
+            assert action.help, f"paddypilot {name} {option}"
+
+
+def test_every_key_of_run_has_a_flag_and_they_meet_in_one_config():
+    """[run]'s keys and run's options are one set of names: a flag given overrides the
+    key, and a key given in the file holds without its flag."""
+    import dataclasses
+
+    from paddypilot.companion.desk import run as run_command
+    from paddypilot.companion.desk.cli import build_parser
+    from paddypilot.companion.run import RunConfig
+
+    keys = {f.name for f in dataclasses.fields(RunConfig)} - {"link", "capture"}
+    argv = ["run", "--telemetry-rate", "5", "--stop-action", "hold-position", "--brake", "2",
+            "--log-max-mb", "8", "--preview", "127.0.0.1:8089", "--record"]
+    args = build_parser("run").parse_args(argv)
+    dests = {a.dest for a in build_parser("run")._subparsers._group_actions[0]
+             .choices["run"]._actions}
+    assert keys <= dests, keys - dests
+    _, run, _ = run_command._settings(args)
+    assert (run.telemetry_rate_hz, run.stop_action, run.brake_s, run.log_max_mb, run.preview,
+            run.record) == (5.0, "hold-position", 2.0, 8.0, "127.0.0.1:8089", True)

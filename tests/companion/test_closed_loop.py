@@ -79,7 +79,7 @@ def test_results_do_not_depend_on_the_speedup(tmp_path):
 @pytest.mark.slow
 def test_demo_against_an_external_autopilot_process(tmp_path):
     """``paddypilot sim`` in its own process (its simulated operator engages GUIDED from a
-    ground-station link of its own), driven by ``demo --autopilot`` in real time."""
+    ground-station link of its own), driven by ``demo --mavlink`` in real time."""
     root = Path(__file__).resolve().parents[2]
     port = free_udp_port()
     field = tmp_path / "field.toml"

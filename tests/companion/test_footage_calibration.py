@@ -57,7 +57,7 @@ def test_the_camera_it_writes_is_what_replay_tracks_with(tmp_path):
     path = footage(tmp_path, 15.0, 0.9, n=45, fps=15.0)
     cfg = tmp_path / "paddypilot.toml"
     r = run_cli("calibrate", "--from-footage", path, "--row-spacing", 0.3, "--hfov", HFOV,
-                "--out", cfg, "--quiet")
+                "--write", cfg, "--quiet")
     assert r.returncode == 0, r.stderr
     assert "pitch" in r.stdout and "[camera]" in cfg.read_text()
     r = run_cli("replay", path, "--config", cfg, "--quiet")

@@ -38,7 +38,7 @@ def test_one_worker_runs_in_this_process_and_bad_counts_are_refused():
 @pytest.fixture(scope="module")
 def labelled(tmp_path_factory):
     root = tmp_path_factory.mktemp("set")
-    assert main(["synth", str(root), "--n", "6", "--level", "strong", "--seed", "11",
+    assert main(["synth", str(root), "--frames", "6", "--level", "strong", "--seed", "11",
                  "--size", "320x240", "--quiet", "--workers", "1"]) == 0
     return root
 
@@ -62,7 +62,7 @@ def test_evaluate_on_two_workers_gives_the_numbers_of_one(labelled):
 
 @pytest.mark.slow
 def test_synth_on_two_workers_writes_the_same_files(labelled, tmp_path):
-    assert main(["synth", str(tmp_path), "--n", "6", "--level", "strong", "--seed", "11",
+    assert main(["synth", str(tmp_path), "--frames", "6", "--level", "strong", "--seed", "11",
                  "--size", "320x240", "--quiet", "--workers", "2"]) == 0
     for name in ("index.json", *(f"{i:04d}.{ext}" for i in range(6) for ext in ("jpg", "json"))):
         assert (tmp_path / name).read_bytes() == (labelled / name).read_bytes(), name

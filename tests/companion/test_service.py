@@ -61,7 +61,7 @@ def test_the_rules_parse_and_name_both_devices():
 
 def test_the_unit_is_one_systemd_accepts(tmp_path):
     root = write_service(tmp_path, "[camera]\nheight_m = 1.5\npitch_deg = 60.0\n"
-                         "hfov_deg = 60.0\n", "--camera", "046d:0825", "--uart", "ttyAMA0")
+                         "hfov_deg = 60.0\n", "--camera-usb", "046d:0825", "--uart", "ttyAMA0")
     text = (root / "etc/systemd/system/paddypilot.service").read_text()
     assert "SupplementaryGroups=video dialout" in text
     assert "Wants=dev-rowcam.device dev-autopilot.device" in text

@@ -1,6 +1,6 @@
 """The whole loop against the real ArduPilot Rover firmware (SITL), when it is here.
 
-Runs ``paddypilot demo --autopilot sitl`` as a user would: it starts SITL in a private
+Runs ``paddypilot demo --mavlink sitl`` as a user would: it starts SITL in a private
 network namespace, waits for the EKF, a simulated operator arms and engages GUIDED from
 a ground-station link, and the companion follows a short lane to its end, turns in the
 headland into the next lane, follows it and stops at its end."""
@@ -31,7 +31,7 @@ def _sitl_or_skip() -> None:
 
 def test_two_short_lanes_on_the_real_firmware(tmp_path):
     _sitl_or_skip()
-    r = subprocess.run([sys.executable, "-m", "paddypilot", "demo", "--autopilot", "sitl",
+    r = subprocess.run([sys.executable, "-m", "paddypilot", "demo", "--mavlink", "sitl",
                         "--distance", "10", "--lanes", "2", "--level", "moderate", "--json",
                         "--out", str(tmp_path)], capture_output=True, text=True, timeout=420)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -125,7 +125,7 @@ def test_a_serial_link_to_the_real_firmware(tmp_path):
     """The companion on a serial line at a TELEM port's default 57600 baud (a pty pair
     paced at that rate on SITL's SERIAL0): the single-lane targets hold."""
     _sitl_or_skip()
-    r = subprocess.run([sys.executable, "-m", "paddypilot", "demo", "--autopilot", "sitl",
+    r = subprocess.run([sys.executable, "-m", "paddypilot", "demo", "--mavlink", "sitl",
                         "--sitl-serial", "57600", "--distance", "10", "--level", "moderate",
                         "--json", "--out", str(tmp_path)], capture_output=True, text=True,
                        timeout=420)

@@ -71,7 +71,7 @@ def test_deterministic_per_seed():
 
 def test_dataset_written_and_read_back(tmp_path):
     paths = list(synth_dataset(tmp_path, 3, "moderate", seed=2, width_px=320, height_px=240,
-                               overlay=True))
+                               overlay=tmp_path / "overlay"))
     assert len(paths) == 3 and all(p.exists() for p in paths)
     assert (tmp_path / "index.json").exists()
     assert len(list((tmp_path / "overlay").glob("*.png"))) == 3
