@@ -70,10 +70,11 @@ def test_two_short_lanes_on_the_real_firmware(tmp_path):
 #: until its EKF has settled (about 30 s after start), printing the last report.
 DOCTOR_ON_SITL = """
 import json, subprocess, sys, time
-from paddypilot.sim.sitl import SitlProcess, reexec_in_private_network
+from paddypilot.sim.sitl import SitlConfig, SitlProcess, reexec_in_private_network
 reexec_in_private_network()  # already in one: brings its loopback up
 source, config = sys.argv[1], sys.argv[2]
-with SitlProcess() as sitl:
+# FS_GCS_ENABLE 1, as docs/field-setup.md tells the operator to set (SITL's default is 0).
+with SitlProcess(SitlConfig(params={"FS_GCS_ENABLE": 1})) as sitl:
     end = time.monotonic() + 120
     while True:
         r = subprocess.run([sys.executable, "-m", "paddypilot", "doctor", "--json", "--source",
@@ -119,6 +120,8 @@ def test_doctor_on_the_real_firmware(tmp_path):
         assert checks[name]["status"] == "pass", checks[name]
     assert checks["link: mode"]["found"] == "MANUAL, disarmed", checks["link: mode"]
     assert out["code"] == 0 and out["report"]["ok"], checks
+    # A boat set up as the field setup says: nothing to warn of.
+    assert all(c["status"] == "pass" for c in checks.values()), checks
 
 
 def test_a_serial_link_to_the_real_firmware(tmp_path):
