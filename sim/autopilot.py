@@ -72,14 +72,9 @@ DEFAULT_STREAMS_HZ = {"HEARTBEAT": 1.0, "ATTITUDE": 4.0, "LOCAL_POSITION_NED": 4
                       "GLOBAL_POSITION_INT": 2.0, "VFR_HUD": 2.0, "SYS_STATUS": 1.0,
                       "GPS_GLOBAL_ORIGIN": 0.2, "EKF_STATUS_REPORT": 1.0,
                       "GPS_RAW_INT": 1.0}
-MSG_IDS = {"ATTITUDE": mav.MAVLINK_MSG_ID_ATTITUDE,
-           "LOCAL_POSITION_NED": mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-           "GLOBAL_POSITION_INT": mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-           "VFR_HUD": mav.MAVLINK_MSG_ID_VFR_HUD, "SYS_STATUS": mav.MAVLINK_MSG_ID_SYS_STATUS,
-           "HEARTBEAT": mav.MAVLINK_MSG_ID_HEARTBEAT, "SIMSTATE": mav.MAVLINK_MSG_ID_SIMSTATE,
-           "GPS_GLOBAL_ORIGIN": mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
-           "EKF_STATUS_REPORT": mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
-           "GPS_RAW_INT": mav.MAVLINK_MSG_ID_GPS_RAW_INT}
+#: The messages it streams (on request, SIMSTATE too), by name and id.
+MSG_IDS = {name: getattr(mav, f"MAVLINK_MSG_ID_{name}")
+           for name in (*DEFAULT_STREAMS_HZ, "SIMSTATE")}
 #: EKF_STATUS_REPORT flags as SITL's motorboat reports them while its EKF settles
 #: (attitude, velocities, vertical position, constant-position mode: no GPS used yet)
 #: and once it is ready (horizontal positions, relative and absolute, and their

@@ -63,6 +63,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tlog", action="store_true", default=None, help="also write a .tlog")
     p.add_argument("--record", action="store_true", default=None,
                    help="keep raw and annotated video beside the log ([run] record)")
+    _add_run_key_options(p)
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--preview", metavar="HOST:PORT",
+                   help="serve a read-only live page (annotated MJPEG stream and figures) "
+                   "for setting up the camera, e.g. 127.0.0.1:8080; 0.0.0.0:8080 to reach "
+                   "it from another device ([run] preview)")
+    add_coverage_options(p)
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.set_defaults(func=main)
+
+
+def _add_run_key_options(p: argparse.ArgumentParser) -> None:
+    """The [run] keys a field engineer sets once, as options too."""
     p.add_argument("--telemetry-rate", type=float, dest="telemetry_rate_hz", metavar="HZ",
                    help="NAMED_VALUE_FLOAT rate to the ground station ([run] "
                    "telemetry_rate_hz)")
@@ -73,14 +86,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "position target (skid-steered boats only) ([run] stop_action)")
     p.add_argument("--brake", type=float, dest="brake_s", metavar="S",
                    help="zero-speed commands for this long before holding ([run] brake_s)")
-    p.add_argument("--duration", type=float, help="stop after this many seconds")
-    p.add_argument("--preview", metavar="HOST:PORT",
-                   help="serve a read-only live page (annotated MJPEG stream and figures) "
-                   "for setting up the camera, e.g. 127.0.0.1:8080; 0.0.0.0:8080 to reach "
-                   "it from another device ([run] preview)")
-    add_coverage_options(p)
-    p.add_argument("--quiet", action="store_true", help="no live status line")
-    p.set_defaults(func=main)
 
 
 def _warn_if_the_stop_outruns_the_view(camera, guidance) -> None:  # type: ignore[no-untyped-def]
