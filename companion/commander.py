@@ -19,6 +19,9 @@
   (at most ``BRAKE_MAX_M_S``), and plain zero once it is within ``STILL_M_S`` of rest.
 * The latency from a frame's capture to its command leaving the socket is measured in
   wall time, so that it is real even on the simulated clock.
+* The output is the configured one, or (``auto``) the autopilot's own
+  (``companion.setpoints.output_for``). Where the gate lets only zero motion out (PX4,
+  armed, not yet in OFFBOARD), a zero-velocity setpoint takes the command's slot.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from typing import Any
 
 from paddypilot.companion.clock import Clock
 from paddypilot.companion.link import MavLink
+from paddypilot.companion.setpoints import output_for
 from paddypilot.companion.vehicle import POSE_FRESH_S
 from paddypilot.guidance import GuidanceOutput
 
@@ -52,6 +56,7 @@ LATENCY_SAMPLES = 10000
 class CommandCounts:
     commands: int = 0
     stops: int = 0
+    zero_motion: int = 0  # PX4: the stream that lets the operator engage OFFBOARD
     latency_ms: list[float] = field(default_factory=list)
 
 
@@ -62,7 +67,7 @@ class Commander:
                  stop_action: str = "zero-speed", brake_s: float = 1.5) -> None:
         self.link = link
         self.clock = clock
-        self.output = output
+        self.configured_output = output
         self.period_s = 1.0 / command_rate_hz
         self.stop_action = stop_action
         self.brake_s = brake_s
@@ -71,14 +76,24 @@ class Commander:
         self._stop_since: float | None = None
         self._hold_point: tuple[float, float] | None = None
 
+    @property
+    def output(self) -> str:
+        """What goes out: the configured output, or the autopilot's own for ``auto``
+        (the first heartbeat tells it; the gate lets nothing out before)."""
+        chosen = output_for(self.configured_output, self.link.vehicle.autopilot)
+        return chosen or (self.configured_output if self.configured_output != "auto"
+                          else "attitude")
+
     def due(self, fresh: bool) -> bool:
         """A command is due: for a fresh frame, or to fill a gap between frames."""
         waited = self.clock.now() - self._slot_t
         return waited >= (FRESH_SLACK if fresh else KEEPALIVE_PERIODS) * self.period_s
 
     def send(self, out: GuidanceOutput, allowed: bool,
-             latency_base: tuple[float, float] | None = None) -> dict[str, Any] | None:
-        """Send ``out``'s command if ``allowed``; returns what went out (for the log).
+             latency_base: tuple[float, float] | None = None,
+             zero_motion: bool = False) -> dict[str, Any] | None:
+        """Send ``out``'s command if ``allowed`` (else, if ``zero_motion``, a setpoint of
+        velocity 0); returns what went out (for the log).
 
         ``latency_base``: (wall time the frame was read, its age then)."""
         # This command takes the next slot, a period after the last one, but never more
@@ -86,6 +101,9 @@ class Commander:
         self._slot_t = max(self._slot_t + self.period_s,
                            self.clock.now() - CATCH_UP_PERIODS * self.period_s)
         if not allowed:
+            if zero_motion and self.link.send_zero_motion():
+                self.counts.zero_motion += 1
+                return {"kind": "zero-motion", "output": self.output}
             return None
         cmd = out.command
         if out.steers:

@@ -32,6 +32,7 @@ from typing import Literal
 import numpy as np
 
 from paddypilot.companion.link import STREAMS_HZ, LinkConfig, MavLink
+from paddypilot.companion.setpoints import OUTPUTS_BY_AUTOPILOT, autopilot_name, output_for
 from paddypilot.companion.sources import FrameSource, LiveCaptureSource, open_source
 from paddypilot.mavlink import STEERED_VEHICLE_TYPES, mav, vehicle_type_name
 from paddypilot.vision import CropRowDetector, DetectorConfig
@@ -385,12 +386,13 @@ def check_config(camera_model: object | None, camera: CameraFindings, link: Link
 
 
 def _output_check(output: str, autopilot: int) -> Check:
-    px4 = autopilot == mav.MAV_AUTOPILOT_PX4
-    fits = (output == "px4") == px4 or (px4 and output == "velocity")
-    return Check("config", "output", "pass" if fits else "fail",
-                 f"[run] output {output!r} to {'PX4' if px4 else 'ArduPilot'}",
-                 "" if fits else "PX4 rovers take output = \"px4\"" if px4
-                 else "ArduPilot takes attitude, turn-rate or velocity")
+    chosen = output_for(output, autopilot)
+    name = autopilot_name(autopilot)
+    usable = ", ".join(OUTPUTS_BY_AUTOPILOT.get(autopilot, ()))
+    return Check("config", "output", "pass" if chosen else "fail",
+                 f"[run] output {output!r} to {name}"
+                 + (f": sends {chosen}" if chosen and chosen != output else ""),
+                 "" if chosen else f"{name} takes {usable} (or leave output = \"auto\")")
 
 
 def _speed_check(params: dict[str, float], cruise_speed_m_s: float) -> Check:

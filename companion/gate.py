@@ -2,9 +2,17 @@
 
 Guidance messages go out only while the autopilot heartbeats (and streams), reports
 itself armed, and is in a guidance mode (ArduPilot GUIDED, PX4 OFFBOARD), is a rover or
-a boat (a copter's GUIDED is not ours to fly), and never in a dry run. Otherwise the
-companion is *advisory*: it detects, logs and telemeters, and sends no setpoint at all.
-It never changes the mode and never arms: the operator does.
+a boat (a copter's GUIDED is not ours to fly), takes the configured output (attitude
+targets move no PX4 rover), and never in a dry run. Otherwise the companion is
+*advisory*: it detects, logs and telemeters, and sends no guidance at all. It never
+changes the mode and never arms: the operator does.
+
+One exception, PX4's: PX4 accepts OFFBOARD only once setpoints have streamed for a
+second, so while a PX4 vehicle is armed and not in OFFBOARD (the rest of the rule
+holding) the companion streams *zero-motion* setpoints, velocity 0, and nothing else
+(:meth:`CommandGate.primes_offboard`): an operator can then engage OFFBOARD, and the
+vehicle starts from rest. Motion setpoints wait for OFFBOARD; leaving it stops them at
+once.
 """
 
 from __future__ import annotations
@@ -12,6 +20,8 @@ from __future__ import annotations
 import enum
 
 from paddypilot.companion.link import MavLink
+from paddypilot.companion.setpoints import autopilot_name, output_for
+from paddypilot.mavlink import mav
 
 
 class LinkState(enum.Enum):
@@ -30,19 +40,36 @@ class CommandGate:
         What the autopilot last said (heartbeat, mode, armed).
     dry_run : bool
         Never command.
+    output : str
+        The configured output (``"auto"``: the autopilot's own, see
+        ``companion.setpoints.output_for``).
     """
 
-    def __init__(self, link: MavLink, dry_run: bool = False) -> None:
+    def __init__(self, link: MavLink, dry_run: bool = False, output: str = "auto") -> None:
         self.link = link
         self.dry_run = dry_run
+        self.output = output
         self.state = LinkState.WAITING
         self._reason: str | None = None  # why advisory, as last announced
 
     def permitted(self) -> bool:
         """The autopilot lets the companion command: the rule of the COMMANDING state."""
+        return self._may_speak() and self.link.vehicle.in_guidance_mode
+
+    def _may_speak(self) -> bool:
+        """Everything of the rule but the mode: not a dry run, the autopilot heard and
+        armed, a vehicle paddypilot steers, by an output it takes."""
         v = self.link.vehicle
         return (not self.dry_run and self.link.heartbeat_fresh() and v.armed
-                and v.in_guidance_mode and self.link.wrong_vehicle() is None)
+                and self.link.wrong_vehicle() is None
+                and output_for(self.output, v.autopilot) is not None)
+
+    def primes_offboard(self) -> bool:
+        """A zero-motion setpoint may go out now: a PX4 vehicle armed and not (yet) in
+        OFFBOARD, which it accepts only after setpoints have streamed."""
+        v = self.link.vehicle
+        return v.autopilot == mav.MAV_AUTOPILOT_PX4 and not v.in_guidance_mode and \
+            self._may_speak() and self.link.heard_within(self.link.config.quiet_s)
 
     def allowed(self) -> bool:
         """A setpoint may go out now: commanding is permitted, the autopilot's stream has
@@ -67,6 +94,8 @@ class CommandGate:
         wrong = self.link.wrong_vehicle()
         if wrong is not None:
             return f"wrong vehicle {wrong}"  # fits STATUSTEXT's 50 characters
+        if v.autopilot is not None and output_for(self.output, v.autopilot) is None:
+            return f"{autopilot_name(v.autopilot)} takes no {self.output} output"
         if not v.armed:
             return "disarmed"
         return f"mode {v.mode}"

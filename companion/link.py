@@ -27,6 +27,7 @@ from paddypilot.companion.vehicle import (
 )
 from paddypilot.mavlink import (
     MASK_POSITION,
+    MASK_VEL,
     NOT_AUTOPILOT_TYPES,
     STEERED_VEHICLE_TYPES,
     mav,
@@ -35,6 +36,9 @@ from paddypilot.mavlink import (
 )
 
 COMPANION_COMPONENT_ID = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+#: Outputs that carry an absolute heading, the current yaw plus the change: they wait
+#: for ATTITUDE.
+HEADING_OUTPUTS = ("attitude", "velocity", "px4")
 #: The autopilot's boot clock stepping back by more than this (ms) is a reboot.
 REBOOT_BACKSTEP_MS = 1000
 
@@ -44,7 +48,8 @@ REBOOT_BACKSTEP_MS = 1000
 #: honours 5 Hz: a mode change is seen within 0.2 s).
 STREAMS_HZ = {
     mav.MAVLINK_MSG_ID_HEARTBEAT: 5.0,
-    mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 5.0,
+    mav.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 5.0,  # ArduPilot's estimator status
+    mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 5.0,  # PX4's (the same flags' meaning)
     mav.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
     mav.MAVLINK_MSG_ID_ATTITUDE: 20.0,
     mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 20.0,
@@ -335,7 +340,7 @@ class MavLink:
             v.add_position(msg, now, self._autopilot_time.local(msg.time_boot_ms, now))
         elif kind == "VFR_HUD":
             v.groundspeed_m_s = float(msg.groundspeed)
-        elif kind == "EKF_STATUS_REPORT":
+        elif kind in ("EKF_STATUS_REPORT", "ESTIMATOR_STATUS"):
             v.ekf_flags = int(msg.flags)
         elif kind == "GPS_RAW_INT":
             v.gps_fix_type = int(msg.fix_type)
@@ -425,7 +430,7 @@ class MavLink:
         The absolute target heading is the current yaw (ATTITUDE) plus the heading
         change, recomputed on every call."""
         v = self.vehicle
-        if output in ("attitude", "velocity") and v.yaw_deg is None:
+        if output in HEADING_OUTPUTS and v.yaw_deg is None:
             self.stats["no_attitude_for_setpoint"] += 1
             return False
         wp_speed = v.wp_speed_m_s if v.wp_speed_m_s and v.wp_speed_m_s > 0 else None
@@ -445,10 +450,20 @@ class MavLink:
         """Zero speed (or a small braking speed, negative = astern), holding the current
         heading (zero yaw rate). The heading outputs need the current yaw; before ATTITUDE
         has arrived the stop goes as a turn rate."""
-        if output in ("attitude", "velocity") and self.vehicle.yaw_deg is None:
+        if output == "px4" and (self.vehicle.yaw_deg is None or speed_m_s <= 0.0):
+            return self.send_zero_motion()  # (PX4's rover cannot go astern)
+        if output in HEADING_OUTPUTS and self.vehicle.yaw_deg is None:
             output = "turn-rate"
         return self.send_guidance(output, heading_change_deg=0.0, yaw_rate_deg_s=0.0,
                                   speed_m_s=speed_m_s)
+
+    def send_zero_motion(self) -> bool:
+        """Velocity 0 in LOCAL_NED, everything else ignored: the setpoint PX4 wants to
+        have streamed before it accepts OFFBOARD, and one that moves nothing."""
+        ts, tc = self._target()
+        return self._send("set_position_target_local_ned_send", self._time_boot_ms(), ts, tc,
+                          mav.MAV_FRAME_LOCAL_NED, MASK_VEL, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                          0.0, 0.0, 0.0, 0.0, 0.0)
 
     def send_named_floats(self, values: dict[str, float]) -> None:
         """NAMED_VALUE_FLOAT per value (names up to 10 characters)."""

@@ -68,8 +68,9 @@ class RunConfig:
         The autopilot's link: the ``[run.link]`` table.
     capture : CaptureConfig
         What a live camera is asked for (size, rate, format, exposure): ``[run.capture]``.
-    output : {"attitude", "turn-rate", "velocity", "px4"}
-        Guidance message kind (see companion.link).
+    output : {"auto", "attitude", "turn-rate", "velocity", "px4"}
+        Guidance message kind (companion.setpoints); auto: px4 for PX4, attitude for
+        ArduPilot. One the autopilot cannot steer by keeps the companion advisory.
     command_rate_hz : float
         Setpoint rate while commanding, in [2, 50].
     telemetry_rate_hz : float
@@ -102,7 +103,7 @@ class RunConfig:
     source: str = "0"
     link: LinkConfig = field(default_factory=LinkConfig)
     capture: CaptureConfig = field(default_factory=CaptureConfig)
-    output: Literal["attitude", "turn-rate", "velocity", "px4"] = "attitude"
+    output: Literal["auto", "attitude", "turn-rate", "velocity", "px4"] = "auto"
     command_rate_hz: float = 10.0
     telemetry_rate_hz: float = 2.0
     dry_run: bool = False
@@ -167,7 +168,7 @@ class Companion:
         self.guidance = Guidance(camera, guidance or GuidanceConfig())
         self.field_pass = FieldPass(coverage or CoverageConfig(), self.guidance)
         self._phase = (self.field_pass.phase, self.field_pass.lane)
-        self.gate = CommandGate(link, run.dry_run)
+        self.gate = CommandGate(link, run.dry_run, run.output)
         self.commander = Commander(link, self.clock, run.output, run.command_rate_hz,
                                    run.stop_action, run.brake_s)
         self.announcer = Announcer(link, self.clock, run.telemetry_rate_hz, status_stream)
@@ -360,7 +361,8 @@ class Companion:
         self.link.poll()
         self._update_gate()
         assert self.last_output is not None
-        return self.commander.send(self.last_output, self.gate.allowed(), latency_base)
+        return self.commander.send(self.last_output, self.gate.allowed(), latency_base,
+                                   zero_motion=self.gate.primes_offboard())
 
     def _set_output(self, out: GuidanceOutput, pose: VehiclePose | None) -> None:
         """Guidance's output, through the field pass (which steers through the headland

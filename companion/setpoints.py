@@ -14,8 +14,15 @@ ArduPilot Rover SITL"):
     target heading + absolute yaw (needs the EKF origin). Never BODY_NED with relative
     yaw, which the firmware re-applies on every message: a runaway turn.
 ``px4``
-    SET_POSITION_TARGET_LOCAL_NED in BODY_NED, type_mask 0x05C7: forward velocity + yaw
-    rate, for PX4 OFFBOARD (which needs a stream above 2 Hz).
+    SET_POSITION_TARGET_LOCAL_NED in LOCAL_NED, type_mask 0x0DC7: a velocity along the
+    target heading, nothing else. PX4's rover offboard mode drives at |v| towards
+    atan2(v_e, v_n) and ignores yaw and yaw rate (measured on PX4 SITL's SIH rover,
+    ``../shared/px4-sitl/README.txt``); it cannot reverse. PX4 OFFBOARD needs the stream
+    above 2 Hz, and accepts the mode only once setpoints have streamed for a second.
+
+``auto`` (the default) picks by the heartbeat's autopilot: ``px4`` for PX4, ``attitude``
+otherwise. A named output the autopilot cannot steer by is refused
+(:func:`output_for`): attitude targets move no PX4 rover.
 
 Setpoints are never acknowledged; their effect is seen in ATTITUDE / VFR_HUD.
 """
@@ -26,13 +33,33 @@ import math
 
 from paddypilot.mavlink import (
     MASK_ATTITUDE_THRUST,
+    MASK_VEL,
     MASK_VEL_YAW,
-    MASK_VEL_YAW_RATE,
     MASK_YAW_RATE_THRUST,
     mav,
 )
 
-OUTPUTS = ("attitude", "turn-rate", "velocity", "px4")
+OUTPUTS = ("auto", "attitude", "turn-rate", "velocity", "px4")
+#: The outputs each autopilot steers by; the first is ``auto``'s choice.
+OUTPUTS_BY_AUTOPILOT = {mav.MAV_AUTOPILOT_PX4: ("px4", "velocity"),
+                        mav.MAV_AUTOPILOT_ARDUPILOTMEGA: ("attitude", "turn-rate", "velocity")}
+
+
+def output_for(configured: str, autopilot: int | None) -> str | None:
+    """The output to send to ``autopilot`` (a MAV_AUTOPILOT) when ``configured`` is
+    asked for; None when that autopilot cannot steer by it (or is not known yet)."""
+    if autopilot is None:
+        return None
+    usable = OUTPUTS_BY_AUTOPILOT.get(autopilot, OUTPUTS_BY_AUTOPILOT[
+        mav.MAV_AUTOPILOT_ARDUPILOTMEGA])
+    if configured == "auto":
+        return usable[0]
+    return configured if configured in usable else None
+
+
+def autopilot_name(autopilot: int | None) -> str:
+    return {mav.MAV_AUTOPILOT_PX4: "PX4", mav.MAV_AUTOPILOT_ARDUPILOTMEGA: "ArduPilot"}.get(
+        autopilot or -1, f"autopilot {autopilot}")
 
 
 def yaw_quaternion(yaw_deg: float) -> list[float]:
@@ -61,7 +88,10 @@ def guidance_setpoint(output: str, yaw_deg: float, wp_speed_m_s: float | None,
             mav.MAV_FRAME_LOCAL_NED, MASK_VEL_YAW, 0.0, 0.0, 0.0,
             speed_m_s * math.cos(yaw), speed_m_s * math.sin(yaw), 0.0, 0.0, 0.0, 0.0, yaw, 0.0)
     if output == "px4":
+        # (no reverse on PX4's rover: a braking speed astern is a stop)
+        speed = max(0.0, speed_m_s)
+        yaw = math.radians(yaw_deg + heading_change_deg)
         return "set_position_target_local_ned_send", (
-            mav.MAV_FRAME_BODY_NED, MASK_VEL_YAW_RATE, 0.0, 0.0, 0.0, speed_m_s, 0.0, 0.0,
-            0.0, 0.0, 0.0, 0.0, math.radians(yaw_rate_deg_s))
+            mav.MAV_FRAME_LOCAL_NED, MASK_VEL, 0.0, 0.0, 0.0, speed * math.cos(yaw),
+            speed * math.sin(yaw), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     raise ValueError(f"unknown output {output!r}; choose one of {OUTPUTS}")

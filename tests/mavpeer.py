@@ -23,7 +23,8 @@ from paddypilot.sim.world import synthetic_camera
 class AutopilotPeer:
     def __init__(self, port: int, system_id: int = 1, wp_speed: float = 2.0,
                  signing_key: bytes | None = None,
-                 vehicle_type: int = mav.MAV_TYPE_SURFACE_BOAT) -> None:
+                 vehicle_type: int = mav.MAV_TYPE_SURFACE_BOAT,
+                 autopilot: int = mav.MAV_AUTOPILOT_ARDUPILOTMEGA) -> None:
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}",
                                                source_system=system_id, source_component=1)
         if signing_key:
@@ -31,6 +32,7 @@ class AutopilotPeer:
         self.mode, self.armed, self.alive = HOLD, False, True
         self.wp_speed = wp_speed
         self.vehicle_type = vehicle_type
+        self.autopilot = autopilot  # PX4's custom_mode: main mode << 16 (OFFBOARD 6 << 16)
         self.yaw_deg = 0.0
         self.booted_s = 0.0  # monotonic time of its boot: set it to now to reboot it
         self.received: dict[str, list] = defaultdict(list)
@@ -49,8 +51,7 @@ class AutopilotPeer:
                 if now >= self.next_heartbeat_s:
                     base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
                         mav.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-                    self.conn.mav.heartbeat_send(self.vehicle_type,
-                                                 mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
+                    self.conn.mav.heartbeat_send(self.vehicle_type, self.autopilot, base,
                                                  self.mode, mav.MAV_STATE_ACTIVE)
                     self.next_heartbeat_s = now + 0.2
                 boot_ms = int((now - self.booted_s) * 1000) & 0xFFFFFFFF
@@ -86,9 +87,10 @@ class Rig:
     """A companion on a folder of lane frames, its link to an ``AutopilotPeer``."""
 
     def __init__(self, frames, tmp_path, vehicle_type: int = mav.MAV_TYPE_SURFACE_BOAT,
-                 link_kw: dict | None = None, **run_kw):
+                 link_kw: dict | None = None, autopilot: int = mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                 **run_kw):
         port = free_udp_port()
-        self.peer = AutopilotPeer(port, vehicle_type=vehicle_type)
+        self.peer = AutopilotPeer(port, vehicle_type=vehicle_type, autopilot=autopilot)
         link = LinkConfig(connection=f"udpout:127.0.0.1:{port}", **(link_kw or {}))
         self.run = RunConfig(link=link, **run_kw)
         self.link = MavLink(self.run.link)

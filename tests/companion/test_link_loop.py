@@ -10,11 +10,15 @@ from paddypilot.companion.sources import ImageFolderSource
 from paddypilot.mavlink import (
     ACC_IGNORE,
     MASK_ATTITUDE_THRUST,
+    MASK_VEL,
     MASK_VEL_YAW,
-    MASK_VEL_YAW_RATE,
     MASK_YAW_RATE_THRUST,
 )
 from tests.mavpeer import GUIDED, HOLD, Rig, mav
+
+#: PX4's custom_mode in OFFBOARD, and in AUTO/LOITER (where it boots): main << 16, sub << 24.
+PX4_OFFBOARD = 6 << 16
+PX4_LOITER = (4 << 16) | (3 << 24)
 
 pytestmark = pytest.mark.integration  # a companion and an autopilot peer on loopback
 
@@ -134,11 +138,14 @@ def test_dry_run_sends_no_guidance_at_all(frames, tmp_path):
 @pytest.mark.parametrize(("output", "kind", "mask", "frame"),
                          [("turn-rate", "SET_ATTITUDE_TARGET", MASK_YAW_RATE_THRUST, None),
                           ("velocity", "SET_POSITION_TARGET_LOCAL_NED", MASK_VEL_YAW, 1),
-                          ("px4", "SET_POSITION_TARGET_LOCAL_NED", MASK_VEL_YAW_RATE, 8)])
+                          ("px4", "SET_POSITION_TARGET_LOCAL_NED", MASK_VEL, 1)])
 def test_other_outputs(frames, tmp_path, output, kind, mask, frame):
-    r = Rig(frames, tmp_path, output=output)
+    px4 = output == "px4"
+    r = Rig(frames, tmp_path, output=output,
+            autopilot=mav.MAV_AUTOPILOT_PX4 if px4 else mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+            vehicle_type=mav.MAV_TYPE_GROUND_ROVER if px4 else mav.MAV_TYPE_SURFACE_BOAT)
     try:
-        r.peer.mode, r.peer.armed = GUIDED, True
+        r.peer.mode, r.peer.armed = (PX4_OFFBOARD if px4 else GUIDED), True
         r.spin(1.2)
         msgs = r.peer.received[kind]
         assert msgs
@@ -162,3 +169,55 @@ def test_log_records_every_frame_with_latency(rig):
     sent = [x["command"] for x in frames_ if x["command"]]
     assert sent and all(c["latency_ms"] >= 0 for c in sent if "latency_ms" in c)
     assert records[-1]["type"] == "end"
+
+
+def _rover_rig(frames, tmp_path, **run_kw):
+    return Rig(frames, tmp_path, autopilot=mav.MAV_AUTOPILOT_PX4,
+               vehicle_type=mav.MAV_TYPE_GROUND_ROVER, **run_kw)
+
+
+def test_px4_gets_zero_motion_until_offboard_then_steering_and_nothing_moves_after(
+        frames, tmp_path):
+    """PX4 accepts OFFBOARD only once setpoints stream: armed and not in OFFBOARD, the
+    companion streams velocity 0 and nothing else; in OFFBOARD it steers (``auto``
+    picks the px4 output); back out of OFFBOARD, motion stops at once."""
+    r = _rover_rig(frames, tmp_path)
+    try:
+        r.peer.mode, r.peer.armed = PX4_LOITER, False
+        r.spin(0.6)
+        assert not r.peer.received["SET_POSITION_TARGET_LOCAL_NED"]  # disarmed: nothing
+        r.peer.armed = True
+        r.spin(1.2)
+        primed = list(r.peer.received["SET_POSITION_TARGET_LOCAL_NED"])
+        assert len(primed) >= 8  # about the command rate, 10 Hz: OFFBOARD can be engaged
+        assert all(m.type_mask == MASK_VEL and m.vx == 0 and m.vy == 0 for m in primed)
+        assert r.comp.link_state.value == "advisory"
+        r.peer.mode = PX4_OFFBOARD
+        r.spin(1.5)
+        moving = [m for m in r.peer.received["SET_POSITION_TARGET_LOCAL_NED"][len(primed):]
+                  if math.hypot(m.vx, m.vy) > 0.05]
+        assert moving and all(m.type_mask == MASK_VEL and m.coordinate_frame == 1
+                              for m in moving)
+        assert not r.peer.received["SET_ATTITUDE_TARGET"]
+        r.peer.mode = PX4_LOITER  # the operator takes the rover back
+        r.spin(0.3)
+        n = len(r.peer.received["SET_POSITION_TARGET_LOCAL_NED"])
+        r.spin(1.0)
+        after = r.peer.received["SET_POSITION_TARGET_LOCAL_NED"][n:]
+        assert after and all(m.vx == 0 and m.vy == 0 for m in after)
+    finally:
+        r.close()
+
+
+def test_an_output_px4_cannot_steer_by_is_refused_saying_so(frames, tmp_path):
+    r = _rover_rig(frames, tmp_path, output="attitude")
+    try:
+        r.peer.mode, r.peer.armed = PX4_OFFBOARD, True
+        r.spin(1.2)
+        assert not r.peer.received["SET_ATTITUDE_TARGET"]
+        assert not r.peer.received["SET_POSITION_TARGET_LOCAL_NED"]  # not even zero motion
+        assert r.comp.link_state.value == "advisory"
+        texts = [m.text for m in r.peer.received["STATUSTEXT"]]
+        assert "PADDYPILOT ADVISORY (PX4 takes no attitude output)" in texts, texts
+    finally:
+        r.close()
