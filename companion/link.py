@@ -14,6 +14,7 @@ Setpoints are never acknowledged; their effect is seen in ATTITUDE / VFR_HUD.
 
 from __future__ import annotations
 
+import math
 import socket
 from collections import Counter
 from dataclasses import dataclass
@@ -39,6 +40,9 @@ COMPANION_COMPONENT_ID = mav.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 #: Outputs that carry an absolute heading, the current yaw plus the change: they wait
 #: for ATTITUDE.
 HEADING_OUTPUTS = ("attitude", "velocity", "px4")
+#: The speed (m/s) of a stop on PX4's rover: a direction for its heading, 1 mm/s, far
+#: below what moves any rover (PX4's RO_SPEED_TH, the wheels' friction).
+HOLD_HEADING_M_S = 1e-3
 #: The autopilot's boot clock stepping back by more than this (ms) is a reboot.
 REBOOT_BACKSTEP_MS = 1000
 
@@ -458,11 +462,18 @@ class MavLink:
                                   speed_m_s=speed_m_s)
 
     def send_zero_motion(self) -> bool:
-        """Velocity 0 in LOCAL_NED, everything else ignored: the setpoint PX4 wants to
-        have streamed before it accepts OFFBOARD, and one that moves nothing."""
+        """A velocity setpoint that moves nothing (LOCAL_NED, everything but the velocity
+        ignored): what PX4 wants to have streamed before it accepts OFFBOARD, and its
+        rover's stop. PX4's rover takes its heading from the velocity's direction, so a
+        zero vector would turn it to north; the vector is ``HOLD_HEADING_M_S`` along the
+        current heading instead (exactly zero before ATTITUDE has come)."""
         ts, tc = self._target()
+        yaw = self.vehicle.yaw_deg
+        vn, ve = (0.0, 0.0) if yaw is None else (
+            HOLD_HEADING_M_S * math.cos(math.radians(yaw)),
+            HOLD_HEADING_M_S * math.sin(math.radians(yaw)))
         return self._send("set_position_target_local_ned_send", self._time_boot_ms(), ts, tc,
-                          mav.MAV_FRAME_LOCAL_NED, MASK_VEL, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                          mav.MAV_FRAME_LOCAL_NED, MASK_VEL, 0.0, 0.0, 0.0, vn, ve, 0.0,
                           0.0, 0.0, 0.0, 0.0, 0.0)
 
     def send_named_floats(self, values: dict[str, float]) -> None:

@@ -144,6 +144,8 @@ class Counters:
     detector_errors: int
     commands: int
     stops: int
+    #: Zero-motion setpoints streamed to a PX4 vehicle armed and not yet in OFFBOARD.
+    zero_motion: int
     telemetry: int
     status_changes: int
     latency_ms: list[float]
@@ -208,7 +210,8 @@ class Companion:
     def counters(self) -> Counters:
         c = self.commander.counts
         return Counters(self.frames, self.rejected_frames, self.time_reversals,
-                        self.detector_errors, c.commands, c.stops, self.announcer.sent,
+                        self.detector_errors, c.commands, c.stops, c.zero_motion,
+                        self.announcer.sent,
                         self.announcer.announced, c.latency_ms)
 
     @property

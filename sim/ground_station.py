@@ -1,10 +1,11 @@
 """A simulated operator at a ground station: its own MAVLink connection to the autopilot.
 
-On the water an operator engages GUIDED and arms from a ground station; the companion
-never does (``paddypilot run`` never changes the mode or arms). In simulation this class
-plays that operator, on a link of its own (ArduPilot SITL's SERIAL1, or one of the
-built-in autopilot's links), heartbeating as a ground station (``MAV_TYPE_GCS``, system
-255): exactly what the companion sees when a person does it.
+On the water an operator engages GUIDED (PX4: OFFBOARD) and arms from a ground station;
+the companion never does (``paddypilot run`` never changes the mode or arms). In
+simulation this class plays that operator, on a link of its own (ArduPilot SITL's
+SERIAL1, PX4's ground-station port, or one of the built-in autopilot's links),
+heartbeating as a ground station (``MAV_TYPE_GCS``, system 255): exactly what the
+companion sees when a person does it.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from paddypilot.guidance import VehiclePose
-from paddypilot.mavlink import ROVER_GUIDED, mav, mavutil
+from paddypilot.mavlink import PX4_MAIN_MODE_OFFBOARD, ROVER_GUIDED, mav, mavutil
 
 #: MAVLink's ground-station system id (ArduPilot's MAV_GCS_SYSID default).
 GCS_SYSTEM_ID = 255
@@ -30,6 +31,7 @@ class SeenVehicle:
     """What the ground station knows of the vehicle."""
 
     custom_mode: int | None = None
+    autopilot: int | None = None
     armed: bool = False
     last_heartbeat_s: float | None = None
     boot_ms: int | None = None
@@ -58,7 +60,17 @@ class SeenVehicle:
     origin: tuple[float, float] | None = None
 
     @property
+    def px4(self) -> bool:
+        return self.autopilot == mav.MAV_AUTOPILOT_PX4
+
+    @property
     def guided(self) -> bool:
+        """In the mode the companion steers in: ArduPilot's GUIDED, PX4's OFFBOARD (its
+        main mode, bits 16-23 of custom_mode)."""
+        if self.custom_mode is None:
+            return False
+        if self.px4:
+            return (self.custom_mode >> 16) & 0xFF == PX4_MAIN_MODE_OFFBOARD
         return self.custom_mode == ROVER_GUIDED
 
 
@@ -116,6 +128,7 @@ class GroundStation:
                     HEARTBEAT_TIMEOUT_S:
                 self._streams_asked = False  # back after a silence: it may have rebooted
             v.custom_mode = int(msg.custom_mode)
+            v.autopilot = int(msg.autopilot)
             v.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
             v.last_heartbeat_s = now
             if not self._streams_asked:
@@ -202,8 +215,9 @@ class GroundStation:
                                      mav.MAV_PARAM_TYPE_REAL32)
 
     def engage(self, now: float | None = None) -> bool:
-        """One step of the operator's routine: arm, then GUIDED, retrying each second.
-        True once the vehicle is armed in GUIDED."""
+        """One step of the operator's routine: arm, then GUIDED (PX4: OFFBOARD, which it
+        accepts once the companion's setpoints stream), retrying each second. True once
+        the vehicle is armed in that mode."""
         now = self.clock() if now is None else now
         v = self.vehicle
         if v.armed and v.guided:
@@ -213,7 +227,8 @@ class GroundStation:
         if not v.armed:
             self.arm(True)
         elif not v.guided:
-            self.set_mode(ROVER_GUIDED)
+            # PX4 takes the main mode as param2 (OFFBOARD 6), ArduPilot its mode number.
+            self.set_mode(PX4_MAIN_MODE_OFFBOARD if v.px4 else ROVER_GUIDED)
         self._next_request = now + 1.0
         return False
 

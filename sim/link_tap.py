@@ -57,9 +57,9 @@ class LinkTap:
         self._refuse_until = 0.0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="link-tap", daemon=True)
-        self._from_autopilot = mav.MAVLink(None)
-        self._from_companion = mav.MAVLink(None)
-        self._from_autopilot.robust_parsing = self._from_companion.robust_parsing = True
+        self._autopilot_parser = mav.MAVLink(None)
+        self._companion_parser = mav.MAVLink(None)
+        self._autopilot_parser.robust_parsing = self._companion_parser.robust_parsing = True
         self._lock = threading.Lock()
         self.guided = self.armed = False  # as the companion was last told
         self._told_t = 0.0  # when that last changed
@@ -213,12 +213,12 @@ class LinkTap:
             self.told.append((self._told_t, False, False))
             lost, _ = self.upstream_outages[-1]
             self.upstream_outages[-1] = (lost, time.monotonic())
-        self._from_autopilot = mav.MAVLink(None)
-        self._from_autopilot.robust_parsing = True
+        self._autopilot_parser = mav.MAVLink(None)
+        self._autopilot_parser.robust_parsing = True
         return up
 
     def _note_autopilot(self, data: bytes) -> None:
-        for m in self._from_autopilot.parse_buffer(data) or []:
+        for m in self._autopilot_parser.parse_buffer(data) or []:
             if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
                 guided = m.custom_mode == ROVER_GUIDED
                 armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -229,7 +229,7 @@ class LinkTap:
 
     def _note_companion(self, data: bytes) -> None:
         now = time.monotonic()
-        for m in self._from_companion.parse_buffer(data) or []:
+        for m in self._companion_parser.parse_buffer(data) or []:
             kind = m.get_type()
             if kind in SETPOINTS:
                 if self._up is None:

@@ -126,6 +126,7 @@ def summarise(track: Track, comp: Companion, placement: FieldPlacement, sc: Scen
         "latency_ms_p95": percentile(lat, 95),
         "command_rate_hz": (c.commands + c.stops) / max(comp.commanding_s, 1e-9),
         "frames": c.frames,
+        "zero_motion_setpoints": c.zero_motion,
         **ends,
         "distance_m": ends["guided_until_m"] - float(start),
         "lane_shifts": comp.guidance.lane_shifts,

@@ -28,7 +28,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="interference of the synthetic paddy: weak, moderate or strong "
                    "(default moderate)")
     p.add_argument("--distance", type=float, default=40.0, help="metres of rows (default 40)")
-    p.add_argument("--speed", type=float, default=0.8, help="cruise speed, m/s (default 0.8)")
+    p.add_argument("--speed", type=float, default=None,
+                   help="cruise speed, m/s (default 0.8; 1.2 on PX4's SIH rover, which does "
+                   "not move below about 0.75)")
     p.add_argument("--row-spacing", type=float, default=None, metavar="M",
                    help="distance between the field's crop rows, m (default: --config's "
                    "[guidance] row_spacing_m, else 0.30)")
@@ -67,8 +69,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def _add_autopilot_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mavlink", metavar="CONNECTION",
                    help="run against an external autopilot instead, in real time: a "
-                   "pymavlink connection string, or 'sitl' to start ArduPilot Rover SITL "
-                   "(../shared/sitl or $PADDYPILOT_SITL) in a private network namespace")
+                   "pymavlink connection string, 'sitl' to start ArduPilot Rover SITL "
+                   "(../shared/sitl or $PADDYPILOT_SITL), or 'px4-sitl' for PX4 SITL's SIH "
+                   "rover (../shared/px4-sitl or $PADDYPILOT_PX4_SITL), each in a private "
+                   "network namespace")
     p.add_argument("--sitl-param", action="append", default=[], metavar="SIM_NAME=VALUE",
                    help="with --mavlink sitl: a simulator parameter of the world (SIM_*, "
                    "e.g. SIM_GPS1_NOISE=0.5, SIM_WIND_DIR=90); repeat for more")
@@ -90,6 +94,7 @@ def main(args: argparse.Namespace) -> int:
 
     from paddypilot.companion.config import load_config
     from paddypilot.guidance import CoverageConfig
+    from paddypilot.sim.px4_sitl import SIH_ROVER_SPEED_M_S
     from paddypilot.sim.scenario import Scenario, run_builtin, run_external
     from paddypilot.sim.summary import format_summary
 
@@ -97,7 +102,9 @@ def main(args: argparse.Namespace) -> int:
     spacing = args.row_spacing if args.row_spacing is not None else \
         cfg.guidance.row_spacing_m if cfg else Scenario.row_spacing_m
     try:
-        sc = Scenario(level=args.level, distance_m=args.distance, speed_m_s=args.speed,
+        speed = args.speed if args.speed is not None else \
+            SIH_ROVER_SPEED_M_S if args.mavlink == "px4-sitl" else Scenario.speed_m_s
+        sc = Scenario(level=args.level, distance_m=args.distance, speed_m_s=speed,
                       row_spacing_m=spacing, start_offset_m=args.start_offset,
                       start_heading_deg=args.start_heading,
                       seed=args.seed, speedup=args.speedup, camera_fps=args.camera_fps,
@@ -119,6 +126,8 @@ def main(args: argparse.Namespace) -> int:
     try:
         if args.mavlink == "sitl":
             summary = _demo_on_sitl(sc, args, settings)
+        elif args.mavlink == "px4-sitl":
+            summary = _demo_on_px4_sitl(sc, args, settings)
         elif args.mavlink:
             summary = run_external(sc, args.mavlink, args.out, operator=args.gcs, **settings)
         else:
@@ -131,6 +140,34 @@ def main(args: argparse.Namespace) -> int:
         print(format_summary(summary))
         print(f"  log {args.out / 'run.jsonl'}, plot {args.out / 'demo.png'}")
     return 0
+
+
+def _demo_on_px4_sitl(sc, args: argparse.Namespace, settings: dict) -> dict:  # type: ignore[no-untyped-def]
+    """Start PX4 SITL's SIH rover in a private network namespace (its first free
+    instance), run the scenario with a simulated operator on its ground-station link
+    (arm, then OFFBOARD once the companion's zero-motion setpoints stream), stop it."""
+    from dataclasses import replace
+
+    from paddypilot.guidance import GuidanceConfig
+    from paddypilot.sim.px4_sitl import SIH_ROVER_MIN_SPEED_FRACTION, Px4Sitl
+    from paddypilot.sim.scenario import run_external
+    from paddypilot.sim.sitl import reexec_in_private_network
+
+    if sc.current_m_s or args.sitl_param or args.sitl_serial:
+        raise SystemExit("demo: --current, --sitl-param and --sitl-serial are ArduPilot "
+                         "SITL's; PX4's SIH rover drives on land")
+    # The rover stalls below about 0.75 m/s: guidance never slows it that far.
+    guidance = settings["guidance"] or GuidanceConfig()
+    settings = settings | {"guidance": replace(guidance, min_speed_fraction=max(
+        guidance.min_speed_fraction, SIH_ROVER_MIN_SPEED_FRACTION))}
+    reexec_in_private_network()
+    with Px4Sitl() as px4:
+        if not args.json:
+            print(f"demo: PX4 SITL (SIH rover, instance {px4.instance}) on {px4.connection}, "
+                  f"operator on {px4.gcs}; waiting for its estimator...", file=sys.stderr)
+        summary = run_external(sc, px4.connection, args.out, operator=px4.gcs, **settings)
+    summary["autopilot"] = "px4-sitl"
+    return summary
 
 
 def _demo_on_sitl(sc, args: argparse.Namespace, settings: dict) -> dict:  # type: ignore[no-untyped-def]

@@ -5,6 +5,7 @@ import time
 
 import pytest
 
+from paddypilot.companion.link import HOLD_HEADING_M_S
 from paddypilot.companion.run_log import read_log
 from paddypilot.companion.sources import ImageFolderSource
 from paddypilot.mavlink import (
@@ -190,7 +191,8 @@ def test_px4_gets_zero_motion_until_offboard_then_steering_and_nothing_moves_aft
         r.spin(1.2)
         primed = list(r.peer.received["SET_POSITION_TARGET_LOCAL_NED"])
         assert len(primed) >= 8  # about the command rate, 10 Hz: OFFBOARD can be engaged
-        assert all(m.type_mask == MASK_VEL and m.vx == 0 and m.vy == 0 for m in primed)
+        still = HOLD_HEADING_M_S + 1e-9  # a direction for the heading, no motion
+        assert all(m.type_mask == MASK_VEL and math.hypot(m.vx, m.vy) <= still for m in primed)
         assert r.comp.link_state.value == "advisory"
         r.peer.mode = PX4_OFFBOARD
         r.spin(1.5)
@@ -204,7 +206,7 @@ def test_px4_gets_zero_motion_until_offboard_then_steering_and_nothing_moves_aft
         n = len(r.peer.received["SET_POSITION_TARGET_LOCAL_NED"])
         r.spin(1.0)
         after = r.peer.received["SET_POSITION_TARGET_LOCAL_NED"][n:]
-        assert after and all(m.vx == 0 and m.vy == 0 for m in after)
+        assert after and all(math.hypot(m.vx, m.vy) <= still for m in after)
     finally:
         r.close()
 

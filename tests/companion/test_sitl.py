@@ -140,3 +140,52 @@ def test_a_serial_link_to_the_real_firmware(tmp_path):
     assert s["reached_end"] and s["stopped_at_end"], s
     header = json.loads((tmp_path / "run.jsonl").read_text().splitlines()[0])
     assert header["run"]["link"]["connection"].endswith(",57600"), header["run"]["link"]
+
+
+def _px4_sitl_or_skip() -> None:
+    from paddypilot.sim.px4_sitl import find_px4_sitl
+
+    try:
+        find_px4_sitl()
+    except SitlUnavailable as e:
+        pytest.skip(str(e))
+    _sitl_or_skip_namespace()
+
+
+def _sitl_or_skip_namespace() -> None:
+    flags = ["-n"] if subprocess.run(["id", "-u"], capture_output=True,
+                                     text=True).stdout.strip() == "0" else ["-rn"]
+    probe = subprocess.run(["unshare", *flags, "true"], capture_output=True, text=True)
+    if probe.returncode != 0:
+        pytest.skip(f"no private network namespace here: {probe.stderr.strip()}")
+
+
+def test_a_short_lane_on_the_real_px4_firmware(tmp_path):
+    """PX4 SITL's SIH Ackermann rover: the companion streams zero motion until the
+    operator's OFFBOARD is accepted, then follows the lane by velocity setpoints (output
+    auto -> px4) and stops at its end."""
+    _px4_sitl_or_skip()
+    r = subprocess.run([sys.executable, "-m", "paddypilot", "demo", "--mavlink", "px4-sitl",
+                        "--distance", "10", "--level", "moderate", "--json",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert s["autopilot"] == "px4-sitl"
+    assert "PADDYPILOT COMMANDING" in s["ground_station"]["statustexts"], s["ground_station"]
+    assert s["distance_m"] >= 0.7 * 10.0, s  # it drove the lane, not stalled at the start
+    # Within its lane (half a 0.3 m lane is 0.15 m) nearly throughout. The SIH rover
+    # slips sideways 7-10 deg and overshoots its speed by half: three runs gave RMS
+    # 6.2-7.6 cm, max 13.4-15.4 cm, 97.8-100 % in lane. These bounds are what it holds,
+    # not ArduPilot's 5 / 10 cm (see docs/real-firmware.md).
+    assert s["in_lane_fraction"] >= 0.95, s
+    assert s["rms_xte_m"] <= 0.10 and s["max_xte_m"] <= 0.20, s
+    # OFFBOARD is accepted only after setpoints streamed: zero motion, before it was on
+    assert s["zero_motion_setpoints"] >= 10, s
+    records = [json.loads(line) for line in (tmp_path / "run.jsonl").read_text().splitlines()]
+    frames = [f for f in records if f.get("type") == "frame" and f.get("command")]
+    assert any(f["command"]["kind"] == "guidance" for f in frames), frames[:3]
+    end = next(r for r in records if r.get("type") == "end")
+    assert end["counters"]["zero_motion"] == s["zero_motion_setpoints"], end
+    for f in frames:  # motion only in OFFBOARD
+        if f["command"]["kind"] == "guidance":
+            assert f["mode"] == "OFFBOARD" and f["link"] == "commanding", f

@@ -1,0 +1,169 @@
+"""PX4 SITL with its built-in SIH physics: the Ackermann rover (airframe 10045), the real
+PX4 firmware, headless, as a child process.
+
+From ``../shared/px4-sitl`` (or ``$PADDYPILOT_PX4_SITL``); its README.txt has the ports and
+what a probe measured. PX4 sends each of its links to a fixed UDP port on 127.0.0.1 from
+start-up, and a client binds that port: the offboard (onboard API) link goes to 14540,
+the ground station's to 14550. One PX4 runs per instance number ``-i N``: it holds a lock
+``/tmp/px4_lock-N`` and every port moves by N, so :class:`Px4Sitl` takes the first free
+instance and two runs on one machine (or a run and a person's PX4) do not collide.
+
+Like ArduPilot SITL it is started only inside a private network namespace
+(:func:`sim.sitl.reexec_in_private_network`).
+
+PX4's start-up script calls its module commands (``px4-param``, ...) as links to the
+``px4`` binary beside it. A copy that kept them as plain files (the shared one has
+3-byte files saying "px4") cannot start: the runner links them afresh in its scratch
+folder (:func:`client_links`) and starts ``px4`` from there.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import shutil
+import signal
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from paddypilot.sim.sitl import SitlUnavailable, require_private_network
+
+PX4_SITL_ENV = "PADDYPILOT_PX4_SITL"
+SHARED_PX4_SITL = Path(__file__).resolve().parents[1].parent / "shared" / "px4-sitl"
+#: The airframe and simulator of the SIH Ackermann rover (run_rover.sh's environment).
+ROVER_ENV = {"PX4_SYS_AUTOSTART": "10045", "PX4_SIM_MODEL": "sihsim_rover_ackermann",
+             "PX4_SIMULATOR": "sihsim", "HEADLESS": "1"}
+#: UDP ports PX4 sends to for instance 0: the offboard link and the ground station's.
+OFFBOARD_PORT = 14540
+GCS_PORT = 14550
+#: Instances tried for a free lock.
+MAX_INSTANCES = 10
+#: The SIH Ackermann rover does not move below about 0.75 m/s with its default
+#: parameters: velocity setpoints of 0.5, 0.6, 0.65 and 0.7 m/s moved it under 0.2 m in
+#: 6 s, 0.8 m/s moved it 5.7-6.7 m (its speed controller has no integral term to
+#: overcome the simulated wheels' friction). So a scenario on it cruises at 1.2 m/s and
+#: never slows below 75 % of that (0.9 m/s).
+SIH_ROVER_SPEED_M_S = 1.2
+SIH_ROVER_MIN_SPEED_FRACTION = 0.75
+
+
+def find_px4_sitl() -> Path:
+    """The px4-sitl folder: ``$PADDYPILOT_PX4_SITL`` or ``../shared/px4-sitl``.
+
+    Raises
+    ------
+    SitlUnavailable
+        With where it looked, when there is no ``bin/px4``.
+    """
+    given = os.environ.get(PX4_SITL_ENV)
+    root = Path(given) if given else SHARED_PX4_SITL
+    binary = root / "bin" / "px4"
+    if binary.is_file() and os.access(binary, os.X_OK) and (root / "etc").is_dir():
+        return root
+    where = f"${PX4_SITL_ENV}={given}" if given else str(SHARED_PX4_SITL)
+    raise SitlUnavailable(f"no PX4 SITL (bin/px4 and etc/) at {where} (set {PX4_SITL_ENV} "
+                          "to its folder)")
+
+
+def client_links(root: Path, into: Path) -> Path:
+    """A ``bin`` folder in ``into`` where ``px4`` and each ``px4-<module>`` are links to
+    ``root``'s binary (and ``px4-alias.sh`` a copy): what the start-up script runs."""
+    binary = (root / "bin" / "px4").absolute()
+    bin_dir = into / "bin"
+    bin_dir.mkdir(parents=True, exist_ok=True)
+    for entry in (root / "bin").iterdir():
+        target = bin_dir / entry.name
+        if entry.name.endswith(".sh"):
+            shutil.copyfile(entry, target)
+        else:
+            target.symlink_to(binary)
+    return bin_dir / "px4"
+
+
+def free_instance() -> int:
+    """The first PX4 instance number whose lock nobody holds."""
+    for n in range(MAX_INSTANCES):
+        path = Path(tempfile.gettempdir()) / f"px4_lock-{n}"
+        try:
+            with open(path, "a") as f:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                fcntl.flock(f, fcntl.LOCK_UN)
+            return n
+        except OSError:
+            continue
+    raise RuntimeError(f"every PX4 instance 0-{MAX_INSTANCES - 1} is taken (/tmp/px4_lock-N)")
+
+
+@dataclass
+class Px4Sitl:
+    """PX4 SITL's SIH rover as a child process, in a scratch folder; a context manager.
+
+    :attr:`connection` is the companion's link (the offboard port), :attr:`gcs` the
+    ground station's."""
+
+    root: Path | None = None
+    instance: int | None = None
+    speed_factor: float = 1.0
+    process: subprocess.Popen[bytes] | None = None
+    workdir: Path | None = None
+
+    @property
+    def connection(self) -> str:
+        return f"udpin:127.0.0.1:{OFFBOARD_PORT + (self.instance or 0)}"
+
+    @property
+    def gcs(self) -> str:
+        return f"udpin:127.0.0.1:{GCS_PORT + (self.instance or 0)}"
+
+    def start(self) -> Px4Sitl:
+        require_private_network()
+        root = self.root or find_px4_sitl()
+        self.root = root
+        if self.instance is None:
+            self.instance = free_instance()
+        self.workdir = Path(tempfile.mkdtemp(prefix="paddypilot-px4-"))
+        px4 = client_links(root, self.workdir)
+        run_dir = self.workdir / "run"  # parameters, dataman, logs
+        run_dir.mkdir()
+        env = os.environ | ROVER_ENV | {"PX4_SIM_SPEED_FACTOR": f"{self.speed_factor:g}"}
+        log = open(self.workdir / "px4.log", "ab")
+        self.process = subprocess.Popen(
+            [str(px4), "-i", str(self.instance), "-d", str((root / "etc").absolute())],
+            cwd=run_dir, env=env, stdout=log, stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL, start_new_session=True)
+        log.close()
+        time.sleep(1.0)
+        if self.process.poll() is not None:
+            raise RuntimeError(f"PX4 SITL exited with {self.process.returncode}: "
+                               f"{self.log_tail()}")
+        return self
+
+    def log_tail(self) -> str:
+        path = None if self.workdir is None else self.workdir / "px4.log"
+        return "" if path is None or not path.exists() else \
+            path.read_text(errors="replace")[-600:].strip()
+
+    def stop(self) -> None:
+        """SIGTERM, then SIGKILL after 5 s; the scratch folder goes with it."""
+        p, self.process = self.process, None
+        if p is not None and p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGTERM)
+                p.wait(5)
+            except (ProcessLookupError, subprocess.TimeoutExpired):
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.wait(5)
+        if self.workdir is not None:
+            shutil.rmtree(self.workdir, ignore_errors=True)
+
+    def __enter__(self) -> Px4Sitl:
+        return self.start() if self.process is None else self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
