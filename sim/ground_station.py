@@ -203,9 +203,10 @@ class GroundStation:
         p = [*params, 0, 0, 0, 0, 0, 0, 0][:7]
         self.conn.mav.command_long_send(1, 1, command, 0, *p)
 
-    def set_mode(self, custom_mode: int) -> None:
+    def set_mode(self, custom_mode: int, sub_mode: int = 0) -> None:
+        """ArduPilot: its mode number; PX4: its main mode, and the sub mode."""
         self.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                     custom_mode)
+                     custom_mode, sub_mode)
 
     def arm(self, armed: bool = True) -> None:
         self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if armed else 0.0)

@@ -26,9 +26,10 @@ import signal
 import subprocess
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
+from paddypilot.guidance import GuidanceConfig
 from paddypilot.sim.sitl import SitlUnavailable, require_private_network
 
 PX4_SITL_ENV = "PADDYPILOT_PX4_SITL"
@@ -48,6 +49,16 @@ MAX_INSTANCES = 10
 #: never slows below 75 % of that (0.9 m/s).
 SIH_ROVER_SPEED_M_S = 1.2
 SIH_ROVER_MIN_SPEED_FRACTION = 0.75
+#: It brakes hard: stopped from 1.6 m/s, it slowed 0.35 s later and then at about
+#: 2.7 m/s^2 (a rudder boat's 1 m/s^2 made guidance stop it 1.1-1.5 m short of the end).
+SIH_ROVER_STOP_DECEL_M_S2 = 2.5
+
+
+def sih_rover_guidance(guidance: GuidanceConfig) -> GuidanceConfig:
+    """``guidance`` for the SIH rover: never slower than it moves, its own braking."""
+    return replace(guidance, min_speed_fraction=max(guidance.min_speed_fraction,
+                                                    SIH_ROVER_MIN_SPEED_FRACTION),
+                   stop_decel_m_s2=SIH_ROVER_STOP_DECEL_M_S2)
 
 
 def find_px4_sitl() -> Path:

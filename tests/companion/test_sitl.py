@@ -173,9 +173,10 @@ def test_a_short_lane_on_the_real_px4_firmware(tmp_path):
     assert s["autopilot"] == "px4-sitl"
     assert "PADDYPILOT COMMANDING" in s["ground_station"]["statustexts"], s["ground_station"]
     assert s["distance_m"] >= 0.7 * 10.0, s  # it drove the lane, not stalled at the start
+    assert s["reached_end"] and s["stopped_at_end"], s  # at its own braking
     # Within its lane (half a 0.3 m lane is 0.15 m) nearly throughout. The SIH rover
-    # slips sideways 7-10 deg and overshoots its speed by half: three runs gave RMS
-    # 6.2-7.6 cm, max 13.4-15.4 cm, 97.8-100 % in lane. These bounds are what it holds,
+    # slips sideways 7-10 deg and overshoots its speed by half: runs of 10-20 m gave RMS
+    # 4.6-7.6 cm, max 7.9-15.4 cm, 97.8-100 % in lane. These bounds are what it holds,
     # not ArduPilot's 5 / 10 cm (see docs/real-firmware.md).
     assert s["in_lane_fraction"] >= 0.95, s
     assert s["rms_xte_m"] <= 0.10 and s["max_xte_m"] <= 0.20, s

@@ -54,3 +54,29 @@ def test_faults_on_the_real_firmware(tmp_path):
         if f["fault"] != "autopilot reboot":  # the boat drifts while the autopilot boots
             assert f["lane_before"] == f["lane_after"], f
     assert r.returncode == 0, report["misses"]
+
+
+def test_faults_on_the_real_px4_firmware(tmp_path):
+    """``benchmarks/px4_faults.py``: the operator leaves OFFBOARD, the companion link
+    drops; checked on the bytes PX4 received (a UDP tap)."""
+    from tests.companion.test_sitl import _px4_sitl_or_skip
+
+    _px4_sitl_or_skip()
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "px4_faults.py"), "--json",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert r.stdout.strip(), r.stderr[-2000:]
+    report = json.loads(r.stdout.strip().splitlines()[-1])
+    faults = {f["fault"]: f for f in report["faults"]}
+    # Not one motion setpoint once PX4 had said it was not armed in OFFBOARD (or nothing
+    # since the link came back); zero-motion ones, so that OFFBOARD can be engaged.
+    assert report["motion_while_forbidden"] == 0, report
+    assert report["motion_setpoints"] > 100 and report["zero_motion_setpoints"] > 10, report
+    left = faults["operator leaves OFFBOARD"]
+    assert left["first_status"].startswith("PADDYPILOT ADVISORY"), left
+    assert left["first_status_after_s"] < 1.5, left  # PX4 heartbeats at 1 Hz
+    drop = faults["companion link drops"]
+    assert drop["first_status"] == "PADDYPILOT AUTOPILOT LINK LOST", drop
+    assert drop["px4_mode_main_after"] != 6, drop  # PX4's offboard-loss failsafe
+    for f in faults.values():  # and on the operator's OFFBOARD it steers again
+        assert f.get("commanding_again_s") is not None, f
+    assert r.returncode == 0, report["misses"]

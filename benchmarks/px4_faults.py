@@ -1,0 +1,164 @@
+"""Faults on the real PX4 firmware: one 40 m lane on PX4 SITL's SIH rover, with faults
+injected mid-lane, and what the companion sent.
+
+    python benchmarks/px4_faults.py [--json] [--out out/px4_faults]
+
+PX4 is started in a private network namespace (the script re-executes itself under
+``unshare -n``). The companion reaches PX4's offboard link through a tap
+(``sim.udp_tap``) that sees every setpoint, whether it asks for motion, and what PX4 had
+last told the companion; a simulated operator works from the ground-station link.
+
+* operator leaves OFFBOARD (Hold, AUTO LOITER, from the ground station for 3 s, then
+  OFFBOARD again): not one motion setpoint while not in OFFBOARD (zero-motion ones go
+  on, so that OFFBOARD can be engaged again); on return it commands again;
+* companion link drops (every datagram dropped both ways for 3 s): PX4's offboard-loss
+  failsafe takes the rover out of OFFBOARD (``COM_OF_LOSS_T``, then ``COM_OBL_RC_ACT``);
+  the companion, its link back, sends motion only after a fresh OFFBOARD + armed
+  heartbeat, which the operator gives.
+
+Per fault: when it was injected (s after the companion took control), PX4's mode after
+it, the companion's first STATUSTEXT after it, motion setpoints while forbidden, and
+when the companion commanded again. Exit 1 on a miss.
+
+Left out: PX4 restarting mid-lane (its EKF starts a new local frame; ArduPilot's test
+has it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from paddypilot.companion.gate import LinkState
+from paddypilot.sim.px4_sitl import OFFBOARD_PORT, SIH_ROVER_SPEED_M_S, Px4Sitl, sih_rover_guidance
+from paddypilot.sim.scenario import RunControl, Scenario, run_external
+from paddypilot.sim.sitl import reexec_in_private_network
+from paddypilot.sim.udp_tap import UdpTap
+
+#: PX4's main mode AUTO and its sub mode LOITER: a rover's Hold.
+PX4_MAIN_MODE_AUTO = 4
+PX4_AUTO_LOITER = 3
+
+
+@dataclass
+class Fault:
+    name: str
+    at_s: float
+    duration_s: float
+    started: bool = False
+    ended: bool = False
+    result: dict[str, Any] = field(default_factory=dict)
+
+
+class FaultHook:
+    """Injects the faults in turn from ``run_external``'s hook."""
+
+    def __init__(self, tap: UdpTap) -> None:
+        self.tap = tap
+        self.faults = [Fault("operator leaves OFFBOARD", 4.0, 3.0),
+                       Fault("companion link drops", 14.0, 3.0)]
+
+    def __call__(self, c: RunControl) -> None:
+        for f in self.faults:
+            if not f.started and c.t_s >= f.at_s:
+                f.started = True
+                f.result["at_s"] = round(c.t_s, 2)
+                c.engage = False  # the operator waits
+                if f.name == "operator leaves OFFBOARD":
+                    c.operator.set_mode(PX4_MAIN_MODE_AUTO, PX4_AUTO_LOITER)
+                else:
+                    self.tap.cut(f.duration_s)
+            elif f.started and not f.ended and c.t_s >= f.at_s + f.duration_s:
+                f.ended = True
+                v = c.operator.vehicle
+                f.result["px4_mode_main_after"] = None if v.custom_mode is None else \
+                    (v.custom_mode >> 16) & 0xFF
+                c.engage = True  # the operator engages OFFBOARD again
+            elif f.ended and "commanding_again_s" not in f.result and \
+                    c.comp.link_state is LinkState.COMMANDING:
+                f.result["commanding_again_s"] = round(c.t_s - f.at_s - f.duration_s, 2)
+
+
+def report(hook: FaultHook, tap: UdpTap, history: list[tuple[float, str]],
+           t0: float, summary: dict[str, Any]) -> dict[str, Any]:
+    """Per fault what happened; the whole run's setpoints; the misses."""
+    forbidden = tap.forbidden()
+    faults = []
+    for f in hook.faults:
+        start = t0 + f.result.get("at_s", 0.0)
+        said = [(t, text) for t, text in history if t >= start]
+        faults.append({"fault": f.name, **f.result,
+                       "first_status": said[0][1] if said else None,
+                       "first_status_after_s": round(said[0][0] - start, 2) if said else None,
+                       "motion_while_forbidden": sum(
+                           start <= s.t_s < start + f.duration_s + 30 for s in forbidden)})
+    r = {"faults": faults,
+         "setpoints": len(tap.setpoints),
+         "motion_setpoints": sum(s.motion for s in tap.setpoints),
+         "zero_motion_setpoints": sum(not s.motion for s in tap.setpoints),
+         "motion_while_forbidden": len(forbidden),
+         "in_lane_fraction": summary["in_lane_fraction"],
+         "rms_xte_m": summary["rms_xte_m"], "max_xte_m": summary["max_xte_m"]}
+    r["misses"] = misses(r)
+    return r
+
+
+def misses(r: dict[str, Any]) -> list[str]:
+    out = []
+    if r["motion_while_forbidden"]:
+        out.append(f"{r['motion_while_forbidden']} motion setpoints while not armed in "
+                   "OFFBOARD")
+    for f in r["faults"]:
+        if "commanding_again_s" not in f:
+            out.append(f"{f['fault']}: never commanded again")
+        if f.get("px4_mode_main_after") == 6:
+            out.append(f"{f['fault']}: PX4 stayed in OFFBOARD")
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=Path("out/px4_faults"))
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    reexec_in_private_network()
+    from paddypilot.guidance import GuidanceConfig
+
+    sc = Scenario(level="moderate", distance_m=40.0, speed_m_s=SIH_ROVER_SPEED_M_S,
+                  max_time_s=120.0)
+    guidance = sih_rover_guidance(GuidanceConfig())
+    seen: dict[str, Any] = {}
+    with Px4Sitl() as px4:
+        tap = UdpTap(OFFBOARD_PORT + (px4.instance or 0)).start()
+        hook = FaultHook(tap)
+
+        def capture(c: RunControl) -> None:
+            seen["comp"] = c.comp
+            hook(c)
+
+        try:
+            summary = run_external(sc, tap.connection, args.out, operator=px4.gcs,
+                                   hook=capture, guidance=guidance)
+        finally:
+            tap.close()
+    comp = seen["comp"]
+    r = report(hook, tap, comp.announcer.history, comp.commanding_since_s, summary)
+    if args.json:
+        print(json.dumps(r))
+    else:
+        for f in r["faults"]:
+            print(json.dumps(f))
+        print(f"setpoints {r['setpoints']} (motion {r['motion_setpoints']}, zero motion "
+              f"{r['zero_motion_setpoints']}), motion while forbidden "
+              f"{r['motion_while_forbidden']}")
+        print("misses:", r["misses"] or "none", file=sys.stderr)
+    return 1 if r["misses"] else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
