@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-dev
 
-.PHONY: test test-fast demo demo-sitl lint bench browser clean venv install
+.PHONY: test test-fast demo demo-sitl demo-px4-sitl lint bench browser clean venv install
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -41,6 +41,11 @@ demo: $(STAMP)
 # namespace; ../shared/sitl or $$PADDYPILOT_SITL).
 demo-sitl: $(STAMP)
 	$(BIN)/paddypilot demo --mavlink sitl
+
+# A 20 m lane on the real PX4 firmware (SITL's SIH rover; ../shared/px4-sitl or
+# $$PADDYPILOT_PX4_SITL).
+demo-px4-sitl: $(STAMP)
+	$(BIN)/paddypilot demo --mavlink px4-sitl --distance 20
 
 bench: $(STAMP)
 	$(BIN)/paddypilot bench --suite $(if $(wildcard ../shared/datasets/crdld-train),--dataset ../shared/datasets/crdld-train)
