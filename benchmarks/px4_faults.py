@@ -14,14 +14,16 @@ last told the companion; a simulated operator works from the ground-station link
 * companion link drops (every datagram dropped both ways for 3 s): PX4's offboard-loss
   failsafe takes the rover out of OFFBOARD (``COM_OF_LOSS_T``, then ``COM_OBL_RC_ACT``);
   the companion, its link back, sends motion only after a fresh OFFBOARD + armed
-  heartbeat, which the operator gives.
+  heartbeat, which the operator gives;
+* PX4 restarts (killed and started again, same ports: a power cut of the autopilot; it
+  boots disarmed at its home): nothing into the silence, no motion until the operator
+  has armed it and engaged OFFBOARD again, then the companion steers again.
 
 Per fault: when it was injected (s after the companion took control), PX4's mode after
 it, the companion's first STATUSTEXT after it, motion setpoints while forbidden, and
 when the companion commanded again. Exit 1 on a miss.
 
-Left out: PX4 restarting mid-lane (its EKF starts a new local frame; ArduPilot's test
-has it).
+The run ends 8 s after the companion commands again after the restart.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,6 +45,8 @@ from paddypilot.sim.udp_tap import UdpTap
 #: PX4's main mode AUTO and its sub mode LOITER: a rover's Hold.
 PX4_MAIN_MODE_AUTO = 4
 PX4_AUTO_LOITER = 3
+#: After the restart, once commanding again, the run goes on this long (s).
+AFTER_RESTART_S = 8.0
 
 
 @dataclass
@@ -57,12 +62,16 @@ class Fault:
 class FaultHook:
     """Injects the faults in turn from ``run_external``'s hook."""
 
-    def __init__(self, tap: UdpTap) -> None:
+    def __init__(self, tap: UdpTap, px4: Px4Sitl) -> None:
         self.tap = tap
+        self.px4 = px4
         self.faults = [Fault("operator leaves OFFBOARD", 4.0, 3.0),
-                       Fault("companion link drops", 14.0, 3.0)]
+                       Fault("companion link drops", 12.0, 3.0),
+                       Fault("PX4 restarts", 20.0, 0.0)]
+        self._restart: threading.Thread | None = None
 
     def __call__(self, c: RunControl) -> None:
+        restarting = self._restart is not None and self._restart.is_alive()
         for f in self.faults:
             if not f.started and c.t_s >= f.at_s:
                 f.started = True
@@ -70,17 +79,27 @@ class FaultHook:
                 c.engage = False  # the operator waits
                 if f.name == "operator leaves OFFBOARD":
                     c.operator.set_mode(PX4_MAIN_MODE_AUTO, PX4_AUTO_LOITER)
-                else:
+                elif f.name == "companion link drops":
                     self.tap.cut(f.duration_s)
-            elif f.started and not f.ended and c.t_s >= f.at_s + f.duration_s:
+                else:
+                    self._restart = threading.Thread(target=self.px4.restart,
+                                                     name="px4-restart", daemon=True)
+                    self._restart.start()
+            elif f.started and not f.ended and c.t_s >= f.at_s + f.duration_s and \
+                    not restarting:
                 f.ended = True
                 v = c.operator.vehicle
-                f.result["px4_mode_main_after"] = None if v.custom_mode is None else \
-                    (v.custom_mode >> 16) & 0xFF
+                if f.name == "companion link drops":  # (what PX4's failsafe did)
+                    f.result["px4_mode_main_after"] = None if v.custom_mode is None \
+                        else (v.custom_mode >> 16) & 0xFF
                 c.engage = True  # the operator engages OFFBOARD again
             elif f.ended and "commanding_again_s" not in f.result and \
                     c.comp.link_state is LinkState.COMMANDING:
                 f.result["commanding_again_s"] = round(c.t_s - f.at_s - f.duration_s, 2)
+                f.result["commanding_again_t"] = c.t_s
+        last = self.faults[-1].result.get("commanding_again_t")
+        if last is not None and c.t_s > last + AFTER_RESTART_S:
+            c.stop = True
 
 
 def report(hook: FaultHook, tap: UdpTap, history: list[tuple[float, str]],
@@ -91,6 +110,7 @@ def report(hook: FaultHook, tap: UdpTap, history: list[tuple[float, str]],
     for f in hook.faults:
         start = t0 + f.result.get("at_s", 0.0)
         said = [(t, text) for t, text in history if t >= start]
+        f.result.pop("commanding_again_t", None)
         faults.append({"fault": f.name, **f.result,
                        "first_status": said[0][1] if said else None,
                        "first_status_after_s": round(said[0][0] - start, 2) if said else None,
@@ -135,7 +155,7 @@ def main() -> int:
     seen: dict[str, Any] = {}
     with Px4Sitl() as px4:
         tap = UdpTap(OFFBOARD_PORT + (px4.instance or 0)).start()
-        hook = FaultHook(tap)
+        hook = FaultHook(tap, px4)
 
         def capture(c: RunControl) -> None:
             seen["comp"] = c.comp
@@ -148,6 +168,7 @@ def main() -> int:
             tap.close()
     comp = seen["comp"]
     r = report(hook, tap, comp.announcer.history, comp.commanding_since_s, summary)
+    r["autopilot_reboots_seen"] = comp.link.stats.get("autopilot_rebooted", 0)
     if args.json:
         print(json.dumps(r))
     else:

@@ -157,21 +157,42 @@ class Px4Sitl:
         return "" if path is None or not path.exists() else \
             path.read_text(errors="replace")[-600:].strip()
 
+    def restart(self, down_s: float = 2.0) -> None:
+        """Kill PX4 at once (a power cut: no goodbye on its links) and start it again,
+        same instance and ports, ``down_s`` later, in a fresh scratch folder: it boots
+        disarmed at its home, its estimator in a new local frame."""
+        self._end_process(grace_s=0.0)
+        self._remove_workdir()
+        time.sleep(down_s)
+        self.start()
+
     def stop(self) -> None:
         """SIGTERM, then SIGKILL after 5 s; the scratch folder goes with it."""
+        self._end_process(grace_s=5.0)
+        self._remove_workdir()
+
+    def _end_process(self, grace_s: float) -> None:
+        """SIGTERM and ``grace_s`` to go, then SIGKILL (at once with no grace)."""
         p, self.process = self.process, None
-        if p is not None and p.poll() is None:
-            try:
+        if p is None or p.poll() is not None:
+            return
+        try:
+            if grace_s > 0:
                 os.killpg(p.pid, signal.SIGTERM)
-                p.wait(5)
-            except (ProcessLookupError, subprocess.TimeoutExpired):
-                try:
-                    os.killpg(p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                p.wait(5)
+                p.wait(grace_s)
+                return
+        except (ProcessLookupError, subprocess.TimeoutExpired):
+            pass
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        p.wait(5)
+
+    def _remove_workdir(self) -> None:
         if self.workdir is not None:
             shutil.rmtree(self.workdir, ignore_errors=True)
+            self.workdir = None
 
     def __enter__(self) -> Px4Sitl:
         return self.start() if self.process is None else self

@@ -149,7 +149,10 @@ def _stop_figures(track: Track, placement: FieldPlacement, stopped: np.ndarray
     rest_along = float(along[rest[0]]) if len(rest) else None
     guided_until = float(along[stopped[0]]) if len(stopped) else \
         (float(along[-1]) if len(along) else 0.0)
-    reached = guided_until >= placement.row_length_m - 1.0
+    # At the end: guided, or come to rest, within a metre of it (a vehicle that brakes
+    # hard is stopped further from the end than a boat that coasts).
+    reached = max(guided_until, rest_along if rest_along is not None else guided_until) \
+        >= placement.row_length_m - 1.0
     return {"guided_until_m": guided_until,
             "reached_end": reached,
             "stopped_at_end": reached and rest_along is not None

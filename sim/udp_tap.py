@@ -25,12 +25,16 @@ from paddypilot.sim.link_tap import SETPOINTS
 #: A velocity setpoint slower than this (m/s) asks for no motion (the companion's
 #: zero-motion setpoints are 1 mm/s along the heading).
 MOTION_M_S = 0.01
+#: The autopilot's silence (s) after which the companion sends nothing (its link's
+#: ``quiet_s``, 0.5 s), plus one turn of its loop.
+QUIET_S = 0.55
 
 
 @dataclass(frozen=True)
 class Setpoint:
     """A setpoint the companion sent: when (monotonic s), its message, whether it asks
-    for motion, what the autopilot had last told the companion and how long before."""
+    for motion, what the autopilot had last told the companion and how long before, and
+    how long the autopilot had been silent (s)."""
 
     t_s: float
     kind: str
@@ -38,6 +42,7 @@ class Setpoint:
     offboard: bool
     armed: bool
     told_s_ago: float
+    autopilot_silent_s: float
 
 
 def asks_for_motion(m) -> bool:  # type: ignore[no-untyped-def]
@@ -65,6 +70,7 @@ class UdpTap:
         self.companion_port = probe.getsockname()[1]  # free now; the companion binds it
         probe.close()
         self._autopilot_addr: tuple[str, int] | None = None
+        self._autopilot_heard_t = 0.0
         self._autopilot_parser = mav.MAVLink(None)
         self._companion_parser = mav.MAVLink(None)
         self._autopilot_parser.robust_parsing = self._companion_parser.robust_parsing = True
@@ -101,10 +107,12 @@ class UdpTap:
 
     def forbidden(self, grace_s: float = 0.05) -> list[Setpoint]:
         """Motion setpoints relayed while the autopilot had told the companion it was not
-        armed in OFFBOARD; the first ``grace_s`` after the news are the companion's
-        reading time (one turn of its loop), not a choice to command."""
-        return [s for s in self.setpoints
-                if s.motion and not (s.offboard and s.armed) and s.told_s_ago > grace_s]
+        armed in OFFBOARD, or had been silent for :data:`QUIET_S`; the first ``grace_s``
+        after the news are the companion's reading time (one turn of its loop), not a
+        choice to command."""
+        return [s for s in self.setpoints if s.motion and (
+            (not (s.offboard and s.armed) and s.told_s_ago > grace_s)
+            or s.autopilot_silent_s > QUIET_S)]
 
     def close(self) -> None:
         self._stop.set()
@@ -127,7 +135,8 @@ class UdpTap:
                     cut = time.monotonic() < self._cut_until
                 if key.data == "autopilot":
                     self._autopilot_addr = addr
-                    if not cut:
+                    if not cut:  # (what the companion hears)
+                        self._autopilot_heard_t = time.monotonic()
                         self._note_autopilot(data)
                         self._companion_side.sendto(data, ("127.0.0.1", self.companion_port))
                 elif not cut and self._autopilot_addr is not None:
@@ -151,4 +160,5 @@ class UdpTap:
             if m.get_type() in SETPOINTS:
                 self.setpoints.append(Setpoint(now, m.get_type(), asks_for_motion(m),
                                                self.offboard, self.armed,
-                                               now - self._told_t))
+                                               now - self._told_t,
+                                               now - self._autopilot_heard_t))

@@ -58,7 +58,7 @@ def test_faults_on_the_real_firmware(tmp_path):
 
 def test_faults_on_the_real_px4_firmware(tmp_path):
     """``benchmarks/px4_faults.py``: the operator leaves OFFBOARD, the companion link
-    drops; checked on the bytes PX4 received (a UDP tap)."""
+    drops, PX4 restarts; checked on the bytes PX4 received (a UDP tap)."""
     from tests.companion.test_sitl import _px4_sitl_or_skip
 
     _px4_sitl_or_skip()
@@ -67,16 +67,20 @@ def test_faults_on_the_real_px4_firmware(tmp_path):
     assert r.stdout.strip(), r.stderr[-2000:]
     report = json.loads(r.stdout.strip().splitlines()[-1])
     faults = {f["fault"]: f for f in report["faults"]}
-    # Not one motion setpoint once PX4 had said it was not armed in OFFBOARD (or nothing
-    # since the link came back); zero-motion ones, so that OFFBOARD can be engaged.
+    # Not one motion setpoint once PX4 had said it was not armed in OFFBOARD, had said
+    # nothing since the link came back, or had gone quiet; zero-motion ones go on, so
+    # that OFFBOARD can be engaged.
     assert report["motion_while_forbidden"] == 0, report
-    assert report["motion_setpoints"] > 100 and report["zero_motion_setpoints"] > 10, report
+    assert report["motion_setpoints"] > 50 and report["zero_motion_setpoints"] > 10, report
     left = faults["operator leaves OFFBOARD"]
     assert left["first_status"].startswith("PADDYPILOT ADVISORY"), left
     assert left["first_status_after_s"] < 1.5, left  # PX4 heartbeats at 1 Hz
     drop = faults["companion link drops"]
     assert drop["first_status"] == "PADDYPILOT AUTOPILOT LINK LOST", drop
     assert drop["px4_mode_main_after"] != 6, drop  # PX4's offboard-loss failsafe
+    restart = faults["PX4 restarts"]
+    assert restart["first_status"] == "PADDYPILOT AUTOPILOT LINK LOST", restart
+    assert restart["first_status_after_s"] < 1.5, restart
     for f in faults.values():  # and on the operator's OFFBOARD it steers again
         assert f.get("commanding_again_s") is not None, f
     assert r.returncode == 0, report["misses"]
