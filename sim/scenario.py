@@ -13,12 +13,13 @@ the simulated clock, the results do not depend on ``--speedup`` (which only caps
 fast simulated time may run). The twin has the wind and waves of ArduPilot's
 ``motorboat.parm`` (``--calm`` for none) and ``--current``.
 
-With ``--autopilot CONNECTION`` the same scenario runs against an external autopilot in
+With ``--mavlink CONNECTION`` the same scenario runs against an external autopilot in
 real time (ArduPilot Rover SITL ``--model motorboat``, or ``paddypilot sim``); with
-``--autopilot sitl`` the demo starts ArduPilot SITL itself (``../shared/sitl`` or
-``$PADDYPILOT_SITL``) inside a private network namespace and stops it afterwards. A
-simulated operator on a ground-station link of its own (SITL's SERIAL1) arms the boat
-and engages GUIDED once the EKF allows it; until then the boat drifts with the wind and
+``--mavlink sitl`` the demo starts ArduPilot SITL itself (``../shared/sitl`` or
+``$PADDYPILOT_SITL``) inside a private network namespace and stops it afterwards, with
+``--mavlink px4-sitl`` PX4 SITL's SIH rover (``../shared/px4-sitl``). A simulated
+operator on a ground-station link of its own (SITL's SERIAL1, PX4's GCS port) arms the
+vehicle and engages GUIDED (PX4: OFFBOARD) once the autopilot allows it; until then the boat drifts with the wind and
 current. The field is laid where the boat is when the companion takes control: the
 boat sits ``start_offset`` right of the lane centre, turned ``start_heading`` to the
 right of the rows; its cross-track figures come from the true position where the
