@@ -22,7 +22,6 @@ from __future__ import annotations
 import fcntl
 import os
 import shutil
-import signal
 import subprocess
 import tempfile
 import time
@@ -30,7 +29,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from paddypilot.guidance import GuidanceConfig
-from paddypilot.sim.sitl import SitlUnavailable, require_private_network
+from paddypilot.sim.sitl import SitlUnavailable, end_process_group, require_private_network
 
 PX4_SITL_ENV = "PADDYPILOT_PX4_SITL"
 SHARED_PX4_SITL = Path(__file__).resolve().parents[1].parent / "shared" / "px4-sitl"
@@ -172,22 +171,8 @@ class Px4Sitl:
         self._remove_workdir()
 
     def _end_process(self, grace_s: float) -> None:
-        """SIGTERM and ``grace_s`` to go, then SIGKILL (at once with no grace)."""
         p, self.process = self.process, None
-        if p is None or p.poll() is not None:
-            return
-        try:
-            if grace_s > 0:
-                os.killpg(p.pid, signal.SIGTERM)
-                p.wait(grace_s)
-                return
-        except (ProcessLookupError, subprocess.TimeoutExpired):
-            pass
-        try:
-            os.killpg(p.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        p.wait(5)
+        end_process_group(p, grace_s)
 
     def _remove_workdir(self) -> None:
         if self.workdir is not None:

@@ -19,11 +19,12 @@ real time (ArduPilot Rover SITL ``--model motorboat``, or ``paddypilot sim``); w
 ``$PADDYPILOT_SITL``) inside a private network namespace and stops it afterwards, with
 ``--mavlink px4-sitl`` PX4 SITL's SIH rover (``../shared/px4-sitl``). A simulated
 operator on a ground-station link of its own (SITL's SERIAL1, PX4's GCS port) arms the
-vehicle and engages GUIDED (PX4: OFFBOARD) once the autopilot allows it; until then the boat drifts with the wind and
-current. The field is laid where the boat is when the companion takes control: the
-boat sits ``start_offset`` right of the lane centre, turned ``start_heading`` to the
-right of the rows; its cross-track figures come from the true position where the
-simulator tells it (SITL's SIMSTATE), else from the reported one.
+vehicle and engages GUIDED (PX4: OFFBOARD) once the autopilot allows it; until then
+the boat drifts with the wind and current. The field is laid where the boat is when
+the companion takes control: the boat sits ``start_offset`` right of the lane centre,
+turned ``start_heading`` to the right of the rows; its cross-track figures come from
+the true position where the simulator tells it (SITL's SIMSTATE), else from the
+reported one.
 """
 
 from __future__ import annotations

@@ -169,6 +169,25 @@ class SitlConfig:
         return SERIAL_PORTS[serial] + 10 * self.instance
 
 
+
+def end_process_group(p: subprocess.Popen[bytes] | None, grace_s: float) -> None:
+    """End a simulator started in a session of its own: SIGTERM and ``grace_s`` to go,
+    then SIGKILL (at once with no grace: a power cut)."""
+    if p is None or p.poll() is not None:
+        return
+    try:
+        if grace_s > 0:
+            os.killpg(p.pid, signal.SIGTERM)
+            p.wait(grace_s)
+            return
+    except (ProcessLookupError, subprocess.TimeoutExpired):
+        pass
+    try:
+        os.killpg(p.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    p.wait(5)
+
 class SitlProcess:
     """ArduPilot SITL as a child process, in a scratch folder of its own.
 
@@ -275,22 +294,8 @@ class SitlProcess:
             shutil.rmtree(self.workdir, ignore_errors=True)
 
     def _end_process(self, grace_s: float) -> None:
-        """SIGTERM and ``grace_s`` to go, then SIGKILL (at once with no grace)."""
         p, self.process = self.process, None
-        if p is None or p.poll() is not None:
-            return
-        try:
-            if grace_s > 0:
-                os.killpg(p.pid, signal.SIGTERM)
-                p.wait(grace_s)
-                return
-        except (ProcessLookupError, subprocess.TimeoutExpired):
-            pass
-        try:
-            os.killpg(p.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        p.wait(5)
+        end_process_group(p, grace_s)
 
     def __enter__(self) -> SitlProcess:
         return self.start() if self.process is None else self

@@ -22,11 +22,7 @@ def _sitl_or_skip() -> None:
         find_sitl()
     except SitlUnavailable as e:
         pytest.skip(str(e))
-    flags = ["-n"] if subprocess.run(["id", "-u"], capture_output=True,
-                                     text=True).stdout.strip() == "0" else ["-rn"]
-    probe = subprocess.run(["unshare", *flags, "true"], capture_output=True, text=True)
-    if probe.returncode != 0:
-        pytest.skip(f"no private network namespace for SITL here: {probe.stderr.strip()}")
+    _sitl_or_skip_namespace()
 
 
 def test_two_short_lanes_on_the_real_firmware(tmp_path):
