@@ -20,8 +20,8 @@ last told the companion; a simulated operator works from the ground-station link
   has armed it and engaged OFFBOARD again, then the companion steers again.
 
 Per fault: when it was injected (s after the companion took control), PX4's mode after
-it, the companion's first STATUSTEXT after it, motion setpoints while forbidden, and
-when the companion commanded again. Exit 1 on a miss.
+it, what the companion said from then on (s after the fault, STATUSTEXT), motion
+setpoints while forbidden, and when the companion commanded again. Exit 1 on a miss.
 
 The run ends 8 s after the companion commands again after the restart.
 """
@@ -47,6 +47,8 @@ PX4_MAIN_MODE_AUTO = 4
 PX4_AUTO_LOITER = 3
 #: After the restart, once commanding again, the run goes on this long (s).
 AFTER_RESTART_S = 8.0
+#: What the companion said from a fault's start to this long (s) after its end.
+SAID_WINDOW_S = 10.0
 
 
 @dataclass
@@ -109,11 +111,11 @@ def report(hook: FaultHook, tap: UdpTap, history: list[tuple[float, str]],
     faults = []
     for f in hook.faults:
         start = t0 + f.result.get("at_s", 0.0)
-        said = [(t, text) for t, text in history if t >= start]
+        said = [(round(t - start, 2), text) for t, text in history
+                if start <= t <= start + f.duration_s + SAID_WINDOW_S]
         f.result.pop("commanding_again_t", None)
         faults.append({"fault": f.name, **f.result,
-                       "first_status": said[0][1] if said else None,
-                       "first_status_after_s": round(said[0][0] - start, 2) if said else None,
+                       "said": said,
                        "motion_while_forbidden": sum(
                            start <= s.t_s < start + f.duration_s + 30 for s in forbidden)})
     r = {"faults": faults,

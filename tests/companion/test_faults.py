@@ -444,12 +444,15 @@ def test_never_commands_outside_guided_armed_and_stops_on_loss(frames, tmp_path_
         t_forbid, _, react_s = before[j]
         assert t_msg - t_forbid <= react_s, (events, t_msg - t_forbid)
     # Rows declared lost while commanding: the next command, within one command period
-    # (0.1 s) plus a frame, is a stop.
+    # (0.1 s) plus a frame, is a stop. (Not while the autopilot is away: the log says
+    # "commanding" until the 1.2 s silence timeout, but nothing goes into 0.5 s of
+    # silence, a stop neither; what went out then is checked above.)
     _, records = read_log(r.log_path)
     frames_ = [x for x in records if x.get("type") == "frame"]
     for prev, cur in itertools.pairwise(frames_):
+        allowed_then = [a for t, a, _ in timeline if t <= cur["t_capture_s"]]
         if cur["estimate"]["state"] == "lost" and prev["estimate"]["state"] != "lost" \
-                and cur["link"] == "commanding":
+                and cur["link"] == "commanding" and allowed_then and allowed_then[-1]:
             after = [x for x in frames_ if cur["t_capture_s"] <= x["t_capture_s"] <=
                      cur["t_capture_s"] + 0.1 + 0.04 and x["command"]]
             assert after and after[0]["command"]["kind"] in ("stop", "hold"), events

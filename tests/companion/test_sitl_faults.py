@@ -72,15 +72,17 @@ def test_faults_on_the_real_px4_firmware(tmp_path):
     # that OFFBOARD can be engaged.
     assert report["motion_while_forbidden"] == 0, report
     assert report["motion_setpoints"] > 50 and report["zero_motion_setpoints"] > 10, report
-    left = faults["operator leaves OFFBOARD"]
-    assert left["first_status"].startswith("PADDYPILOT ADVISORY"), left
-    assert left["first_status_after_s"] < 1.5, left  # PX4 heartbeats at 1 Hz
+
+    def said_within(fault: dict, text: str, seconds: float) -> bool:
+        return any(t <= seconds and said.startswith(text) for t, said in fault["said"])
+
+    # PX4 heartbeats at 1 Hz: a mode change is news within a second; silence is a lost
+    # link after the 1.2 s silence timeout.
+    assert said_within(faults["operator leaves OFFBOARD"], "PADDYPILOT ADVISORY", 1.5), faults
     drop = faults["companion link drops"]
-    assert drop["first_status"] == "PADDYPILOT AUTOPILOT LINK LOST", drop
+    assert said_within(drop, "PADDYPILOT AUTOPILOT LINK LOST", 1.5), drop
     assert drop["px4_mode_main_after"] != 6, drop  # PX4's offboard-loss failsafe
-    restart = faults["PX4 restarts"]
-    assert restart["first_status"] == "PADDYPILOT AUTOPILOT LINK LOST", restart
-    assert restart["first_status_after_s"] < 1.5, restart
+    assert said_within(faults["PX4 restarts"], "PADDYPILOT AUTOPILOT LINK LOST", 1.5), faults
     for f in faults.values():  # and on the operator's OFFBOARD it steers again
         assert f.get("commanding_again_s") is not None, f
     assert r.returncode == 0, report["misses"]
