@@ -26,7 +26,10 @@ def mode_name(autopilot: int, vehicle_type: int, custom_mode: int) -> str:
     """Human name of a flight mode (pymavlink's tables), or its number."""
     if autopilot == mav.MAV_AUTOPILOT_PX4:
         main = (custom_mode >> 16) & 0xFF
-        return "OFFBOARD" if main == PX4_MAIN_MODE_OFFBOARD else f"PX4:{main}"
+        if main == PX4_MAIN_MODE_OFFBOARD:
+            return "OFFBOARD"
+        name = mavutil.interpret_px4_mode(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
+        return f"PX4:{main}" if name == "UNKNOWN" else name  # LOITER, POSCTL, ...
     table = mavutil.mode_mapping_bynumber(vehicle_type) or {}
     return table.get(custom_mode, str(custom_mode))
 

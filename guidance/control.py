@@ -148,3 +148,18 @@ class Controller:
     @staticmethod
     def stop() -> SteeringCommand:
         return SteeringCommand(0.0, 0.0, 0.0)
+
+
+def pursuit_command(pose_xy: tuple[float, float], yaw_rad: float, carrot: tuple[float, float],
+                    speed_m_s: float, max_heading_change_deg: float, max_yaw_rate_deg_s: float
+                    ) -> SteeringCommand:
+    """Pure pursuit to a carrot point: alpha = bearing to the carrot - heading,
+    curvature kappa = 2 sin(alpha) / L_d, yaw rate = v kappa (Coulter 1992). Heading
+    outputs get alpha itself (the autopilot turns to face the carrot)."""
+    dx, dy = carrot[0] - pose_xy[0], carrot[1] - pose_xy[1]
+    ld = max(math.hypot(dx, dy), 1e-3)
+    alpha = (math.atan2(dy, dx) - yaw_rad + math.pi) % (2 * math.pi) - math.pi
+    rate = math.degrees(speed_m_s * 2.0 * math.sin(alpha) / ld)
+    lim = max_heading_change_deg
+    return SteeringCommand(max(-lim, min(lim, math.degrees(alpha))),
+                           max(-max_yaw_rate_deg_s, min(max_yaw_rate_deg_s, rate)), speed_m_s)

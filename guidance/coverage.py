@@ -27,7 +27,7 @@ from typing import Literal
 
 import numpy as np
 
-from paddypilot.guidance.control import SteeringCommand
+from paddypilot.guidance.control import SteeringCommand, pursuit_command
 from paddypilot.guidance.current import DriftObserver
 from paddypilot.guidance.follower import Guidance
 from paddypilot.guidance.lane_lock import LaneState
@@ -94,6 +94,11 @@ class CoverageConfig:
         The new lane's rows must be locked onto within this distance past its start.
     entry_frames : int
         Frames in a row that must track the new lane before vision takes over.
+    entry_max_offset_lanes : float
+        Vision takes over only if the lane it tracks lies within this many row
+        spacings of the planned one. Further off, the position and the rows disagree
+        on which lane it is (at half a spacing it is a coin toss): the pass holds,
+        saying how far, rather than enter a guess.
     lined_up_m, lined_up_deg : float
         ... and the boat must be lined up on the entry, within this distance of the path
         and this angle of its direction over ground (or among the rows already): a boat
@@ -120,6 +125,7 @@ class CoverageConfig:
     lookahead_m: float = 1.3
     entry_search_m: float = 3.0
     entry_frames: int = 3
+    entry_max_offset_lanes: float = 0.4
     lined_up_m: float = 0.05
     lined_up_deg: float = 8.0
     max_path_error_m: float = 1.0
@@ -147,6 +153,9 @@ class CoverageConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.entry_frames < 1:
             raise ValueError(f"entry_frames must be >= 1, got {self.entry_frames}")
+        if not 0 < self.entry_max_offset_lanes <= 0.5:
+            raise ValueError("entry_max_offset_lanes must be in (0, 0.5] (half a lane "
+                             f"is the next lane's edge), got {self.entry_max_offset_lanes}")
 
     @property
     def start_index(self) -> int:
@@ -170,21 +179,6 @@ class CoverageConfig:
 
 
 # -- following a path -----------------------------------------------------------------------
-def pursuit_command(pose_xy: tuple[float, float], yaw_rad: float, carrot: tuple[float, float],
-                    speed_m_s: float, max_heading_change_deg: float, max_yaw_rate_deg_s: float
-                    ) -> SteeringCommand:
-    """Pure pursuit to a carrot point: alpha = bearing to the carrot - heading,
-    curvature kappa = 2 sin(alpha) / L_d, yaw rate = v kappa (Coulter 1992). Heading
-    outputs get alpha itself (the autopilot turns to face the carrot)."""
-    dx, dy = carrot[0] - pose_xy[0], carrot[1] - pose_xy[1]
-    ld = max(math.hypot(dx, dy), 1e-3)
-    alpha = (math.atan2(dy, dx) - yaw_rad + math.pi) % (2 * math.pi) - math.pi
-    rate = math.degrees(speed_m_s * 2.0 * math.sin(alpha) / ld)
-    lim = max_heading_change_deg
-    return SteeringCommand(max(-lim, min(lim, math.degrees(alpha))),
-                           max(-max_yaw_rate_deg_s, min(max_yaw_rate_deg_s, rate)), speed_m_s)
-
-
 @dataclass(frozen=True)
 class Turn:
     """One headland manoeuvre, for the log and the summary."""
@@ -195,6 +189,9 @@ class Turn:
     kind: str
     ended_s: float | None = None
     outcome: str | None = None  # "entered", or why it was held
+    #: How far the lane vision locked onto lay from the planned next lane when vision
+    #: took over (m): what the position alone got wrong over the turn.
+    entry_offset_m: float | None = None
 
 
 class FieldPass:
@@ -210,6 +207,7 @@ class FieldPass:
         self.turns: list[Turn] = []
         self.frame: LaneLine | None = None
         self.plan: TurnPlan | None = None
+        self.planned_lane: LaneLine | None = None  # the next lane as the turn planned it
         self._progress_i = 0
         self._travelled_m = 0.0
         self._last_xy: tuple[float, float] | None = None
@@ -350,11 +348,13 @@ class FieldPass:
             course_err = abs((self._course_rad(pose) - math.radians(frame.yaw_deg))
                              % (2 * math.pi) - math.pi)  # the entry runs back along -x
             lined_up = off_m <= c.lined_up_m and math.degrees(course_err) <= c.lined_up_deg
-            handed = self._maybe_hand_over(t_s, out, lined_up or x <= 0.0)
+            handed = self._maybe_hand_over(t_s, out, lined_up or x <= 0.0,
+                                           self._entry_offset_m(pose))
             if handed is not None:
                 return handed
             if i >= len(pts) - 2 or x < -c.entry_search_m:  # at the path's end
-                self._held(f"rows not found in lane {self.lane + 2}", t_s)
+                self._held(f"rows not found in lane {self.lane + 2}" if self._disputed_m
+                           is None else f"{abs(self._disputed_m) * 100:.0f} cm off plan", t_s)
                 return self._hold(out, self.reason or "")
         carrot = self._carrot(s)
         gc = self.guidance.config
@@ -443,8 +443,19 @@ class FieldPass:
         """Guidance's lane becomes the planned next one (the rows to look for)."""
         assert self.frame is not None and self.plan is not None
         line = self.frame.next_lane(self.plan.step_m, self.plan.side, t_s)
+        self.planned_lane = line
+        self._disputed_m: float | None = None  # the rows' offset from it, when too far
         self.guidance.enter_lane(line, self._current_m_s)
         self._tracked_frames = 0
+
+    def _entry_offset_m(self, pose: VehiclePose) -> float | None:
+        """Distance across the rows from the planned next lane to the lane vision
+        tracks, abeam the boat (None before vision has a line)."""
+        tracked, planned = self.guidance.lane, self.planned_lane
+        if tracked is None or planned is None:
+            return None
+        along, _ = tracked.to_lane(pose.north_m, pose.east_m)
+        return planned.to_lane(*tracked.to_ned(along, 0.0))[1]
 
     def saw_frame(self, out: GuidanceOutput) -> None:
         """A frame's own guidance output (with its measurement): while following, keep
@@ -466,12 +477,18 @@ class FieldPass:
             out.measurement.confidence >= self.guidance.config.min_confidence
         self._tracked_frames = self._tracked_frames + 1 if tracked else 0
 
-    def _maybe_hand_over(self, t_s: float, out: GuidanceOutput, ready: bool
-                         ) -> GuidanceOutput | None:
+    def _maybe_hand_over(self, t_s: float, out: GuidanceOutput, ready: bool,
+                         offset_m: float | None) -> GuidanceOutput | None:
         """Vision takes over once it has tracked the new lane for ``entry_frames`` and
         the boat is ``ready``: lined up on the entry (or among the rows already)."""
         if self._tracked_frames < self.config.entry_frames or not ready:
             return None
+        limit_m = self.config.entry_max_offset_lanes * self.guidance.config.row_spacing_m
+        if offset_m is not None and abs(offset_m) > limit_m:
+            self._disputed_m = offset_m
+            return None
+        if self.turns:
+            self.turns[-1] = replace(self.turns[-1], entry_offset_m=offset_m)
         self._end_turn("entered", t_s)
         self._seen.clear()  # the last lane's line
         self.lane += 1

@@ -37,3 +37,16 @@ def test_history_keeps_two_seconds_and_drops_stale_samples():
     assert v.positions.t[0] >= 4.9 - 2.0 - 1e-9
     v.positions.add(4.0, (99.0, 0.0, 0.0, 0.0))  # older than the newest: ignored
     assert v.positions.v[-1][0] == 49.0
+
+
+def test_mode_names_of_px4_and_ardupilot():
+    from paddypilot.companion.vehicle import mode_name
+    from paddypilot.mavlink import ROVER_GUIDED, mav
+
+    px4, rover = mav.MAV_AUTOPILOT_PX4, mav.MAV_TYPE_GROUND_ROVER
+    # PX4: main mode in bits 16-23, sub mode in 24-31 (its boot mode is AUTO.LOITER).
+    assert mode_name(px4, rover, (4 << 16) | (3 << 24)) == "LOITER"
+    assert mode_name(px4, rover, 6 << 16) == "OFFBOARD"
+    assert mode_name(px4, rover, 3 << 16) == "POSCTL"
+    assert mode_name(px4, rover, 99 << 16) == "PX4:99"  # no name: the number
+    assert mode_name(mav.MAV_AUTOPILOT_ARDUPILOTMEGA, rover, ROVER_GUIDED) == "GUIDED"

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from paddypilot.guidance import CoverageConfig, FieldPass, Guidance, GuidanceConfig
-from paddypilot.guidance.control import SteeringCommand
-from paddypilot.guidance.coverage import pursuit_command
+from paddypilot.guidance.control import SteeringCommand, pursuit_command
 from paddypilot.guidance.filter import Estimate, RowState
 from paddypilot.guidance.turns import lane_offsets_m, plan_turn, turn_depth_m, turn_side
 from paddypilot.guidance.types import GuidanceOutput, LaneLine, Phase, VehiclePose
@@ -138,6 +137,36 @@ def test_the_pass_turns_into_the_planned_lane_and_hands_over_to_vision():
     # Guidance looks for the next lane 0.3 m to the right (east), running south.
     assert guidance.lane is not None and guidance.lane_committed
     assert fp.lanes_completed == 1
+
+
+def _enter_with_rows_off_the_plan(offset_m):
+    """Drive the turn; while entering, vision tracks a lane ``offset_m`` across the rows
+    from the planned one."""
+    fp, guidance = _pass_at_the_end_of_lane_1()
+
+    def frames(t):
+        if fp.phase is not Phase.ENTERING:
+            return None
+        plan = fp.planned_lane
+        n, e = plan.to_ned(0.0, offset_m)
+        guidance.lanes.lane = LaneLine(n, e, plan.yaw_deg, t)
+        return _output(t, measured=True)
+
+    _drive_along(fp, 10.0, 120.0, frames)
+    return fp
+
+
+def test_the_pass_records_how_far_the_rows_lay_from_the_planned_lane():
+    fp = _enter_with_rows_off_the_plan(0.05)
+    assert fp.phase is Phase.FOLLOWING and fp.turns[-1].outcome == "entered"
+    assert fp.turns[-1].entry_offset_m == pytest.approx(0.05)
+
+
+def test_rows_near_half_a_lane_off_the_plan_hold_the_pass_rather_than_guess():
+    # 0.14 m of a 0.3 m spacing: the position and the rows disagree on the lane.
+    fp = _enter_with_rows_off_the_plan(-0.14)
+    assert fp.phase is Phase.HELD and fp.reason == "14 cm off plan", fp.reason
+    assert fp.lane == 0 and fp.turns[-1].entry_offset_m is None  # it entered no lane
 
 
 def test_rows_missing_in_the_new_lane_end_in_hold():
