@@ -489,6 +489,7 @@ class FieldPass:
             return None
         if self.turns:
             self.turns[-1] = replace(self.turns[-1], entry_offset_m=offset_m)
+        self.guidance.lanes.entered()
         self._end_turn("entered", t_s)
         self._seen.clear()  # the last lane's line
         self.lane += 1

@@ -9,7 +9,7 @@ keeps the lane's identity through all of that, in one explicit state:
 ``SEEKING``    following a lane the vehicle has not made way along yet (a boat put in
                GUIDED while it drifts has no steerage): the lane is the one it is in
 ``COMMITTED``  under way along it: a neighbour's rows are moved back onto it
-``PLANNED``    a field pass's next lane, its centre predicted, until its rows are tracked
+``PLANNED``    a field pass's next lane, its centre predicted, until the pass hands it over
 ``BETWEEN``    a field pass in the headland and the turn: no lane, nothing locked
 ``LOST``       the remembered lane lies too many rows away to go back to: held
 ``FINISHED``   the lane's rows were seen to end and the vehicle stopped there: held
@@ -52,6 +52,7 @@ class LaneLock:
         self.filter = filter_
         self.state = LaneState.SEEKING
         self.lane: LaneLine | None = None
+        self.planned: LaneLine | None = None  # a planned lane's predicted centre line
         self.lane_shifts = 0
         self.lane_restores = 0
 
@@ -79,17 +80,21 @@ class LaneLock:
         """Look for the rows of a planned lane whose centre is predicted at ``line``:
         measurements are locked to it until the new rows are tracked, and the lane is
         committed to (the pass steers the boat into it)."""
-        self.state, self.lane = LaneState.PLANNED, line
+        self.state, self.lane, self.planned = LaneState.PLANNED, line, line
+
+    def entered(self) -> None:
+        """The field pass handed the planned lane over to vision: from here it is
+        locked as any lane is, against the rows tracked."""
+        if self.state is LaneState.PLANNED:
+            self.state, self.planned = LaneState.COMMITTED, None
 
     def tracked(self, line: LaneLine | None) -> None:
         """The lane's rows were tracked with its centre at ``line`` (None: not to be
-        remembered): a planned lane's own rows are found."""
+        remembered)."""
         if self.state is LaneState.BETWEEN:
             return
         if line is not None:
             self.lane = line
-        if self.state is LaneState.PLANNED:
-            self.state = LaneState.COMMITTED
 
     def finish(self) -> None:
         """The rows were seen to end, and the vehicle stops there."""
@@ -124,6 +129,15 @@ class LaneLock:
             # zero-confidence glimpse of rows askew at a turn's end, two lanes off the
             # predicted line, held a field pass as "lane lost").
             return m
+        if self.state is LaneState.PLANNED and self.planned is not None and pose is not None:
+            # Until the pass hands over, the lane is the one nearest the predicted line,
+            # not near the filter's state: out of a turn in a current the boat may start
+            # a lane off (SITL, 0.25 m rows) and cross rows while vision watches, swung
+            # 10 deg, and a measurement 0.3-0.7 lanes from the filter's state, passed on
+            # unshifted, walked the tracked lane onto the neighbour's.
+            k = round((m.xte_m - self.planned.xte_from(pose)) / self.config.row_spacing_m)
+            self.lane_shifts += k != 0
+            return replace(m, xte_m=m.xte_m - k * self.config.row_spacing_m) if k else m
         current = self.filter.current_xte_m(pose)
         if current is not None and self.state is LaneState.SEEKING:
             return self._seeking(m, current, pose)

@@ -720,3 +720,25 @@ def test_the_speed_that_stops_within_a_distance_stops_there(distance_m):
     cfg = GuidanceConfig(stop_decel_m_s2=0.8, stop_latency_s=0.4)
     v = speed_stopping_within_m(distance_m, cfg)
     assert v > 0 and stopping_distance_m(v, cfg) == pytest.approx(distance_m)
+
+
+def test_a_planned_lane_takes_the_rows_nearest_its_predicted_line_until_handed_over():
+    from paddypilot.guidance.measurement import Measurement
+    from paddypilot.guidance.types import LaneLine, VehiclePose
+    from paddypilot.sim.world import synthetic_camera
+
+    g = Guidance(synthetic_camera(), GuidanceConfig(row_spacing_m=0.25))
+    plan = LaneLine(0.0, 0.0, 0.0, 0.0)  # the next lane runs north along east 0
+    g.enter_lane(plan)
+    g.lanes.tracked(LaneLine(0.0, 0.17, 0.0, 1.0))  # vision's line walked 0.17 m right
+    assert g.lanes.state is LaneState.PLANNED  # until the pass hands the lane over
+    # Out of the turn 0.2 m right of the plan, the boat is in the neighbour lane, whose
+    # centre (east 0.25) the camera sees 0.05 m to its right: the planned lane is the
+    # one nearest its predicted line, 0.2 m to the left, whatever the tracked line says.
+    boat = VehiclePose(north_m=1.0, east_m=0.2, yaw_deg=0.0, roll_deg=0.0, pitch_deg=0.0,
+                       vn_m_s=0.5, ve_m_s=0.0)
+    seen = Measurement(heading_err_deg=0.0, xte_m=0.05, row_spacing_m=0.25, confidence=0.6,
+                       factors={})
+    assert g.lanes.lock(seen, 1.1, boat).xte_m == pytest.approx(-0.2)
+    g.lanes.entered()
+    assert g.lanes.state is LaneState.COMMITTED and g.lanes.planned is None
