@@ -32,13 +32,12 @@ import argparse
 import json
 import sys
 import threading
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from paddypilot.companion.gate import LinkState
 from paddypilot.sim.px4_sitl import OFFBOARD_PORT, SIH_ROVER_SPEED_M_S, Px4Sitl, sih_rover_guidance
-from paddypilot.sim.scenario import RunControl, Scenario, run_external
+from paddypilot.sim.scenario import Fault, RunControl, Scenario, run_external
 from paddypilot.sim.sitl import reexec_in_private_network
 from paddypilot.sim.udp_tap import UdpTap
 
@@ -49,16 +48,6 @@ PX4_AUTO_LOITER = 3
 AFTER_RESTART_S = 8.0
 #: What the companion said from a fault's start to this long (s) after its end.
 SAID_WINDOW_S = 10.0
-
-
-@dataclass
-class Fault:
-    name: str
-    at_s: float
-    duration_s: float
-    started: bool = False
-    ended: bool = False
-    result: dict[str, Any] = field(default_factory=dict)
 
 
 class FaultHook:

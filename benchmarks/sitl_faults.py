@@ -42,7 +42,6 @@ import math
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -51,7 +50,7 @@ from paddypilot.companion.link import LinkConfig
 from paddypilot.mavlink import ROVER_HOLD, mav
 from paddypilot.sim.ground_station import EARTH_RADIUS_M
 from paddypilot.sim.link_tap import LinkTap
-from paddypilot.sim.scenario import RunControl, Scenario, run_external
+from paddypilot.sim.scenario import Fault, RunControl, Scenario, run_external
 from paddypilot.sim.sitl import SitlConfig, SitlProcess, reexec_in_private_network
 
 #: A GPS glitch of about 0.5 m to the east at the SITL home's latitude (deg of longitude).
@@ -76,16 +75,6 @@ def copter_heartbeat() -> bytes:
                               mav.MAV_MODE_FLAG_SAFETY_ARMED
                               | mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                               4, mav.MAV_STATE_ACTIVE).pack(m)  # Copter's GUIDED is 4
-
-
-@dataclass
-class Fault:
-    name: str
-    at_s: float
-    duration_s: float
-    started: bool = False
-    ended: bool = False
-    result: dict[str, Any] = field(default_factory=dict)
 
 
 class FaultHook:
@@ -302,7 +291,7 @@ def _reboot(hook: FaultHook, lo: float, hi: float) -> dict[str, Any]:
     # The last reconnection in the window: the first may reach the dying process.
     back = [b for lost, b in hook.tap.upstream_outages if lo <= lost < hi][-1]
     dropped = [t for t in hook.tap.dropped if t >= t_cut]
-    engaged = next((t for t, guided, armed in hook.tap.told
+    engaged = next((t for t, guided, armed in hook.tap.told.changes
                     if t > t_cut and guided and armed), None)
     first = next((r.t_s for r in hook.tap.setpoints if r.t_s > t_cut), None)
     return {

@@ -19,7 +19,8 @@ import selectors
 import socket
 import threading
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 from paddypilot.mavlink import ROVER_GUIDED, mav
 
@@ -37,6 +38,36 @@ class Relayed:
     guided: bool
     armed: bool
     told_s_ago: float
+
+
+@dataclass
+class ToldState:
+    """What the autopilot's heartbeats last told the companion: in the mode it steers in
+    (``steering``), and armed; since when (``since_t``, monotonic s), and every change
+    as (t, steering, armed)."""
+
+    in_steering_mode: Callable[[int], bool]  # of a heartbeat's custom_mode
+    steering: bool = False
+    armed: bool = False
+    since_t: float = 0.0
+    changes: list[tuple[float, bool, bool]] = field(default_factory=list)
+
+    def note(self, parser: mav.MAVLink, data: bytes) -> None:
+        """Read the autopilot's (component 1) heartbeats in ``data``."""
+        for m in parser.parse_buffer(data) or []:
+            if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
+                now_told = (self.in_steering_mode(m.custom_mode),
+                            bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED))
+                if now_told != (self.steering, self.armed):
+                    self.since_t = time.monotonic()
+                    self.changes.append((self.since_t, *now_told))
+                self.steering, self.armed = now_told
+
+    def forget(self, now: float) -> None:
+        """Nothing told any more (the link went and came back, the autopilot rebooted)."""
+        self.steering = self.armed = False
+        self.since_t = now
+        self.changes.append((now, False, False))
 
 
 class LinkTap:
@@ -61,17 +92,15 @@ class LinkTap:
         self._companion_parser = mav.MAVLink(None)
         self._autopilot_parser.robust_parsing = self._companion_parser.robust_parsing = True
         self._lock = threading.Lock()
-        self.guided = self.armed = False  # as the companion was last told
-        self._told_t = 0.0  # when that last changed
+        self.told = ToldState(lambda custom_mode: custom_mode == ROVER_GUIDED)
         self.setpoints: list[Relayed] = []
         self.cuts: list[tuple[float, float]] = []
         #: (lost, back) monotonic times of the autopilot's side going away; back is None
         #: while it is away.
         self.upstream_outages: list[tuple[float, float | None]] = []
         #: When the companion sent a setpoint while the autopilot was away (it went
-        #: nowhere), and every change of what the companion was told: (t, guided, armed).
+        #: nowhere).
         self.dropped: list[float] = []
-        self.told: list[tuple[float, bool, bool]] = []
         self._inject: list[bytes] = []
 
     @property
@@ -208,9 +237,7 @@ class LinkTap:
         except OSError:
             return None
         with self._lock:
-            self.guided = self.armed = False
-            self._told_t = time.monotonic()
-            self.told.append((self._told_t, False, False))
+            self.told.forget(time.monotonic())
             lost, _ = self.upstream_outages[-1]
             self.upstream_outages[-1] = (lost, time.monotonic())
         self._autopilot_parser = mav.MAVLink(None)
@@ -218,14 +245,7 @@ class LinkTap:
         return up
 
     def _note_autopilot(self, data: bytes) -> None:
-        for m in self._autopilot_parser.parse_buffer(data) or []:
-            if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
-                guided = m.custom_mode == ROVER_GUIDED
-                armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-                if (guided, armed) != (self.guided, self.armed):
-                    self._told_t = time.monotonic()
-                    self.told.append((self._told_t, guided, armed))
-                self.guided, self.armed = guided, armed
+        self.told.note(self._autopilot_parser, data)
 
     def _note_companion(self, data: bytes) -> None:
         now = time.monotonic()
@@ -235,8 +255,8 @@ class LinkTap:
                 if self._up is None:
                     self.dropped.append(now)
                     continue
-                self.setpoints.append(Relayed(now, kind, self.guided, self.armed,
-                                              now - self._told_t))
+                self.setpoints.append(Relayed(now, kind, self.told.steering,
+                                              self.told.armed, now - self.told.since_t))
 
     def close(self) -> None:
         self._stop.set()

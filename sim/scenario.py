@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -301,6 +301,20 @@ def _summary(track: Track, comp: Companion, placement: FieldPlacement, sc: Scena
         summary["ground_station"] = ground_station
     plot_track(track, placement, out / "demo.png")
     return summary
+
+
+@dataclass
+class Fault:
+    """A fault a hook of :func:`run_external` injects: its name, when (s after the
+    companion took control) and for how long; whether it has started and ended, and
+    what was seen of it."""
+
+    name: str
+    at_s: float
+    duration_s: float
+    started: bool = False
+    ended: bool = False
+    result: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass

@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass
 
 from paddypilot.mavlink import PX4_MAIN_MODE_OFFBOARD, mav
-from paddypilot.sim.link_tap import SETPOINTS
+from paddypilot.sim.link_tap import SETPOINTS, ToldState
 
 #: A velocity setpoint slower than this (m/s) asks for no motion (the companion's
 #: zero-motion setpoints are 1 mm/s along the heading).
@@ -78,12 +78,10 @@ class UdpTap:
         self._cut_until = 0.0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="udp-tap", daemon=True)
-        self.offboard = self.armed = False  # as the companion was last told
-        self._told_t = 0.0
+        self.told = ToldState(lambda custom_mode: (custom_mode >> 16) & 0xFF
+                              == PX4_MAIN_MODE_OFFBOARD)
         self.setpoints: list[Setpoint] = []
         self.cuts: list[tuple[float, float]] = []
-        #: Every change of what the companion was told: (t, offboard, armed).
-        self.told: list[tuple[float, bool, bool]] = []
 
     @property
     def connection(self) -> str:
@@ -101,9 +99,7 @@ class UdpTap:
             now = time.monotonic()
             self._cut_until = now + seconds
             self.cuts.append((now, self._cut_until))
-            self.offboard = self.armed = False
-            self._told_t = now
-            self.told.append((now, False, False))
+            self.told.forget(now)
 
     def forbidden(self, grace_s: float = 0.05) -> list[Setpoint]:
         """Motion setpoints relayed while the autopilot had told the companion it was not
@@ -145,20 +141,13 @@ class UdpTap:
         sel.close()
 
     def _note_autopilot(self, data: bytes) -> None:
-        for m in self._autopilot_parser.parse_buffer(data) or []:
-            if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
-                offboard = (m.custom_mode >> 16) & 0xFF == PX4_MAIN_MODE_OFFBOARD
-                armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-                if (offboard, armed) != (self.offboard, self.armed):
-                    self._told_t = time.monotonic()
-                    self.told.append((self._told_t, offboard, armed))
-                self.offboard, self.armed = offboard, armed
+        self.told.note(self._autopilot_parser, data)
 
     def _note_companion(self, data: bytes) -> None:
         now = time.monotonic()
         for m in self._companion_parser.parse_buffer(data) or []:
             if m.get_type() in SETPOINTS:
                 self.setpoints.append(Setpoint(now, m.get_type(), asks_for_motion(m),
-                                               self.offboard, self.armed,
-                                               now - self._told_t,
+                                               self.told.steering, self.told.armed,
+                                               now - self.told.since_t,
                                                now - self._autopilot_heard_t))
