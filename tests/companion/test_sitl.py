@@ -176,11 +176,13 @@ def test_a_short_lane_on_the_real_px4_firmware(tmp_path):
     # not ArduPilot's 5 / 10 cm (see docs/real-firmware.md).
     assert s["in_lane_fraction"] >= 0.95, s
     assert s["rms_xte_m"] <= 0.10 and s["max_xte_m"] <= 0.20, s
-    # OFFBOARD is accepted only after setpoints streamed: zero motion, before it was on
-    assert s["zero_motion_setpoints"] >= 10, s
     records = [json.loads(line) for line in (tmp_path / "run.jsonl").read_text().splitlines()]
     frames = [f for f in records if f.get("type") == "frame" and f.get("command")]
     assert any(f["command"]["kind"] == "guidance" for f in frames), frames[:3]
+    # OFFBOARD is accepted only after setpoints streamed, so zero motion went out while the
+    # operator waited (between frames, so not in the frame log). How many depends on when
+    # the operator's once-a-second request lands (CI saw 9, 19 here), so no count is asked.
+    assert s["zero_motion_setpoints"] >= 1, s
     end = next(r for r in records if r.get("type") == "end")
     assert end["counters"]["zero_motion"] == s["zero_motion_setpoints"], end
     for f in frames:  # motion only in OFFBOARD
