@@ -148,8 +148,8 @@ def central_line(x_top: np.ndarray, x_bottom: np.ndarray, width_px: int, height_
                         left, right)
 
 
-def infer_missing_rows(rows: list[RowLine], ratio_range: tuple[float, float] = (1.6, 2.4)
-                       ) -> list[RowLine]:
+def infer_missing_rows(rows: list[RowLine], ratio_range: tuple[float, float] = (1.6, 2.4),
+                       lattice_px: tuple[float, float] | None = None) -> list[RowLine]:
     """Rows sorted by ``x_bottom``, with a row inferred where one was missed.
 
     Crop rows are equally spaced, and for a camera without roll so are their images
@@ -158,13 +158,22 @@ def infer_missing_rows(rows: list[RowLine], ratio_range: tuple[float, float] = (
     the image alike, is a row the detector missed (a gap in the planting, say): a row
     is inferred midway, marked ``inferred``, with the weaker neighbour's support and
     residual. Only the lane finding uses inferred rows; they are not detections.
+
+    Two rows have no other gap to compare with: ``lattice_px``, the spacing of the
+    crop's lattice at the top and the bottom of the image (``(s(0), s(H - 1))``, from
+    the crop mass, see ``vision.pencil.pencil_clusters``), stands in for it.
     """
-    if len(rows) < 3:
+    if len(rows) < 2 or (len(rows) == 2 and lattice_px is None):
         return list(rows)
     xb = np.array([r.x_bottom for r in rows])
     xt = np.array([r.x_top for r in rows])
-    rb = _gap_ratios(np.diff(xb))
-    rt = _gap_ratios(np.diff(xt), fallback=rb)
+    if len(rows) == 2:
+        assert lattice_px is not None
+        rb = np.diff(xb) / lattice_px[1]
+        rt = rb  # (near the VP the lattice is the spacing model's floor)
+    else:
+        rb = _gap_ratios(np.diff(xb))
+        rt = _gap_ratios(np.diff(xt), fallback=rb)
     lo, hi = ratio_range
     missed = (rb >= lo) & (rb <= hi) & (rt >= lo) & (rt <= hi)
     out = [rows[0]]

@@ -279,6 +279,27 @@ def test_missed_row_is_inferred_for_the_lane_only():
     assert len(infer_missing_rows([row(0, 0), row(100, 100), row(230, 230), row(330, 330)])) == 4
 
 
+def test_a_row_missed_between_the_only_two_found_is_inferred_from_the_crop_lattice():
+    # crdld-train: the camera's own row sparse, only its neighbours found, 480 px apart
+    # at the bottom where the crop mass's lattice is 240 px: the lane is half of that.
+    from paddypilot.vision.rows import RowLine, central_line, infer_missing_rows
+
+    def row(xt, xb):
+        return RowLine(xt, xb, 480, 10, 2.0, 50.0, 479.0)
+
+    two = [row(300, 80), row(340, 560)]
+    out = infer_missing_rows(two, lattice_px=(12.0, 240.0))
+    assert [r.inferred for r in out] == [False, True, False]
+    assert (out[1].x_top, out[1].x_bottom) == (320, 320)
+    g = central_line(np.array([r.x_top for r in out]), np.array([r.x_bottom for r in out]),
+                     640, 480)
+    assert g is not None and g.x_bottom == pytest.approx(200.0)  # not 320, on the row
+    # Neighbours one lattice apart, no lattice, or a gap 1.4x it: nothing inferred.
+    assert len(infer_missing_rows(two, lattice_px=(12.0, 480.0))) == 2
+    assert len(infer_missing_rows(two)) == 2
+    assert len(infer_missing_rows(two, lattice_px=(12.0, 340.0))) == 2
+
+
 def test_the_missed_near_row_of_the_lane_the_camera_is_in_is_inferred():
     # Sparse young plants (crdld-train): the two rows found lie right of the bottom
     # centre (319.5 of 640); the lane's left row, one gap further left, was missed.
