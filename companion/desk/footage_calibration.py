@@ -9,14 +9,18 @@ rows' spacing (``--row-spacing``). The intrinsics come from ``--config``'s ``[ca
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
+
+import numpy as np
 
 from paddypilot.companion.desk.replay import recorded_frames
 from paddypilot.guidance.camera import CameraModel
+from paddypilot.guidance.config import GuidanceConfig
+from paddypilot.guidance.follower import Guidance
 from paddypilot.guidance.selfcal import FootageMount, MountEstimate, combine, mount_from_rows
-from paddypilot.vision import CropRowDetector, DetectorConfig
+from paddypilot.vision import CropRowDetector, Detection, DetectorConfig
 
 #: Frames taken from a recording at most (evenly spread over it).
 MAX_FRAMES = 120
@@ -86,6 +90,7 @@ def calibrate_from_footage(recording: Path, intrinsics: CameraModel, *,
     # where their spacing and vanishing point are measured most finely.
     det = CropRowDetector(detector or DetectorConfig(work_width_px=0))
     estimates: list[MountEstimate] = []
+    used: list[Detection] = []
     camera: CameraModel | None = None
     previous = None
     for k, frame in enumerate(frames):
@@ -102,12 +107,47 @@ def calibrate_from_footage(recording: Path, intrinsics: CameraModel, *,
             e = mount_from_rows(camera, d.rows, d.vanishing_point, plane_height_m)
             if e is not None:
                 estimates.append(e)
+                used.append(d)
         yield k + 1, total
     if result.frames_read == 0:
         raise ValueError(f"{recording}: no frames could be read")
     result.frames_used = len(estimates)
-    result.mount = combine(estimates, height_m=height_m, row_spacing_m=row_spacing_m,
-                           plane_height_m=plane_height_m)
+    mount = combine(estimates, height_m=height_m, row_spacing_m=row_spacing_m,
+                    plane_height_m=plane_height_m)
+    assert camera is not None  # (combine refuses a recording without estimates)
+    # A known spacing is kept and the height follows what the loop measures; a known
+    # height keeps the lattice's spacing, the nearer the field's (the loop's includes
+    # the canopy's height above the water unless --feature-height says it).
+    result.mount = mount if row_spacing_m is None else \
+        height_for_the_loop(mount, camera, used, plane_height_m)
+
+
+def height_for_the_loop(mount: FootageMount, camera: CameraModel,
+                        detections: Sequence[Detection], plane_height_m: float
+                        ) -> FootageMount:
+    """``mount`` with the height at which the loop, on these frames, measures the row
+    spacing it gives.
+
+    The mount's scale comes from the lattice of all the rows of a frame; the loop
+    measures one lane's width, between the lane's own two rows near the boat
+    (``guidance.measurement.measure``), and the two differ by several percent (the far
+    rows' angles, the canopy's height above the water): on a hand-carried maize clip
+    the loop measured 13 % more than the lattice, and its spacing check then doubted
+    half the frames of the footage the camera was calibrated on. The lane's measured
+    width is proportional to the height above the rows' plane."""
+    cam = replace(camera, height_m=mount.height_m, pitch_deg=mount.pitch_deg,
+                  roll_deg=mount.roll_deg)
+    g = Guidance(cam, GuidanceConfig(row_spacing_m=mount.row_spacing_m,
+                                     feature_height_m=plane_height_m))
+    widths = np.array([m.row_spacing_m for d in detections
+                       if (m := g.measure_rows(d.lane_rows, d.lane, d.width_px, d.height_px))
+                       is not None and m.factors.get("span", 1.0) == 1.0])
+    if len(widths) == 0:
+        return mount
+    median = float(np.median(widths))
+    above = (mount.height_m - plane_height_m) * mount.row_spacing_m / median
+    return replace(mount, height_m=plane_height_m + above,
+                   spacing_sd_frac=float(1.4826 * np.median(np.abs(widths / median - 1.0))))
 
 
 def intrinsics_from_hfov(hfov_deg: float) -> CameraModel:

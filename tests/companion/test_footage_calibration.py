@@ -71,6 +71,24 @@ def test_the_camera_it_writes_is_what_replay_tracks_with(tmp_path):
     assert "tracking in" in r.stdout
 
 
+def test_the_loop_measures_the_row_spacing_it_was_calibrated_with(tmp_path):
+    # 35 deg down over foliage: the lattice of all the rows and the lane width the loop
+    # measures between its own two rows were 9 % apart here; the height written is the
+    # one at which the loop's lane width is the given spacing.
+    path = footage(tmp_path, 35.0, 0.9, n=10, size=(960, 540))
+    cfg = tmp_path / "paddypilot.toml"
+    r = run_cli("calibrate", "--from-footage", path, "--row-spacing", 0.3, "--hfov", HFOV,
+                "--write", cfg, "--quiet")
+    assert r.returncode == 0, r.stderr
+    r = run_cli("replay", path, "--config", cfg, "--quiet")
+    assert r.returncode == 0, r.stderr
+    widths = [f["measurement"]["row_spacing_m"] for f in map(json.loads, (
+        tmp_path / "lane.replay.jsonl").read_text().splitlines())
+        if f.get("type") == "frame" and f.get("measurement")]
+    assert len(widths) >= 8
+    assert abs(float(np.median(widths)) / 0.3 - 1.0) <= 0.03, np.median(widths)
+
+
 def test_bad_input_gets_a_clear_error(tmp_path):
     path = footage(tmp_path, 15.0, 0.9, n=2)
     r = run_cli("calibrate", "--from-footage", path, "--hfov", HFOV)

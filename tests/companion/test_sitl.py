@@ -62,6 +62,30 @@ def test_two_short_lanes_on_the_real_firmware(tmp_path):
         assert text in said, said
 
 
+def test_the_next_lane_at_narrow_rows_in_a_current_on_the_real_firmware(tmp_path):
+    """0.25 m rows with a current of 0.1 m/s across them, the case that entered the
+    neighbour's lane on every turn on SITL while the twin entered each right: out of the
+    turn the boat can be a lane off, and the next lane is the one nearest the plan."""
+    _sitl_or_skip()
+    r = subprocess.run([sys.executable, "-m", "paddypilot", "demo", "--mavlink", "sitl",
+                        "--distance", "10", "--lanes", "2", "--level", "moderate",
+                        "--row-spacing", "0.25", "--current", "0.1", "--current-from", "right",
+                        "--seed", "7", "--json", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=420)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert s["lanes_completed"] == 2 and s["wrong_lane_entries"] == 0, s
+    turn = s["turn_log"][0]
+    assert turn["outcome"] == "entered", s["turn_log"]
+    # Vision's rows and the plan agreed where the pass entered (within 0.4 spacings,
+    # [coverage] entry_max_offset_lanes; SITL's 4-lane runs gave 1-6 cm).
+    assert abs(turn["entry_offset_m"]) <= 0.4 * 0.25, s["turn_log"]
+    for lane in s["lanes"]:  # half a 0.25 m lane is 12.5 cm
+        assert lane["in_lane_fraction"] == 1.0, s["lanes"]
+        assert lane["rms_xte_m"] <= 0.05 and lane["max_xte_m"] <= 0.10, s["lanes"]
+    assert s["reached_end"] and s["stopped_at_end"], s
+
+
 #: Run inside the private network namespace: SITL, then ``paddypilot doctor`` against it
 #: until its EKF has settled (about 30 s after start), printing the last report.
 DOCTOR_ON_SITL = """
