@@ -36,7 +36,7 @@ from paddypilot.companion.setpoints import OUTPUTS_BY_AUTOPILOT, autopilot_name,
 from paddypilot.companion.sources import FrameSource, LiveCaptureSource, open_source
 from paddypilot.mavlink import STEERED_VEHICLE_TYPES, mav, vehicle_type_name
 from paddypilot.vision import CropRowDetector, DetectorConfig
-from paddypilot.vision.indices import grey_index
+from paddypilot.vision.indices import grey_index, has_colour
 
 Status = Literal["pass", "warn", "fail"]
 
@@ -191,7 +191,12 @@ def _scene_checks(frames: list[np.ndarray], detector: DetectorConfig) -> list[Ch
         found_rows += d.guidance is not None
         crop.append(float((grey_index(img, detector.index) > d.crop_threshold).mean()))
     share = float(np.median(crop))
-    if share < MIN_CROP_SHARE:
+    if not any(has_colour(img) for img in picked):
+        scene = Check("camera", "rows in view", "fail",
+                      "the camera gives no colour (grey frames): a colour index sees no "
+                      "plant", "a colour camera, or the colour format of this one "
+                      "([run.capture] fourcc, e.g. \"MJPG\" or \"YUYV\")")
+    elif share < MIN_CROP_SHARE:
         scene = Check("camera", "rows in view", "warn",
                       f"hardly any vegetation: {100 * share:.1f} % of the frame",
                       "point the camera down the rows, ahead of the bow")

@@ -59,6 +59,9 @@ def _rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
 
 
+#: The rows' merge line is found to this many pixels (a tenth: it blanks whole rows).
+MERGE_ROW_PRECISION_PX = 0.1
+
 #: Relative difference of two aspect ratios taken for the same (a 1280x720 and an 854x480
 #: frame differ by 0.06 %; 4:3 and 16:9 by 33 %).
 ASPECT_TOLERANCE = 0.01
@@ -357,7 +360,7 @@ class CameraModel:
         lo, hi = top, float(h - 1)
         if spacing_px(hi) < min_spacing_px:
             return hi
-        for _ in range(40):
+        while hi - lo > MERGE_ROW_PRECISION_PX:
             mid = 0.5 * (lo + hi)
             if spacing_px(mid) >= min_spacing_px:
                 hi = mid

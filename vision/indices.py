@@ -30,6 +30,19 @@ EXG_FULL_SCALE = 1.0
 DARK_FLOOR = 24.0
 
 
+#: Every this many pixels across and down are looked at by :func:`has_colour`.
+COLOUR_SAMPLE_STRIDE_PX = 8
+
+
+def has_colour(bgr: np.ndarray) -> bool:
+    """False for a frame whose channels are all equal (a monochrome or IR camera, or a
+    grey file read as BGR): no colour index sees a plant in it, so it has no rows."""
+    if bgr.ndim != 3 or bgr.shape[2] != 3:
+        return False
+    s = bgr[::COLOUR_SAMPLE_STRIDE_PX, ::COLOUR_SAMPLE_STRIDE_PX]
+    return bool(np.any(s[..., 0] != s[..., 1]) or np.any(s[..., 1] != s[..., 2]))
+
+
 def _check_bgr(bgr: np.ndarray) -> np.ndarray:
     if bgr.ndim != 3 or bgr.shape[2] != 3:
         raise ValueError(f"expected a BGR image of shape (H, W, 3), got {bgr.shape}")

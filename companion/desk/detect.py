@@ -55,6 +55,7 @@ class DetectImage:
         import cv2
 
         from paddypilot.companion.desk.evaluate import detector_for
+        from paddypilot.vision.indices import has_colour
         from paddypilot.vision.overlay import draw_detection
 
         img = cv2.imread(str(path), cv2.IMREAD_COLOR)
@@ -71,7 +72,9 @@ class DetectImage:
                 "guidance": r.guidance.as_dict() if r.guidance else None})
         g = (f"guidance x {r.guidance.x_bottom:.1f} px at the bottom" if r.guidance
              else "no guidance line")
-        return f"{path}: {len(r.rows)} rows, {g}, {r.method}, {r.total_ms:.1f} ms"
+        grey = "" if has_colour(img) else \
+            " (the image has no colour: a colour index sees no plant in a grey image)"
+        return f"{path}: {len(r.rows)} rows, {g}, {r.method}, {r.total_ms:.1f} ms{grey}"
 
 
 def main(args: argparse.Namespace) -> int:

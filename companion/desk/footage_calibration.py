@@ -84,7 +84,7 @@ def calibrate_from_footage(recording: Path, intrinsics: CameraModel, *,
         raise ValueError("give the camera height (--height) or the row spacing "
                          "(--row-spacing), one of them")
     result = result if result is not None else FootageCalibration(recording, intrinsics)
-    frames, _, total = recorded_frames(recording, None)
+    frames, _, total, _ = recorded_frames(recording, None)
     stride = max(1, total // max_frames) if total > 0 else 1
     # Offline, the rows are found at the footage's own resolution (work_width_px 0),
     # where their spacing and vanishing point are measured most finely.

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
+from collections import Counter
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -28,12 +30,16 @@ from paddypilot.guidance import CameraModel, Guidance, GuidanceConfig, RowState
 from paddypilot.guidance.track_figures import percentile
 from paddypilot.sim.clock import SimClock
 from paddypilot.vision import CropRowDetector, DetectorConfig
+from paddypilot.vision.indices import has_colour
 from paddypilot.vision.metrics import d_bar
 
 
-def recorded_frames(path: Path, fps: float | None) -> tuple[Iterator[Frame], float, int]:
-    """(frames, fps, count) of a video file or an image folder/glob, on a clock that
-    advances one frame interval per frame."""
+def recorded_frames(path: Path, fps: float | None
+                    ) -> tuple[Iterator[Frame], float, int, Counter[str]]:
+    """(frames, fps, count, the source's tallies) of a video file or an image
+    folder/glob, on a clock that advances one frame interval per frame. The tallies
+    (``FrameSource.stats``) count, as the frames are read, those skipped by reason
+    (``corrupt``: a file that is no image)."""
     clock = SimClock()
     if path.is_dir() or any(ch in str(path) for ch in "*?["):
         src = ImageFolderSource(path, fps=0, clock=clock)
@@ -56,8 +62,11 @@ def recorded_frames(path: Path, fps: float | None) -> tuple[Iterator[Frame], flo
             clock.advance(1.0 / rate)
         src.close()
 
-    return frames(), rate, total
+    return frames(), rate, total, src.stats
 
+
+#: Tallies of a source that count what happened to it, not frames it skipped.
+SOURCE_EVENTS = frozenset({"frames", "opened", "loops"})
 
 #: What the first this many seconds of a recording are left out of its tracking figures
 #: for: the detector's first full search and the filter's acquisition.
@@ -75,6 +84,8 @@ class TrackingStats:
     frames: int = 0
     tracking: int = 0
     jitter_px: list[float] = field(default_factory=list)
+    colourless: int = 0  # frames without colour (``vision.indices.has_colour``)
+    skipped: dict[str, int] = field(default_factory=dict)  # by the source, by reason
     _t0: float | None = None
     _last: tuple[float, float] | None = None
 
@@ -125,7 +136,7 @@ def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None
     stats = stats if stats is not None else TrackingStats()
     detector = detector or DetectorConfig()
     guidance = guidance or GuidanceConfig()
-    frames, rate, _ = recorded_frames(path, fps)
+    frames, rate, _, source_stats = recorded_frames(path, fps)
     det = CropRowDetector(detector)
     gd = Guidance(camera, guidance)
     log = RunLog(log_path, {"mode": "replay", "recording": str(path), "fps": rate,
@@ -147,6 +158,7 @@ def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None
             log.write(record)
             line = (d.guidance.x_top, d.guidance.x_bottom) if d and d.guidance else None
             stats.add(frame.t_capture_s, out.estimate.state.value, line, w, h)
+            stats.colourless += not has_colour(frame.image)
             if overlay is not None and d is not None:
                 if writer is None:
                     writer = cv2.VideoWriter(str(overlay), cv2.VideoWriter_fourcc(*"mp4v"),
@@ -155,7 +167,9 @@ def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None
             n += 1
             yield n
     finally:
+        stats.skipped = {k: v for k, v in source_stats.items() if k not in SOURCE_EVENTS}
         log.write({"type": "end", "frames": n, "lane_shifts": gd.lane_shifts,
+                   "skipped": stats.skipped, "colourless_frames": stats.colourless,
                    "tracking": stats.summary()})
         log.close()
         if writer is not None:
@@ -252,7 +266,7 @@ def main(args: argparse.Namespace) -> int:
     log = args.log or replay_log_path(recording)
     stats = TrackingStats()
     try:
-        _, _, total = recorded_frames(recording, args.fps)
+        _, _, total, _ = recorded_frames(recording, args.fps)
         run = replay(recording, camera, log, args.overlay, detector, guidance, args.fps,
                      stats)
         done = 0
@@ -262,5 +276,10 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit(f"replay: {e}") from None
     video = f", video {args.overlay}" if args.overlay else ""
     print(f"replayed {done} frames; log {log}{video}")
+    for reason, count in sorted(stats.skipped.items()):
+        print(f"replay: skipped {count} frame(s): {reason}", file=sys.stderr)
+    if stats.colourless:
+        print(f"replay: {stats.colourless} of {done} frames have no colour (a monochrome "
+              "camera?): a colour index sees no plant in them", file=sys.stderr)
     print(stats.describe())
     return 0

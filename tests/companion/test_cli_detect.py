@@ -44,6 +44,15 @@ def test_detect_skips_unreadable_and_reports_it(small_set, tmp_path, capsys):
     assert overlay is not None and overlay.shape == (480, 640, 3)
 
 
+def test_a_grey_image_is_said_to_have_no_colour(small_set, tmp_path, capsys):
+    img = cv2.imread(str(small_set / "0000.jpg"))
+    cv2.imwrite(str(tmp_path / "mono.png"), cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+    assert main(["detect", str(tmp_path / "mono.png"), str(small_set / "0000.jpg")]) == 0
+    mono, colour = capsys.readouterr().out.strip().splitlines()
+    assert "no guidance line" in mono and "has no colour" in mono, mono
+    assert "has no colour" not in colour, colour
+
+
 def test_detect_folder(small_set, capsys):
     assert main(["detect", str(small_set)]) == 0
     assert len(capsys.readouterr().out.strip().splitlines()) == 3

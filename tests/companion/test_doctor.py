@@ -124,7 +124,7 @@ def test_a_silent_link_fails_with_what_to_check(recording, config):
 
 
 def test_dark_and_burnt_out_frames_and_bare_water_are_told_apart():
-    dark = [np.full((120, 160, 3), 20, np.uint8)] * 3
+    dark = [np.full((120, 160, 3), (16, 20, 26), np.uint8)] * 3  # dark soil, BGR
     checks = {c.name: c for c in _scene_checks(dark, DetectorConfig())}
     assert checks["exposure"].status == "warn" and "dark" in checks["exposure"].found
     assert checks["rows in view"].status == "warn"
@@ -134,6 +134,11 @@ def test_dark_and_burnt_out_frames_and_bare_water_are_told_apart():
     paddy = [img for img, _ in synth_frames(3, "weak", seed=5)]
     checks = {c.name: c for c in _scene_checks(paddy, DetectorConfig())}
     assert checks["exposure"].status == "pass" and checks["rows in view"].status == "pass"
+    # The same paddy from a monochrome camera (or a grey format): it says why no rows.
+    mono = [cv2.cvtColor(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR)
+            for img in paddy]
+    check = {c.name: c for c in _scene_checks(mono, DetectorConfig())}["rows in view"]
+    assert check.status == "fail" and "no colour" in check.found, check
 
 
 def test_the_config_is_judged_against_what_was_found():

@@ -45,3 +45,21 @@ def test_replay_needs_a_camera(tmp_path):
     (tmp_path / "f").mkdir()
     with pytest.raises(SystemExit, match="camera"):
         main(["replay", str(tmp_path / "f")])
+
+
+def test_replay_counts_the_frames_it_skipped_and_those_without_colour(tmp_path, capsys):
+    folder = tmp_path / "shots"
+    folder.mkdir()
+    for k, (img, _) in enumerate(synth_frames(3, "moderate", seed=8)):
+        cv2.imwrite(str(folder / f"{k}.png"), img)
+    cv2.imwrite(str(folder / "3.png"), cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+    (folder / "4.png").write_bytes(b"not a png")
+    log = tmp_path / "shots.jsonl"
+    assert main(["replay", str(folder), "--synthetic-camera", "--log", str(log),
+                 "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "skipped 1 frame(s): corrupt" in err and "1 of 4 frames have no colour" in err
+    _, records = read_log(log)
+    end = records[-1]
+    assert end["frames"] == 4 and end["skipped"] == {"corrupt": 1}, end
+    assert end["colourless_frames"] == 1, end
