@@ -70,6 +70,10 @@ def test_the_next_lane_at_narrow_rows_in_a_current_on_the_real_firmware(tmp_path
     r = subprocess.run([sys.executable, "-m", "paddypilot", "demo", "--mavlink", "sitl",
                         "--distance", "10", "--lanes", "2", "--level", "moderate",
                         "--row-spacing", "0.25", "--current", "0.1", "--current-from", "right",
+                        # (started near the lane's centre: this is about the next lane, and
+                        # the default start, a third of a lane off and turned 8 deg away,
+                        # swings 3-4 cm further while the rows are acquired)
+                        "--start-offset", "0.03", "--start-heading", "2",
                         "--seed", "7", "--json", "--out", str(tmp_path)],
                        capture_output=True, text=True, timeout=420)
     assert r.returncode == 0, r.stderr[-2000:]
