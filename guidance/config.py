@@ -109,6 +109,10 @@ class GuidanceConfig:
         under the horizon, computed from the camera at the frame's hull attitude,
         ``CameraModel.rows_merge_row_px``), the detector looks at nothing: that band
         and the sky, trees and far headland above it are left out. 0 turns it off.
+    vp_band_deg : float
+        The rows' vanishing point is looked for within this angle of the horizon (rows on
+        level water meet on it; the slack is for the camera's pitch calibration and the
+        hull's attitude): a pencil through a VP outside it is not taken. 0 turns it off.
     min_confidence : float
         Measurements below this confidence are not used.
     lost_after_s : float
@@ -217,6 +221,7 @@ class GuidanceConfig:
     feature_height_m: float = 0.0
     hull_attitude: bool = True
     merged_rows_frac: float = 0.01
+    vp_band_deg: float = 5.0
     min_confidence: float = 0.25
     lost_after_s: float = 1.0
     coast_seen_rows_s: float = 4.0

@@ -157,6 +157,22 @@ class Guidance:
             return None
         return (max(ends[0], 0.0), max(ends[1], 0.0))
 
+    def vp_band_px(self, width_px: int, height_px: int, pose: VehiclePose | None = None
+                   ) -> tuple[tuple[float, float], tuple[float, float]] | None:
+        """The band of image rows the rows' vanishing point lies in, for a frame of this
+        size taken at ``pose``: the horizons of the camera pitched ``vp_band_deg`` more
+        and less (its upper and lower lines, as rows at the left and right edges);
+        None when turned off."""
+        tol = self.config.vp_band_deg
+        if tol <= 0:
+            return None
+        cam = self.camera_for(width_px, height_px, pose)
+        lines = []
+        for pitch in (cam.pitch_deg + tol, cam.pitch_deg - tol):  # (down more: higher)
+            tilted = replace(cam, pitch_deg=pitch)
+            lines.append((tilted.horizon_row_px(0.0), tilted.horizon_row_px(width_px - 1.0)))
+        return lines[0], lines[1]
+
     def choose_lane(self, rows: Sequence[RowLike], cam: CameraModel
                     ) -> tuple[tuple[RowLike, RowLike], tuple[GroundLine, GroundLine],
                                list[GroundLine], int] | None:

@@ -18,6 +18,7 @@ Treble-Classification Otsu and Double-Dimensional Clustering Method", Remote Sen
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, replace
 
@@ -114,6 +115,35 @@ class Detection:
                        guidance=guidance, lane=lane, lane_rows=lane_rows, vanishing_point=vp)
 
 
+#: The band a vanishing point may lie in: its upper and lower lines, each as its image
+#: rows at the left and right edges (``-inf`` for a line at infinity).
+VpBand = tuple[tuple[float, float], tuple[float, float]]
+
+
+def _line_y(line: tuple[float, float], x: float, width_px: int) -> float:
+    if math.isinf(line[0]) or math.isinf(line[1]):
+        return line[0] if math.isinf(line[0]) else line[1]
+    return line[0] + (line[1] - line[0]) * x / max(width_px - 1, 1)
+
+
+def in_vp_band(vp: np.ndarray, band: VpBand, width_px: int) -> bool:
+    """Whether the homogeneous VP ``vp`` lies between the band's lines (one at infinity,
+    rows parallel in the image, lies above every finite line)."""
+    hx, hy, hw = (float(v) for v in vp)
+    if abs(hw) < 1e-12:
+        return math.isinf(band[0][0]) or math.isinf(band[0][1])
+    x, y = hx / hw, hy / hw
+    return _line_y(band[0], x, width_px) <= y <= _line_y(band[1], x, width_px)
+
+
+def vp_band_middle(band: VpBand, width_px: int, x: float) -> np.ndarray:
+    """The homogeneous point of the band's middle at column ``x`` (its lower line when the
+    upper one is at infinity)."""
+    upper, lower = _line_y(band[0], x, width_px), _line_y(band[1], x, width_px)
+    y = lower if math.isinf(upper) else 0.5 * (upper + lower)
+    return np.array([x, y, 1.0])
+
+
 def blank_above(grey: np.ndarray, line_px: tuple[float, float]) -> tuple[np.ndarray, int]:
     """A copy of ``grey`` with 0 above the image line through (0, y_left) and
     (W - 1, y_right), and the first image row any of the rest lies on."""
@@ -137,7 +167,8 @@ class CropRowDetector:
         self.config = config or DetectorConfig()
 
     def detect(self, bgr: np.ndarray, previous: Detection | None = None,
-               ground_top_px: tuple[float, float] | None = None) -> Detection:
+               ground_top_px: tuple[float, float] | None = None,
+               vp_band_px: VpBand | None = None) -> Detection:
         """Rows and guidance line of one frame.
 
         Parameters
@@ -154,6 +185,12 @@ class CropRowDetector:
             left out, from the threshold's histogram on, and the vanishing point lies
             above it. Without one (stills), points above the vanishing point found are
             left out instead.
+        vp_band_px : ((float, float), (float, float)), optional
+            The band the rows' vanishing point lies in, as its upper and lower lines
+            (rows at the left and right edges): rows on level water meet on the horizon,
+            and with a camera model its band is known (``Guidance.vp_band_px``). A VP
+            found outside it is not taken; the VP is searched about the horizon instead,
+            and without one there no rows are given.
         """
         if bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
             raise ValueError(f"expected an (H, W, 3) uint8 BGR image, got {bgr.shape} "
@@ -161,21 +198,25 @@ class CropRowDetector:
         h, w = bgr.shape[:2]
         work_w = self.config.work_width_px
         if not 0 < work_w < w:
-            return self._detect(bgr, previous, ground_top_px)
+            return self._detect(bgr, previous, ground_top_px, vp_band_px)
         t0 = time.perf_counter()
         work_h = max(1, round(h * work_w / w))
         small = cv2.resize(bgr, (work_w, work_h), interpolation=cv2.INTER_AREA)
         resize_ms = (time.perf_counter() - t0) * 1e3
         s = work_h / h
-        ground = None if ground_top_px is None else \
-            tuple((v + 0.5) * s - 0.5 for v in ground_top_px)
+        def scaled(line: tuple[float, float]) -> tuple[float, float]:
+            return ((line[0] + 0.5) * s - 0.5, (line[1] + 0.5) * s - 0.5)
+
+        ground = None if ground_top_px is None else scaled(ground_top_px)
+        band = None if vp_band_px is None else (scaled(vp_band_px[0]), scaled(vp_band_px[1]))
         det = self._detect(small, previous.scaled(work_w, work_h) if previous else None,
-                           ground)  # type: ignore[arg-type]
+                           ground, band)
         det.timings_ms["resize"] = resize_ms
         return det.scaled(w, h)
 
     def _detect(self, bgr: np.ndarray, previous: Detection | None,
-                ground_top_px: tuple[float, float] | None) -> Detection:
+                ground_top_px: tuple[float, float] | None,
+                vp_band_px: VpBand | None = None) -> Detection:
         """:meth:`detect` at the image's own size."""
         cfg = self.config
         h_img, w_img = bgr.shape[:2]
@@ -208,7 +249,7 @@ class CropRowDetector:
             near = previous.vanishing_point if previous is not None and \
                 age < cfg.vp_full_search_frames else None
             chains, rows, spacing, vp, tracked = self._pencil_search(
-                hc, grey, mask, w_img, h_img, near, previous, ground_top_px)
+                hc, grey, mask, w_img, h_img, near, previous, ground_top_px, vp_band_px)
             vp_age = age if tracked else 0
         else:
             chains, rows, spacing, vp = self._paper_rows(hc, w_img, h_img)
@@ -231,22 +272,28 @@ class CropRowDetector:
     def _pencil_search(self, hc: StripClusters, grey: np.ndarray, mask: np.ndarray,
                        w_img: int, h_img: int, near: np.ndarray | None,
                        previous: Detection | None,
-                       ground_top_px: tuple[float, float] | None = None
+                       ground_top_px: tuple[float, float] | None = None,
+                       vp_band_px: VpBand | None = None
                        ) -> tuple[list[RowCluster], list[RowLine], SpacingModel,
                                   np.ndarray | None, bool]:
         """Rows of the pencil: tracked near the last frame's VP when there is one, else
         about the VP the green's orientation gives (``vision.orientation``), else by the
-        points' own full search; the fitted VP, and whether the tracked search was
+        points' own full search; with ``vp_band_px``, only a VP inside it, else the
+        one about the band's middle; the fitted VP, and whether the tracked search was
         kept."""
         cfg = self.config
         mass = CropMass.of(mask, MASS_SAMPLE_STRIDE_PX)
         lowest = cfg.lowest_vp_frac * h_img if ground_top_px is None \
             else 0.5 * (ground_top_px[0] + ground_top_px[1])
+
+        def kept(vp: np.ndarray | None) -> bool:
+            return vp_band_px is None or vp is None or in_vp_band(vp, vp_band_px, w_img)
+
         if near is not None:
             found = self._pencil_rows(hc, mass, w_img, h_img, lowest, near=near)
             # Rows lost at the tracked VP: a peak near the last one, not this frame's.
             lost = previous is not None and len(found[1]) < max(2, len(previous.rows) - 1)
-            if found[4] and not lost:
+            if found[4] and not lost and kept(found[3]):
                 return (*found[:4], True)
         if cfg.vp_orientation_prior:
             cell_px = max(1, round(w_img / cfg.orientation_cells_across))
@@ -258,11 +305,23 @@ class CropRowDetector:
                                                      lowest / h_img)
             if prior is not None:
                 found = self._pencil_rows(hc, mass, w_img, h_img, lowest, prior=prior)
-                if len(found[1]) >= 2:
+                if len(found[1]) >= 2 and kept(found[3]):
                     return (*found[:4], False)
                 # The green's orientation misled (tyre marks across sparse seedlings,
                 # say): the points' own full search follows.
-        return (*self._pencil_rows(hc, mass, w_img, h_img)[:4], False)
+        found = self._pencil_rows(hc, mass, w_img, h_img)
+        if kept(found[3]):
+            return (*found[:4], False)
+        # Rows seen over part of the image only (their end in view) fit a pencil through
+        # a VP far below the horizon as well as through the true one: the search about
+        # the band's middle, and nothing outside it.
+        assert vp_band_px is not None
+        x0 = w_img / 2.0 if near is None else float(near[0] / near[2])
+        found = self._pencil_rows(hc, mass, w_img, h_img, lowest,
+                                  prior=vp_band_middle(vp_band_px, w_img, x0))
+        if kept(found[3]):
+            return (*found[:4], False)
+        return [], [], found[2], None, False
 
     def _pencil_rows(self, hc: StripClusters, mass: CropMass, w_img: int, h_img: int,
                      lowest: float | None = None, near: np.ndarray | None = None,
