@@ -1,0 +1,50 @@
+"""The rows' vanishing point held near the horizon the camera model gives."""
+
+import numpy as np
+import pytest
+
+from paddypilot.guidance import Guidance, GuidanceConfig
+from paddypilot.sim.field import FieldLayout, generate_field
+from paddypilot.sim.levels import appearance_for
+from paddypilot.sim.render import FieldPose, render_frame
+from paddypilot.sim.world import synthetic_camera
+from paddypilot.vision import CropRowDetector
+from paddypilot.vision.detector import in_vp_band, vp_band_middle
+
+
+def test_the_band_brackets_the_horizon_and_holds_only_vps_inside_it():
+    cam = synthetic_camera()
+    g = Guidance(cam, GuidanceConfig(vp_band_deg=5.0))
+    upper, lower = g.vp_band_px(640, 480)
+    horizon = cam.horizon_row_px(0.0)
+    assert upper[0] < horizon < lower[0] and upper[1] < horizon < lower[1]
+    assert in_vp_band(np.array([320.0, horizon, 1.0]), (upper, lower), 640)
+    assert not in_vp_band(np.array([320.0, -30.0, 1.0]), (upper, lower), 640)  # far below
+    assert not in_vp_band(np.array([1.0, 0.0, 0.0]), (upper, lower), 640)  # parallel rows
+    mid = vp_band_middle((upper, lower), 640, 300.0)
+    assert mid[0] == 300.0 and upper[0] < mid[1] < lower[0]
+    assert Guidance(cam, GuidanceConfig(vp_band_deg=0.0)).vp_band_px(640, 480) is None
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_narrow_rows_stay_tracked_until_their_end_is_near(seed):
+    # 0.2 m rows, the boat coming up to their end: with the headland in the top of the
+    # view, the short rows fitted a pencil through a VP far below the horizon as well
+    # (the lane's rows askew on the water, confidence 0) from 1.6 m (seed 0) or 1.2 m
+    # (seed 1) before the end. Within the band they stay tracked until under a metre.
+    lay = FieldLayout(row_spacing_m=0.2, n_rows=13, row_length_m=15.0, headland_m=5.0)
+    cam = synthetic_camera()
+    fld = generate_field(lay, appearance_for("moderate"), seed)
+    g = Guidance(cam, GuidanceConfig(row_spacing_m=0.2))
+    det = CropRowDetector()
+    previous, lost_at = None, None
+    for x in np.arange(11.0, 15.0, 0.08):
+        img = render_frame(fld, cam, FieldPose(x, lay.lane_centre_y_m(6), 0.0),
+                           np.random.default_rng(int(x * 100)))
+        previous = det.detect(img, previous, g.ground_top_px(640, 480),
+                              g.vp_band_px(640, 480))
+        m = g.measure_rows(previous.lane_rows, previous.lane, 640, 480)
+        if m is None or m.confidence < g.config.min_confidence:
+            lost_at = 15.0 - x
+            break
+    assert lost_at is None or lost_at < 1.0, lost_at
