@@ -207,7 +207,7 @@ class FieldPass:
         self.turns: list[Turn] = []
         self.frame: LaneLine | None = None
         self.plan: TurnPlan | None = None
-        self.planned_lane: LaneLine | None = None  # the next lane as the turn planned it
+        self._disputed_m: float | None = None  # the rows' offset from the planned lane
         self._progress_i = 0
         self._travelled_m = 0.0
         self._last_xy: tuple[float, float] | None = None
@@ -443,15 +443,14 @@ class FieldPass:
         """Guidance's lane becomes the planned next one (the rows to look for)."""
         assert self.frame is not None and self.plan is not None
         line = self.frame.next_lane(self.plan.step_m, self.plan.side, t_s)
-        self.planned_lane = line
-        self._disputed_m: float | None = None  # the rows' offset from it, when too far
+        self._disputed_m = None
         self.guidance.enter_lane(line, self._current_m_s)
         self._tracked_frames = 0
 
     def _entry_offset_m(self, pose: VehiclePose) -> float | None:
         """Distance across the rows from the planned next lane to the lane vision
         tracks, abeam the boat (None before vision has a line)."""
-        tracked, planned = self.guidance.lane, self.planned_lane
+        tracked, planned = self.guidance.lane, self.guidance.lanes.planned
         if tracked is None or planned is None:
             return None
         along, _ = tracked.to_lane(pose.north_m, pose.east_m)

@@ -113,9 +113,9 @@ class LaneLock:
         While nothing is tracked (the rows were lost), the reference is the remembered
         lane line seen from the vehicle's ``pose``, for ``lane_memory_s`` and within
         ``lane_memory_m`` of where it was seen: a vehicle that drifted over a row while
-        stopped finds its own lane again, not the next. A planned lane's predicted line
-        is the reference without those limits, and the lane nearest to it is taken,
-        however far from a whole lane the difference.
+        stopped finds its own lane again, not the next. Until a planned lane is handed over
+        (:meth:`entered`), its predicted line is the reference, without those limits, and
+        the lane nearest to it is taken, however far from a whole lane the difference.
 
         The lane is committed to once the vehicle makes way under guidance (``pose``
         faster than ``making_way_m_s`` along its heading). Before that the lane is the
@@ -146,15 +146,14 @@ class LaneLock:
             current = self._remembered_xte(t_s, pose)
             if current is None:
                 return m
-        k = self._lanes_off(m.xte_m - current, restoring and self.state is LaneState.PLANNED)
+        k = self._whole_lanes(m.xte_m - current)
         if k == 0:
             return m
         if restoring:
             if abs(k) > self.config.max_restore_lanes:
                 self.state = LaneState.LOST  # not back across that many rows: stop, and stay
                 return None
-            if self.state is not LaneState.PLANNED:  # (its rows found is no drift undone)
-                self.lane_restores += 1
+            self.lane_restores += 1
         else:
             self.lane_shifts += 1
         return replace(m, xte_m=m.xte_m - k * self.config.row_spacing_m)
@@ -178,24 +177,15 @@ class LaneLock:
         return m
 
     def _remembered_xte(self, t_s: float | None, pose: VehiclePose | None) -> float | None:
-        """The cross-track error to the remembered (or planned) lane line, where it is to
-        be trusted, else None."""
+        """The cross-track error to the remembered lane line, where it is to be trusted,
+        else None."""
         c = self.config
         if pose is None or self.lane is None or t_s is None:
             return None
-        if self.state is not LaneState.PLANNED and (
-                t_s - self.lane.t_s > c.lane_memory_s
-                or abs(self.lane.along_from(pose)) > c.lane_memory_m):
+        if t_s - self.lane.t_s > c.lane_memory_s or \
+                abs(self.lane.along_from(pose)) > c.lane_memory_m:
             return None
         return self.lane.xte_from(pose)
-
-    def _lanes_off(self, difference_m: float, nearest: bool) -> int:
-        """Whole lanes a difference is: the nearest number (a planned lane's predicted
-        line: a boat swung 17 cm off it by the turn saw the neighbour 0.7 lanes away on
-        SITL), else only near a whole number (:meth:`_whole_lanes`)."""
-        if nearest:
-            return round(difference_m / self.config.row_spacing_m)
-        return self._whole_lanes(difference_m)
 
     def _whole_lanes(self, difference_m: float) -> int:
         """The number of lanes a cross-track difference is, or 0 if it is not near a

@@ -254,8 +254,8 @@ class CropRowDetector:
         else:
             chains, rows, spacing, vp = self._paper_rows(hc, w_img, h_img)
         lap("clustering")
-        lattice = (float(spacing.at(0.0)), float(spacing.at(h_img - 1.0)))
-        candidates = infer_outer_row(infer_missing_rows(rows, lattice_px=lattice), w_img) \
+        lattice_px = float(spacing.at(h_img - 1.0))
+        candidates = infer_outer_row(infer_missing_rows(rows, lattice_px=lattice_px), w_img) \
             if cfg.infer_missing_rows else rows
         guidance = central_line(np.array([r.x_top for r in candidates]),
                                 np.array([r.x_bottom for r in candidates]), w_img, h_img,

@@ -149,7 +149,7 @@ def central_line(x_top: np.ndarray, x_bottom: np.ndarray, width_px: int, height_
 
 
 def infer_missing_rows(rows: list[RowLine], ratio_range: tuple[float, float] = (1.6, 2.4),
-                       lattice_px: tuple[float, float] | None = None) -> list[RowLine]:
+                       lattice_px: float | None = None) -> list[RowLine]:
     """Rows sorted by ``x_bottom``, with a row inferred where one was missed.
 
     Crop rows are equally spaced, and for a camera without roll so are their images
@@ -160,8 +160,9 @@ def infer_missing_rows(rows: list[RowLine], ratio_range: tuple[float, float] = (
     residual. Only the lane finding uses inferred rows; they are not detections.
 
     Two rows have no other gap to compare with: ``lattice_px``, the spacing of the
-    crop's lattice at the top and the bottom of the image (``(s(0), s(H - 1))``, from
-    the crop mass, see ``vision.pencil.pencil_clusters``), stands in for it.
+    crop's lattice at the bottom of the image (``s(H - 1)``, from the crop mass, see
+    ``vision.pencil.pencil_clusters``), stands in for it there, and at the top too
+    (near the VP the lattice is the spacing model's floor).
     """
     if len(rows) < 2 or (len(rows) == 2 and lattice_px is None):
         return list(rows)
@@ -169,8 +170,7 @@ def infer_missing_rows(rows: list[RowLine], ratio_range: tuple[float, float] = (
     xt = np.array([r.x_top for r in rows])
     if len(rows) == 2:
         assert lattice_px is not None
-        rb = np.diff(xb) / lattice_px[1]
-        rt = rb  # (near the VP the lattice is the spacing model's floor)
+        rb = rt = np.diff(xb) / lattice_px
     else:
         rb = _gap_ratios(np.diff(xb))
         rt = _gap_ratios(np.diff(xt), fallback=rb)

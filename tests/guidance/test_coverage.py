@@ -147,7 +147,7 @@ def _enter_with_rows_off_the_plan(offset_m):
     def frames(t):
         if fp.phase is not Phase.ENTERING:
             return None
-        plan = fp.planned_lane
+        plan = guidance.lanes.planned
         n, e = plan.to_ned(0.0, offset_m)
         guidance.lanes.lane = LaneLine(n, e, plan.yaw_deg, t)
         return _output(t, measured=True)

@@ -288,16 +288,16 @@ def test_a_row_missed_between_the_only_two_found_is_inferred_from_the_crop_latti
         return RowLine(xt, xb, 480, 10, 2.0, 50.0, 479.0)
 
     two = [row(300, 80), row(340, 560)]
-    out = infer_missing_rows(two, lattice_px=(12.0, 240.0))
+    out = infer_missing_rows(two, lattice_px=240.0)
     assert [r.inferred for r in out] == [False, True, False]
     assert (out[1].x_top, out[1].x_bottom) == (320, 320)
     g = central_line(np.array([r.x_top for r in out]), np.array([r.x_bottom for r in out]),
                      640, 480)
     assert g is not None and g.x_bottom == pytest.approx(200.0)  # not 320, on the row
     # Neighbours one lattice apart, no lattice, or a gap 1.4x it: nothing inferred.
-    assert len(infer_missing_rows(two, lattice_px=(12.0, 480.0))) == 2
+    assert len(infer_missing_rows(two, lattice_px=480.0)) == 2
     assert len(infer_missing_rows(two)) == 2
-    assert len(infer_missing_rows(two, lattice_px=(12.0, 340.0))) == 2
+    assert len(infer_missing_rows(two, lattice_px=340.0)) == 2
 
 
 def test_the_missed_near_row_of_the_lane_the_camera_is_in_is_inferred():
