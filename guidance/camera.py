@@ -135,21 +135,28 @@ class CameraModel:
             raise ValueError("dist_coeffs takes OpenCV's 4, 5 or 8 coefficients")
         # The hull's attitude (Z-Y-X Euler angles without the yaw, which the level
         # vehicle frame already carries) turns the mounted camera about the control point.
-        r_hull = _rot_y(math.radians(self.hull_pitch_deg)) @ \
-            _rot_x(math.radians(self.hull_roll_deg))
-        r_vc = (
-            r_hull
-            @ _rot_z(math.radians(self.yaw_deg))
-            @ _rot_y(-math.radians(self.pitch_deg))
-            @ _LEVEL_CAMERA_AXES
-            @ _rot_z(math.radians(self.roll_deg))
-        )
+        r_hull = self._hull_rotation()
+        r_vc = self._rotation_vehicle_from_camera(self.pitch_deg)
         p_v = r_hull @ np.array([self.forward_offset_m, self.lateral_offset_m, -self.height_m])
         if p_v[2] >= 0:
             raise ValueError(f"hull attitude roll {self.hull_roll_deg}, pitch "
                              f"{self.hull_pitch_deg} deg puts the camera under the water")
         object.__setattr__(self, "_r_vc", r_vc)
         object.__setattr__(self, "_p_v", p_v)
+
+    def _hull_rotation(self) -> np.ndarray:
+        return _rot_y(math.radians(self.hull_pitch_deg)) @ \
+            _rot_x(math.radians(self.hull_roll_deg))
+
+    def _rotation_vehicle_from_camera(self, pitch_deg: float) -> np.ndarray:
+        """The camera's axes in the vehicle frame, with the mount pitched ``pitch_deg``."""
+        return (
+            self._hull_rotation()
+            @ _rot_z(math.radians(self.yaw_deg))
+            @ _rot_y(-math.radians(pitch_deg))
+            @ _LEVEL_CAMERA_AXES
+            @ _rot_z(math.radians(self.roll_deg))
+        )
 
     # -- construction -------------------------------------------------------------------
     @classmethod
@@ -341,10 +348,14 @@ class CameraModel:
         The image spacing of two ground points a spacing apart across the view is
         ``f s / z``, with ``z`` their depth along the optical axis; it shrinks
         monotonically toward the horizon, so the row sought is found by bisection
-        between the horizon and the bottom of the image. ``-inf`` when the rows are
+        between the horizon and the bottom of the image (in closed form for an ideal
+        lens, :meth:`_rows_merge_row_pinhole`). ``-inf`` when the rows are
         resolved up to the top of the image (a camera looking steeply down)."""
         u = self.cx_px if u_px is None else u_px
         h = self.height_px
+        if not self.has_distortion:
+            return self._rows_merge_row_pinhole(row_spacing_m, min_spacing_px, u,
+                                                plane_height_m)
 
         def spacing_px(v: float) -> float:
             xy, ok = self.pixels_to_ground(np.array([[u, v]]), plane_height_m)
@@ -368,15 +379,45 @@ class CameraModel:
                 lo = mid
         return hi
 
+    def _rows_merge_row_pinhole(self, row_spacing_m: float, min_spacing_px: float,
+                                u_px: float, plane_height_m: float) -> float:
+        """:meth:`rows_merge_row_px` of an ideal lens, in closed form.
+
+        The ray of pixel ``(xn, yn, 1)`` (normalised coordinates) meets the plane ``d``
+        below the camera at depth ``z = d / (r0 xn + r1 yn + r2)``, with ``r`` the
+        downward components of the camera's axes; so the image spacing ``f s / z`` is
+        linear in ``yn``, and equals ``min_spacing_px`` at one row."""
+        r = self._r_vc[2]
+        drop = self.height_above_water_m - plane_height_m
+        if r[1] <= 1e-12 or drop <= 0:  # image rows not descending toward the water
+            return -math.inf
+        xn = (u_px - self.cx_px) / self.fx_px
+        down = min_spacing_px * drop / (self.fx_px * row_spacing_m)  # r . ray at that row
+        v = self.fy_px * (down - r[0] * xn - r[2]) / r[1] + self.cy_px
+        if v <= max(self.horizon_row_px(u_px), 0.0):
+            return -math.inf
+        return min(v, float(self.height_px - 1))
+
     def horizon_row_px(self, u_px: float | None = None) -> float:
         """Image row of the horizon at column ``u_px`` (centre by default), undistorted.
 
-        Rows above (smaller than) it see the sky; it may be negative (off-image)."""
-        u = self.cx_px if u_px is None else u_px
+        Rows above (smaller than) it see the sky; it may be negative (off-image), and it
+        is ``-inf`` for a camera looking straight down or beyond."""
+        return self._horizon_rows(self._r_vc, (self.cx_px if u_px is None else u_px,))[0]
+
+    def horizon_ends_px(self, pitch_change_deg: float = 0.0) -> tuple[float, float]:
+        """The horizon's rows at the image's left and right edges (:meth:`horizon_row_px`);
+        with ``pitch_change_deg``, of the camera pitched that much further down (the
+        band the rows' vanishing point may lie in, ``Guidance.vp_band_px``)."""
+        r_vc = self._r_vc if pitch_change_deg == 0.0 else \
+            self._rotation_vehicle_from_camera(self.pitch_deg + pitch_change_deg)
+        left, right = self._horizon_rows(r_vc, (0.0, self.width_px - 1.0))
+        return left, right
+
+    def _horizon_rows(self, r_vc: np.ndarray, us_px: tuple[float, ...]) -> list[float]:
         # A pixel is on the horizon when its ray has zero downward component.
-        r = self._r_vc[2]  # z (down) component of each camera axis
-        xn = (u - self.cx_px) / self.fx_px
-        if abs(r[1]) < 1e-12:
-            return -math.inf
-        yn = -(r[0] * xn + r[2]) / r[1]
-        return self.fy_px * yn + self.cy_px
+        r = r_vc[2]  # z (down) component of each camera axis
+        if r[1] < 1e-12:  # at or beyond the vertical: the forward horizon is out of view
+            return [-math.inf] * len(us_px)
+        return [self.fy_px * -(r[0] * (u - self.cx_px) / self.fx_px + r[2]) / r[1]
+                + self.cy_px for u in us_px]

@@ -52,6 +52,8 @@ class Guidance:
         self.filter = GuidanceFilter(self.config)
         self.controller = Controller(self.config)
         self._sized: dict[tuple[int, int], CameraModel] = {}
+        self._attitude_camera: tuple[tuple[tuple[int, int], float, float], CameraModel] \
+            | None = None
         self.lanes = LaneLock(self.config, self.filter)
         self.rows_end = RowsEndTracker(self.config.coast_seen_rows_s)
         self.crab_deg = 0.0  # heading minus course the command allows for
@@ -138,7 +140,13 @@ class Guidance:
         cam = self._sized[key]
         if pose is None or not self.config.hull_attitude:
             return cam
-        return cam.with_hull_attitude(pose.roll_deg, pose.pitch_deg)
+        # A frame asks for its camera several times (the horizon, the VP band, the
+        # lane's projection) at one attitude: the last one is kept.
+        attitude = (key, pose.roll_deg, pose.pitch_deg)
+        if self._attitude_camera is None or self._attitude_camera[0] != attitude:
+            self._attitude_camera = (attitude,
+                                     cam.with_hull_attitude(pose.roll_deg, pose.pitch_deg))
+        return self._attitude_camera[1]
 
     def ground_top_px(self, width_px: int, height_px: int, pose: VehiclePose | None = None
                       ) -> tuple[float, float] | None:
@@ -167,11 +175,8 @@ class Guidance:
         if tol <= 0:
             return None
         cam = self.camera_for(width_px, height_px, pose)
-        lines = []
-        for pitch in (cam.pitch_deg + tol, cam.pitch_deg - tol):  # (down more: higher)
-            tilted = replace(cam, pitch_deg=pitch)
-            lines.append((tilted.horizon_row_px(0.0), tilted.horizon_row_px(width_px - 1.0)))
-        return lines[0], lines[1]
+        # (A camera pitched further down sees the horizon higher: the upper line.)
+        return cam.horizon_ends_px(tol), cam.horizon_ends_px(-tol)
 
     def choose_lane(self, rows: Sequence[RowLike], cam: CameraModel
                     ) -> tuple[tuple[RowLike, RowLike], tuple[GroundLine, GroundLine],

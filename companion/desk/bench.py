@@ -237,7 +237,9 @@ def loop_latency(frames: list[np.ndarray], n_commands: int = 100, fps: float = 1
     from paddypilot.sim.world import synthetic_camera
 
     port = free_udp_port()
-    sim = subprocess.Popen([sys.executable, "-m", "paddypilot", "sim", "--engage",
+    # Calm water: the frames were rendered from a level hull, and the attitude the
+    # autopilot reports places the horizon, so a wave-pitched hull would hide the rows.
+    sim = subprocess.Popen([sys.executable, "-m", "paddypilot", "sim", "--engage", "--calm",
                             "--mavlink", f"udpin:127.0.0.1:{port}",
                             "--duration", str(timeout_s + 30)],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

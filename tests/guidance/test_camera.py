@@ -4,7 +4,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from paddypilot.guidance.camera import CameraModel, pitch_from_vertical
+from paddypilot.guidance.camera import MERGE_ROW_PRECISION_PX, CameraModel, pitch_from_vertical
 
 
 def cam(**kw):
@@ -117,6 +117,31 @@ def test_rows_merge_under_the_horizon_of_a_low_camera_and_nowhere_for_a_steep_on
     uv, _ = low.ground_to_pixels(np.array([[xy[0, 0], -0.15], [xy[0, 0], 0.15]]))
     assert abs(uv[1, 0] - uv[0, 0]) == pytest.approx(12.8, rel=0.02)
     assert cam().rows_merge_row_px(0.3, 6.4) == -math.inf  # the paper's 60 deg camera
+
+
+@pytest.mark.parametrize("pitch_deg, roll_deg, hull", [(15.0, 0.0, (0.0, 0.0)),
+                                                    (30.0, 2.0, (3.0, -4.0)),
+                                                    (50.0, -1.0, (-2.0, 2.0))])
+def test_the_closed_form_merge_row_is_the_bisections(pitch_deg, roll_deg, hull):
+    # An ideal lens takes the closed form; a distortion too small to matter takes the
+    # bisection over the projection itself: the two must find the same row.
+    ideal = CameraModel.from_hfov(1280, 720, 69.0, height_m=0.9, pitch_deg=pitch_deg,
+                                  roll_deg=roll_deg).with_hull_attitude(*hull)
+    lens = replace(ideal, dist_coeffs=(1e-12, 0.0, 0.0, 0.0, 0.0))
+    for u in (0.0, 640.0, 1279.0):
+        for min_px in (6.4, 12.8, 40.0):
+            a = ideal.rows_merge_row_px(0.25, min_px, u, plane_height_m=0.1)
+            b = lens.rows_merge_row_px(0.25, min_px, u, plane_height_m=0.1)
+            assert a == b or abs(a - b) <= 2 * MERGE_ROW_PRECISION_PX, (u, min_px, a, b)
+
+
+def test_a_camera_pitched_past_the_vertical_sees_no_forward_horizon():
+    c = cam(pitch_deg=88.0)
+    assert c.horizon_row_px() < -1000  # far above the view
+    assert c.horizon_ends_px(pitch_change_deg=5.0) == (-math.inf,) * 2  # (93 deg: back)
+    tilted = cam(pitch_deg=83.0, roll_deg=3.0)
+    ends = replace(tilted, pitch_deg=88.0).horizon_ends_px(pitch_change_deg=-5.0)
+    assert ends == pytest.approx((tilted.horizon_row_px(0.0), tilted.horizon_row_px(639.0)))
 
 
 def test_bad_values_raise_clear_errors():

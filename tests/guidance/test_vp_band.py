@@ -1,9 +1,12 @@
 """The rows' vanishing point held near the horizon the camera model gives."""
 
+import math
+
 import numpy as np
 import pytest
 
 from paddypilot.guidance import Guidance, GuidanceConfig
+from paddypilot.guidance.camera import CameraModel
 from paddypilot.sim.field import FieldLayout, generate_field
 from paddypilot.sim.levels import appearance_for
 from paddypilot.sim.render import FieldPose, render_frame
@@ -24,6 +27,19 @@ def test_the_band_brackets_the_horizon_and_holds_only_vps_inside_it():
     mid = vp_band_middle((upper, lower), 640, 300.0)
     assert mid[0] == 300.0 and upper[0] < mid[1] < lower[0]
     assert Guidance(cam, GuidanceConfig(vp_band_deg=0.0)).vp_band_px(640, 480) is None
+
+
+@pytest.mark.parametrize("pitch_deg", [3.0, 87.0, 90.0])
+def test_a_camera_near_the_horizontal_or_the_vertical_has_a_band(pitch_deg):
+    # The band's cameras, pitched 5 deg either way, may look up or past the vertical:
+    # the band still brackets the horizon (open above when it is out of view).
+    cam = CameraModel.from_hfov(640, 480, 60.0, height_m=1.0, pitch_deg=pitch_deg)
+    upper, lower = Guidance(cam, GuidanceConfig(vp_band_deg=5.0)).vp_band_px(640, 480)
+    horizon = cam.horizon_row_px(0.0)
+    assert upper[0] < horizon < lower[0] or horizon == upper[0] == -math.inf
+    assert in_vp_band(np.array([320.0, cam.horizon_row_px(), 1.0]), (upper, lower), 640) \
+        or pitch_deg == 90.0
+    assert in_vp_band(np.array([1.0, 0.0, 0.0]), (upper, lower), 640) == (pitch_deg > 85.0)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
