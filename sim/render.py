@@ -91,7 +91,7 @@ def _sky_and_glare(img: np.ndarray, fld: PaddyField, cam: CameraModel,
     v = (np.arange(hs, dtype=np.float32) + 0.5) * (h / hs)
     u = (np.arange(ws, dtype=np.float32) + 0.5) * (w / ws)
     # Water reflects more of the sky at grazing angles: toward the horizon.
-    horizon = cam.horizon_row_px()
+    horizon = max(cam.horizon_row_px(), -1e6)  # (-inf looking straight down: no glint)
     span = max(h - horizon, 1.0)
     refl = app.sky_reflection * np.clip(1.0 - (v - horizon) / span, 0, 1) ** 2
     alpha = np.repeat(refl[:, None], ws, axis=1)

@@ -316,7 +316,8 @@ class CropRowDetector:
         # a VP far below the horizon as well as through the true one: the search about
         # the band's middle, and nothing outside it.
         assert vp_band_px is not None
-        x0 = w_img / 2.0 if near is None else float(near[0] / near[2])
+        at_infinity = near is None or abs(float(near[2])) < 1e-12  # (parallel rows)
+        x0 = w_img / 2.0 if at_infinity else float(near[0] / near[2])
         found = self._pencil_rows(hc, mass, w_img, h_img, lowest,
                                   prior=vp_band_middle(vp_band_px, w_img, x0))
         if kept(found[3]):

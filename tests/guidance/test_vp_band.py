@@ -7,6 +7,7 @@ import pytest
 
 from paddypilot.guidance import Guidance, GuidanceConfig
 from paddypilot.guidance.camera import CameraModel
+from paddypilot.sim.dataset import SynthCamera, drive_frames
 from paddypilot.sim.field import FieldLayout, generate_field
 from paddypilot.sim.levels import appearance_for
 from paddypilot.sim.render import FieldPose, render_frame
@@ -64,3 +65,21 @@ def test_narrow_rows_stay_tracked_until_their_end_is_near(seed):
             lost_at = 15.0 - x
             break
     assert lost_at is None or lost_at < 1.0, lost_at
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+def test_a_camera_looking_straight_down_tracks_rows_whose_vp_is_at_infinity():
+    # Straight down, the rows are parallel in the image: the last frame's VP is at
+    # infinity, and a frame whose pencil fit lies outside the band was searched about
+    # the band's middle at the column of that VP (inf: NaN cast to a bin, ValueError).
+    # Five of these frames fit a VP outside the band (nearly parallel lines place it
+    # poorly) and give no rows: a limit of the band for a camera looking straight down.
+    cam = CameraModel.from_hfov(640, 480, 60.0, height_m=1.0, pitch_deg=90.0)
+    g = Guidance(cam, GuidanceConfig())
+    det, previous, found = CropRowDetector(), None, 0
+    for img, _ in drive_frames("moderate", 20, seed=5, camera=SynthCamera(
+            hfov_deg=60.0, height_m=1.0, pitch_deg=90.0)):
+        previous = det.detect(img, previous, g.ground_top_px(640, 480),
+                              g.vp_band_px(640, 480))
+        found += len(previous.rows) >= 2
+    assert found >= 15
