@@ -144,3 +144,21 @@ def test_a_headland_too_short_is_refused_before_anything_starts():
         Scenario(lanes=2, headland_m=2.0)
     with pytest.raises(ValueError, match="headland"):
         CoverageConfig(lanes=2, headland_m=2.0).check_fits(0.3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_rows_0_2_m_apart_in_a_current_every_planned_lane_is_entered(side, tmp_path):
+    # Half a lane is 10 cm; the twin's EKF wanders off the truth as SITL's does (p95
+    # about 5 cm over a pass), and the water carries the boat across the rows in the
+    # turns: the next lane must still come from what the camera sees, never the
+    # position alone. The single-lane targets hold in every lane (on SITL too, 8 passes
+    # of 4 lanes, two seeds).
+    s = run_builtin(Scenario(distance_m=8.0, lanes=3, row_spacing_m=0.2, current_m_s=0.1,
+                             current_from=side, seed=1), tmp_path)
+    assert s["lanes_completed"] == 3 and s["wrong_lane_entries"] == 0, s["turn_log"]
+    assert s["estimate_error_m"]["p95"] >= 0.02  # the drift is there
+    for lane in s["lanes"]:
+        assert lane["in_lane_fraction"] == 1.0, s["lanes"]
+        assert lane["rms_xte_m"] <= 0.05 and lane["max_xte_m"] <= 0.10, s["lanes"]
+    assert s["pass_phase"] == "done"
