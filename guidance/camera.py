@@ -136,7 +136,7 @@ class CameraModel:
         # The hull's attitude (Z-Y-X Euler angles without the yaw, which the level
         # vehicle frame already carries) turns the mounted camera about the control point.
         r_hull = self._hull_rotation()
-        r_vc = self._rotation_vehicle_from_camera(self.pitch_deg)
+        r_vc = r_hull @ self._mount_rotation(self.pitch_deg)
         p_v = r_hull @ np.array([self.forward_offset_m, self.lateral_offset_m, -self.height_m])
         if p_v[2] >= 0:
             raise ValueError(f"hull attitude roll {self.hull_roll_deg}, pitch "
@@ -148,11 +148,10 @@ class CameraModel:
         return _rot_y(math.radians(self.hull_pitch_deg)) @ \
             _rot_x(math.radians(self.hull_roll_deg))
 
-    def _rotation_vehicle_from_camera(self, pitch_deg: float) -> np.ndarray:
-        """The camera's axes in the vehicle frame, with the mount pitched ``pitch_deg``."""
+    def _mount_rotation(self, pitch_deg: float) -> np.ndarray:
+        """The camera's axes in the hull's frame, with the mount pitched ``pitch_deg``."""
         return (
-            self._hull_rotation()
-            @ _rot_z(math.radians(self.yaw_deg))
+            _rot_z(math.radians(self.yaw_deg))
             @ _rot_y(-math.radians(pitch_deg))
             @ _LEVEL_CAMERA_AXES
             @ _rot_z(math.radians(self.roll_deg))
@@ -352,10 +351,10 @@ class CameraModel:
         lens, :meth:`_rows_merge_row_pinhole`). ``-inf`` when the rows are
         resolved up to the top of the image (a camera looking steeply down)."""
         u = self.cx_px if u_px is None else u_px
-        h = self.height_px
         if not self.has_distortion:
             return self._rows_merge_row_pinhole(row_spacing_m, min_spacing_px, u,
                                                 plane_height_m)
+        h = self.height_px
 
         def spacing_px(v: float) -> float:
             xy, ok = self.pixels_to_ground(np.array([[u, v]]), plane_height_m)
@@ -410,7 +409,7 @@ class CameraModel:
         with ``pitch_change_deg``, of the camera pitched that much further down (the
         band the rows' vanishing point may lie in, ``Guidance.vp_band_px``)."""
         r_vc = self._r_vc if pitch_change_deg == 0.0 else \
-            self._rotation_vehicle_from_camera(self.pitch_deg + pitch_change_deg)
+            self._hull_rotation() @ self._mount_rotation(self.pitch_deg + pitch_change_deg)
         left, right = self._horizon_rows(r_vc, (0.0, self.width_px - 1.0))
         return left, right
 

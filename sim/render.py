@@ -91,9 +91,12 @@ def _sky_and_glare(img: np.ndarray, fld: PaddyField, cam: CameraModel,
     v = (np.arange(hs, dtype=np.float32) + 0.5) * (h / hs)
     u = (np.arange(ws, dtype=np.float32) + 0.5) * (w / ws)
     # Water reflects more of the sky at grazing angles: toward the horizon.
-    horizon = max(cam.horizon_row_px(), -1e6)  # (-inf looking straight down: no glint)
-    span = max(h - horizon, 1.0)
-    refl = app.sky_reflection * np.clip(1.0 - (v - horizon) / span, 0, 1) ** 2
+    horizon = cam.horizon_row_px()
+    if math.isfinite(horizon):
+        refl = app.sky_reflection * np.clip(1.0 - (v - horizon) / max(h - horizon, 1.0),
+                                            0, 1) ** 2
+    else:  # looking straight down: no grazing angle in view
+        refl = np.zeros_like(v)
     alpha = np.repeat(refl[:, None], ws, axis=1)
     if app.glare_strength > 0:
         gu, gv = rng.uniform(0.1, 0.9) * w, rng.uniform(0.0, 0.6) * h

@@ -152,8 +152,8 @@ def test_rows_0_2_m_apart_in_a_current_every_planned_lane_is_entered(side, tmp_p
     # Half a lane is 10 cm; the twin's EKF wanders off the truth as SITL's does (p95
     # about 5 cm over a pass), and the water carries the boat across the rows in the
     # turns: the next lane must still come from what the camera sees, never the
-    # position alone. The single-lane targets hold in every lane (on SITL too, 8 passes
-    # of 4 lanes, two seeds).
+    # position alone. (SITL, the same rows and current, 8 passes of 4 lanes with seeds 2
+    # and 3: every lane entered as planned; two third lanes 97.2 and 99.0 % in lane.)
     s = run_builtin(Scenario(distance_m=8.0, lanes=3, row_spacing_m=0.2, current_m_s=0.1,
                              current_from=side, seed=1), tmp_path)
     assert s["lanes_completed"] == 3 and s["wrong_lane_entries"] == 0, s["turn_log"]

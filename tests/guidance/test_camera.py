@@ -128,11 +128,14 @@ def test_the_closed_form_merge_row_is_the_bisections(pitch_deg, roll_deg, hull):
     ideal = CameraModel.from_hfov(1280, 720, 69.0, height_m=0.9, pitch_deg=pitch_deg,
                                   roll_deg=roll_deg).with_hull_attitude(*hull)
     lens = replace(ideal, dist_coeffs=(1e-12, 0.0, 0.0, 0.0, 0.0))
+    inside = 0  # rows found inside the image (not -inf, not the bottom row)
     for u in (0.0, 640.0, 1279.0):
-        for min_px in (6.4, 12.8, 40.0):
+        for min_px in (12.8, 120.0, 200.0):
             a = ideal.rows_merge_row_px(0.25, min_px, u, plane_height_m=0.1)
             b = lens.rows_merge_row_px(0.25, min_px, u, plane_height_m=0.1)
             assert a == b or abs(a - b) <= 2 * MERGE_ROW_PRECISION_PX, (u, min_px, a, b)
+            inside += 0.0 < a < 719.0
+    assert inside >= 3
 
 
 def test_a_camera_pitched_past_the_vertical_sees_no_forward_horizon():

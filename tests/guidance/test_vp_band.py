@@ -38,8 +38,7 @@ def test_a_camera_near_the_horizontal_or_the_vertical_has_a_band(pitch_deg):
     upper, lower = Guidance(cam, GuidanceConfig(vp_band_deg=5.0)).vp_band_px(640, 480)
     horizon = cam.horizon_row_px(0.0)
     assert upper[0] < horizon < lower[0] or horizon == upper[0] == -math.inf
-    assert in_vp_band(np.array([320.0, cam.horizon_row_px(), 1.0]), (upper, lower), 640) \
-        or pitch_deg == 90.0
+    assert in_vp_band(np.array([320.0, cam.horizon_row_px(), 1.0]), (upper, lower), 640)
     assert in_vp_band(np.array([1.0, 0.0, 0.0]), (upper, lower), 640) == (pitch_deg > 85.0)
 
 
