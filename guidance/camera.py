@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 
 import numpy as np
 
@@ -148,14 +149,15 @@ class CameraModel:
         return _rot_y(math.radians(self.hull_pitch_deg)) @ \
             _rot_x(math.radians(self.hull_roll_deg))
 
+    def _hull_down_row(self) -> tuple[float, float, float]:
+        """The hull rotation's last (down) row: (-sin p, cos p sin r, cos p cos r)."""
+        p, r = math.radians(self.hull_pitch_deg), math.radians(self.hull_roll_deg)
+        return -math.sin(p), math.cos(p) * math.sin(r), math.cos(p) * math.cos(r)
+
     def _mount_rotation(self, pitch_deg: float) -> np.ndarray:
-        """The camera's axes in the hull's frame, with the mount pitched ``pitch_deg``."""
-        return (
-            _rot_z(math.radians(self.yaw_deg))
-            @ _rot_y(-math.radians(pitch_deg))
-            @ _LEVEL_CAMERA_AXES
-            @ _rot_z(math.radians(self.roll_deg))
-        )
+        """The camera's axes in the hull's frame, with the mount pitched ``pitch_deg``
+        (read-only: one array per mount, kept)."""
+        return _mount_axes(self.yaw_deg, pitch_deg, self.roll_deg)
 
     # -- construction -------------------------------------------------------------------
     @classmethod
@@ -267,14 +269,14 @@ class CameraModel:
                 xy = cv2.undistortPointsIter(src, k, d, None, None, criteria)
             else:
                 xy = cv2.undistortPoints(src, k, d, R=None, P=None, criteria=criteria)
-            xy = xy.reshape(-1, 2)
+            rays_c = np.ones((len(uv), 3))
+            rays_c[:, :2] = xy.reshape(-1, 2)
         else:
-            xy = np.column_stack(
-                ((uv[:, 0] - self.cx_px) / self.fx_px, (uv[:, 1] - self.cy_px) / self.fy_px)
-            )
-        rays_c = np.column_stack((xy, np.ones(len(xy))))
+            rays_c = np.ones((len(uv), 3))
+            rays_c[:, :2] = (uv - (self.cx_px, self.cy_px)) / (self.fx_px, self.fy_px)
         rays_v = rays_c @ self._r_vc.T
-        return rays_v / np.linalg.norm(rays_v, axis=1, keepdims=True)
+        rays_v /= np.sqrt((rays_v * rays_v).sum(axis=1))[:, None]
+        return rays_v
 
     def pixels_to_ground(self, uv: np.ndarray, plane_height_m: float = 0.0
                          ) -> tuple[np.ndarray, np.ndarray]:
@@ -297,10 +299,10 @@ class CameraModel:
             False where the pixel's ray never meets the water in front of the camera.
         """
         rays = self.pixels_to_rays(uv)
-        valid = rays[:, 2] > MIN_RAY_DOWN
+        down = rays[:, 2]
+        valid = down > MIN_RAY_DOWN
         drop = self.height_above_water_m - plane_height_m
-        t = np.where(valid, drop / np.where(valid, rays[:, 2], 1.0), 0.0)
-        pts = self._p_v[None, :2] + rays[:, :2] * t[:, None]
+        pts = self._p_v[:2] + rays[:, :2] * (drop / np.maximum(down, MIN_RAY_DOWN))[:, None]
         pts[~valid] = 0.0
         return pts, valid
 
@@ -402,21 +404,36 @@ class CameraModel:
 
         Rows above (smaller than) it see the sky; it may be negative (off-image), and it
         is ``-inf`` for a camera looking straight down or beyond."""
-        return self._horizon_rows(self._r_vc, (self.cx_px if u_px is None else u_px,))[0]
+        return self._horizon_rows(self._r_vc[2], (self.cx_px if u_px is None else u_px,))[0]
 
     def horizon_ends_px(self, pitch_change_deg: float = 0.0) -> tuple[float, float]:
         """The horizon's rows at the image's left and right edges (:meth:`horizon_row_px`);
         with ``pitch_change_deg``, of the camera pitched that much further down (the
         band the rows' vanishing point may lie in, ``Guidance.vp_band_px``)."""
-        r_vc = self._r_vc if pitch_change_deg == 0.0 else \
-            self._hull_rotation() @ self._mount_rotation(self.pitch_deg + pitch_change_deg)
-        left, right = self._horizon_rows(r_vc, (0.0, self.width_px - 1.0))
+        if pitch_change_deg == 0.0:
+            down = self._r_vc[2]
+        else:  # the down row of hull @ mount, without the whole product
+            down = self._mount_rotation(self.pitch_deg + pitch_change_deg).T @ \
+                np.array(self._hull_down_row())
+        left, right = self._horizon_rows(down, (0.0, self.width_px - 1.0))
         return left, right
 
-    def _horizon_rows(self, r_vc: np.ndarray, us_px: tuple[float, ...]) -> list[float]:
+    def _horizon_rows(self, down: np.ndarray, us_px: tuple[float, ...]) -> list[float]:
+        """Horizon rows at columns ``us_px`` of a camera whose axes have the downward
+        components ``down`` (the last row of its rotation to the vehicle frame)."""
         # A pixel is on the horizon when its ray has zero downward component.
-        r = r_vc[2]  # z (down) component of each camera axis
-        if r[1] < 1e-12:  # at or beyond the vertical: the forward horizon is out of view
+        r0, r1, r2 = down.tolist()
+        if r1 < 1e-12:  # at or beyond the vertical: the forward horizon is out of view
             return [-math.inf] * len(us_px)
-        return [self.fy_px * -(r[0] * (u - self.cx_px) / self.fx_px + r[2]) / r[1]
+        return [self.fy_px * -(r0 * (u - self.cx_px) / self.fx_px + r2) / r1
                 + self.cy_px for u in us_px]
+
+
+@lru_cache(maxsize=64)
+def _mount_axes(yaw_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
+    """:meth:`CameraModel._mount_rotation`, computed once per mount (a camera is made
+    anew for every frame's hull attitude, and the VP band asks for two more pitches)."""
+    r = (_rot_z(math.radians(yaw_deg)) @ _rot_y(-math.radians(pitch_deg))
+         @ _LEVEL_CAMERA_AXES @ _rot_z(math.radians(roll_deg)))
+    r.flags.writeable = False
+    return r

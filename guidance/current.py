@@ -52,8 +52,10 @@ class CurrentObserver:
     current_walk_m_s: float
     lane_jump_m: float
     current_m_s: float = 0.0
-    _x: np.ndarray | None = field(default=None, repr=False)
-    _p: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)), repr=False)
+    # The state (e, c) and its covariance (p00, p01, p10, p11), on floats: a 2-state
+    # filter costs less written out than through NumPy's per-call overhead.
+    _x: tuple[float, float] | None = field(default=None, repr=False)
+    _p: tuple[float, float, float, float] = field(default=(0.0, 0.0, 0.0, 0.0), repr=False)
     _t_s: float = field(default=0.0, repr=False)
     _input_m_s: float = field(default=0.0, repr=False)
 
@@ -67,25 +69,27 @@ class CurrentObserver:
         u_sin_h = speed_m_s * math.sin(math.radians(heading_err_deg))
         r = self.xte_noise_m ** 2
         if self._x is None:
-            self._x = np.array([xte_m, self.current_m_s])
-            self._p = np.diag([r, self.INITIAL_CURRENT_SD_M_S ** 2])
+            self._x = (xte_m, self.current_m_s)
+            self._p = (r, 0.0, 0.0, self.INITIAL_CURRENT_SD_M_S ** 2)
             self._t_s, self._input_m_s = t_s, u_sin_h
             return self.current_m_s
         dt = max(t_s - self._t_s, 0.0)
-        # Predict: the input held over the interval since the last measurement.
-        f = np.array([[1.0, -dt], [0.0, 1.0]])
-        x = f @ self._x + np.array([self._input_m_s * dt, 0.0])
-        q = np.diag([self.sway_noise_m_s ** 2 * dt, self.current_walk_m_s ** 2 * dt])
-        p = f @ self._p @ f.T + q
-        if abs(xte_m - x[0]) > self.lane_jump_m:
-            x[0] = xte_m  # the neighbouring lane's centre: same water, new reference
+        # Predict, x' = F x + (input dt, 0) with F = [[1, -dt], [0, 1]] (the input held
+        # over the interval since the last measurement); P' = F P F^T + Q.
+        (e, c), (p00, p01, p10, p11) = self._x, self._p
+        e, c = e - dt * c + self._input_m_s * dt, c
+        p00, p01, p10 = (p00 - dt * (p01 + p10) + dt * dt * p11
+                         + self.sway_noise_m_s ** 2 * dt, p01 - dt * p11, p10 - dt * p11)
+        p11 = p11 + self.current_walk_m_s ** 2 * dt
+        if abs(xte_m - e) > self.lane_jump_m:
+            e = xte_m  # the neighbouring lane's centre: same water, new reference
         # Correct with the measured cross-track error (observation matrix [1, 0]).
-        s = p[0, 0] + r
-        k = p[:, 0] / s
-        x = x + k * (xte_m - x[0])
-        p = p - np.outer(k, p[0, :])
-        self._x, self._p, self._t_s, self._input_m_s = x, p, t_s, u_sin_h
-        self.current_m_s = float(x[1])
+        k0, k1 = p00 / (p00 + r), p10 / (p00 + r)
+        y = xte_m - e
+        self._x = (e + k0 * y, c + k1 * y)
+        self._p = (p00 - k0 * p00, p01 - k0 * p01, p10 - k1 * p00, p11 - k1 * p01)
+        self._t_s, self._input_m_s = t_s, u_sin_h
+        self.current_m_s = self._x[1]
         return self.current_m_s
 
 

@@ -147,13 +147,13 @@ class _LineModel:
         self.f.predict(t_s)
 
     @staticmethod
-    def _r(r: tuple[float, float]) -> np.ndarray:
-        return np.diag([r[0], math.radians(1.0) ** 2 * r[1]])
+    def _r(r: tuple[float, float]) -> tuple[float, float]:
+        return r[0], math.radians(1.0) ** 2 * r[1]
 
     def gate(self, m: Measurement, pose: VehiclePose | None, r: tuple[float, float]) -> float:
         assert pose is not None
         y, s = self.f.innovation(pose, m.xte_m, m.heading_err_deg, self._r(r))
-        return float(np.max(np.abs(y) / np.sqrt(np.diag(s))))
+        return max(abs(y[0]) / math.sqrt(s[0]), abs(y[1]) / math.sqrt(s[3]))
 
     def update(self, m: Measurement, pose: VehiclePose | None, r: tuple[float, float]) -> None:
         assert pose is not None

@@ -49,16 +49,21 @@ class ImageRow:
 class GroundLine:
     """A line on the water in the vehicle frame: a point on it and its unit direction
     (pointing forward), metres; ``length_m`` of it ahead of the point is supported by
-    what the detector saw (0 for a line without support)."""
+    what the detector saw (0 for a line without support).
 
-    point_m: np.ndarray
-    direction: np.ndarray
+    Points and directions are pairs of floats (forward, right); a frame's lines are a
+    handful of 2-vectors, where plain float arithmetic costs a fraction of NumPy's
+    per-call overhead (measured in ``run``'s loop)."""
+
+    point_m: tuple[float, float]
+    direction: tuple[float, float]
     length_m: float = 0.0
 
     @property
-    def far_point_m(self) -> np.ndarray:
+    def far_point_m(self) -> tuple[float, float]:
         """The farthest supported point."""
-        return self.point_m + self.length_m * self.direction
+        (x, y), (dx, dy) = self.point_m, self.direction
+        return (x + self.length_m * dx, y + self.length_m * dy)
 
     @property
     def heading_deg(self) -> float:
@@ -67,9 +72,9 @@ class GroundLine:
 
     def lateral_offset_m(self) -> float:
         """Signed distance of the control point (origin) from the line, positive when
-        the line lies to the right."""
-        right = np.array([-self.direction[1], self.direction[0]])
-        return float(self.point_m @ right)
+        the line lies to the right: the point along the right normal (-dy, dx)."""
+        (x, y), (dx, dy) = self.point_m, self.direction
+        return float(y * dx - x * dy)
 
 
 @dataclass(frozen=True)
@@ -106,30 +111,25 @@ def project_rows(rows: Sequence[RowLike], cam: CameraModel, image_height_px: int
     if not rows:
         return []
     h = image_height_px - 1.0
-    y0 = np.array([max(r.y_min_px, 0.0) for r in rows])
-    y1 = np.array([min(r.y_max_px, h) for r in rows])
-    short = y1 - y0 < 1.0
-    y0, y1 = np.where(short, 0.5 * h, y0), np.where(short, h, y1)
-    top = np.array([r.x_top for r in rows])
-    bottom = np.array([r.x_bottom for r in rows])
-    ys = np.concatenate((y0, y1))  # far ends, then near ends
-    xs = np.concatenate((top, top)) + np.concatenate((bottom - top, bottom - top)) * ys / h
-    pts, ok = cam.pixels_to_ground(np.column_stack((xs, ys)), plane_height_m)
-    n_rows = len(rows)
-    far, near = pts[:n_rows], pts[n_rows:]
+    ends: list[tuple[float, float, float, float]] = []  # (u, v) far, then near, per row
+    for r in rows:
+        y0, y1 = max(r.y_min_px, 0.0), min(r.y_max_px, h)
+        if y1 - y0 < 1.0:  # support too short to give a direction: the lower half
+            y0, y1 = 0.5 * h, h
+        dx = r.x_bottom - r.x_top
+        ends.append((r.x_top + dx * y0 / h, y0, r.x_top + dx * y1 / h, y1))
+    pts, ok = cam.pixels_to_ground(np.array(ends).reshape(-1, 2), plane_height_m)
     out: list[GroundLine | None] = []
-    for i in range(n_rows):
-        if not (ok[i] and ok[n_rows + i]):
+    for (fx, fy, nx, ny), (f_ok, n_ok) in zip(pts.reshape(-1, 4).tolist(),
+                                              ok.reshape(-1, 2).tolist(), strict=True):
+        length = math.hypot(fx - nx, fy - ny)
+        if not (f_ok and n_ok) or length < 1e-9:
             out.append(None)
             continue
-        d = far[i] - near[i]  # far minus near: pointing forward
-        n = float(np.hypot(*d))
-        if n < 1e-9:
-            out.append(None)
-            continue
-        d = d / n
+        ux, uy = (fx - nx) / length, (fy - ny) / length  # far minus near: forward
         # The image row's far end may be nearer: then the line points back.
-        out.append(GroundLine(far[i], -d, n) if d[0] < 0 else GroundLine(near[i], d, n))
+        out.append(GroundLine((fx, fy), (-ux, -uy), length) if ux < 0
+                   else GroundLine((nx, ny), (ux, uy), length))
     return out
 
 
@@ -156,26 +156,22 @@ def lattice_error(centre: GroundLine, others: Sequence[GroundLine], row_spacing_
     measured across the lane ``forward_m`` ahead of the control point, where the rows
     are seen (extrapolating to the vehicle would magnify small angle errors), over the
     rows within ``LATTICE_REACH_SPACINGS`` of the centre; 0 without any."""
-    if not others:
-        return 0.0
-    d = centre.direction
-    normal = np.array([-d[1], d[0]])
-
-    def across(g: GroundLine) -> float:  # where g crosses the lane's cross line
-        # point + s * direction lies on the line x' = forward_m measured along the lane
-        ahead = forward_m - float((g.point_m - centre.point_m) @ d)
-        s = ahead / max(float(g.direction @ d), 1e-6)
-        return float((g.point_m + s * g.direction - centre.point_m) @ normal)
-
-    rel = np.array([across(g) / row_spacing_m for g in others]) - 0.5
-    # The lane's neighbours only: a row k spacings out is off its place by k times any
-    # error of the spacing, of the camera's pitch or of the feature height (a forward
-    # camera sees ten rows and more), and a phantom row that could be taken for a lane
-    # row lies next to the lane.
-    rel = rel[np.abs(rel + 0.5) <= LATTICE_REACH_SPACINGS]
-    if len(rel) == 0:
-        return 0.0
-    return float(np.sqrt(np.mean((rel - np.round(rel)) ** 2)))
+    (dx, dy), (cx, cy) = centre.direction, centre.point_m
+    sq: list[float] = []
+    for g in others:
+        # Where g crosses the lane's cross line forward_m ahead, measured along the lane:
+        # point + s * direction, from the lane centre's point, along the lane's normal.
+        px, py = g.point_m[0] - cx, g.point_m[1] - cy
+        gx, gy = g.direction
+        s = (forward_m - (px * dx + py * dy)) / max(gx * dx + gy * dy, 1e-6)
+        rel = ((py + s * gy) * dx - (px + s * gx) * dy) / row_spacing_m - 0.5
+        # The lane's neighbours only: a row k spacings out is off its place by k times
+        # any error of the spacing, of the camera's pitch or of the feature height (a
+        # forward camera sees ten rows and more), and a phantom row that could be taken
+        # for a lane row lies next to the lane.
+        if abs(rel + 0.5) <= LATTICE_REACH_SPACINGS:
+            sq.append((rel - round(rel)) ** 2)
+    return math.sqrt(sum(sq) / len(sq)) if sq else 0.0
 
 
 def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: float,
@@ -244,15 +240,19 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
     if gl is None or gr is None:
         return None
     # Lane centre: the midline of the two ground lines.
-    d = gl.direction + gr.direction
-    d /= np.linalg.norm(d)
-    normal = np.array([-d[1], d[0]])  # to the right of the lane direction
-    off_l, off_r = float(gl.point_m @ normal), float(gr.point_m @ normal)
+    dx, dy = gl.direction[0] + gr.direction[0], gl.direction[1] + gr.direction[1]
+    norm = math.hypot(dx, dy)
+    dx, dy = dx / norm, dy / norm
+    # Offsets along the normal to the right of the lane direction, (-dy, dx).
+    off_l = gl.point_m[1] * dx - gl.point_m[0] * dy
+    off_r = gr.point_m[1] * dx - gr.point_m[0] * dy
     spacing = abs(off_r - off_l) / span  # one lane's width
     # The lane of the span that holds the control point (the origin).
     lane = min(max(math.floor(-min(off_l, off_r) / spacing), 0), span - 1)
-    centre = GroundLine(normal * (min(off_l, off_r) + (lane + 0.5) * spacing), d)
-    parallel_deg = math.degrees(math.acos(float(np.clip(gl.direction @ gr.direction, -1, 1))))
+    at = min(off_l, off_r) + (lane + 0.5) * spacing
+    centre = GroundLine((-dy * at, dx * at), (dx, dy))
+    cos_lr = gl.direction[0] * gr.direction[0] + gl.direction[1] * gr.direction[1]
+    parallel_deg = math.degrees(math.acos(max(-1.0, min(1.0, cos_lr))))
     lane_px = max(abs(right.x_bottom - left.x_bottom) / span, 1.0)
     factors = {
         "support": 1.0 - math.exp(-min(left.points, right.points) / full_support_points),
@@ -264,8 +264,8 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
                           LATTICE_TOLERANCE),
         "span": 1.0 / span,
     }
-    confidence = float(np.prod(list(factors.values())))
-    seen_ahead = max(float(g.far_point_m @ d) for g in (gl, gr))
+    confidence = math.prod(factors.values())
+    seen_ahead = max(g.far_point_m[0] * dx + g.far_point_m[1] * dy for g in (gl, gr))
     leave_view = min(left.y_min_px, right.y_min_px) <= VIEW_EDGE_FRAC * cam.height_px
     return Measurement(centre.heading_deg, centre.lateral_offset_m(), spacing, confidence,
                        factors, seen_ahead, leave_view)

@@ -409,7 +409,7 @@ def test_lane_line_filter_recovers_a_line_seen_from_a_moving_vehicle():
     theta, d = 30.0, 0.4
     f = LaneLineFilter(0.02, 0.5)
     rng = np.random.default_rng(1)
-    r = np.diag([0.01**2, math.radians(0.5) ** 2])
+    r = (0.01**2, math.radians(0.5) ** 2)  # variances: m^2, rad^2
     for k in range(60):  # along the line at 0.8 m/s, weaving a little
         s = 0.08 * k
         n = s * math.cos(math.radians(theta)) + 0.05 * math.sin(k / 5)
