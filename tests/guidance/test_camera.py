@@ -147,6 +147,22 @@ def test_a_camera_pitched_past_the_vertical_sees_no_forward_horizon():
     assert ends == pytest.approx((tilted.horizon_row_px(0.0), tilted.horizon_row_px(639.0)))
 
 
+@pytest.mark.parametrize("pitch_deg, change_deg, mount, hull", [
+    (15.0, 5.0, dict(), (0.0, 0.0)),
+    (20.0, -8.0, dict(roll_deg=2.0, yaw_deg=-3.0), (3.0, -4.0)),
+    (60.0, 10.0, dict(roll_deg=-1.0, yaw_deg=5.0), (-2.0, 6.0))])
+def test_the_horizon_of_a_camera_pitched_further_is_that_cameras_own(pitch_deg, change_deg,
+                                                                      mount, hull):
+    # The VP band takes the horizon of the mount pitched further from the hull's down
+    # row alone (a shortcut of the full rotation): it must be the horizon of a camera
+    # built at that pitch, on the same hull, with the mount's roll and yaw.
+    c = cam(pitch_deg=pitch_deg, **mount).with_hull_attitude(*hull)
+    pitched = cam(pitch_deg=pitch_deg + change_deg, **mount).with_hull_attitude(*hull)
+    want = (pitched.horizon_row_px(0.0), pitched.horizon_row_px(639.0))
+    assert all(math.isfinite(v) for v in want)
+    assert c.horizon_ends_px(change_deg) == pytest.approx(want, abs=1e-9)
+
+
 def test_bad_values_raise_clear_errors():
     with pytest.raises(ValueError, match="pitch_deg"):
         cam(pitch_deg=120.0)
