@@ -71,6 +71,23 @@ def default_protocol(speeds_m_s: Sequence[float] = (0.4, 0.8, 1.2),
     return segs
 
 
+def turn_protocol(speed_m_s: float = 0.6, rate_deg_s: float = 25.0,
+                  turn_s: float = 12.0) -> list[Segment]:
+    """U-turns right, then left, at a field pass's turn speed: each from a settled
+    straight run and into a short one that holds the heading the turn ended on (about
+    190 deg: a rudder boat meets some 60 % of the rate asked at 0.6 m/s). Recorded in a
+    current (``benchmarks/sitl_responses.py --turns --tide``): how far the water and
+    the turn's own dynamics carry a turning boat (:func:`turn_carry`)."""
+    segs: list[Segment] = []
+    for sign, side in ((1.0, "right"), (-1.0, "left")):
+        at = f"{side}@{speed_m_s:g}"
+        segs += [Segment(f"settle-{at}", f"uturn-{at}", 8.0, speed_m_s, 0.0),
+                 Segment(f"uturn-{at}", f"uturn-{at}", turn_s, speed_m_s, None,
+                         sign * rate_deg_s),
+                 Segment(f"out-{at}", f"out-{at}", 3.0, speed_m_s, 0.0)]
+    return segs
+
+
 @dataclass
 class Sample:
     """The vehicle's reported state at autopilot time ``t_s``, under segment ``segment``."""
@@ -278,6 +295,30 @@ def station_keeping(samples: Sequence[Sample], name: str = "hold") -> tuple[floa
     c = _segment(samples, name)
     d = np.hypot(c["north_m"] - c["north_m"][0], c["east_m"] - c["east_m"][0])
     return float(np.sqrt(np.mean(d**2))), float(d.max())
+
+
+@dataclass(frozen=True)
+class TurnCarry:
+    """Where a turn (and the straight run out of it) took the boat, in the frame of the
+    heading it began on: ``along_m`` ahead, ``across_m`` to the right; ``swept_deg``
+    the heading turned (positive: right)."""
+
+    along_m: float
+    across_m: float
+    swept_deg: float
+
+
+def turn_carry(samples: Sequence[Sample], turn: str, out: str) -> TurnCarry:
+    """:class:`TurnCarry` from the start of segment ``turn`` to the end of ``out``."""
+    _, before = _start(samples, turn)
+    a, b = _segment(samples, turn), _segment(samples, out)
+    dn, de = b["north_m"][-1] - before.north_m, b["east_m"][-1] - before.east_m
+    yaw = math.radians(before.yaw_deg)
+    headings = np.concatenate(([before.yaw_deg], a["yaw_deg"], b["yaw_deg"]))
+    swept = np.degrees(np.unwrap(np.radians(headings)))
+    return TurnCarry(float(dn * math.cos(yaw) + de * math.sin(yaw)),
+                     float(-dn * math.sin(yaw) + de * math.cos(yaw)),
+                     float(swept[-1] - swept[0]))
 
 
 def run_on_twin(segments: Iterable[Segment], boat: Boat | None = None,

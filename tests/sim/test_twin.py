@@ -2,18 +2,21 @@
 autopilot reproduces the responses recorded from ArduPilot Rover SITL
 (``tests/data/sitl/responses.csv``, ``benchmarks/sitl_responses.py``)."""
 
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from paddypilot.sim.boat import Boat, BoatState, SensorParams
+from paddypilot.sim.boat import Boat, BoatState, Disturbances, SensorParams
 from paddypilot.sim.responses import (
     default_protocol,
     heading_step_metrics,
     read_samples,
     run_on_twin,
     speed_step_metrics,
+    turn_carry,
+    turn_protocol,
     turn_rate_metrics,
 )
 
@@ -75,8 +78,45 @@ def test_waves_roll_and_pitch_the_hull_as_on_sitl(sitl, twin):
         assert close(np.ptp(b), np.ptp(a), 0.2), (col, np.ptp(a), np.ptp(b))
 
 
-def test_the_recorded_trace_is_the_firmware_s(sitl):
-    # The recording holds every segment of the protocol, so a partial trace cannot pass.
-    names = {s.segment for s in sitl}
-    assert {seg.name for seg in default_protocol()} <= names
-    assert TRACE.read_text().startswith("# ArduPilot Rover SITL")
+def test_the_recorded_traces_are_the_firmware_s(sitl, sitl_turns):
+    # The recordings hold every segment of their protocols, so a partial trace cannot
+    # pass, and say where they came from (the turns': in a current).
+    for trace, samples, protocol in ((TRACE, sitl, default_protocol()),
+                                     (TURNS, sitl_turns, turn_protocol())):
+        assert {seg.name for seg in protocol} <= {s.segment for s in samples}
+        assert trace.read_text().startswith("# ArduPilot Rover SITL")
+    assert "SIM_TIDE_SPEED': 0.1" in TURNS.read_text().splitlines()[0]
+
+
+TURNS = Path(__file__).resolve().parents[1] / "data" / "sitl" / "turns_tide0.1.csv"
+#: The water of the turns' recording (``benchmarks/sitl_responses.py --turns --tide 0.1``):
+#: 0.1 m/s from the east (SIM_TIDE_DIR 90), across the boat's first heading.
+TURNS_CURRENT = Disturbances(current_m_s=0.1, current_from_deg=90.0)
+
+
+@pytest.fixture(scope="module")
+def sitl_turns():
+    return read_samples(TURNS)
+
+
+@pytest.fixture(scope="module")
+def twin_turns(sitl_turns):
+    # Started on the heading SITL's boat had when the protocol began: the water carries
+    # a boat by where it points.
+    yaw = next(s.yaw_deg for s in sitl_turns if s.segment == turn_protocol()[0].name)
+    boat = Boat(state=BoatState(yaw_rad=math.radians(yaw)), disturbances=TURNS_CURRENT,
+                sensors=SensorParams.perfect())
+    return run_on_twin(turn_protocol(), boat)
+
+
+@pytest.mark.slow  # the twin's run of the turns (module fixture)
+@pytest.mark.parametrize("side", ["right", pytest.param("left", marks=pytest.mark.xfail(
+    strict=True, reason="SITL's left U-turn sweeps 201 deg in 12 s, the twin's 189 deg "
+    "(its right one 193 / 189): 0.29 m further along; the cause is not in the twin yet"))])
+def test_u_turns_in_a_current_carry_the_boat_as_on_sitl(sitl_turns, twin_turns, side):
+    # A field pass's turn is where the next lane is found from the position alone: the
+    # twin must carry a turning boat in a cross current where the firmware does.
+    turn, out = (f"{kind}-{side}@0.6" for kind in ("uturn", "out"))
+    a, b = turn_carry(sitl_turns, turn, out), turn_carry(twin_turns, turn, out)
+    assert close(b.swept_deg, a.swept_deg, 0.05), (a, b)
+    assert abs(b.along_m - a.along_m) <= 0.25 and abs(b.across_m - a.across_m) <= 0.25, (a, b)
