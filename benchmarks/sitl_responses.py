@@ -43,9 +43,17 @@ def main() -> int:
     ap.add_argument("--turns", action="store_true",
                     help="U-turns at 0.6 m/s instead (sim.responses.turn_protocol): with "
                     "--tide, how far a turning boat is carried")
+    ap.add_argument("--sitl-param", action="append", default=[], metavar="SIM_NAME=VALUE",
+                    help="a simulator parameter of the world (e.g. SIM_WIND_SPD=0); "
+                    "repeat for more")
     args = ap.parse_args()
     reexec_in_private_network()
     params = {"SIM_TIDE_SPEED": args.tide, "SIM_TIDE_DIR": args.tide_dir} if args.tide else {}
+    for item in args.sitl_param:
+        name, _, value = item.partition("=")
+        if not name.startswith("SIM_") or not value:
+            ap.error(f"--sitl-param takes SIM_NAME=VALUE, got {item!r}")
+        params[name] = float(value)
     with SitlProcess(SitlConfig(params=params)) as sitl:
         gs = GroundStation(sitl.connection, stream_hz=20.0)
         t0 = time.monotonic()
