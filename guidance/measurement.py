@@ -106,8 +106,8 @@ def project_row(row: RowLike, cam: CameraModel, image_height_px: int,
 def project_rows(rows: Sequence[RowLike], cam: CameraModel, image_height_px: int,
                  plane_height_m: float = 0.0) -> list[GroundLine | None]:
     """:func:`project_row` of every row, through one projection of all their end points
-    (a frame's half-dozen rows cost one call instead of six: 2 ms of small-array
-    overhead per frame, measured in ``run``'s loop)."""
+    (a frame's half-dozen rows cost one call of the camera, not six); the rest is float
+    arithmetic on each row's two ends."""
     if not rows:
         return []
     h = image_height_px - 1.0
