@@ -30,6 +30,7 @@ The model is a frozen dataclass; its rotation is derived once in ``__post_init__
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
@@ -119,6 +120,12 @@ class CameraModel:
     hfov_deg: float | None = None
     _r_vc: np.ndarray = field(init=False, repr=False, compare=False)
     _p_v: np.ndarray = field(init=False, repr=False, compare=False)
+    # The same as floats, for the per-frame work on a few points (``ground_points``):
+    # NumPy's per-call overhead, with the caches cold after the detector, costs more
+    # than the arithmetic there.
+    _r_rows: tuple[tuple[float, float, float], ...] = field(init=False, repr=False,
+                                                            compare=False)
+    _p_xyz: tuple[float, float, float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.width_px < 1 or self.height_px < 1:
@@ -144,6 +151,8 @@ class CameraModel:
                              f"{self.hull_pitch_deg} deg puts the camera under the water")
         object.__setattr__(self, "_r_vc", r_vc)
         object.__setattr__(self, "_p_v", p_v)
+        object.__setattr__(self, "_r_rows", tuple(tuple(row) for row in r_vc.tolist()))
+        object.__setattr__(self, "_p_xyz", tuple(p_v.tolist()))
 
     def _hull_rotation(self) -> np.ndarray:
         return _rot_y(math.radians(self.hull_pitch_deg)) @ \
@@ -306,6 +315,33 @@ class CameraModel:
         pts[~valid] = 0.0
         return pts, valid
 
+    def ground_points(self, uv_px: Sequence[tuple[float, float]], plane_height_m: float = 0.0
+                      ) -> list[tuple[float, float] | None]:
+        """:meth:`pixels_to_ground` of a few pixels, as (forward, right) pairs in metres,
+        None where a pixel does not see the water. An ideal lens takes float arithmetic
+        (a frame's dozen row ends: NumPy's per-call overhead, with the caches cold after
+        the detector, was most of guidance's time per frame); a distorted one goes
+        through :meth:`pixels_to_ground`."""
+        if self.has_distortion:
+            pts, ok = self.pixels_to_ground(np.asarray(uv_px, dtype=np.float64), plane_height_m)
+            return [(x, y) if k else None for (x, y), k in zip(pts.tolist(), ok.tolist(),
+                                                               strict=True)]
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._r_rows
+        px, py, pz = self._p_xyz
+        drop = -pz - plane_height_m
+        out: list[tuple[float, float] | None] = []
+        for u, v in uv_px:
+            xn, yn = (u - self.cx_px) / self.fx_px, (v - self.cy_px) / self.fy_px
+            rx, ry, rz = (r00 * xn + r01 * yn + r02, r10 * xn + r11 * yn + r12,
+                          r20 * xn + r21 * yn + r22)  # the ray in the vehicle frame
+            norm = math.sqrt(rx * rx + ry * ry + rz * rz)
+            if rz / norm <= MIN_RAY_DOWN:
+                out.append(None)
+                continue
+            t = drop / rz  # along the (unnormalised) ray, to the plane
+            out.append((px + rx * t, py + ry * t))
+        return out
+
     def ground_to_pixels(self, xyz_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Project vehicle-frame points (N, 3) (or ground points (N, 2), z = 0) to pixels.
 
@@ -388,8 +424,8 @@ class CameraModel:
         below the camera at depth ``z = d / (r0 xn + r1 yn + r2)``, with ``r`` the
         downward components of the camera's axes; so the image spacing ``f s / z`` is
         linear in ``yn``, and equals ``min_spacing_px`` at one row."""
-        r = self._r_vc[2]
-        drop = self.height_above_water_m - plane_height_m
+        r = self._r_rows[2]
+        drop = -self._p_xyz[2] - plane_height_m
         if r[1] <= 1e-12 or drop <= 0:  # image rows not descending toward the water
             return -math.inf
         xn = (u_px - self.cx_px) / self.fx_px
@@ -404,25 +440,26 @@ class CameraModel:
 
         Rows above (smaller than) it see the sky; it may be negative (off-image), and it
         is ``-inf`` for a camera looking straight down or beyond."""
-        return self._horizon_rows(self._r_vc[2], (self.cx_px if u_px is None else u_px,))[0]
+        return self._horizon_rows(self._r_rows[2], (self.cx_px if u_px is None else u_px,))[0]
 
     def horizon_ends_px(self, pitch_change_deg: float = 0.0) -> tuple[float, float]:
         """The horizon's rows at the image's left and right edges (:meth:`horizon_row_px`);
         with ``pitch_change_deg``, of the camera pitched that much further down (the
         band the rows' vanishing point may lie in, ``Guidance.vp_band_px``)."""
         if pitch_change_deg == 0.0:
-            down = self._r_vc[2]
+            down = self._r_rows[2]
         else:  # the down row of hull @ mount, without the whole product
-            down = self._mount_rotation(self.pitch_deg + pitch_change_deg).T @ \
-                np.array(self._hull_down_row())
+            mount = self._mount_rotation(self.pitch_deg + pitch_change_deg).tolist()
+            hull = self._hull_down_row()
+            down = tuple(sum(hull[k] * mount[k][j] for k in range(3)) for j in range(3))
         left, right = self._horizon_rows(down, (0.0, self.width_px - 1.0))
         return left, right
 
-    def _horizon_rows(self, down: np.ndarray, us_px: tuple[float, ...]) -> list[float]:
+    def _horizon_rows(self, down: Sequence[float], us_px: tuple[float, ...]) -> list[float]:
         """Horizon rows at columns ``us_px`` of a camera whose axes have the downward
         components ``down`` (the last row of its rotation to the vehicle frame)."""
         # A pixel is on the horizon when its ray has zero downward component.
-        r0, r1, r2 = down.tolist()
+        r0, r1, r2 = down
         if r1 < 1e-12:  # at or beyond the vertical: the forward horizon is out of view
             return [-math.inf] * len(us_px)
         return [self.fy_px * -(r0 * (u - self.cx_px) / self.fx_px + r2) / r1

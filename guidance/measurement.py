@@ -16,8 +16,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-import numpy as np
-
 from paddypilot.guidance.camera import CameraModel
 
 
@@ -111,25 +109,28 @@ def project_rows(rows: Sequence[RowLike], cam: CameraModel, image_height_px: int
     if not rows:
         return []
     h = image_height_px - 1.0
-    ends: list[tuple[float, float, float, float]] = []  # (u, v) far, then near, per row
+    ends: list[tuple[float, float]] = []  # (u, v) of each row's far end, then its near one
     for r in rows:
         y0, y1 = max(r.y_min_px, 0.0), min(r.y_max_px, h)
         if y1 - y0 < 1.0:  # support too short to give a direction: the lower half
             y0, y1 = 0.5 * h, h
         dx = r.x_bottom - r.x_top
-        ends.append((r.x_top + dx * y0 / h, y0, r.x_top + dx * y1 / h, y1))
-    pts, ok = cam.pixels_to_ground(np.array(ends).reshape(-1, 2), plane_height_m)
+        ends += [(r.x_top + dx * y0 / h, y0), (r.x_top + dx * y1 / h, y1)]
+    ground = cam.ground_points(ends, plane_height_m)
     out: list[GroundLine | None] = []
-    for (fx, fy, nx, ny), (f_ok, n_ok) in zip(pts.reshape(-1, 4).tolist(),
-                                              ok.reshape(-1, 2).tolist(), strict=True):
+    for far, near in zip(ground[0::2], ground[1::2], strict=True):
+        if far is None or near is None:
+            out.append(None)
+            continue
+        (fx, fy), (nx, ny) = far, near
         length = math.hypot(fx - nx, fy - ny)
-        if not (f_ok and n_ok) or length < 1e-9:
+        if length < 1e-9:
             out.append(None)
             continue
         ux, uy = (fx - nx) / length, (fy - ny) / length  # far minus near: forward
         # The image row's far end may be nearer: then the line points back.
-        out.append(GroundLine((fx, fy), (-ux, -uy), length) if ux < 0
-                   else GroundLine((nx, ny), (ux, uy), length))
+        out.append(GroundLine(far, (-ux, -uy), length) if ux < 0
+                   else GroundLine(near, (ux, uy), length))
     return out
 
 

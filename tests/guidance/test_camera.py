@@ -163,6 +163,22 @@ def test_the_horizon_of_a_camera_pitched_further_is_that_cameras_own(pitch_deg, 
     assert c.horizon_ends_px(change_deg) == pytest.approx(want, abs=1e-9)
 
 
+@pytest.mark.parametrize("lens", [(0.0,) * 5, (-0.2, 0.05, 0.0, 0.0, 0.0)])
+def test_ground_points_are_pixels_to_ground(lens):
+    # Guidance projects a frame's row ends in float arithmetic (an ideal lens) or
+    # through the vectorised projection (a distorted one): both are the one mapping,
+    # down to which pixels see the water.
+    c = replace(cam(pitch_deg=20.0, roll_deg=2.0, yaw_deg=-3.0, dist_coeffs=lens),
+                lateral_offset_m=0.1).with_hull_attitude(3.0, -4.0)
+    uv = [(u, v) for u in (0.0, 200.0, 319.5, 639.0) for v in (0.0, 60.0, 240.0, 479.0)]
+    pts, ok = c.pixels_to_ground(np.array(uv), plane_height_m=0.1)
+    got = c.ground_points(uv, plane_height_m=0.1)
+    assert [g is not None for g in got] == ok.tolist() and 0 < ok.sum() < len(uv)
+    for g, p, k in zip(got, pts, ok, strict=True):
+        if k:
+            assert g == pytest.approx(tuple(p), abs=1e-9)
+
+
 def test_bad_values_raise_clear_errors():
     with pytest.raises(ValueError, match="pitch_deg"):
         cam(pitch_deg=120.0)
