@@ -27,7 +27,12 @@ from paddypilot.sim.responses import (
     turn_protocol,
     write_samples,
 )
-from paddypilot.sim.sitl import SitlConfig, SitlProcess, reexec_in_private_network
+from paddypilot.sim.sitl import (
+    SitlConfig,
+    SitlProcess,
+    parse_sim_params,
+    reexec_in_private_network,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -47,13 +52,12 @@ def main() -> int:
                     help="a simulator parameter of the world (e.g. SIM_WIND_SPD=0); "
                     "repeat for more")
     args = ap.parse_args()
-    reexec_in_private_network()
     params = {"SIM_TIDE_SPEED": args.tide, "SIM_TIDE_DIR": args.tide_dir} if args.tide else {}
-    for item in args.sitl_param:
-        name, _, value = item.partition("=")
-        if not name.startswith("SIM_") or not value:
-            ap.error(f"--sitl-param takes SIM_NAME=VALUE, got {item!r}")
-        params[name] = float(value)
+    try:
+        params |= parse_sim_params(args.sitl_param)
+    except ValueError as e:
+        ap.error(str(e))
+    reexec_in_private_network()
     with SitlProcess(SitlConfig(params=params)) as sitl:
         gs = GroundStation(sitl.connection, stream_hz=20.0)
         t0 = time.monotonic()

@@ -47,7 +47,7 @@ class LaneLineFilter:
 
     Two states, so the algebra is written out on floats (``d``, ``theta`` and the
     covariance ``p = (p00, p01, p10, p11)``): NumPy's per-call overhead on 2x2 matrices
-    cost more than the arithmetic, at every frame and command.
+    costs more than the arithmetic, at every frame and command.
 
     Parameters
     ----------
@@ -102,18 +102,24 @@ class LaneLineFilter:
                                                    tuple[float, float, float, float]]:
         """(y, S): measurement minus prediction (m, rad) and its covariance, for
         measurement variances ``r`` (m^2, rad^2); S = H P H^T + R, H = [[1, a], [0, 1]]."""
+        y, s, _ = self._innovation(pose, xte_m, heading_err_deg, r)
+        return y, s
+
+    def _innovation(self, pose: VehiclePose, xte_m: float, heading_err_deg: float,
+                    r: tuple[float, float]) -> tuple[tuple[float, float],
+                                                    tuple[float, float, float, float], float]:
+        """:meth:`innovation`, and the lever arm ``a`` of H it was taken with."""
         e, psi_e = self.errors(pose)
         y = (xte_m - e, math.radians(wrap_deg(heading_err_deg - psi_e)))
         a = self.along_m(pose)
         p00, p01, p10, p11 = self.p
         return y, (p00 + a * (p01 + p10) + a * a * p11 + r[0], p01 + a * p11,
-                   p10 + a * p11, p11 + r[1])
+                   p10 + a * p11, p11 + r[1]), a
 
     def update(self, pose: VehiclePose, xte_m: float, heading_err_deg: float,
                r: tuple[float, float]) -> None:
         """The Kalman update: K = P H^T S^-1, x += K y, P = (I - K H) P."""
-        (y0, y1), (s00, s01, s10, s11) = self.innovation(pose, xte_m, heading_err_deg, r)
-        a = self.along_m(pose)
+        (y0, y1), (s00, s01, s10, s11), a = self._innovation(pose, xte_m, heading_err_deg, r)
         p00, p01, p10, p11 = self.p
         pht = (p00 + a * p01, p01, p10 + a * p11, p11)  # P H^T
         det = s00 * s11 - s01 * s10

@@ -43,6 +43,22 @@ class SitlUnavailable(RuntimeError):
     """The SITL binary is not there (tests skip with this reason)."""
 
 
+def parse_sim_params(items: Sequence[str]) -> dict[str, float]:
+    """``SIM_NAME=VALUE`` strings (``--sitl-param``) as a parameter dict: the simulated
+    world's parameters only, never the vehicle's. ValueError says which item is wrong."""
+    params: dict[str, float] = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        if not name.startswith("SIM_") or not value:
+            raise ValueError(f"--sitl-param takes SIM_NAME=VALUE (the simulated world, "
+                             f"never the vehicle's settings), got {item!r}")
+        try:
+            params[name] = float(value)
+        except ValueError:
+            raise ValueError(f"--sitl-param {item!r}: not a number") from None
+    return params
+
+
 def find_sitl() -> Path:
     """The ``ardurover`` SITL binary: ``$PADDYPILOT_SITL`` or ``../shared/sitl``.
 

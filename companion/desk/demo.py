@@ -172,18 +172,17 @@ def _demo_on_sitl(sc, args: argparse.Namespace, settings: dict) -> dict:  # type
 
     from paddypilot.sim.scenario import run_external
     from paddypilot.sim.serial_pair import SerialPair
-    from paddypilot.sim.sitl import SitlConfig, SitlProcess, reexec_in_private_network
+    from paddypilot.sim.sitl import (
+        SitlConfig,
+        SitlProcess,
+        parse_sim_params,
+        reexec_in_private_network,
+    )
 
-    params = sc.sitl_params(-sc.start_heading_deg)
-    for item in args.sitl_param:
-        name, _, value = item.partition("=")
-        if not name.startswith("SIM_") or not value:
-            raise SystemExit(f"demo: --sitl-param takes SIM_NAME=VALUE (the simulated world, "
-                             f"never the vehicle's settings), got {item!r}")
-        try:
-            params[name] = float(value)
-        except ValueError:
-            raise SystemExit(f"demo: --sitl-param {item!r}: not a number") from None
+    try:
+        params = sc.sitl_params(-sc.start_heading_deg) | parse_sim_params(args.sitl_param)
+    except ValueError as e:
+        raise SystemExit(f"demo: {e}") from None
     reexec_in_private_network()  # returns inside the namespace (or re-executes into it)
     with ExitStack() as stack:
         serial0 = None
