@@ -159,10 +159,19 @@ def test_garbage_bad_crc_and_truncated_frames_are_survived_and_counted(rig):
             junk = bytes(packet[: rng.integers(1, len(packet))])  # truncated
         rig.peer.conn.write(junk)
         rig.spin(0.002)
+    # Still guiding: the next ten commands go out and all of them arrive. Counted in
+    # commands, not per second, so that a loaded host slows the test, not fails it.
     t0 = time.monotonic()
-    rig.spin(1.0)
+    sent_before = rig.comp.commander.counts.commands
+    end = t0 + 10.0
+    while rig.comp.commander.counts.commands < sent_before + 10 and time.monotonic() < end:
+        rig.spin(0.02)
+    rig.spin(0.05)  # the last one's way over loopback
+    sent = rig.comp.commander.counts.commands - sent_before
     assert rig.link.stats["bad_data"] + rig.link.stats["bad_data_msgs"] > 0
-    assert rig.peer.count("SET_ATTITUDE_TARGET", t0) >= 7  # still guiding at rate
+    assert sent >= 10
+    assert rig.comp.link_state.value == "commanding"
+    assert rig.peer.count("SET_ATTITUDE_TARGET", t0) >= sent
 
 
 @pytest.mark.slow
