@@ -25,8 +25,12 @@ from paddypilot.guidance.types import VehiclePose
 #: ``ROWS_END_WINDOW_S`` saw (at most ``ROWS_END_FRAMES``, at least the last
 #: ``ROWS_END_MIN_FRAMES``): a count of frames alone would span seconds at a few frames
 #: a second, and the end comes into a 1.7 m view only two seconds before the boat is on it.
+#: Five at least, so that two frames cannot outvote the series before them: near the end
+#: at strong interference most frames give no rows, and on SITL the two that did, each
+#: with a weed in line with a row up to the top of the image ("the rows go on"), were
+#: the median of three and coasted the boat 1.3 m past the end.
 ROWS_END_FRAMES = 9
-ROWS_END_MIN_FRAMES = 3
+ROWS_END_MIN_FRAMES = 5
 ROWS_END_WINDOW_S = 0.6
 
 

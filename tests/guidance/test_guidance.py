@@ -547,6 +547,33 @@ def test_rows_that_run_out_of_the_view_are_no_end_at_a_few_frames_a_second():
     assert all(o.command.speed_m_s == 0.0 for n, o in outs if n > end_m)
 
 
+def test_two_frames_that_see_the_rows_go_on_do_not_outvote_the_end_seen_before():
+    """Near the end at strong interference most frames give no rows; two that do see a
+    weed in line with a row up to the top of the image, "the rows go on" (SITL, 0.3 m
+    rows: the boat coasted 1.3 m past the end on them and lost the rows). The end the
+    frames before saw still stops it."""
+    from paddypilot.guidance import Measurement
+
+    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
+    end_m, view_m, v, dt = 5.0, 1.7, 0.5, 0.1
+    outs = []
+    for k in range(160):
+        n = v * dt * k
+        pose = VehiclePose(n, 0.0, 0.0, vn_m_s=v)
+        seen = min(view_m, end_m - n)
+        if n < end_m - 0.9:
+            m = Measurement(0.0, 0.0, 0.3, 0.9, {}, seen, seen == view_m)
+        elif k in (83, 86):  # 0.8 and 0.65 m before the end: a stray says they go on
+            m = Measurement(0.0, 0.0, 0.3, 0.4, {}, view_m, True)
+        else:
+            m = None
+        outs.append((n, g.step(dt * k, m, pose)))
+    moving = [n for n, o in outs if o.command.speed_m_s > 0]
+    # Told to stop the braking distance before the end (0.5 x 0.3 s + 0.5^2 / 2 at 1 m/s/s).
+    assert max(moving) == pytest.approx(end_m - 0.275, abs=0.1)
+    assert g.finished
+
+
 def test_it_commits_to_the_lane_it_is_in_when_it_makes_way():
     from paddypilot.guidance import Measurement
 
