@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from paddypilot.vision.pencil import max_vp_tan
+from paddypilot.vision.pencil import max_vp_tan, search_axis
 
 #: Parameters of the search grid (coarse d x t, then 7 x 7 refinements at half the step).
 COARSE_GRID = (6, 13)
@@ -112,10 +112,20 @@ def orientation_scores(field: OrientationField, vx: np.ndarray, vy: np.ndarray) 
     sin 2 phi)`` over the cells below the VP (see the module doc)."""
     rx = vx[:, None] - field.x[None, :]
     ry = vy[:, None] - field.y[None, :]
-    r2 = rx * rx + ry * ry
-    num = field.a[None, :] * (rx * rx - ry * ry) + (2.0 * field.b)[None, :] * (rx * ry)
-    below = ry < 0.0  # the VP lies above the cell (image y grows downward)
-    return -np.where(below, num / np.maximum(r2, 1e-6), 0.0).sum(axis=1)
+    # In place on the (K, N) temporaries: half the passes of the expression
+    # (a (rx^2 - ry^2) + 2 b rx ry) / r^2 written out, with the same roundings.
+    num = rx * rx
+    ryy = ry * ry
+    r2 = num + ryy
+    num -= ryy
+    num *= field.a
+    rx *= ry
+    rx *= 2.0 * field.b
+    num += rx
+    np.maximum(r2, 1e-6, out=r2)
+    num /= r2
+    num[ry >= 0.0] = 0.0  # only cells below the VP vote (image y grows downward)
+    return -num.sum(axis=1)
 
 
 def vanishing_point_from_orientation(field: OrientationField, width_px: int, height_px: int,
@@ -135,23 +145,25 @@ def vanishing_point_from_orientation(field: OrientationField, width_px: int, hei
     lowest_vp_frac = min(lowest_vp_frac, 0.55)  # the reference row lies at 0.6 H
     x_ref, y_ref = width_px / 2.0, 0.6 * height_px
     d_max = 1.0 / max(y_ref - lowest_vp_frac * height_px, 1.0)
-    d_axis = np.linspace(0.0, d_max, grid[0])
-    t_axis = np.linspace(-max_tan, max_tan, grid[1])
+    d_axis = search_axis(0.0, d_max, grid[0])
+    t_axis = search_axis(-max_tan, max_tan, grid[1])
     best_d = best_t = 0.0
     for r in range(refinements + 1):
         dd, tt = np.meshgrid(d_axis, t_axis, indexing="ij")
         dd, tt = dd.ravel(), tt.ravel()
         # A VP at infinity (d = 0) is stood in for by one a thousand heights away.
         d_safe = np.maximum(dd, 1e-3 / height_px)
-        scores = orientation_scores(field, (x_ref + tt / d_safe).astype(np.float32),
-                                    (y_ref - 1.0 / d_safe).astype(np.float32))
-        scores[np.abs(tt) > max_vp_tan(dd, width_px, max_tan)] = -np.inf
+        seen = np.abs(tt) <= max_vp_tan(dd, width_px, max_tan)  # (t = 0 always is)
+        scores = np.full(len(dd), -np.inf)
+        scores[seen] = orientation_scores(
+            field, (x_ref + tt[seen] / d_safe[seen]).astype(np.float32),
+            (y_ref - 1.0 / d_safe[seen]).astype(np.float32))
         k = int(np.argmax(scores))
         best_d, best_t = float(dd[k]), float(tt[k])
         if r < refinements:
             step_d, step_t = d_axis[1] - d_axis[0], t_axis[1] - t_axis[0]
-            d_axis = np.linspace(max(best_d - 1.5 * step_d, 0.0),
+            d_axis = search_axis(max(best_d - 1.5 * step_d, 0.0),
                                  min(best_d + 1.5 * step_d, d_max), 7)
-            t_axis = np.linspace(best_t - 1.5 * step_t, best_t + 1.5 * step_t, 7)
+            t_axis = search_axis(best_t - 1.5 * step_t, best_t + 1.5 * step_t, 7)
     # (x_vp, y_vp, 1) * d = (x_ref d + t, y_ref d - 1, d), as Pencil.homogeneous
     return np.array([x_ref * best_d + best_t, y_ref * best_d - 1.0, best_d])

@@ -108,6 +108,18 @@ def max_vp_tan(d: np.ndarray, width_px: int, max_tan: float = 1.0) -> np.ndarray
     return np.minimum(bound, max_tan)
 
 
+def search_axis(start: float, stop: float, num: int, dtype: type = np.float64) -> np.ndarray:
+    """``np.linspace(start, stop, num, dtype=dtype)``, the same values, for the VP searches'
+    small grids: linspace's own checks cost more than the grid (a tenth of a search)."""
+    if num < 2:
+        return np.full(num, start, dtype)
+    y = np.arange(num, dtype=np.float64)
+    y *= (stop - start) / (num - 1)
+    y += start
+    y[-1] = stop
+    return y.astype(dtype, copy=False)
+
+
 def lattice_spacing(hist: np.ndarray, bin_px: float, min_px: float, max_px: float,
                     harmonic_frac: float = 0.6) -> float:
     """Row spacing along the reference row, pixels: the lag of the histogram's highest

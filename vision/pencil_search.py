@@ -13,23 +13,28 @@ about a VP tracked from the last frame, or about a prior from the green's orient
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
-from paddypilot.vision.pencil import Pencil, max_vp_tan
+from paddypilot.vision.pencil import Pencil, max_vp_tan, search_axis
 
 _CHUNK_ELEMENTS = 1 << 14  # projections scored at once (see _grid_scores)
 #: The window about a prior VP, in coarse-grid steps either side (see find_vanishing_point).
 PRIOR_WINDOW = 1.5
 
 
+@functools.lru_cache(maxsize=8)
 def _block_matrix(n_bins: int, block_bins: int) -> np.ndarray:
     """(n_bins, n_bins // block_bins) float32 matrix that sums whole blocks of bins,
     scaled by ``1 / sqrt(block_bins)`` so that the squared block sums come out divided
-    by the block size (the background term of :func:`_bunching`)."""
+    by the block size (the background term of :func:`_bunching`). Read-only: one per
+    image width, kept."""
     n_blocks = n_bins // block_bins
     m = np.zeros((n_bins, n_blocks), np.float32)
     m[np.arange(n_blocks * block_bins), np.repeat(np.arange(n_blocks), block_bins)] = \
         1.0 / np.sqrt(block_bins)
+    m.setflags(write=False)
     return m
 
 
@@ -79,8 +84,10 @@ def _grid_scores(x: np.ndarray, dy: np.ndarray, x_ref: float, d_axis: np.ndarray
     g = np.float32(1.0 / bin_px) / np.where(seen, den, np.float32(1.0))
     a = (x - np.float32(x_ref))[None, :] * g + np.float32((x_ref - lo) / bin_px + 1.0)
     b = dy[None, :] * g
-    a[~seen] = -1.0
-    b[~seen] = 0.0
+    if not seen.all():  # (about a VP above every point, all of them see it)
+        unseen = ~seen
+        a[unseen] = -1.0
+        b[unseen] = 0.0
     # Chunks of a few d values: the temporaries of one big batch are fresh pages every
     # call, and page faults then cost more than the arithmetic.
     per_chunk = max(1, _CHUNK_ELEMENTS // max(nt * len(x), 1))
@@ -192,8 +199,8 @@ class _Search:
         d_top = 0.9 / max(self.y_ref - float(below.min()), 1.0)
         self.d_max = d_top if lowest_vp_y_px is None else \
             max(1.0 / max(self.y_ref - lowest_vp_y_px, 1.0), d_top)
-        self.coarse_d = np.linspace(0.0, d_top, grid[0], dtype=np.float32)
-        self.coarse_t = np.linspace(-max_tan, max_tan, grid[1], dtype=np.float32)
+        self.coarse_d = search_axis(0.0, d_top, grid[0], np.float32)
+        self.coarse_t = search_axis(-max_tan, max_tan, grid[1], np.float32)
         self.bin_px = bin_frac * width_px
         # Rows that reach the reference row do so within the image or a width beside it.
         self.lo, self.n_bins = -1.0 * width_px, int(3.0 / bin_frac)
@@ -275,9 +282,9 @@ def _step(axis: np.ndarray) -> float:
 def _around(d: float, t: float, step_d: float, step_t: float, d_max: float
             ) -> tuple[np.ndarray, np.ndarray]:
     """The 7 x 7 grid at half the step, +-1.5 steps about (d, t), d kept in [0, d_max]."""
-    return (np.linspace(max(d - 1.5 * step_d, 0.0), min(d + 1.5 * step_d, d_max), 7,
-                        dtype=np.float32),
-            np.linspace(t - 1.5 * step_t, t + 1.5 * step_t, 7, dtype=np.float32))
+    return (search_axis(max(d - 1.5 * step_d, 0.0), min(d + 1.5 * step_d, d_max), 7,
+                        np.float32),
+            search_axis(t - 1.5 * step_t, t + 1.5 * step_t, 7, np.float32))
 
 
 def _at_reference(vp: np.ndarray, x_ref: float, y_ref: float) -> tuple[float, float] | None:
