@@ -70,6 +70,12 @@ class DetectorConfig:
         of a vertical chain, because the vanishing point already fixes most of a
         row's line: on the synthetic sets and crdld-train, 5 keeps sparse young rows
         at no loss of precision (6 loses about 5 % of the real rows, 4 admits weeds).
+    lone_row_min_strips : int
+        A row that no other row of its pencil confirms (the others too sparse for
+        ``pencil_min_strips``: tiny seedlings, a shadow over the neighbours) is still
+        given, on its own least-squares line, when its points lie in this many strips,
+        twice what a pencil row needs; 0: never. A lone row has no lane of its own: the
+        lane beside it is inferred at the crop lattice's spacing.
     min_row_points : int
         Clusters with fewer points are dropped (paper: 6).
     outlier_frac : float
@@ -138,6 +144,7 @@ class DetectorConfig:
     pencil_window_frac: float = 0.2
     pencil_separation_frac: float = 0.6
     pencil_min_strips: int = 5
+    lone_row_min_strips: int = 10
     tp_frac: float = 0.35
     tl_frac: float = 0.25
     min_row_points: int = 6
@@ -171,6 +178,9 @@ class DetectorConfig:
                      "pencil_separation_frac"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.lone_row_min_strips < 0:
+            raise ValueError(f"lone_row_min_strips must be >= 0 (0: never), got "
+                             f"{self.lone_row_min_strips}")
         if self.work_width_px < 0:
             raise ValueError(f"work_width_px must be >= 0 (0: the frame's own width), got "
                              f"{self.work_width_px}")

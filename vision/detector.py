@@ -255,7 +255,8 @@ class CropRowDetector:
             chains, rows, spacing, vp = self._paper_rows(hc, w_img, h_img)
         lap("clustering")
         lattice_px = float(spacing.at(h_img - 1.0))
-        candidates = infer_outer_row(infer_missing_rows(rows, lattice_px=lattice_px), w_img) \
+        candidates = infer_outer_row(infer_missing_rows(rows, lattice_px=lattice_px), w_img,
+                                     (float(spacing.at(0.0)), lattice_px)) \
             if cfg.infer_missing_rows else rows
         guidance = central_line(np.array([r.x_top for r in candidates]),
                                 np.array([r.x_bottom for r in candidates]), w_img, h_img,
@@ -283,6 +284,7 @@ class CropRowDetector:
         kept."""
         cfg = self.config
         mass = CropMass.of(mask, MASS_SAMPLE_STRIDE_PX)
+        lone = None  # a lone row found about the orientation's VP
         lowest = cfg.lowest_vp_frac * h_img if ground_top_px is None \
             else 0.5 * (ground_top_px[0] + ground_top_px[1])
 
@@ -308,8 +310,12 @@ class CropRowDetector:
                 if len(found[1]) >= 2 and kept(found[3]):
                     return (*found[:4], False)
                 # The green's orientation misled (tyre marks across sparse seedlings,
-                # say): the points' own full search follows.
+                # say): the points' own full search follows. A lone row found about
+                # the prior stands unless that search does better.
+                lone = found if len(found[1]) == 1 else None
         found = self._pencil_rows(hc, mass, w_img, h_img)
+        if len(found[1]) < 2 and lone is not None:
+            found = lone
         if kept(found[3]):
             return (*found[:4], False)
         # Rows seen over part of the image only (their end in view) fit a pencil through
@@ -346,8 +352,14 @@ class CropRowDetector:
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
         if len(chains) < 2:
             # One line does not make a pencil: the VP it was found with is unconstrained,
-            # and a chance alignment of two weed patches looks just like it.
-            return [], [], spacing, None, True
+            # and a chance alignment of two weed patches looks just like it. A row seen
+            # over many strips stands alone, on its own line and without a VP.
+            lone = [c for c in chains if cfg.lone_row_min_strips > 0 and
+                    len(np.unique(c.y)) >= cfg.lone_row_min_strips]
+            if not lone:
+                return [], [], spacing, None, True
+            outlier_px = cfg.outlier_frac * float(spacing.at(float(lone[0].y.mean())))
+            return lone, [fit_row(lone[0], h_img, outlier_px)], spacing, None, True
         pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref, cfg.outlier_frac)
         if not pencil.forward_visible(w_img):
             # The fit left what a forward camera sees (lines parallel at 45 deg through

@@ -194,7 +194,8 @@ def _inferred_row(a: RowLine, b: RowLine, x_top: float, x_bottom: float) -> RowL
                    max(a.y_min_px, b.y_min_px), min(a.y_max_px, b.y_max_px), inferred=True)
 
 
-def infer_outer_row(rows: list[RowLine], width_px: int) -> list[RowLine]:
+def infer_outer_row(rows: list[RowLine], width_px: int,
+                    lattice_px: tuple[float, float] | None = None) -> list[RowLine]:
     """Rows sorted by ``x_bottom``, with one row inferred beyond the outermost where the
     bottom-centre pixel lies in the lane just outside them.
 
@@ -203,10 +204,22 @@ def infer_outer_row(rows: list[RowLine], width_px: int) -> list[RowLine]:
     spaced (see :func:`infer_missing_rows`), so the missed row is the outermost row
     moved by the gap to its neighbour, at the bottom and at the top alike; it is
     inferred when the bottom centre falls within that gap. Marked ``inferred``, for the
-    lane finding only (guidance checks the lane's spacing on the water)."""
+    lane finding only (guidance checks the lane's spacing on the water).
+
+    A lone row has no neighbour to take the gap from: ``lattice_px``, the crop
+    lattice's spacing at the top and the bottom of the image (``s(0)``, ``s(H - 1)``),
+    stands in for it, on the side of the bottom centre."""
+    centre = (width_px - 1) / 2.0
+    if len(rows) == 1 and lattice_px is not None:
+        (row,), (top_px, bottom_px) = rows, lattice_px
+        side = 1.0 if centre >= row.x_bottom else -1.0
+        if abs(centre - row.x_bottom) >= bottom_px:
+            return list(rows)
+        inferred = _inferred_row(row, row, row.x_top + side * top_px,
+                                 row.x_bottom + side * bottom_px)
+        return [row, inferred] if side > 0 else [inferred, row]
     if len(rows) < 2:
         return list(rows)
-    centre = (width_px - 1) / 2.0
     out = list(rows)
     for outer, inner, side in ((rows[0], rows[1], -1), (rows[-1], rows[-2], 1)):
         gap_bottom = outer.x_bottom - inner.x_bottom  # signed, away from the others

@@ -1,5 +1,6 @@
 """The detector end to end: accuracy bars on rendered frames, robustness, empty frames."""
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -87,6 +88,42 @@ def test_bare_water_and_headland_give_no_rows():
         # Past the end of the rows: only water in view.
         img = render_frame(fld, cam, FieldPose(4.4 + 0.2 * i, 0.1, 2.0), np.random.default_rng(i))
         assert det.detect(img).rows == []
+
+
+def _soil_with_plants(rows: list[tuple[float, float, int]], seed: int = 0) -> np.ndarray:
+    """640x480 bare soil (JPEG-coded) with plants along lines (x at y = 0, x at y = 479,
+    plants from the bottom up, one every 24 px of height)."""
+    rng = np.random.default_rng(seed)
+    img = np.clip(rng.normal((70, 95, 120), 8, (480, 640, 3)), 0, 255).astype(np.uint8)
+    for x_top, x_bottom, n_plants in rows:
+        for k in range(n_plants):
+            y = 470 - 24 * k
+            x = x_top + (x_bottom - x_top) * y / 479
+            r = max(2, round(9 * (0.4 + 0.6 * y / 479)))  # smaller far away
+            cv2.ellipse(img, (round(x), y), (r, r + 2), 0, 0, 360, (40, 150, 60), -1)
+    _, jpg = cv2.imencode(".jpg", img)
+    return cv2.imdecode(jpg, cv2.IMREAD_COLOR)
+
+
+def test_a_lone_row_seen_over_many_strips_is_given_with_the_lane_beside_it():
+    """The neighbours too sparse for a pencil row (three plants each: tiny seedlings, a
+    shadow over them): a row seen over most of the image stands alone; the lane beside
+    it, on the bottom centre's side, is inferred at the lattice's spacing."""
+    line = (330.0, 270.0)  # the row's x at the top and the bottom: left of the centre
+    img = _soil_with_plants([(*line, 19), (150.0, -20.0, 3), (500.0, 560.0, 3)])
+    det = CropRowDetector().detect(img)
+    assert len(det.rows) == 1
+    row = det.rows[0]
+    assert abs(row.x_top - line[0]) < 4.0 and abs(row.x_bottom - line[1]) < 4.0
+    assert det.vanishing_point is None  # one line fixes no VP
+    assert det.guidance is not None and det.lane is not None
+    assert det.lane[0] is row and det.lane[1].inferred
+    assert det.guidance.x_bottom > row.x_bottom  # the lane holding the bottom centre
+    # Off, or seen over fewer strips than lone_row_min_strips: no rows, as a pencil
+    # without a second line gives none.
+    assert CropRowDetector(DetectorConfig(lone_row_min_strips=0)).detect(img).rows == []
+    short = _soil_with_plants([(*line, 5), (150.0, -20.0, 3), (500.0, 560.0, 3)])
+    assert CropRowDetector().detect(short).rows == []
 
 
 def test_config_validation():

@@ -322,3 +322,10 @@ def test_the_missed_near_row_of_the_lane_the_camera_is_in_is_inferred():
     assert not any(r.inferred for r in infer_outer_row([row(300, 200), row(340, 420)], 640))
     assert not any(r.inferred for r in infer_outer_row([row(330, 500), row(360, 620)], 640))
     assert infer_outer_row([row(330, 400)], 640) == [row(330, 400)]
+    # A lone row: the crop lattice's spacing (at the top, at the bottom) stands in for
+    # the gap, on the side of the bottom centre, within one spacing of it only.
+    lone = infer_outer_row([row(330, 400)], 640, (20.0, 150.0))
+    assert [r.inferred for r in lone] == [True, False]
+    assert (lone[0].x_top, lone[0].x_bottom) == (310.0, 250.0)
+    assert infer_outer_row([row(330, 200)], 640, (20.0, 150.0))[1].x_bottom == 350.0
+    assert infer_outer_row([row(330, 100)], 640, (20.0, 150.0)) == [row(330, 100)]
