@@ -148,16 +148,18 @@ def central_line(x_top: np.ndarray, x_bottom: np.ndarray, width_px: int, height_
                         left, right)
 
 
-def infer_missing_rows(rows: list[RowLine], ratio_range: tuple[float, float] = (1.6, 2.4),
-                       lattice_px: float | None = None) -> list[RowLine]:
-    """Rows sorted by ``x_bottom``, with a row inferred where one was missed.
+def infer_missing_rows(rows: list[RowLine], ratio_tolerance: float = 0.4,
+                       max_missed: int = 2, lattice_px: float | None = None) -> list[RowLine]:
+    """Rows sorted by ``x_bottom``, with rows inferred where they were missed.
 
     Crop rows are equally spaced, and for a camera without roll so are their images
     along every image row. With three or more rows, a gap between neighbours that is
-    ``ratio_range`` times the median of the other gaps, at the bottom and at the top of
-    the image alike, is a row the detector missed (a gap in the planting, say): a row
-    is inferred midway, marked ``inferred``, with the weaker neighbour's support and
-    residual. Only the lane finding uses inferred rows; they are not detections.
+    ``k`` times the median of the other gaps (within ``ratio_tolerance``), at the bottom
+    and at the top of the image alike, is ``k - 1`` rows the detector missed (a gap in
+    the planting, a shadow over them), for ``k`` up to ``max_missed + 1``: they are
+    inferred evenly across the gap, marked ``inferred``, with the weaker neighbour's
+    support and residual. Only the lane finding uses inferred rows; they are not
+    detections.
 
     Two rows have no other gap to compare with: ``lattice_px``, the spacing of the
     crop's lattice at the bottom of the image (``s(H - 1)``, from the crop mass, see
@@ -174,14 +176,16 @@ def infer_missing_rows(rows: list[RowLine], ratio_range: tuple[float, float] = (
     else:
         rb = _gap_ratios(np.diff(xb))
         rt = _gap_ratios(np.diff(xt), fallback=rb)
-    lo, hi = ratio_range
-    missed = (rb >= lo) & (rb <= hi) & (rt >= lo) & (rt <= hi)
+    k = np.rint(rb)
+    missed = np.where((k >= 2) & (k <= max_missed + 1) & (np.abs(rb - k) <= ratio_tolerance)
+                      & (np.abs(rt - k) <= ratio_tolerance), k - 1, 0).astype(int)
     out = [rows[0]]
     for i in range(len(rows) - 1):
         a, b = rows[i], rows[i + 1]
-        if missed[i]:
-            out.append(_inferred_row(a, b, (a.x_top + b.x_top) / 2,
-                                     (a.x_bottom + b.x_bottom) / 2))
+        for j in range(1, missed[i] + 1):
+            f = j / (missed[i] + 1)
+            out.append(_inferred_row(a, b, a.x_top + f * (b.x_top - a.x_top),
+                                     a.x_bottom + f * (b.x_bottom - a.x_bottom)))
         out.append(b)
     return out
 

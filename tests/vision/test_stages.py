@@ -277,6 +277,14 @@ def test_missed_row_is_inferred_for_the_lane_only():
     assert inferred[0].x_bottom == 320 and inferred[0].x_top == 300
     # An irregular gap (1.3x) infers nothing.
     assert len(infer_missing_rows([row(0, 0), row(100, 100), row(230, 230), row(330, 330)])) == 4
+    # Two rows missed side by side (a shadow over them): a gap of 3 spacings, evenly.
+    three = [row(80, 20), row(160, 120), row(220, 220), row(460, 520), row(540, 620)]
+    out = infer_missing_rows(three)
+    assert [(r.x_top, r.x_bottom) for r in out if r.inferred] == [(300, 320), (380, 420)]
+    # 2.5 spacings is neither one row missed nor two; more than max_missed: nothing.
+    assert len(infer_missing_rows([row(0, 0), row(100, 100), row(350, 350),
+                                   row(450, 450)])) == 4
+    assert len(infer_missing_rows(three, max_missed=1)) == 5
 
 
 def test_a_row_missed_between_the_only_two_found_is_inferred_from_the_crop_lattice():
