@@ -7,6 +7,10 @@ along them.
 
 from __future__ import annotations
 
+import bisect
+import itertools
+import math
+import statistics
 from dataclasses import dataclass
 
 import numpy as np
@@ -131,18 +135,18 @@ def central_line(x_top: np.ndarray, x_bottom: np.ndarray, width_px: int, height_
     camera without roll an image row sees the water at one depth, so midpoints in the
     image are midpoints on the water and the midline is the image of the lane centre.
     """
-    xt, xb = np.asarray(x_top, float), np.asarray(x_bottom, float)
+    # Python floats: a handful of rows, where NumPy's calls cost more than the sums.
+    xt, xb = np.asarray(x_top, float).tolist(), np.asarray(x_bottom, float).tolist()
     if len(xb) < 2:
         return None
     centre = (width_px - 1) / 2.0
-    right = int(np.searchsorted(xb, centre, side="left"))
+    right = bisect.bisect_left(xb, centre)
     if right == 0 or right == len(xb):
         return None
     left = right - 1
-    gaps = np.diff(xb)
+    gaps = _diff(xb)
     if len(gaps) >= 2:
-        others = np.delete(gaps, left)
-        if gaps[left] > max_gap_ratio * np.median(others):
+        if gaps[left] > max_gap_ratio * statistics.median(gaps[:left] + gaps[left + 1:]):
             return None
     return CentreLine((xt[left] + xt[right]) / 2, (xb[left] + xb[right]) / 2, height_px,
                         left, right)
@@ -168,17 +172,23 @@ def infer_missing_rows(rows: list[RowLine], ratio_tolerance: float = 0.4,
     """
     if len(rows) < 2 or (len(rows) == 2 and lattice_px is None):
         return list(rows)
-    xb = np.array([r.x_bottom for r in rows])
-    xt = np.array([r.x_top for r in rows])
+    gaps_bottom = _diff([r.x_bottom for r in rows])
+    gaps_top = _diff([r.x_top for r in rows])
     if len(rows) == 2:
         assert lattice_px is not None
-        rb = rt = np.diff(xb) / lattice_px
+        rb = rt = [gaps_bottom[0] / lattice_px]
     else:
-        rb = _gap_ratios(np.diff(xb))
-        rt = _gap_ratios(np.diff(xt), fallback=rb)
-    k = np.rint(rb)
-    missed = np.where((k >= 2) & (k <= max_missed + 1) & (np.abs(rb - k) <= ratio_tolerance)
-                      & (np.abs(rt - k) <= ratio_tolerance), k - 1, 0).astype(int)
+        rb = _gap_ratios(gaps_bottom)
+        rt = _gap_ratios(gaps_top, fallback=rb)
+
+    def rows_missed(ratio_bottom: float, ratio_top: float) -> int:
+        if not math.isfinite(ratio_bottom):
+            return 0
+        k = round(ratio_bottom)
+        fits = abs(ratio_bottom - k) <= ratio_tolerance and abs(ratio_top - k) <= ratio_tolerance
+        return k - 1 if fits and 2 <= k <= max_missed + 1 else 0
+
+    missed = [rows_missed(b, t) for b, t in zip(rb, rt, strict=True)]
     out = [rows[0]]
     for i in range(len(rows) - 1):
         a, b = rows[i], rows[i + 1]
@@ -235,14 +245,18 @@ def infer_outer_row(rows: list[RowLine], width_px: int,
     return out
 
 
-def _gap_ratios(gaps: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
+def _diff(values: list[float]) -> list[float]:
+    return [b - a for a, b in itertools.pairwise(values)]
+
+
+def _gap_ratios(gaps: list[float], fallback: list[float] | None = None) -> list[float]:
     """Each gap over the median of the other gaps; ``fallback`` where that median is 0
-    (rows meeting at the top border), else a huge ratio."""
-    m = len(gaps)
-    others = np.broadcast_to(gaps, (m, m))[~np.eye(m, dtype=bool)].reshape(m, m - 1)
-    med = np.median(others, axis=1)
-    degenerate = np.abs(med) <= 1e-9
-    ratio = gaps / np.where(degenerate, 1.0, med)
-    if fallback is not None:
-        return np.where(degenerate, fallback, ratio)
-    return np.where(degenerate, np.inf, ratio)
+    (rows meeting at the top border), else infinite."""
+    out = []
+    for i, gap in enumerate(gaps):
+        median = statistics.median(gaps[:i] + gaps[i + 1:])
+        if abs(median) > 1e-9:
+            out.append(gap / median)
+        else:
+            out.append(fallback[i] if fallback is not None else math.inf)
+    return out
