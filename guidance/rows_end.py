@@ -25,13 +25,15 @@ from paddypilot.guidance.types import VehiclePose
 #: ``ROWS_END_WINDOW_S`` saw (at most ``ROWS_END_FRAMES``, at least the last
 #: ``ROWS_END_MIN_FRAMES``): a count of frames alone would span seconds at a few frames
 #: a second, and the end comes into a 1.7 m view only two seconds before the boat is on it.
-#: Five at least, so that two frames cannot outvote the series before them: near the end
-#: at strong interference most frames give no rows, and on SITL the two that did, each
-#: with a weed in line with a row up to the top of the image ("the rows go on"), were
-#: the median of three and coasted the boat 1.3 m past the end.
+#: Near the end at strong interference a weed in line with a row can carry it up to the
+#: top of the image ("the rows go on") in a few frames running: on SITL two frames were
+#: the median of three, on the twin three frames were half of a 0.6 s window, and each
+#: time the boat coasted 1.2-1.3 m past the end on them and lost the rows. So five
+#: frames at least, and at 10 fps all nine of the last 0.9 s: five must say the rows go
+#: on, and the end, once seen, is believed a tenth of a second later than with six.
 ROWS_END_FRAMES = 9
 ROWS_END_MIN_FRAMES = 5
-ROWS_END_WINDOW_S = 0.6
+ROWS_END_WINDOW_S = 1.0
 
 
 def stopping_distance_m(speed_m_s: float, config: GuidanceConfig) -> float:

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -264,54 +263,28 @@ def mass_projection(mass: CropMass, pencil: Pencil, lo: float, bin_px: float, n_
     return np.bincount(b, minlength=n_bins).astype(float)
 
 
-class _RowMoments(NamedTuple):
-    """Per-row sums of a pencil fit's points, (R,) each: count, dy, dy^2, x, x dy, x^2
-    (``dy = y - y_ref``), and the largest |dy|. Every sum the least squares needs at a
-    given ``d`` is a polynomial in ``d`` of these: a step costs O(rows), not O(points)."""
-
-    n: np.ndarray
-    s1: np.ndarray
-    s2: np.ndarray
-    x0: np.ndarray
-    x1: np.ndarray
-    xx: np.ndarray
-    dy_max: float
-
-    @classmethod
-    def of(cls, x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int) -> _RowMoments:
-        return cls(np.bincount(row, None, n).astype(float), np.bincount(row, dy, n),
-                   np.bincount(row, dy * dy, n), np.bincount(row, x, n),
-                   np.bincount(row, x * dy, n), np.bincount(row, x * x, n),
-                   float(np.abs(dy).max()))
-
-    def g_sums(self, d: float) -> tuple[np.ndarray, np.ndarray]:
-        """(sum g^2, sum g dy) per row for ``g = 1 + d dy``; the first at least 1e-12."""
-        w = np.maximum(self.n + 2.0 * d * self.s1 + d * d * self.s2, 1e-12)
-        return w, self.s1 + d * self.s2
-
-
-def _line_params(m: _RowMoments, x_ref: float, d: float
-                 ) -> tuple[float, np.ndarray, float] | None:
+def _line_params(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref: float,
+                 d: float) -> tuple[float, np.ndarray, float] | None:
     """Best ``t`` and ``c_r`` for a fixed ``d``, and the sum of squared residuals: the
     model is linear in them.
 
-    ``x = c_r * g - dy * (d * x_ref + t)`` with ``g = 1 + d * dy``. With
-    ``u = x + d x_ref dy``, each ``c_r`` (its own normal equation) is
-    ``(sum g u + t sum g dy) / sum g^2``; eliminating them leaves one equation in ``t``,
-    ``t = -sum_r (sum u dy - sum g u sum g dy / sum g^2) / sum_r q_r`` with
-    ``q_r = sum dy^2 - (sum g dy)^2 / sum g^2``, and the cost
-    ``sum_r (sum u^2 - (sum g u)^2 / sum g^2) - t^2 sum_r q_r``. None when the points fix
-    no direction (all on the reference row)."""
-    w, gdy = m.g_sums(d)
-    gu = m.x0 + d * m.x1 + d * x_ref * gdy  # sum g u per row
-    den = float((m.s2 - gdy * gdy / w).sum())
-    if den <= 1e-12 * max(float(m.s2.sum()), 1e-12):
+    ``x = c_r * g - dy * (d * x_ref + t)`` with ``g = 1 + d * dy``; eliminating each
+    ``c_r`` (its own normal equation) leaves one equation in ``t``. None when the
+    points fix no direction (all on the reference row)."""
+    g = 1.0 + d * dy
+    w = np.maximum(np.bincount(row, g * g, n), 1e-12)  # sum of g^2 per row
+    # c_r = (sum g (x + dy (d x_ref + t))) / w: write it as c0 + t c1
+    c0 = np.bincount(row, g * (x + dy * d * x_ref), n) / w
+    c1 = np.bincount(row, g * dy, n) / w
+    # residual x - c_r g + dy (d x_ref + t) = e0 + t e1
+    e0 = x - c0[row] * g + dy * d * x_ref
+    e1 = dy - c1[row] * g
+    den = float(e1 @ e1)
+    if den <= 1e-12 * max(float(dy @ dy), 1e-12):
         return None
-    num = float((m.x1 + d * x_ref * m.s2 - gu * gdy / w).sum())
-    t = -num / den
-    uu = m.xx + 2.0 * d * x_ref * m.x1 + (d * x_ref) ** 2 * m.s2  # sum u^2 per row
-    cost = float((uu - gu * gu / w).sum()) - num * num / den
-    return t, (gu + t * gdy) / w, max(cost, 0.0)
+    t = -float(e0 @ e1) / den
+    e0 += t * e1
+    return t, c0 + t * c1, float(e0 @ e0)
 
 
 def _solve_pencil(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref: float,
@@ -325,32 +298,32 @@ def _solve_pencil(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref:
     step in ``d`` is a scalar division. The ``c_r`` and ``t`` are then re-solved
     exactly for the new ``d`` (:func:`_line_params`). ``d`` stays >= 0 (the VP above
     the reference row). With one row only ``c_r`` and ``t`` are determined and
-    ``d`` keeps its starting value. All sums come from the rows' moments
-    (:class:`_RowMoments`)."""
-    m = _RowMoments.of(x, dy, row, n)
-    best = _line_params(m, x_ref, d)
+    ``d`` keeps its starting value."""
+    best = _line_params(x, dy, row, n, x_ref, d)
     if best is None:
-        return float(d), float(t), m.x0 / np.maximum(m.n, 1.0)
+        return float(d), float(t), np.bincount(row, x, n) / np.maximum(np.bincount(row, None, n), 1)
     t, c, current = best
     if n == 1:
         return float(d), float(t), c
     for _ in range(iterations):
-        w, gdy = m.g_sums(d)
-        q = m.s2 - gdy * gdy / w  # sum dy^2 less its part along g, per row
-        a = c - x_ref  # the d-derivative of row r is dy * a_r (in t it is -dy)
-        # The c_r and t are optimal for this d, so the residual is orthogonal to their
-        # directions and the step is the d-derivative's product with the residual over
-        # its part outside them: the Schur complement of the normal equations, whose
-        # c-block is diagonal.
-        s_dd, s_dt, s_tt = float((a * a * q).sum()), float((a * q).sum()), float((q).sum())
+        g = 1.0 + d * dy
+        r = x - c[row] * g + dy * (d * x_ref + t)
+        jd = dy * (c[row] - x_ref)  # derivative of the model in d (in t it is -dy)
+        # The c_r and t are optimal for this d, so r is orthogonal to their directions
+        # and the step is jd.r over the part of jd outside them: the Schur complement
+        # of the normal equations, whose c-block is diagonal (w).
+        w = np.maximum(np.bincount(row, g * g, n), 1e-12)
+        bd, bt = np.bincount(row, g * jd, n), np.bincount(row, g * dy, n)
+        s_dd = float(jd @ jd) - float(bd @ (bd / w))
+        s_dt = float(jd @ dy) - float(bd @ (bt / w))
+        s_tt = float(dy @ dy) - float(bt @ (bt / w))
         det = s_dd * s_tt - s_dt * s_dt
         if det <= 1e-12 * max(s_dd * s_tt, 1e-300):
             break  # the rows are one line: the VP is not determined
-        dy_r = m.x1 - c * gdy + (d * x_ref + t) * m.s2  # sum dy * residual, per row
-        step_d = float((a * dy_r).sum()) * s_tt / det
+        step_d = float(jd @ r) * s_tt / det
         for _halving in range(8):  # a step that does not lower the cost is halved
             d_new = max(d + step_d, 0.0)
-            fit = _line_params(m, x_ref, d_new)
+            fit = _line_params(x, dy, row, n, x_ref, d_new)
             if fit is not None and fit[2] <= current:
                 break
             step_d *= 0.5
@@ -358,7 +331,7 @@ def _solve_pencil(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref:
             break
         d_old, d = d, d_new
         t, c, current = fit
-        if abs(d - d_old) * m.dy_max * float(np.abs(c - x_ref).max()) < 1e-3:
+        if abs(d - d_old) * float(np.abs(dy).max()) * float(np.abs(c - x_ref).max()) < 1e-3:
             break  # converged: the change moves no point by a thousandth of a pixel
     return float(d), float(t), c
 

@@ -547,11 +547,14 @@ def test_rows_that_run_out_of_the_view_are_no_end_at_a_few_frames_a_second():
     assert all(o.command.speed_m_s == 0.0 for n, o in outs if n > end_m)
 
 
-def test_two_frames_that_see_the_rows_go_on_do_not_outvote_the_end_seen_before():
-    """Near the end at strong interference most frames give no rows; two that do see a
-    weed in line with a row up to the top of the image, "the rows go on" (SITL, 0.3 m
-    rows: the boat coasted 1.3 m past the end on them and lost the rows). The end the
-    frames before saw still stops it."""
+@pytest.mark.parametrize(("strays", "ends_until_m"), [((83, 86), 0.9), ((84, 86, 87), 0.8)])
+def test_frames_that_see_the_rows_go_on_do_not_outvote_the_end_seen_before(strays,
+                                                                             ends_until_m):
+    """Near the end at strong interference most frames give no rows; the few that do
+    see a weed in line with a row up to the top of the image, "the rows go on": on SITL
+    (0.3 m rows) two such frames after a run of frames without rows, on the twin three
+    out of four right after the end was seen. Each time the boat coasted 1.2-1.3 m past
+    the end on them and lost the rows. The end the frames before saw still stops it."""
     from paddypilot.guidance import Measurement
 
     g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
@@ -561,9 +564,9 @@ def test_two_frames_that_see_the_rows_go_on_do_not_outvote_the_end_seen_before()
         n = v * dt * k
         pose = VehiclePose(n, 0.0, 0.0, vn_m_s=v)
         seen = min(view_m, end_m - n)
-        if n < end_m - 0.9:
+        if n < end_m - ends_until_m:
             m = Measurement(0.0, 0.0, 0.3, 0.9, {}, seen, seen == view_m)
-        elif k in (83, 86):  # 0.8 and 0.65 m before the end: a stray says they go on
+        elif k in strays:  # 0.6-0.8 m before the end: a stray says they go on
             m = Measurement(0.0, 0.0, 0.3, 0.4, {}, view_m, True)
         else:
             m = None
