@@ -22,18 +22,19 @@ from paddypilot.guidance.config import GuidanceConfig
 from paddypilot.guidance.types import VehiclePose
 
 #: Where the rows end is the median of what the frames of the last
-#: ``ROWS_END_WINDOW_S`` saw (at most ``ROWS_END_FRAMES``, at least the last
-#: ``ROWS_END_MIN_FRAMES``): a count of frames alone would span seconds at a few frames
-#: a second, and the end comes into a 1.7 m view only two seconds before the boat is on it.
-#: Near the end at strong interference a weed in line with a row can carry it up to the
-#: top of the image ("the rows go on") in a few frames running: on SITL two frames were
-#: the median of three, on the twin three frames were half of a 0.6 s window, and each
-#: time the boat coasted 1.2-1.3 m past the end on them and lost the rows. So five
-#: frames at least, and at 10 fps all nine of the last 0.9 s: five must say the rows go
-#: on, and the end, once seen, is believed a tenth of a second later than with six.
+#: ``ROWS_END_WINDOW_S`` saw (at least the last ``ROWS_END_MIN_FRAMES``): a count of
+#: frames alone would span seconds at a few frames a second, and the end comes into a
+#: 1.7 m view only two seconds before the boat is on it (on PX4's rover at 1.2 m/s a
+#: 1.0 s window saw it too late and stopped 0.75 m past it). Near the end at strong
+#: interference, though, a weed in line with a row can carry it up to the top of the
+#: image ("the rows go on") in a few frames running: on SITL two frames were the median
+#: of three, on the twin three frames were half of the window, and each time the boat
+#: coasted 1.2-1.3 m past the end on them and lost the rows. So an end that most of the
+#: last ``ROWS_END_FRAMES`` saw stands until they say otherwise: a few frames since do
+#: not undo it, and the end is believed as soon as the short window says so.
 ROWS_END_FRAMES = 9
 ROWS_END_MIN_FRAMES = 5
-ROWS_END_WINDOW_S = 1.0
+ROWS_END_WINDOW_S = 0.6
 
 
 def stopping_distance_m(speed_m_s: float, config: GuidanceConfig) -> float:
@@ -131,8 +132,15 @@ class RowsEndTracker:
         recent = [s for s in self._seen if newest - s.t_s <= ROWS_END_WINDOW_S]
         if len(recent) < ROWS_END_MIN_FRAMES:
             recent = list(self._seen)[-ROWS_END_MIN_FRAMES:]
+        short = self._median(recent, pose)
+        if short.end_seen:
+            return short
+        kept = self._median(list(self._seen), pose)
+        return kept if kept.end_seen else short
+
+    def _median(self, sightings: list[RowsSighting], pose: VehiclePose) -> RowsAhead:
         along = sorted(RowsAhead(s.open_ahead_m, False) if s.open_ahead_m is not None
-                       else RowsAhead(self._along_to(s, pose), True) for s in recent)
+                       else RowsAhead(self._along_to(s, pose), True) for s in sightings)
         return along[len(along) // 2]
 
     def _along_to(self, s: RowsSighting, pose: VehiclePose) -> float:
