@@ -30,7 +30,7 @@ import numpy as np
 from paddypilot.guidance.control import SteeringCommand, pursuit_command
 from paddypilot.guidance.current import DriftObserver
 from paddypilot.guidance.follower import Guidance
-from paddypilot.guidance.lane_lock import LaneState
+from paddypilot.guidance.lane_lock import LANE_LOCK_TOLERANCE, LaneState
 from paddypilot.guidance.turns import (
     TurnPlan,
     plan_turn,
@@ -93,7 +93,11 @@ class CoverageConfig:
     entry_search_m : float
         The new lane's rows must be locked onto within this distance past its start.
     entry_frames : int
-        Frames in a row that must track the new lane before vision takes over.
+        Frames in a row that must track the new lane, each seeing its centre where the
+        last one did and where the filter has it (within ``LANE_LOCK_TOLERANCE``
+        spacings), before vision takes over: a boat that comes in over a row sees the
+        lanes on either side of it by turns, and a filter handed over on that mix sits
+        between them and walks into the wrong one (twin, 0.2 m rows).
     entry_max_offset_lanes : float
         Vision takes over only if the lane it tracks lies within this many row
         spacings of the planned one. Further off, the position and the rows disagree
@@ -212,6 +216,8 @@ class FieldPass:
         self._travelled_m = 0.0
         self._last_xy: tuple[float, float] | None = None
         self._tracked_frames = 0
+        self._entry_xte_m: float | None = None  # the last tracked frame's, entering
+        self._lane_flips = 0  # tracked frames, entering, that saw another lane than the last
         self._seen: list[tuple[float, float, float]] = []  # (t, N, E) of the lane centre
         self._current_m_s = 0.0
         self._drift = DriftObserver()
@@ -353,8 +359,7 @@ class FieldPass:
             if handed is not None:
                 return handed
             if i >= len(pts) - 2 or x < -c.entry_search_m:  # at the path's end
-                self._held(f"rows not found in lane {self.lane + 2}" if self._disputed_m
-                           is None else f"{abs(self._disputed_m) * 100:.0f} cm off plan", t_s)
+                self._held(self._entry_failure(), t_s)
                 return self._hold(out, self.reason or "")
         carrot = self._carrot(s)
         gc = self.guidance.config
@@ -446,6 +451,16 @@ class FieldPass:
         self._disputed_m = None
         self.guidance.enter_lane(line, self._current_m_s)
         self._tracked_frames = 0
+        self._entry_xte_m = None
+        self._lane_flips = 0
+
+    def _entry_failure(self) -> str:
+        """Why the new lane was not entered by the entry path's end."""
+        if self._disputed_m is not None:
+            return f"{abs(self._disputed_m) * 100:.0f} cm off plan"
+        if self._lane_flips:
+            return f"lane {self.lane + 2} unclear: its rows seen frame to frame disagree"
+        return f"rows not found in lane {self.lane + 2}"
 
     def _entry_offset_m(self, pose: VehiclePose) -> float | None:
         """Distance across the rows from the planned next lane to the lane vision
@@ -464,17 +479,27 @@ class FieldPass:
         if self.guidance.position_jumps != self._jumps:  # the local frame moved under them
             self._jumps = self.guidance.position_jumps
             self._seen.clear()
+        # Only once committed: a boat seeking its lane moves it a spacing when it drifts
+        # over a row (twin, 0.2 m rows: a third of the first lane's line seen in the lane
+        # it left put the next lane's prediction half a lane off).
         if self.phase is Phase.FOLLOWING and line is not None and \
-                self.guidance.lanes.state is not LaneState.PLANNED and out.estimate.accepted and \
+                self.guidance.lanes.state is LaneState.COMMITTED and out.estimate.accepted and \
                 (not self._seen or self._seen[-1][0] != line.t_s):
             self._seen.append((line.t_s, line.north_m, line.east_m))
             del self._seen[:-LINE_FIT_POINTS]
         if self.phase is not Phase.ENTERING:
             return
-        est = out.estimate
-        tracked = out.measurement is not None and est.valid and est.accepted and \
-            out.measurement.confidence >= self.guidance.config.min_confidence
-        self._tracked_frames = self._tracked_frames + 1 if tracked else 0
+        est, m = out.estimate, out.measurement
+        if m is None or not (est.valid and est.accepted and est.xte_m is not None) or \
+                m.confidence < self.guidance.config.min_confidence:
+            self._tracked_frames, self._entry_xte_m = 0, None
+            return
+        tol_m = LANE_LOCK_TOLERANCE * self.guidance.config.row_spacing_m
+        same_lane = abs(m.xte_m - est.xte_m) <= tol_m and \
+            (self._entry_xte_m is None or abs(m.xte_m - self._entry_xte_m) <= tol_m)
+        self._tracked_frames = self._tracked_frames + 1 if same_lane else 1
+        self._entry_xte_m = m.xte_m
+        self._lane_flips += not same_lane
 
     def _maybe_hand_over(self, t_s: float, out: GuidanceOutput, ready: bool,
                          offset_m: float | None) -> GuidanceOutput | None:

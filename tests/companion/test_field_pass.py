@@ -147,15 +147,17 @@ def test_a_headland_too_short_is_refused_before_anything_starts():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("side", ["right", "left"])
-def test_rows_0_2_m_apart_in_a_current_every_planned_lane_is_entered(side, tmp_path):
+@pytest.mark.parametrize("side, seed", [("right", 1), ("left", 1), ("left", 3)])
+def test_rows_0_2_m_apart_in_a_current_every_planned_lane_is_entered(side, seed, tmp_path):
     # Half a lane is 10 cm; the twin's EKF wanders off the truth as SITL's does (p95
     # about 5 cm over a pass), and the water carries the boat across the rows in the
     # turns: the next lane must still come from what the camera sees, never the
     # position alone. (SITL, the same rows and current, 8 passes of 4 lanes with seeds 2
     # and 3: every lane entered as planned; two third lanes 97.2 and 99.0 % in lane.)
+    # With seed 3 from the left the boat drifts over a row before it makes way and
+    # follows the lane it drifted into: the next lane is planned from that one.
     s = run_builtin(Scenario(distance_m=8.0, lanes=3, row_spacing_m=0.2, current_m_s=0.1,
-                             current_from=side, seed=1), tmp_path)
+                             current_from=side, seed=seed), tmp_path)
     assert s["lanes_completed"] == 3 and s["wrong_lane_entries"] == 0, s["turn_log"]
     assert s["estimate_error_m"]["p95"] >= 0.02  # the drift is there
     for lane in s["lanes"]:

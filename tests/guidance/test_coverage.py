@@ -8,6 +8,8 @@ import pytest
 from paddypilot.guidance import CoverageConfig, FieldPass, Guidance, GuidanceConfig
 from paddypilot.guidance.control import SteeringCommand, pursuit_command
 from paddypilot.guidance.filter import Estimate, RowState
+from paddypilot.guidance.lane_lock import LaneState
+from paddypilot.guidance.measurement import Measurement
 from paddypilot.guidance.turns import lane_offsets_m, plan_turn, turn_depth_m, turn_side
 from paddypilot.guidance.types import GuidanceOutput, LaneLine, Phase, VehiclePose
 from paddypilot.sim.world import synthetic_camera
@@ -67,13 +69,14 @@ def test_pure_pursuit_turns_towards_the_carrot():
 
 
 # -- the pass --------------------------------------------------------------------------------
-def _output(t_s, halted=None, state=RowState.TRACKING, measured=False):
+def _output(t_s, halted=None, state=RowState.TRACKING, measured=False, xte_m=0.0,
+            estimated_xte_m=0.0):
     est = Estimate(t_s, state, 0.0 if state is RowState.TRACKING else None,
-                   0.0 if state is RowState.TRACKING else None, 0.6, measured, False)
+                   estimated_xte_m if state is RowState.TRACKING else None, 0.6, measured,
+                   False)
     m = None
     if measured:
-        from paddypilot.guidance.measurement import Measurement
-        m = Measurement(heading_err_deg=0.0, xte_m=0.0, row_spacing_m=0.3, confidence=0.6,
+        m = Measurement(heading_err_deg=0.0, xte_m=xte_m, row_spacing_m=0.3, confidence=0.6,
                         factors={})
     return GuidanceOutput(m, est, SteeringCommand(0.0, 0.0, 0.0 if halted else 0.8),
                           rows_left_m=0.2, halted=halted)
@@ -167,6 +170,61 @@ def test_rows_near_half_a_lane_off_the_plan_hold_the_pass_rather_than_guess():
     fp = _enter_with_rows_off_the_plan(-0.14)
     assert fp.phase is Phase.HELD and fp.reason == "14 cm off plan", fp.reason
     assert fp.lane == 0 and fp.turns[-1].entry_offset_m is None  # it entered no lane
+
+
+@pytest.mark.parametrize("settles", [False, True])
+def test_a_boat_entering_over_a_row_hands_over_only_once_it_sees_one_lane(settles):
+    # Over the row between two lanes (0.3 m apart) the camera sees the lane on one side,
+    # then the other: the measured centre jumps a spacing frame to frame, and a filter
+    # handed over on that mix would sit between the lanes (twin, 0.2 m rows: it walked
+    # into the wrong one). Only frames that see one lane count; the estimate that follows
+    # the measurements lags them.
+    fp, _ = _pass_at_the_end_of_lane_1()
+    seen = []
+
+    def frames(t):
+        if fp.phase is not Phase.ENTERING:
+            return None
+        seen.append(t)
+        xte = -0.14 if len(seen) % 2 or (settles and len(seen) > 6) else 0.16
+        return _output(t, measured=True, xte_m=xte, estimated_xte_m=xte)
+
+    _drive_along(fp, 10.0, 120.0, frames)
+    if settles:
+        assert fp.phase is Phase.FOLLOWING and fp.turns[-1].outcome == "entered"
+        assert len(seen) == 6 + fp.config.entry_frames  # the first three in a row that agree
+    else:
+        assert fp.phase is Phase.HELD and fp.lane == 0, (fp.phase, fp.reason)
+        assert fp.reason == "lane 2 unclear: its rows seen frame to frame disagree"
+
+
+def test_a_measurement_the_estimate_does_not_follow_does_not_hand_over():
+    fp, _ = _pass_at_the_end_of_lane_1()
+
+    def frames(t):
+        return _output(t, measured=True, xte_m=0.1, estimated_xte_m=-0.05) \
+            if fp.phase is Phase.ENTERING else None
+
+    _drive_along(fp, 10.0, 120.0, frames)
+    assert fp.phase is Phase.HELD and fp.lane == 0, (fp.phase, fp.reason)
+
+
+def test_the_finished_lane_is_fitted_to_where_it_was_seen_once_committed():
+    # A boat that drifts over a row before it makes way seeks the lane it is in: what it
+    # saw of the lane it left is not the lane it then follows, and the next lane is
+    # planned from the line fitted to this one.
+    guidance = Guidance(synthetic_camera(), GuidanceConfig(row_spacing_m=0.2))
+    fp = FieldPass(CoverageConfig(lanes=2), guidance)
+    for i in range(100):
+        t = 0.1 * i
+        seeking = i < 30
+        guidance.lanes.state = LaneState.SEEKING if seeking else LaneState.COMMITTED
+        guidance.lanes.lane = LaneLine(0.1 * i, 0.0 if seeking else 0.2, 0.0, t)
+        fp.saw_frame(_output(t, measured=True))
+    fp.steer(10.0, _pose(9.9, 0.2, 0.0), _output(10.0, halted="end of rows"))
+    assert fp.phase is Phase.HEADLAND
+    assert fp.frame.east_m == pytest.approx(0.2, abs=1e-6)
+    assert fp.frame.yaw_deg == pytest.approx(0.0, abs=1e-6)
 
 
 def test_rows_missing_in_the_new_lane_end_in_hold():
