@@ -459,7 +459,7 @@ class FieldPass:
         if self._disputed_m is not None:
             return f"{abs(self._disputed_m) * 100:.0f} cm off plan"
         if self._lane_flips:
-            return f"lane {self.lane + 2} unclear: its rows seen frame to frame disagree"
+            return f"lane {self.lane + 2} ambiguous: its rows jump a lane frame to frame"
         return f"rows not found in lane {self.lane + 2}"
 
     def _entry_offset_m(self, pose: VehiclePose) -> float | None:

@@ -195,7 +195,7 @@ def test_a_boat_entering_over_a_row_hands_over_only_once_it_sees_one_lane(settle
         assert len(seen) == 6 + fp.config.entry_frames  # the first three in a row that agree
     else:
         assert fp.phase is Phase.HELD and fp.lane == 0, (fp.phase, fp.reason)
-        assert fp.reason == "lane 2 unclear: its rows seen frame to frame disagree"
+        assert fp.reason == "lane 2 ambiguous: its rows jump a lane frame to frame"
 
 
 def test_a_measurement_the_estimate_does_not_follow_does_not_hand_over():
