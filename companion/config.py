@@ -26,8 +26,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 from paddypilot.companion.run import RunConfig
-from paddypilot.guidance.config import CameraConfig, GuidanceConfig
-from paddypilot.guidance.coverage import CoverageConfig
+from paddypilot.guidance.config import CameraConfig, CoverageConfig, GuidanceConfig
 from paddypilot.vision import DetectorConfig
 
 

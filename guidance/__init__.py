@@ -4,7 +4,7 @@ Sign convention: see ``guidance.camera`` (positive = the lane is to the right).
 """
 
 from paddypilot.guidance.camera import CameraModel, pitch_from_vertical
-from paddypilot.guidance.config import CameraConfig, GuidanceConfig
+from paddypilot.guidance.config import CameraConfig, CoverageConfig, GuidanceConfig
 from paddypilot.guidance.control import (
     Controller,
     SteeringCommand,
@@ -12,7 +12,7 @@ from paddypilot.guidance.control import (
     pure_pursuit,
     stanley,
 )
-from paddypilot.guidance.coverage import CoverageConfig, FieldPass
+from paddypilot.guidance.coverage import FieldPass
 from paddypilot.guidance.filter import Estimate, GuidanceFilter, RowState
 from paddypilot.guidance.follower import Guidance
 from paddypilot.guidance.measurement import ImageRow, Measurement, measure, project_row

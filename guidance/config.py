@@ -1,4 +1,5 @@
-"""Configuration of the camera and of guidance: the ``[camera]`` and ``[guidance]`` sections.
+"""Configuration of the camera, of guidance and of a field pass: the ``[camera]``,
+``[guidance]`` and ``[coverage]`` sections.
 
 On a real vehicle ``height_m`` and ``pitch_deg`` of the camera are required: a wrong tilt
 or height biases every cross-track figure (a peer project shipped placeholder values and
@@ -7,10 +8,12 @@ steered off-line), so there is no default to fall back on silently.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
 from paddypilot.guidance.camera import CameraModel, pitch_from_vertical
+from paddypilot.guidance.turns import turn_depth_m
 
 
 @dataclass(frozen=True)
@@ -295,3 +298,131 @@ class GuidanceConfig:
             raise ValueError("max_restore_lanes must be >= 0")
         if self.reset_after_outliers < 1:
             raise ValueError("reset_after_outliers must be >= 1")
+
+
+@dataclass(frozen=True)
+class CoverageConfig:
+    """The ``[coverage]`` section: a pass over the field, lane after lane.
+
+    Attributes
+    ----------
+    lanes : int
+        Lanes to follow (1 = one lane, stopping at its end: no turns).
+    lane_step : int
+        Lanes from one followed lane to the next (1 = the neighbour). A step of d =
+        lane_step x row spacing under twice the turning radius takes a bulb turn.
+    first_turn : {"right", "left"}
+        Side of the first turn; the turns alternate, so every next lane lies on the same
+        side of the first.
+    start_lane : int
+        The lane the pass starts in (1 = the first, as the ground station's "lane n/N"
+        counts), to resume an interrupted pass: the boat is put in that lane, headed the
+        way that lane is followed.
+    headland_m : float
+        Room past the rows' end for the turn (the straight run-out is what the turn
+        leaves of it).
+    turn_radius_m : float
+        Radius the turn is planned with: the boat's tightest turn (0.97 m measured on the
+        twin and on SITL's motorboat, ``benchmarks/turn_radius.py``) with a margin left
+        for the steering to correct.
+    turn_speed_m_s : float
+        Speed through the headland and the turn; at least ``CURRENT_TURN_SPEED_RATIO``
+        times the current the last turn drifted in, or this one drifts in once its
+        heading has swept enough to tell (up to the cruise speed): a turn not much
+        faster than the water is carried off its path.
+    min_runout_m : float
+        Least straight before and after the turn (the boat lines up on it).
+    lookahead_m : float
+        Pure-pursuit look-ahead along the path. The boat's heading lags about a second
+        at turn speed: a look-ahead much shorter than that second's travel brings it
+        out of the turn behind the path and swinging.
+    entry_search_m : float
+        The new lane's rows must be locked onto within this distance past its start.
+    entry_frames : int
+        Frames in a row that must track the new lane, each seeing its centre where the
+        last one did and where the filter has it (within ``LANE_LOCK_TOLERANCE``
+        spacings), before vision takes over: a boat that comes in over a row sees the
+        lanes on either side of it by turns, and a filter handed over on that mix sits
+        between them and walks into the wrong one (twin, 0.2 m rows).
+    entry_max_offset_lanes : float
+        Vision takes over only if the lane it tracks lies within this many row
+        spacings of the planned one. Further off, the position and the rows disagree
+        on which lane it is (at half a spacing it is a coin toss): the pass holds,
+        saying how far, rather than enter a guess.
+    lined_up_m, lined_up_deg : float
+        ... and the boat must be lined up on the entry, within this distance of the path
+        and this angle of its direction over ground (or among the rows already): a boat
+        handed over while still swinging out of the turn starts its lane off the centre
+        and heading away.
+    max_path_error_m : float
+        Largest distance from the planned path before the pass holds.
+    overrun_factor : float
+        A turn that takes longer than this times its planned time (plus
+        ``overrun_slack_s``), or goes further than this times its length (plus
+        ``overrun_slack_m``), is held.
+    overrun_slack_s, overrun_slack_m : float
+        See ``overrun_factor``.
+    """
+
+    lanes: int = 1
+    lane_step: int = 1
+    first_turn: Literal["right", "left"] = "right"
+    start_lane: int = 1
+    headland_m: float = 5.0
+    turn_radius_m: float = 1.3
+    turn_speed_m_s: float = 0.5
+    min_runout_m: float = 1.0
+    lookahead_m: float = 1.3
+    entry_search_m: float = 3.0
+    entry_frames: int = 3
+    entry_max_offset_lanes: float = 0.4
+    lined_up_m: float = 0.05
+    lined_up_deg: float = 8.0
+    max_path_error_m: float = 1.0
+    overrun_factor: float = 1.5
+    overrun_slack_s: float = 5.0
+    overrun_slack_m: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.lanes < 1:
+            raise ValueError(f"lanes must be >= 1, got {self.lanes}")
+        if self.lane_step < 1:
+            raise ValueError(f"lane_step must be >= 1, got {self.lane_step}")
+        if self.first_turn not in ("right", "left"):
+            raise ValueError(f"first_turn must be right or left, got {self.first_turn!r}")
+        if not 1 <= self.start_lane <= self.lanes:
+            raise ValueError(f"start_lane must be a lane of the pass, 1 to lanes = "
+                             f"{self.lanes}, got {self.start_lane}")
+        for name in ("headland_m", "turn_radius_m", "turn_speed_m_s", "lookahead_m",
+                     "entry_search_m", "max_path_error_m", "overrun_factor", "lined_up_m",
+                     "lined_up_deg"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("min_runout_m", "overrun_slack_s", "overrun_slack_m"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.entry_frames < 1:
+            raise ValueError(f"entry_frames must be >= 1, got {self.entry_frames}")
+        if not 0 < self.entry_max_offset_lanes <= 0.5:
+            raise ValueError("entry_max_offset_lanes must be in (0, 0.5] (half a lane "
+                             f"is the next lane's edge), got {self.entry_max_offset_lanes}")
+
+    @property
+    def start_index(self) -> int:
+        """``start_lane`` counted from 0, as the pass numbers its lanes inside."""
+        return self.start_lane - 1
+
+    def check_fits(self, row_spacing_m: float) -> None:
+        """Raise ValueError when the turn does not fit in the headland."""
+        if self.lanes < 2:
+            return
+        d = self.lane_step * row_spacing_m
+        need = turn_depth_m(d, self.turn_radius_m) + self.min_runout_m
+        if need > self.headland_m:
+            raise ValueError(
+                f"a turn of {self.lane_step} lane(s) ({d:.2f} m) at radius "
+                f"{self.turn_radius_m} m needs {need:.1f} m of headland (turn "
+                f"{turn_depth_m(d, self.turn_radius_m):.1f} m + run-out "
+                f"{self.min_runout_m} m); headland_m is {self.headland_m}: give a longer "
+                f"headland, or a lane_step of at least "
+                f"{math.ceil(2 * self.turn_radius_m / row_spacing_m)} for a U-turn")

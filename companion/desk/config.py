@@ -121,8 +121,7 @@ def template() -> str:
     from paddypilot.companion.capture import CaptureConfig
     from paddypilot.companion.link import LinkConfig
     from paddypilot.companion.run import RunConfig
-    from paddypilot.guidance.config import CameraConfig, GuidanceConfig
-    from paddypilot.guidance.coverage import CoverageConfig
+    from paddypilot.guidance.config import CameraConfig, CoverageConfig, GuidanceConfig
     from paddypilot.vision import DetectorConfig
 
     parts = [
