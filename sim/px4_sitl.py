@@ -94,13 +94,17 @@ def client_links(root: Path, into: Path) -> Path:
 
 
 def free_instance() -> int:
-    """The first PX4 instance number whose lock nobody holds."""
+    """The first PX4 instance number whose lock nobody holds.
+
+    PX4 holds a POSIX record lock (``fcntl``), which a BSD ``flock`` does not see: a
+    check by ``flock`` took instance 0 beside a PX4 still running on it, and the new one
+    exited "PX4 server already running for instance 0"."""
     for n in range(MAX_INSTANCES):
         path = Path(tempfile.gettempdir()) / f"px4_lock-{n}"
         try:
             with open(path, "a") as f:
-                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                fcntl.flock(f, fcntl.LOCK_UN)
+                fcntl.lockf(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                fcntl.lockf(f, fcntl.LOCK_UN)
             return n
         except OSError:
             continue
