@@ -30,7 +30,7 @@ from paddypilot.guidance.config import CoverageConfig
 from paddypilot.guidance.control import SteeringCommand, pursuit_command
 from paddypilot.guidance.current import DriftObserver
 from paddypilot.guidance.follower import Guidance
-from paddypilot.guidance.lane_lock import LANE_LOCK_TOLERANCE, LaneState
+from paddypilot.guidance.lane_lock import LaneState
 from paddypilot.guidance.turns import (
     TurnPlan,
     plan_turn,
@@ -88,7 +88,7 @@ class FieldPass:
         self._last_xy: tuple[float, float] | None = None
         self._tracked_frames = 0
         self._entry_xte_m: float | None = None  # the last tracked frame's, entering
-        self._lane_flips = 0  # tracked frames, entering, that saw another lane than the last
+        self._lanes_disagreed = False  # entering, a tracked frame saw another lane
         self._seen: list[tuple[float, float, float]] = []  # (t, N, E) of the lane centre
         self._current_m_s = 0.0
         self._drift = DriftObserver()
@@ -323,13 +323,13 @@ class FieldPass:
         self.guidance.enter_lane(line, self._current_m_s)
         self._tracked_frames = 0
         self._entry_xte_m = None
-        self._lane_flips = 0
+        self._lanes_disagreed = False
 
     def _entry_failure(self) -> str:
         """Why the new lane was not entered by the entry path's end."""
         if self._disputed_m is not None:
             return f"{abs(self._disputed_m) * 100:.0f} cm off plan"
-        if self._lane_flips:
+        if self._lanes_disagreed:
             return f"lane {self.lane + 2} ambiguous: its rows jump a lane frame to frame"
         return f"rows not found in lane {self.lane + 2}"
 
@@ -361,16 +361,16 @@ class FieldPass:
         if self.phase is not Phase.ENTERING:
             return
         est, m = out.estimate, out.measurement
-        if m is None or not (est.valid and est.accepted and est.xte_m is not None) or \
+        if m is None or est.xte_m is None or not est.accepted or \
                 m.confidence < self.guidance.config.min_confidence:
             self._tracked_frames, self._entry_xte_m = 0, None
             return
-        tol_m = LANE_LOCK_TOLERANCE * self.guidance.config.row_spacing_m
-        same_lane = abs(m.xte_m - est.xte_m) <= tol_m and \
-            (self._entry_xte_m is None or abs(m.xte_m - self._entry_xte_m) <= tol_m)
+        lanes = self.guidance.lanes
+        same_lane = lanes.same_lane(m.xte_m, est.xte_m) and \
+            (self._entry_xte_m is None or lanes.same_lane(m.xte_m, self._entry_xte_m))
         self._tracked_frames = self._tracked_frames + 1 if same_lane else 1
         self._entry_xte_m = m.xte_m
-        self._lane_flips += not same_lane
+        self._lanes_disagreed |= not same_lane
 
     def _maybe_hand_over(self, t_s: float, out: GuidanceOutput, ready: bool,
                          offset_m: float | None) -> GuidanceOutput | None:

@@ -187,9 +187,13 @@ class LaneLock:
             return None
         return self.lane.xte_from(pose)
 
+    def same_lane(self, xte_a_m: float, xte_b_m: float) -> bool:
+        """Whether two cross-track errors are of one lane (within ``LANE_LOCK_TOLERANCE``
+        spacings of each other)."""
+        return abs(xte_a_m - xte_b_m) <= LANE_LOCK_TOLERANCE * self.config.row_spacing_m
+
     def _whole_lanes(self, difference_m: float) -> int:
         """The number of lanes a cross-track difference is, or 0 if it is not near a
         whole number of them (within ``LANE_LOCK_TOLERANCE``)."""
-        s = self.config.row_spacing_m
-        k = round(difference_m / s)
-        return k if abs(difference_m - k * s) <= LANE_LOCK_TOLERANCE * s else 0
+        k = round(difference_m / self.config.row_spacing_m)
+        return k if self.same_lane(difference_m, k * self.config.row_spacing_m) else 0
