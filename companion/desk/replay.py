@@ -236,6 +236,9 @@ def main(args: argparse.Namespace) -> int:
     from paddypilot.guidance import GuidanceConfig
     from paddypilot.vision import DetectorConfig
 
+    missing = [str(r) for r in args.recording if not r.exists()]
+    if missing:
+        raise SystemExit(f"replay: no such recording: {', '.join(missing)}")
     cfg = load_config(args.config) if args.config else None
     if args.synthetic_camera:
         from paddypilot.sim.world import synthetic_camera
@@ -244,8 +247,13 @@ def main(args: argparse.Namespace) -> int:
     elif cfg is not None and cfg.camera is not None:
         camera = cfg.camera.model()
     else:
-        raise SystemExit("replay: give --config with a [camera] section (or "
-                         "--synthetic-camera for recordings of the simulator)")
+        first = args.recording[0]
+        raise SystemExit(
+            "replay: the guidance needs the camera's mounting: give --config with a "
+            "[camera] section (--synthetic-camera for recordings of the simulator). "
+            "Without one, estimate it from this footage: 'paddypilot calibrate "
+            f"--from-footage {first} --row-spacing M --hfov DEG --write cam.toml' "
+            f"(or --height M), then 'paddypilot replay {first} --config cam.toml'")
     detector = cfg.detector if cfg else DetectorConfig()
     guidance = cfg.guidance if cfg else GuidanceConfig()
     recordings: list[Path] = args.recording

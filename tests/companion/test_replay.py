@@ -39,12 +39,21 @@ def test_replay_of_a_video_matches_detect(tmp_path, capsys):
     assert int(ann.get(cv2.CAP_PROP_FRAME_COUNT)) == 6
 
 
-def test_replay_needs_a_camera(tmp_path):
+def test_replay_needs_a_camera_and_says_how_to_get_one(tmp_path):
     import pytest
 
     (tmp_path / "f").mkdir()
-    with pytest.raises(SystemExit, match="camera"):
+    with pytest.raises(SystemExit, match="camera") as e:
         main(["replay", str(tmp_path / "f")])
+    # A user with footage and no [camera] is pointed at the command that makes one.
+    assert f"calibrate --from-footage {tmp_path / 'f'}" in str(e.value)
+
+
+def test_replay_of_a_recording_that_is_not_there_says_so(tmp_path):
+    import pytest
+
+    with pytest.raises(SystemExit, match=r"no such recording: .*nothere\.mp4"):
+        main(["replay", str(tmp_path / "nothere.mp4"), "--synthetic-camera"])
 
 
 def test_replay_counts_the_frames_it_skipped_and_those_without_colour(tmp_path, capsys):
