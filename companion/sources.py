@@ -297,11 +297,20 @@ class PacedSource(FrameSource):
         return True
 
 
+#: Reopenings after which a video file that will not read at one frame is taken to end
+#: there: a recording cut short (a recorder that lost power) claims frames its data does
+#: not hold, and a file OpenCV cannot open is no video. Retrying either for ever hangs an
+#: offline replay and keeps a loop waiting on frames that never come.
+REOPENS_BEFORE_GIVING_UP = 3
+
+
 class VideoFileSource(PacedSource):
     """A recorded video, replayed at its own frame rate (or ``fps``), optionally looped.
 
     A file that disappears or fails mid-way is reopened with backoff; reading resumes at
-    the position reached."""
+    the position reached. A file that is there but fails to open, or to read at the same
+    frame, ``REOPENS_BEFORE_GIVING_UP`` times in a row ends (counted ``unreadable`` or
+    ``truncated``; a looped one starts again)."""
 
     def __init__(self, path: str | Path, fps: float | None = None, loop: bool = False,
                  clock: Clock | None = None,
@@ -310,6 +319,7 @@ class VideoFileSource(PacedSource):
         self.expected_size = expected_size
         self._cap: cv2.VideoCapture | None = None
         self._pos = 0
+        self._failures = 0  # in a row, at position _pos (opening or reading)
         super().__init__(fps if fps is not None else 0.0, loop, clock)
         self._backoff = Backoff(self.clock)
         self._open()
@@ -326,6 +336,7 @@ class VideoFileSource(PacedSource):
         if not cap.isOpened():
             self.stats["open_failed"] += 1
             self._backoff.failed()
+            self._give_up_after_failure("unreadable")
             return False
         if self._pos:
             cap.set(cv2.CAP_PROP_POS_FRAMES, self._pos)
@@ -356,14 +367,40 @@ class VideoFileSource(PacedSource):
                 return None
             self.stats["read_failed"] += 1
             self._backoff.failed()
+            self._give_up_after_failure("truncated")
             return None
         self._pos += 1
+        self._failures = 0
         try:
             img = normalise_frame(img, self.expected_size)
         except FrameError as e:
             self._reject(e)
             return None
         return self._frame(img, f"{self.path.name}#{self._pos}")
+
+    @property
+    def unreadable(self) -> str | None:
+        """Why a file that is there did not open as a video when this source was made;
+        None if it opened (or is missing: a file that disappeared is waited for)."""
+        if self.stats["open_failed"] and not self.stats["opened"]:
+            return (f"{self.path}: not a video this OpenCV can read (corrupt, cut short "
+                    "before its index was written, or an unknown codec)")
+        return None
+
+    def _give_up_after_failure(self, reason: str) -> None:
+        """Count a failure at the current frame; after too many in a row the file ends
+        there (a looped one starts again, unless it failed at its first frame)."""
+        self._failures += 1
+        if self._failures < REOPENS_BEFORE_GIVING_UP:
+            return
+        self.stats[reason] += 1
+        self._failures = 0
+        self._backoff.succeeded()
+        if self.loop and self._pos > 0:
+            self._pos = 0
+            self.stats["loops"] += 1
+        else:
+            self._done = True
 
     def close(self) -> None:
         if self._cap is not None:

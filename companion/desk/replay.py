@@ -48,6 +48,8 @@ def recorded_frames(path: Path, fps: float | None
         if not path.exists():
             raise ValueError(f"{path}: no such file")
         src = VideoFileSource(path, fps=0, clock=clock)  # unpaced: every frame in turn
+        if src.unreadable:
+            raise ValueError(src.unreadable)
         cap = cv2.VideoCapture(str(path))
         total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
         native = cap.get(cv2.CAP_PROP_FPS)  # the recording's clock (fps=0 above unpaces)
@@ -284,7 +286,13 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit(f"replay: {e}") from None
     video = f", video {args.overlay}" if args.overlay else ""
     print(f"replayed {done} frames; log {log}{video}")
-    for reason, count in sorted(stats.skipped.items()):
+    skipped = dict(stats.skipped)
+    if skipped.pop("truncated", 0):
+        # (the reads that failed before the source gave up are attempts, not frames)
+        skipped.pop("read_failed", None)
+        print(f"replay: {recording} stops after frame {done} of the {total} it claims "
+              "(cut short while recording?); replayed up to there", file=sys.stderr)
+    for reason, count in sorted(skipped.items()):
         print(f"replay: skipped {count} frame(s): {reason}", file=sys.stderr)
     if stats.colourless:
         print(f"replay: {stats.colourless} of {done} frames have no colour (a monochrome "

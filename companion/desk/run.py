@@ -141,7 +141,12 @@ def main(args: argparse.Namespace) -> int:
     install_signal_handlers(comp)
     print(f"paddypilot run: source {run.source}, autopilot {run.link.connection}, output "
           f"{run.output}{' (dry run)' if run.dry_run else ''}; log {log_path}", file=sys.stderr)
-    return comp.run(args.duration)
+    status = comp.run(args.duration)
+    if comp.source.exhausted:
+        cut = " (it stops short of the frames it claims: cut off while recording?)" \
+            if comp.source.stats["truncated"] else ""
+        print(f"run: the source {run.source} ended{cut}", file=sys.stderr)
+    return status
 
 
 def _settings(args: argparse.Namespace):  # type: ignore[no-untyped-def]
@@ -178,7 +183,7 @@ def _open_source(run, link):  # type: ignore[no-untyped-def]
     """The frame source ``run.source`` names: a camera, stream, file or folder, or the
     simulator's synthetic camera (drawn from the pose the autopilot reports), the one
     piece of ``sim`` the boat's command loads, and only when asked for."""
-    from paddypilot.companion.sources import LiveCaptureSource, open_source
+    from paddypilot.companion.sources import LiveCaptureSource, VideoFileSource, open_source
 
     spec = run.source
     try:
@@ -191,6 +196,8 @@ def _open_source(run, link):  # type: ignore[no-untyped-def]
                              capture=run.capture)
     except (OSError, ValueError) as e:
         raise SystemExit(f"run: {e}") from None
+    if isinstance(source, VideoFileSource) and source.unreadable:
+        raise SystemExit(f"run: {source.unreadable}")
     if isinstance(source, LiveCaptureSource):
         _say_what_the_camera_gives(source)
     return source

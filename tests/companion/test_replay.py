@@ -72,3 +72,33 @@ def test_replay_counts_the_frames_it_skipped_and_those_without_colour(tmp_path, 
     end = records[-1]
     assert end["frames"] == 4 and end["skipped"] == {"corrupt": 1}, end
     assert end["colourless_frames"] == 1, end
+
+
+def test_replay_of_a_recording_cut_short_replays_what_is_there_and_says_so(tmp_path, capsys):
+    import pytest
+
+    video = tmp_path / "clip.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (640, 480))
+    for img, _ in synth_frames(8, "moderate", seed=8):
+        w.write(img)
+    w.release()
+    data = video.read_bytes()
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(data[: len(data) // 2])  # a recorder that lost power
+    cap, there = cv2.VideoCapture(str(cut)), 0
+    while cap.read()[0]:
+        there += 1
+    assert 0 < there < 8
+    assert main(["replay", str(cut), "--synthetic-camera", "--quiet"]) == 0
+    out, err = capsys.readouterr()
+    assert f"replayed {there} frames" in out
+    assert f"stops after frame {there} of the 8 it claims" in err
+    # An MP4 cut before its index is no video at all: said at once, not retried.
+    mp4 = tmp_path / "clip.mp4"
+    w = cv2.VideoWriter(str(mp4), cv2.VideoWriter_fourcc(*"mp4v"), 10, (640, 480))
+    for img, _ in synth_frames(4, "moderate", seed=8):
+        w.write(img)
+    w.release()
+    (tmp_path / "cut.mp4").write_bytes(mp4.read_bytes()[: mp4.stat().st_size // 2])
+    with pytest.raises(SystemExit, match="not a video this OpenCV can read"):
+        main(["replay", str(tmp_path / "cut.mp4"), "--synthetic-camera", "--quiet"])
