@@ -297,8 +297,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def main(args: argparse.Namespace) -> int:
     import json
+    import sys
 
-    from paddypilot.companion.desk.evaluate import evaluate, format_table
+    from paddypilot.companion.desk.evaluate import ALL_CONDITIONS, evaluate, format_table
 
     methods = args.methods or ["otsu3", "otsu2"]
     try:
@@ -315,5 +316,10 @@ def main(args: argparse.Namespace) -> int:
                          indent=1))
     else:
         print(format_table(tallies))
-    unreadable = sum(t.unreadable for t in tallies.values())
+    # (counted once: under the first method, in each condition but the whole set's)
+    unreadable = sum(t.unreadable for (cond, m), t in tallies.items()
+                     if m == methods[0] and cond != ALL_CONDITIONS)
+    if unreadable:
+        print(f"evaluate: {unreadable} image(s) could not be read (not an image, or "
+              "corrupt): left out of the figures above", file=sys.stderr)
     return 1 if unreadable else 0

@@ -68,6 +68,19 @@ def test_evaluate_table_and_json(small_set, capsys):
     assert s["frames"] == 3 and 0.0 <= s["recall"] <= 1.0
 
 
+def test_evaluate_says_which_images_it_could_not_read(small_set, tmp_path, capsys):
+    import shutil
+
+    for f in small_set.iterdir():
+        shutil.copy(f, tmp_path / f.name)
+    (tmp_path / "0001.jpg").write_bytes(b"\xff\xd8 not really a jpeg")
+    assert main(["evaluate", str(tmp_path), "--quiet", "--method", "auto"]) == 1
+    out = capsys.readouterr()
+    assert "1 image(s) could not be read" in out.err
+    assert main(["evaluate", str(tmp_path), "--json", "--method", "auto"]) == 1
+    assert json.loads(capsys.readouterr().out)["moderate/auto"]["frames"] == 2
+
+
 def test_evaluate_bad_folder_is_a_clear_error(tmp_path):
     with pytest.raises(SystemExit, match="no label files"):
         main(["evaluate", str(tmp_path)])

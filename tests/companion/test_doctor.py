@@ -100,6 +100,24 @@ def test_a_recording_without_a_link_is_checked_as_a_camera(recording, config):
 
 
 @pytest.mark.integration
+def test_a_recording_that_is_no_video_fails_as_such_not_as_a_cable(recording, config,
+                                                                   tmp_path):
+    cut = tmp_path / "cut.mp4"  # an MP4 cut before its index: OpenCV cannot open it
+    w = cv2.VideoWriter(str(tmp_path / "whole.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10,
+                        (640, 480))
+    for img, _ in synth_frames(4, "weak", seed=2):
+        w.write(img)
+    w.release()
+    whole = (tmp_path / "whole.mp4").read_bytes()
+    cut.write_bytes(whole[: len(whole) // 2])
+    code, report = doctor("--config", str(config), "--no-link", "--source", str(cut),
+                          "--sample", "1")
+    check = by_name(report)["camera: opens"]
+    assert code == 1 and check["status"] == "fail"
+    assert "not a video" in check["found"] and "cable" not in check["fix"]
+
+
+@pytest.mark.integration
 def test_a_camera_that_is_not_there_fails_with_its_fix(config):
     code, report = doctor("--config", str(config), "--no-link",
                           "--source", "/dev/v4l/by-id/usb-no-such-camera-video-index0")
