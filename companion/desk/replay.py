@@ -26,10 +26,16 @@ from paddypilot.companion.record import annotate
 from paddypilot.companion.run_log import RunLog
 from paddypilot.companion.sinks import frame_record
 from paddypilot.companion.sources import Frame, ImageFolderSource, VideoFileSource
-from paddypilot.guidance import CameraModel, Guidance, GuidanceConfig, RowState
+from paddypilot.guidance import (
+    CameraModel,
+    Guidance,
+    GuidanceConfig,
+    GuidanceOutput,
+    RowState,
+)
 from paddypilot.guidance.track_figures import percentile
 from paddypilot.sim.clock import SimClock
-from paddypilot.vision import CropRowDetector, DetectorConfig
+from paddypilot.vision import CropRowDetector, Detection, DetectorConfig
 from paddypilot.vision.indices import has_colour
 from paddypilot.vision.metrics import d_bar
 
@@ -75,16 +81,41 @@ SOURCE_EVENTS = frozenset({"frames", "opened", "loops"})
 SETTLE_S = 1.0
 
 
+def why_not_tracking(detection: Detection | None, output: GuidanceOutput,
+                     min_confidence: float) -> str | None:
+    """Why guidance did not track the rows in this frame, None when it did: what a user
+    changes on their own footage depends on it (the detector for frames without rows or
+    lane, the camera or the spacing for a lane measured at the wrong width, ...)."""
+    if output.estimate.state is RowState.TRACKING:
+        return None
+    m = output.measurement
+    if m is None:
+        if detection is None or not detection.rows:
+            return "no rows"
+        if detection.lane is None:
+            return "no lane (no row on one side)"
+        return "lane not on the water (the camera model)"
+    if m.confidence < min_confidence:
+        return f"low confidence: {min(m.factors, key=m.factors.__getitem__)}"
+    if output.estimate.outlier:
+        return "outlier (a jump from the tracked line)"
+    return "other"
+
+
 @dataclass
 class TrackingStats:
     """How steadily a recording was tracked after its first ``settle_s``: the share of
-    frames in which guidance was tracking the rows, and the frame-to-frame jitter of the
-    image's guidance line (d-bar between consecutive lines, Eq. 29-31, pixels)."""
+    frames in which guidance was tracking the rows, why it did not in the others, the
+    lane widths it measured (against ``row_spacing_m``), and the frame-to-frame jitter of
+    the image's guidance line (d-bar between consecutive lines, Eq. 29-31, pixels)."""
 
     settle_s: float = SETTLE_S
+    row_spacing_m: float | None = None  # the configured spacing, for the width hint
     width_px: int = 0
     frames: int = 0
     tracking: int = 0
+    not_tracking: Counter[str] = field(default_factory=Counter)  # frames, by reason
+    lane_width_m: list[float] = field(default_factory=list)  # each measured frame's
     jitter_px: list[float] = field(default_factory=list)
     colourless: int = 0  # frames without colour (``vision.indices.has_colour``)
     skipped: dict[str, int] = field(default_factory=dict)  # by the source, by reason
@@ -92,9 +123,11 @@ class TrackingStats:
     _last: tuple[float, float] | None = None
 
     def add(self, t_s: float, state: str, line: tuple[float, float] | None,
-            width_px: int, height_px: int) -> None:
-        """One frame at ``t_s``: guidance's row state and the image guidance line
-        (x at the top and bottom rows), None without one."""
+            width_px: int, height_px: int, reason: str | None = None,
+            lane_width_m: float | None = None) -> None:
+        """One frame at ``t_s``: guidance's row state, the image guidance line (x at the
+        top and bottom rows; None without one), why it was not tracking
+        (:func:`why_not_tracking`) and the lane width it measured, if any."""
         self._t0 = t_s if self._t0 is None else self._t0
         self.width_px = width_px
         if line is not None and self._last is not None:
@@ -106,12 +139,20 @@ class TrackingStats:
             return
         self.frames += 1
         self.tracking += state == RowState.TRACKING.value
+        if state != RowState.TRACKING.value:
+            self.not_tracking[reason or "other"] += 1
+        if lane_width_m is not None and math.isfinite(lane_width_m):
+            self.lane_width_m.append(lane_width_m)
 
     def summary(self) -> dict[str, float | int | None]:
         j = np.asarray(self.jitter_px)
         median = float(np.median(j)) if len(j) else None
+        width = float(np.median(self.lane_width_m)) if self.lane_width_m else None
         return {"settle_s": self.settle_s, "frames": self.frames,
                 "tracking_frac": self.tracking / self.frames if self.frames else None,
+                "not_tracking": dict(self.not_tracking.most_common()),
+                "lane_width_m_median": width,
+                "row_spacing_m": self.row_spacing_m,
                 "jitter_px_median": median,
                 "jitter_px_p90": percentile(j, 90),
                 "jitter_width_frac_median": median / self.width_px
@@ -125,8 +166,23 @@ class TrackingStats:
             f"guidance line jitter median {s['jitter_px_median']:.1f} px "
             f"({100 * s['jitter_width_frac_median']:.2f} % of the width), "
             f"p90 {s['jitter_px_p90']:.1f} px")
-        return (f"tracking in {100 * s['tracking_frac']:.1f} % of {s['frames']} frames "
-                f"after the first {self.settle_s:.0f} s; {jitter}")
+        lines = [f"tracking in {100 * s['tracking_frac']:.1f} % of {s['frames']} frames "
+                 f"after the first {self.settle_s:.0f} s; {jitter}"]
+        if self.not_tracking:
+            why = ", ".join(f"{reason} {100 * n / self.frames:.1f} %"
+                            for reason, n in self.not_tracking.most_common())
+            lines.append(f"not tracking: {why}")
+        width, spacing = s["lane_width_m_median"], self.row_spacing_m
+        if width is not None and spacing:
+            lines.append(f"lane width measured: median {width:.3f} m against row_spacing_m "
+                         f"{spacing:.3f} ({100 * (width / spacing - 1):+.0f} %)")
+            commonest = self.not_tracking.most_common(1)
+            if commonest and commonest[0][0] == "low confidence: spacing":
+                lines.append("  the lane is measured at another width than the rows' "
+                             "spacing: check [camera] height_m and pitch_deg (or let "
+                             "'calibrate --from-footage' measure them) and "
+                             "[guidance] row_spacing_m")
+        return "\n".join(lines)
 
 
 def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None = None,
@@ -135,9 +191,10 @@ def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None
     """Process the recording; yields the frame count as it goes (for a progress bar).
     ``stats``, when given, is filled with the tracking figures, which also end the
     log (its ``end`` record's ``tracking``)."""
-    stats = stats if stats is not None else TrackingStats()
     detector = detector or DetectorConfig()
     guidance = guidance or GuidanceConfig()
+    stats = stats if stats is not None else TrackingStats()
+    stats.row_spacing_m = guidance.row_spacing_m
     frames, rate, _, source_stats = recorded_frames(path, fps)
     det = CropRowDetector(detector)
     gd = Guidance(camera, guidance)
@@ -159,7 +216,9 @@ def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None
                 record["error"] = result.error
             log.write(record)
             line = (d.guidance.x_top, d.guidance.x_bottom) if d and d.guidance else None
-            stats.add(frame.t_capture_s, out.estimate.state.value, line, w, h)
+            stats.add(frame.t_capture_s, out.estimate.state.value, line, w, h,
+                      why_not_tracking(d, out, guidance.min_confidence),
+                      out.measurement.row_spacing_m if out.measurement else None)
             stats.colourless += not has_colour(frame.image)
             if overlay is not None and d is not None:
                 if writer is None:

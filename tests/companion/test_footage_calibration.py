@@ -2,6 +2,7 @@
 ``replay`` of a forward camera's recording with the camera it gave."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -68,7 +69,21 @@ def test_the_camera_it_writes_is_what_replay_tracks_with(tmp_path):
     assert tracking["frames"] >= 25
     assert tracking["tracking_frac"] >= 0.9
     assert tracking["jitter_width_frac_median"] <= 0.01
-    assert "tracking in" in r.stdout
+    assert "tracking in" in r.stdout and "check [camera] height_m" not in r.stdout
+    # The camera said to sit half as high again: every lane is measured half as wide
+    # again as the spacing, and replay says that this is why it does not track.
+    text = cfg.read_text()
+    height = float(re.search(r"^height_m = ([0-9.]+)$", text, re.M).group(1))
+    cfg.write_text(re.sub(r"^height_m = .*$", f"height_m = {1.5 * height:.3f}", text,
+                          flags=re.M))
+    r = run_cli("replay", path, "--config", cfg, "--quiet")
+    assert r.returncode == 0, r.stderr
+    end = [json.loads(line) for line in (tmp_path / "lane.replay.jsonl").read_text()
+           .splitlines() if '"end"' in line][-1]["tracking"]
+    assert end["tracking_frac"] < 0.5
+    assert next(iter(end["not_tracking"])) == "low confidence: spacing", end
+    assert end["lane_width_m_median"] == pytest.approx(1.5 * 0.3, rel=0.1)
+    assert "check [camera] height_m and pitch_deg" in r.stdout
 
 
 def test_the_loop_measures_the_row_spacing_it_was_calibrated_with(tmp_path):
