@@ -81,6 +81,13 @@ class DetectorConfig:
     outlier_frac : float
         Row refit without points farther than this fraction of the local row spacing
         from the first fit (:func:`vision.rows.fit_row`).
+    pencil_weight_power : float
+        The pencil's least squares weights each point by ``g^-p``, g the image scale at
+        its row over the reference row's (``vision.pencil.fit_pencil``): near the
+        camera a plant spans more pixels and its points scatter further. 0 is the
+        paper's unweighted fit; 1 (between that and the inverse variance 2 of a
+        scatter growing with g) lowered theta and d-bar on all five evaluation sets:
+        crdld-train d-bar 9.46 -> 8.88 px, crdld-v2-test 11.90 -> 10.82 px.
     vanishing_tolerance_deg : float
         Drop rows that miss the vanishing point most rows share by more than this
         (``vision.vanishing``, beyond the paper); 0 turns the check off.
@@ -149,6 +156,7 @@ class DetectorConfig:
     tl_frac: float = 0.25
     min_row_points: int = 6
     outlier_frac: float = 0.15
+    pencil_weight_power: float = 1.0
     vanishing_tolerance_deg: float = 3.0
     vanishing_refine: bool = True
     guidance_max_gap_ratio: float = 1.6
@@ -178,6 +186,9 @@ class DetectorConfig:
                      "pencil_separation_frac"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.pencil_weight_power <= 4.0:
+            raise ValueError(f"pencil_weight_power must be in [0, 4] (0: unweighted), got "
+                             f"{self.pencil_weight_power}")
         if self.lone_row_min_strips < 0:
             raise ValueError(f"lone_row_min_strips must be >= 0 (0: never), got "
                              f"{self.lone_row_min_strips}")

@@ -360,7 +360,8 @@ class CropRowDetector:
                 return [], [], spacing, None, True
             outlier_px = cfg.outlier_frac * float(spacing.at(float(lone[0].y.mean())))
             return lone, [fit_row(lone[0], h_img, outlier_px)], spacing, None, True
-        pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref, cfg.outlier_frac)
+        pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref, cfg.outlier_frac,
+                                               weight_power=cfg.pencil_weight_power)
         if not pencil.forward_visible(w_img):
             # The fit left what a forward camera sees (lines parallel at 45 deg through
             # a tree line's branches): no rows.
@@ -377,7 +378,8 @@ class CropRowDetector:
                 break  # kept only when it is a finer lattice: the first was a multiple
             chains, spacing_ref = again, spacing_again
             pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref,
-                                                   cfg.outlier_frac)
+                                                   cfg.outlier_frac,
+                                                   weight_power=cfg.pencil_weight_power)
         if not pencil.forward_visible(w_img):
             return [], [], spacing, None, True
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
