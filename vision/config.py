@@ -84,10 +84,12 @@ class DetectorConfig:
     pencil_weight_power : float
         The pencil's least squares weights each point by ``g^-p``, g the image scale at
         its row over the reference row's (``vision.pencil.fit_pencil``): near the
-        camera a plant spans more pixels and its points scatter further. 0 is the
-        paper's unweighted fit; 1 (between that and the inverse variance 2 of a
-        scatter growing with g) lowered theta and d-bar on all five evaluation sets:
-        crdld-train d-bar 9.46 -> 8.88 px, crdld-v2-test 11.90 -> 10.82 px.
+        camera a plant spans more pixels and its points scatter further. 0 (the
+        default) is the paper's unweighted fit. p = 1 lowers theta and d-bar on all five
+        evaluation sets (crdld-train d-bar 9.46 -> 8.88 px, crdld-v2-test 11.90 ->
+        10.82 px; guidance ok 0.936 -> 0.924 and 0.825 -> 0.829), but moves
+        ``calibrate --from-footage``'s row spacing on a 15 deg forward camera from
+        +4.5 % to +5.1 % (0.5: +5.5 %), past its 5 % target: see docs/detector.md.
     vanishing_tolerance_deg : float
         Drop rows that miss the vanishing point most rows share by more than this
         (``vision.vanishing``, beyond the paper); 0 turns the check off.
@@ -156,7 +158,7 @@ class DetectorConfig:
     tl_frac: float = 0.25
     min_row_points: int = 6
     outlier_frac: float = 0.15
-    pencil_weight_power: float = 1.0
+    pencil_weight_power: float = 0.0
     vanishing_tolerance_deg: float = 3.0
     vanishing_refine: bool = True
     guidance_max_gap_ratio: float = 1.6

@@ -165,6 +165,57 @@ def test_fit_pencil_reaches_the_least_squares_optimum_of_noisy_rows(seed):
         assert (got.x_top, got.x_bottom) == pytest.approx((want.x_top, want.x_bottom), abs=0.01)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_the_weighted_pencil_reaches_its_weighted_least_squares_optimum(seed):
+    # Each point's squared residual weighted by g^-p, g = 1 + d (y - y_ref) at the
+    # starting VP: against a general solver on the same weighted model.
+    from scipy.optimize import least_squares
+
+    rng = np.random.default_rng(100 + seed)
+    lines = rows_through(rng.uniform(150, 490), rng.uniform(-400, -60),
+                         list(np.sort(rng.uniform(-300, 940, rng.integers(2, 6)))))
+    rows = []
+    for xt, xb in lines:
+        y = np.sort(rng.choice(STRIP_Y, rng.integers(6, len(STRIP_Y)), replace=False))
+        rows.append(RowCluster(xt + (xb - xt) * y / (H - 1) + rng.normal(0, 3.0, len(y)), y))
+    start = Pencil(W / 2, 240.0, 1 / 600.0, 0.0)
+    fitted, crossings, _ = fit_pencil(rows, start, weight_power=1.0)
+    sqrt_w = [np.sqrt(1.0 / (1.0 + start.d * (r.y - 240.0))) for r in rows]
+
+    def residuals(p: np.ndarray) -> np.ndarray:
+        d, t, c = p[0], p[1], p[2:]
+        return np.concatenate([sw * (r.x - (c[i] + (r.y - 240.0) * (d * (c[i] - W / 2) - t)))
+                               for i, (r, sw) in enumerate(zip(rows, sqrt_w, strict=True))])
+
+    ref = least_squares(residuals, np.r_[fitted.d, fitted.t, crossings], x_scale="jac",
+                        xtol=1e-15, ftol=1e-15, gtol=1e-15)
+    ours = float(np.sum(residuals(np.r_[fitted.d, fitted.t, crossings]) ** 2))
+    assert ours <= 2.0 * ref.cost * (1 + 1e-6) + 1e-9
+
+
+def test_weighting_by_the_image_scale_fits_rows_whose_scatter_grows_with_it_better():
+    # Points that scatter in proportion to the image scale g (a plant spans more pixels
+    # near the camera): the inverse-variance weights (p = 2) place the rows' near ends
+    # closer than the unweighted fit does, over many frames (measured: 1.23 against
+    # 1.48 px).
+    vp = (300.0, -150.0)
+    lines = rows_through(*vp, [-100.0, 150.0, 400.0, 650.0])
+    start = Pencil(W / 2, float(np.median(STRIP_Y)), 1 / (np.median(STRIP_Y) - vp[1]), 0.0)
+    err = {0.0: [], 2.0: []}
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        rows = []
+        for xt, xb in lines:
+            y = STRIP_Y
+            g = 1.0 + start.d * (y - start.y_ref)
+            rows.append(RowCluster(xt + (xb - xt) * y / (H - 1) + rng.normal(0, 4.0 * g), y))
+        for p, out in err.items():
+            fitted, crossings, kept = fit_pencil(rows, start, weight_power=p)
+            ends = [r.x_bottom for r in pencil_row_lines(fitted, crossings, kept, H)]
+            out.append(np.abs(np.array(ends) - [xb for _, xb in lines]).mean())
+    assert np.mean(err[2.0]) < 0.9 * np.mean(err[0.0]), (np.mean(err[2.0]), np.mean(err[0.0]))
+
+
 def test_too_few_points_give_no_vanishing_point():
     assert find_vanishing_point(np.array([1.0, 2.0, 3.0]), np.array([5.0, 9.0, 20.0]), W) is None
     assert find_vanishing_point(np.arange(10.0), np.full(10, 100.0), W) is None
