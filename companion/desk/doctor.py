@@ -57,7 +57,10 @@ def main(args: argparse.Namespace) -> int:
     run = replace(cfg.run, source=args.source or cfg.run.source,
                   capture=capture_from_args(cfg.run.capture, args))
     if args.mavlink:
-        run = replace(run, link=replace(run.link, connection=args.mavlink))
+        try:
+            run = replace(run, link=replace(run.link, connection=args.mavlink))
+        except ValueError as e:
+            raise SystemExit(f"doctor: --mavlink: {e}") from None
     say = (lambda _text: None) if args.json else \
         (lambda text: print(text, file=sys.stderr, flush=True))
     say(f"doctor: the camera {run.source} ({args.sample:g} s of frames) ...")
