@@ -182,6 +182,7 @@ class MavLink:
         self.statustexts: list[str] = []
         self.acks: list[tuple[int, int]] = []
         self._conn: mavutil.mavfile | None = None
+        self.last_error: str | None = None  # why the link last failed to open or send
         self._next_connect_s = 0.0
         self._backoff_s = 0.0
         self._streams_requested_for: int | None = None

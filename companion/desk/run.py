@@ -118,6 +118,11 @@ def main(args: argparse.Namespace) -> int:
     cfg, run, coverage = _settings(args)
     log_path = new_log_path(run.log_dir)
     link = MavLink(link_config(run, log_path))
+    if not link.connected:
+        # (a USB adapter plugged in later is picked up: the link retries with backoff)
+        print(f"run: warning: the autopilot link {run.link.connection} does not open "
+              f"({link.last_error}); retrying until it does",
+              file=sys.stderr)
     source = preview = None
     try:
         source = _open_source(run, link)

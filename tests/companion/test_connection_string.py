@@ -44,3 +44,19 @@ def test_run_refuses_a_misspelt_link_at_start_up(tmp_path, capsys):
     assert main(["run", "--source", str(tmp_path), "--mavlink", "updin:0.0.0.0:14550",
                  "--config", str(cfg), "--dry-run"]) == 2
     assert "no such scheme 'updin:'" in capsys.readouterr().err
+
+
+def test_run_says_when_the_autopilot_link_does_not_open(tmp_path, capsys):
+    import cv2
+
+    from paddypilot.sim.dataset import synth_frames
+
+    for i, (img, _) in enumerate(synth_frames(3, "weak", seed=1)):
+        cv2.imwrite(str(tmp_path / f"{i}.jpg"), img)
+    cfg = tmp_path / "p.toml"
+    cfg.write_text("[camera]\nheight_m = 1.5\npitch_deg = 60.0\nhfov_deg = 60.0\n"
+                   f"[run]\nlog_dir = \"{tmp_path / 'runs'}\"\n")
+    absent = tmp_path / "ttyUSB9"  # a serial adapter that is not plugged in
+    assert main(["run", "--source", str(tmp_path), "--mavlink", f"{absent},57600",
+                 "--config", str(cfg), "--dry-run", "--duration", "1", "--quiet"]) == 0
+    assert f"the autopilot link {absent},57600 does not open" in capsys.readouterr().err
