@@ -134,12 +134,8 @@ def test_fit_pencil_is_exact_on_exact_points():
         assert r.residual_px < 1e-3
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_fit_pencil_reaches_the_least_squares_optimum_of_noisy_rows(seed):
-    # Against a general solver on the same model: a fit that stops early (as
-    # alternating between the crossings and the VP does) leaves the optimum by pixels.
-    from scipy.optimize import least_squares
-
+def noisy_pencil_rows(seed: int) -> list[RowCluster]:
+    """2-5 rows of a random pencil, points in a random subset of the strips, 3 px noise."""
     rng = np.random.default_rng(seed)
     lines = rows_through(rng.uniform(150, 490), rng.uniform(-400, -60),
                          list(np.sort(rng.uniform(-300, 940, rng.integers(2, 6)))))
@@ -147,6 +143,16 @@ def test_fit_pencil_reaches_the_least_squares_optimum_of_noisy_rows(seed):
     for xt, xb in lines:
         y = np.sort(rng.choice(STRIP_Y, rng.integers(6, len(STRIP_Y)), replace=False))
         rows.append(RowCluster(xt + (xb - xt) * y / (H - 1) + rng.normal(0, 3.0, len(y)), y))
+    return rows
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_fit_pencil_reaches_the_least_squares_optimum_of_noisy_rows(seed):
+    # Against a general solver on the same model: a fit that stops early (as
+    # alternating between the crossings and the VP does) leaves the optimum by pixels.
+    from scipy.optimize import least_squares
+
+    rows = noisy_pencil_rows(seed)
     start = Pencil(W / 2, 240.0, 1 / 600.0, 0.0)
     fitted, crossings, kept = fit_pencil(rows, start)
 
@@ -171,13 +177,7 @@ def test_the_weighted_pencil_reaches_its_weighted_least_squares_optimum(seed):
     # starting VP: against a general solver on the same weighted model.
     from scipy.optimize import least_squares
 
-    rng = np.random.default_rng(100 + seed)
-    lines = rows_through(rng.uniform(150, 490), rng.uniform(-400, -60),
-                         list(np.sort(rng.uniform(-300, 940, rng.integers(2, 6)))))
-    rows = []
-    for xt, xb in lines:
-        y = np.sort(rng.choice(STRIP_Y, rng.integers(6, len(STRIP_Y)), replace=False))
-        rows.append(RowCluster(xt + (xb - xt) * y / (H - 1) + rng.normal(0, 3.0, len(y)), y))
+    rows = noisy_pencil_rows(100 + seed)
     start = Pencil(W / 2, 240.0, 1 / 600.0, 0.0)
     fitted, crossings, _ = fit_pencil(rows, start, weight_power=1.0)
     sqrt_w = [np.sqrt(1.0 / (1.0 + start.d * (r.y - 240.0))) for r in rows]
