@@ -30,6 +30,17 @@ def draw_detection(bgr: np.ndarray, det: Detection, show_mask: bool = False) -> 
     out = bgr.copy()
     h = det.height_px
     mask = det.debug.get("mask")
+    # The debug images and points are in the working size's pixels
+    # (DetectorConfig.work_width_px), the rows in the frame's: scale the former up.
+    sx = sy = 1.0
+    if isinstance(mask, np.ndarray) and mask.shape[:2] != out.shape[:2]:
+        sx, sy = out.shape[1] / mask.shape[1], out.shape[0] / mask.shape[0]
+        mask = cv2.resize(mask, (out.shape[1], out.shape[0]),
+                          interpolation=cv2.INTER_NEAREST)
+
+    def at(x: float, y: float) -> tuple[int, int]:
+        return _pt((x + 0.5) * sx - 0.5, (y + 0.5) * sy - 0.5)
+
     if show_mask and isinstance(mask, np.ndarray):
         tint = out.copy()
         tint[mask.astype(bool)] = (255, 255, 255)
@@ -37,12 +48,12 @@ def draw_detection(bgr: np.ndarray, det: Detection, show_mask: bool = False) -> 
     points = det.debug.get("points")
     if points is not None:
         for x, y in zip(points.x, points.y, strict=True):  # type: ignore[attr-defined]
-            cv2.circle(out, _pt(x, y), 2 << SHIFT, (200, 200, 200), -1, cv2.LINE_AA, SHIFT)
+            cv2.circle(out, at(x, y), 2 << SHIFT, (200, 200, 200), -1, cv2.LINE_AA, SHIFT)
     chains = det.debug.get("row_clusters") or []
     for i, c in enumerate(chains):  # type: ignore[union-attr]
         colour = _PALETTE[i % len(_PALETTE)]
         for x, y in zip(c.x, c.y, strict=True):
-            cv2.circle(out, _pt(x, y), 4 << SHIFT, colour, -1, cv2.LINE_AA, SHIFT)
+            cv2.circle(out, at(x, y), 4 << SHIFT, colour, -1, cv2.LINE_AA, SHIFT)
     for i, r in enumerate(det.rows):
         colour = _PALETTE[i % len(_PALETTE)]
         cv2.line(out, _pt(r.x_top, 0), _pt(r.x_bottom, h - 1), colour, 2, cv2.LINE_AA, SHIFT)

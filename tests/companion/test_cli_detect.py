@@ -232,3 +232,20 @@ def test_every_key_of_run_has_a_flag_and_they_meet_in_one_config():
     _, run, _ = run_command._settings(args)
     assert (run.telemetry_rate_hz, run.stop_action, run.brake_s, run.log_max_mb, run.preview,
             run.record) == (5.0, "hold-position", 2.0, 8.0, "127.0.0.1:8089", True)
+
+
+def test_overlay_of_a_frame_wider_than_the_working_width(small_set, tmp_path, capsys):
+    # Detected at 640 wide (work_width_px), drawn on the 1280x960 frame: the mask and the
+    # points are scaled up to it (they came out at a quarter of the frame, or raised).
+    from paddypilot.vision import CropRowDetector, DetectorConfig
+    from paddypilot.vision.overlay import _PALETTE, draw_detection
+
+    img = cv2.resize(cv2.imread(str(small_set / "0000.jpg")), (1280, 960))
+    cv2.imwrite(str(tmp_path / "wide.png"), img)
+    assert main(["detect", str(tmp_path / "wide.png"), "--overlay", str(tmp_path / "ov")]) == 0
+    assert cv2.imread(str(tmp_path / "ov" / "wide.png")).shape == (960, 1280, 3)
+    det = CropRowDetector(DetectorConfig(keep_debug=True)).detect(img)
+    out = draw_detection(img, det, show_mask=True)
+    chain = det.debug["row_clusters"][0]
+    x, y = (chain.x[0] + 0.5) * 2 - 0.5, (chain.y[0] + 0.5) * 2 - 0.5
+    assert tuple(out[round(y), round(x)]) == _PALETTE[0]  # the point is on its own pixel
