@@ -101,6 +101,10 @@ def calibrate_from_footage(recording: Path, intrinsics: CameraModel, *,
         if camera is None:
             camera = intrinsics.with_size(w, h)
             result.intrinsics = camera if intrinsics.hfov_deg is not None else intrinsics
+        elif (w, h) != (camera.width_px, camera.height_px):
+            raise ValueError(f"{frame.name}: {w}x{h}, where the footage began at "
+                             f"{camera.width_px}x{camera.height_px}: give frames of one "
+                             "camera at one size")
         d = det.detect(frame.image, previous)
         previous = d
         if d.vanishing_point is not None:

@@ -133,3 +133,17 @@ def test_a_recording_without_rows_is_refused(tmp_path):
         cv2.imwrite(str(folder / f"{k}.png"), np.full((360, 640, 3), 90, np.uint8))
     r = run_cli("calibrate", "--from-footage", folder, "--height", 0.9, "--hfov", HFOV)
     assert r.returncode != 0 and "three rows" in r.stderr
+
+
+def test_footage_of_two_frame_sizes_is_refused(tmp_path):
+    import cv2
+
+    frames = [f.image for f in drive_footage(2, seed=4, camera=ForwardCamera(
+        width_px=640, height_px=360, hfov_deg=HFOV), effects=FootageEffects(), fps=5.0)]
+    cv2.imwrite(str(tmp_path / "0.png"), frames[0])
+    cv2.imwrite(str(tmp_path / "1.png"), cv2.resize(frames[1], (960, 540)))
+    result = FootageCalibration(tmp_path, intrinsics_from_hfov(HFOV))
+    with pytest.raises(ValueError, match=r"1\.png: 960x540, where the footage began at 640x360"):
+        for _ in calibrate_from_footage(tmp_path, result.intrinsics, height_m=0.9,
+                                        result=result):
+            pass
