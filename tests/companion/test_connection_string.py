@@ -4,8 +4,9 @@ then retry for ever without a word."""
 
 import pytest
 
+from paddypilot.companion.connection import connection_problem
 from paddypilot.companion.desk.cli import main
-from paddypilot.companion.link import LinkConfig, connection_problem
+from paddypilot.companion.link import LinkConfig
 
 
 @pytest.mark.parametrize("connection", [
