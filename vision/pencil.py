@@ -271,36 +271,37 @@ MIN_WEIGHT_SCALE = 0.05
 
 
 def _line_params(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref: float,
-                 d: float, w: np.ndarray) -> tuple[float, np.ndarray, float] | None:
-    """Best ``t`` and ``c_r`` for a fixed ``d``, and the weighted sum of squared
-    residuals (point weights ``w``): the model is linear in them.
+                 d: float, scale: float | np.ndarray = 1.0
+                 ) -> tuple[float, np.ndarray, float] | None:
+    """Best ``t`` and ``c_r`` for a fixed ``d``, and the sum of squared residuals: the
+    model is linear in them.
 
-    ``x = c_r * g - dy * (d * x_ref + t)`` with ``g = 1 + d * dy``; eliminating each
+    ``x = c_r * g - dy * (d * x_ref + t)`` with ``g = scale + d * dy``; eliminating each
     ``c_r`` (its own normal equation) leaves one equation in ``t``. None when the
-    points fix no direction (all on the reference row)."""
-    g = 1.0 + d * dy
-    wg = w * g
-    s_gg = np.maximum(np.bincount(row, wg * g, n), 1e-12)  # sum of w g^2 per row
-    # c_r = (sum w g (x + dy (d x_ref + t))) / s_gg: write it as c0 + t c1
-    c0 = np.bincount(row, wg * (x + dy * d * x_ref), n) / s_gg
-    c1 = np.bincount(row, wg * dy, n) / s_gg
+    points fix no direction (all on the reference row). ``scale`` is each point's
+    ``sqrt(weight)``, by which its ``x`` and ``dy`` were multiplied (1: unweighted)."""
+    g = scale + d * dy
+    w = np.maximum(np.bincount(row, g * g, n), 1e-12)  # sum of g^2 per row
+    # c_r = (sum g (x + dy (d x_ref + t))) / w: write it as c0 + t c1
+    c0 = np.bincount(row, g * (x + dy * d * x_ref), n) / w
+    c1 = np.bincount(row, g * dy, n) / w
     # residual x - c_r g + dy (d x_ref + t) = e0 + t e1
     e0 = x - c0[row] * g + dy * d * x_ref
     e1 = dy - c1[row] * g
-    we1 = w * e1
-    den = float(we1 @ e1)
-    if den <= 1e-12 * max(float((w * dy) @ dy), 1e-12):
+    den = float(e1 @ e1)
+    if den <= 1e-12 * max(float(dy @ dy), 1e-12):
         return None
-    t = -float(e0 @ we1) / den
+    t = -float(e0 @ e1) / den
     e0 += t * e1
-    return t, c0 + t * c1, float((w * e0) @ e0)
+    return t, c0 + t * c1, float(e0 @ e0)
 
 
 def _solve_pencil(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref: float,
-                  d: float, t: float, iterations: int, w: np.ndarray
+                  d: float, t: float, iterations: int, scale: float | np.ndarray = 1.0
                   ) -> tuple[float, float, np.ndarray]:
-    """The weighted least squares of :func:`fit_pencil` on flat point arrays (point
-    weights ``w``), by Gauss-Newton.
+    """The least squares of :func:`fit_pencil` on flat point arrays, by Gauss-Newton;
+    points weighted by ``scale**2`` come with their ``x`` and ``dy`` multiplied by
+    ``scale`` (:func:`_line_params`).
 
     Unknowns ``c_1..c_R, d, t``; the residual of point i of row r is
     ``x_i - c_r g_i + dy_i (d x_ref + t)``. Its Jacobian is ``g_i`` in ``c_r``,
@@ -310,33 +311,33 @@ def _solve_pencil(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref:
     exactly for the new ``d`` (:func:`_line_params`). ``d`` stays >= 0 (the VP above
     the reference row). With one row only ``c_r`` and ``t`` are determined and
     ``d`` keeps its starting value."""
-    best = _line_params(x, dy, row, n, x_ref, d, w)
+    best = _line_params(x, dy, row, n, x_ref, d, scale)
     if best is None:
-        return float(d), float(t), np.bincount(row, x, n) / np.maximum(np.bincount(row, None, n), 1)
+        s = np.broadcast_to(scale, x.shape)  # the rows' (weighted) mean x
+        return float(d), float(t), np.bincount(row, x * s, n) / np.maximum(
+            np.bincount(row, s * s, n), 1e-12)
     t, c, current = best
     if n == 1:
         return float(d), float(t), c
     for _ in range(iterations):
-        g = 1.0 + d * dy
+        g = scale + d * dy
         r = x - c[row] * g + dy * (d * x_ref + t)
         jd = dy * (c[row] - x_ref)  # derivative of the model in d (in t it is -dy)
-        # The c_r and t are optimal for this d, so r is orthogonal (in the weighted
-        # inner product) to their directions and the step is jd.r over the part of jd
-        # outside them: the Schur complement of the normal equations, whose c-block is
-        # diagonal (s_gg).
-        wg, wjd, wdy = w * g, w * jd, w * dy
-        s_gg = np.maximum(np.bincount(row, wg * g, n), 1e-12)
-        bd, bt = np.bincount(row, wg * jd, n), np.bincount(row, wg * dy, n)
-        s_dd = float(wjd @ jd) - float(bd @ (bd / s_gg))
-        s_dt = float(wjd @ dy) - float(bd @ (bt / s_gg))
-        s_tt = float(wdy @ dy) - float(bt @ (bt / s_gg))
+        # The c_r and t are optimal for this d, so r is orthogonal to their directions
+        # and the step is jd.r over the part of jd outside them: the Schur complement
+        # of the normal equations, whose c-block is diagonal (w).
+        w = np.maximum(np.bincount(row, g * g, n), 1e-12)
+        bd, bt = np.bincount(row, g * jd, n), np.bincount(row, g * dy, n)
+        s_dd = float(jd @ jd) - float(bd @ (bd / w))
+        s_dt = float(jd @ dy) - float(bd @ (bt / w))
+        s_tt = float(dy @ dy) - float(bt @ (bt / w))
         det = s_dd * s_tt - s_dt * s_dt
         if det <= 1e-12 * max(s_dd * s_tt, 1e-300):
             break  # the rows are one line: the VP is not determined
-        step_d = float(wjd @ r) * s_tt / det
+        step_d = float(jd @ r) * s_tt / det
         for _halving in range(8):  # a step that does not lower the cost is halved
             d_new = max(d + step_d, 0.0)
-            fit = _line_params(x, dy, row, n, x_ref, d_new, w)
+            fit = _line_params(x, dy, row, n, x_ref, d_new, scale)
             if fit is not None and fit[2] <= current:
                 break
             step_d *= 0.5
@@ -392,16 +393,22 @@ def fit_pencil(rows: list[RowCluster], pencil: Pencil, spacing_ref_px: float | N
     row = np.repeat(np.arange(len(rows)), sizes)
     n = len(rows)
     dy = y - y_ref
-    w = np.ones_like(dy) if weight_power == 0 else \
-        np.maximum(1.0 + pencil.d * dy, MIN_WEIGHT_SCALE) ** -weight_power
-    d, t, c = _solve_pencil(x, dy, row, n, x_ref, pencil.d, pencil.t, iterations, w)
+    # Weights g^-p as a rescaling of each point's equation by sqrt(weight): the
+    # unweighted fit is the scale 1.
+    scale: float | np.ndarray = 1.0 if weight_power == 0 else \
+        np.maximum(1.0 + pencil.d * dy, MIN_WEIGHT_SCALE) ** (-0.5 * weight_power)
+    d, t, c = _solve_pencil(x * scale, dy * scale, row, n, x_ref, pencil.d, pencil.t,
+                            iterations, scale)
     if spacing_ref_px is not None:
         resid = np.abs(x - c[row] - dy * (d * (c[row] - x_ref) - t))
         keep = resid <= outlier_frac * spacing_ref_px * (1.0 + d * dy)
         keep |= (2 * np.bincount(row, keep, n) < sizes)[row]  # too few left: keep all
         if not keep.all():
-            x, y, row, w = x[keep], y[keep], row[keep], w[keep]
-            d, t, c = _solve_pencil(x, y - y_ref, row, n, x_ref, d, t, iterations, w)
+            x, y, row, dy = x[keep], y[keep], row[keep], dy[keep]
+            if not isinstance(scale, float):
+                scale = scale[keep]
+            d, t, c = _solve_pencil(x * scale, dy * scale, row, n, x_ref, d, t, iterations,
+                                    scale)
     split = np.cumsum(np.bincount(row, minlength=n))[:-1]
     kept = [RowCluster(xs, ys) for xs, ys in zip(np.split(x, split), np.split(y, split),
                                                   strict=True)]
