@@ -33,12 +33,7 @@ import numpy as np
 
 from paddypilot.companion.link import STREAMS_HZ, LinkConfig, MavLink
 from paddypilot.companion.setpoints import OUTPUTS_BY_AUTOPILOT, autopilot_name, output_for
-from paddypilot.companion.sources import (
-    FrameSource,
-    LiveCaptureSource,
-    VideoFileSource,
-    open_source,
-)
+from paddypilot.companion.sources import FrameSource, LiveCaptureSource, open_source
 from paddypilot.mavlink import STEERED_VEHICLE_TYPES, mav, vehicle_type_name
 from paddypilot.vision import CropRowDetector, DetectorConfig
 from paddypilot.vision.indices import grey_index, has_colour
@@ -138,10 +133,6 @@ def _camera_checks(source: FrameSource, spec: str, frames: list[np.ndarray],
                    times: list[float], found: CameraFindings) -> list[Check]:
     if not frames:
         skipped = dict(source.stats)
-        if isinstance(source, VideoFileSource) and source.unreadable:
-            return [Check("camera", "opens", "fail", source.unreadable,
-                          "give a recording that plays in a video player, or the "
-                          "camera itself")]
         return [Check("camera", "opens", "fail", f"{spec}: no frame"
                       + (f" ({skipped})" if skipped else ""),
                       "check the cable and that no other program holds the camera "

@@ -308,8 +308,9 @@ class VideoFileSource(PacedSource):
     """A recorded video, replayed at its own frame rate (or ``fps``), optionally looped.
 
     A file that disappears or fails mid-way is reopened with backoff; reading resumes at
-    the position reached. A file that is there but fails to open, or to read at the same
-    frame, ``REOPENS_BEFORE_GIVING_UP`` times in a row ends (counted ``unreadable`` or
+    the position reached. A file that is there but is no video OpenCV can open is
+    refused (ValueError); one that fails to open again, or to read at the same frame,
+    ``REOPENS_BEFORE_GIVING_UP`` times in a row ends (counted ``unreadable`` or
     ``truncated``; a looped one starts again)."""
 
     def __init__(self, path: str | Path, fps: float | None = None, loop: bool = False,
@@ -322,7 +323,9 @@ class VideoFileSource(PacedSource):
         self._failures = 0  # in a row, at position _pos (opening or reading)
         super().__init__(fps if fps is not None else 0.0, loop, clock)
         self._backoff = Backoff(self.clock)
-        self._open()
+        if not self._open() and self.path.exists():
+            raise ValueError(f"{self.path}: not a video this OpenCV can read (corrupt, cut "
+                             "short before its index was written, or an unknown codec)")
         if fps is None and self._cap is not None:
             native = self._cap.get(cv2.CAP_PROP_FPS)
             self.fps = native if native and math.isfinite(native) and native > 0 else 30.0
@@ -377,15 +380,6 @@ class VideoFileSource(PacedSource):
             self._reject(e)
             return None
         return self._frame(img, f"{self.path.name}#{self._pos}")
-
-    @property
-    def unreadable(self) -> str | None:
-        """Why a file that is there did not open as a video when this source was made;
-        None if it opened (or is missing: a file that disappeared is waited for)."""
-        if self.stats["open_failed"] and not self.stats["opened"]:
-            return (f"{self.path}: not a video this OpenCV can read (corrupt, cut short "
-                    "before its index was written, or an unknown codec)")
-        return None
 
     def _give_up_after_failure(self, reason: str) -> None:
         """Count a failure at the current frame; after too many in a row the file ends
@@ -450,6 +444,11 @@ class ImageFolderSource(PacedSource):
         return None
 
 
+def is_glob(spec: str | Path) -> bool:
+    """Whether a source names its frames by a pattern (``frames/*.jpg``)."""
+    return any(ch in str(spec) for ch in "*?[")
+
+
 def open_source(spec: str, *, fps: float | None = None, loop: bool = False,
                 clock: Clock | None = None, expected_size: tuple[int, int] | None = None,
                 capture: CaptureConfig | None = None) -> FrameSource:
@@ -465,7 +464,7 @@ def open_source(spec: str, *, fps: float | None = None, loop: bool = False,
     if spec.startswith(("rtsp://", "rtsps://", "http://", "https://", "udp://", "tcp://")):
         return LiveCaptureSource(spec, clock, expected_size=expected_size, capture=capture)
     p = Path(spec)
-    if p.is_dir() or any(ch in spec for ch in "*?[") or p.suffix.lower() in IMAGE_SUFFIXES:
+    if p.is_dir() or is_glob(spec) or p.suffix.lower() in IMAGE_SUFFIXES:
         return ImageFolderSource(spec, fps if fps is not None else 10.0, loop, clock,
                                  expected_size)
     if p.suffix.lower() in VIDEO_SUFFIXES or p.is_file():

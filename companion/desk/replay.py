@@ -25,7 +25,12 @@ from paddypilot.companion.frame_path import process_frame
 from paddypilot.companion.record import annotate
 from paddypilot.companion.run_log import RunLog
 from paddypilot.companion.sinks import frame_record
-from paddypilot.companion.sources import Frame, ImageFolderSource, VideoFileSource
+from paddypilot.companion.sources import (
+    Frame,
+    ImageFolderSource,
+    VideoFileSource,
+    is_glob,
+)
 from paddypilot.guidance import (
     CameraModel,
     Guidance,
@@ -47,15 +52,13 @@ def recorded_frames(path: Path, fps: float | None
     (``FrameSource.stats``) count, as the frames are read, those skipped by reason
     (``corrupt``: a file that is no image)."""
     clock = SimClock()
-    if path.is_dir() or any(ch in str(path) for ch in "*?["):
+    if path.is_dir() or is_glob(path):
         src = ImageFolderSource(path, fps=0, clock=clock)
         rate, total = fps or 10.0, len(src.paths)
     else:
         if not path.exists():
             raise ValueError(f"{path}: no such file")
         src = VideoFileSource(path, fps=0, clock=clock)  # unpaced: every frame in turn
-        if src.unreadable:
-            raise ValueError(src.unreadable)
         cap = cv2.VideoCapture(str(path))
         total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
         native = cap.get(cv2.CAP_PROP_FPS)  # the recording's clock (fps=0 above unpaces)
@@ -297,7 +300,7 @@ def main(args: argparse.Namespace) -> int:
     from paddypilot.guidance import GuidanceConfig
     from paddypilot.vision import DetectorConfig
 
-    missing = [str(r) for r in args.recording if not r.exists()]
+    missing = [str(r) for r in args.recording if not (r.exists() or is_glob(r))]
     if missing:
         raise SystemExit(f"replay: no such recording: {', '.join(missing)}")
     cfg = load_config(args.config) if args.config else None

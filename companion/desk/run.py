@@ -188,7 +188,7 @@ def _open_source(run, link):  # type: ignore[no-untyped-def]
     """The frame source ``run.source`` names: a camera, stream, file or folder, or the
     simulator's synthetic camera (drawn from the pose the autopilot reports), the one
     piece of ``sim`` the boat's command loads, and only when asked for."""
-    from paddypilot.companion.sources import LiveCaptureSource, VideoFileSource, open_source
+    from paddypilot.companion.sources import LiveCaptureSource, open_source
 
     spec = run.source
     try:
@@ -201,8 +201,6 @@ def _open_source(run, link):  # type: ignore[no-untyped-def]
                              capture=run.capture)
     except (OSError, ValueError) as e:
         raise SystemExit(f"run: {e}") from None
-    if isinstance(source, VideoFileSource) and source.unreadable:
-        raise SystemExit(f"run: {source.unreadable}")
     if isinstance(source, LiveCaptureSource):
         _say_what_the_camera_gives(source)
     return source

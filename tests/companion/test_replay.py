@@ -102,3 +102,11 @@ def test_replay_of_a_recording_cut_short_replays_what_is_there_and_says_so(tmp_p
     (tmp_path / "cut.mp4").write_bytes(mp4.read_bytes()[: mp4.stat().st_size // 2])
     with pytest.raises(SystemExit, match="not a video this OpenCV can read"):
         main(["replay", str(tmp_path / "cut.mp4"), "--synthetic-camera", "--quiet"])
+
+
+def test_replay_of_frames_named_by_a_glob(tmp_path, capsys):
+    for i, (img, _) in enumerate(synth_frames(3, "moderate", seed=8)):
+        cv2.imwrite(str(tmp_path / f"{i:03d}.jpg"), img)
+    assert main(["replay", str(tmp_path / "*.jpg"), "--synthetic-camera", "--quiet",
+                 "--log", str(tmp_path / "glob.jsonl")]) == 0
+    assert "replayed 3 frames" in capsys.readouterr().out

@@ -68,18 +68,21 @@ def test_a_looped_recording_cut_short_starts_again(avi):
     assert src.stats["loops"] >= 2 and not src.exhausted
 
 
-def test_a_file_that_is_no_video_is_said_to_be_unreadable_and_ends(tmp_path):
+def test_a_file_that_is_no_video_is_refused_and_one_that_turns_into_none_ends(tmp_path):
     path = tmp_path / "clip.mp4"
     w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10, (160, 120))
     rng = np.random.default_rng(2)
     for _ in range(5):
         w.write(rng.integers(0, 255, (120, 160, 3), np.uint8))
     w.release()
-    cut = tmp_path / "cut.mp4"
     data = path.read_bytes()
+    cut = tmp_path / "cut.mp4"
     cut.write_bytes(data[: len(data) // 2])  # an MP4's index (moov) is written last
+    with pytest.raises(ValueError, match=r"cut\.mp4: not a video this OpenCV can read"):
+        VideoFileSource(cut, fps=0, clock=SimClock())
+    # A looped file overwritten by one that is no video: its reopenings fail, and it ends.
     clock = SimClock()
-    src = VideoFileSource(cut, fps=0, clock=clock)
-    assert src.unreadable is not None and "cut.mp4" in src.unreadable
+    src = VideoFileSource(path, fps=0, loop=True, clock=clock)
+    assert [src.read() is not None for _ in range(5)] == [True] * 5
+    path.write_bytes(data[: len(data) // 2])
     assert drain(src, clock) == 0 and src.exhausted and src.stats["unreadable"] == 1
-    assert VideoFileSource(path, fps=0, clock=SimClock()).unreadable is None
