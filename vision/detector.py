@@ -53,6 +53,7 @@ from paddypilot.vision.rows import (
     fit_row,
     infer_missing_rows,
     infer_outer_row,
+    scaled_px,
 )
 from paddypilot.vision.threshold import crop_threshold, histogram
 from paddypilot.vision.vanishing import consistent_rows
@@ -205,7 +206,7 @@ class CropRowDetector:
         resize_ms = (time.perf_counter() - t0) * 1e3
         s = work_h / h
         def scaled(line: tuple[float, float]) -> tuple[float, float]:
-            return ((line[0] + 0.5) * s - 0.5, (line[1] + 0.5) * s - 0.5)
+            return scaled_px(line[0], s), scaled_px(line[1], s)
 
         ground = None if ground_top_px is None else scaled(ground_top_px)
         band = None if vp_band_px is None else (scaled(vp_band_px[0]), scaled(vp_band_px[1]))

@@ -39,6 +39,7 @@ import cv2
 import numpy as np
 
 from paddypilot.vision.pencil import max_vp_tan, search_axis
+from paddypilot.vision.rows import scaled_px
 
 #: Parameters of the search grid (coarse d x t, then 7 x 7 refinements at half the step).
 COARSE_GRID = (6, 13)
@@ -102,8 +103,8 @@ def orientation_field(grey: np.ndarray, cell_px: int, smooth_cells: float = 1.5,
     sx, sy = w / small.shape[1], h / small.shape[0]
     k = max(1, int(sample_stride_cells))
     a, b = a * scale, b * scale
-    return OrientationField(((cols[::k, ::k] + 0.5) * sx - 0.5).ravel(),
-                            ((rows[::k, ::k] + 0.5) * sy - 0.5).ravel(),
+    return OrientationField(scaled_px(cols[::k, ::k], sx).ravel(),
+                            scaled_px(rows[::k, ::k], sy).ravel(),
                             a[::k, ::k].ravel(), b[::k, ::k].ravel())
 
 

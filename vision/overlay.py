@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 from paddypilot.vision.detector import Detection
+from paddypilot.vision.rows import scaled_px
 
 _PALETTE = [(0, 0, 255), (0, 255, 255), (255, 0, 255), (0, 128, 255), (255, 255, 0),
             (128, 0, 255), (0, 255, 128), (255, 128, 0)]
@@ -39,7 +40,7 @@ def draw_detection(bgr: np.ndarray, det: Detection, show_mask: bool = False) -> 
                           interpolation=cv2.INTER_NEAREST)
 
     def at(x: float, y: float) -> tuple[int, int]:
-        return _pt((x + 0.5) * sx - 0.5, (y + 0.5) * sy - 0.5)
+        return _pt(scaled_px(x, sx), scaled_px(y, sy))
 
     if show_mask and isinstance(mask, np.ndarray):
         tint = out.copy()

@@ -49,11 +49,11 @@ class RowLine:
                 "points": self.points}
 
     def scaled(self, sx: float, sy: float, height_px: int) -> RowLine:
-        """The same line in an image scaled by (sx, sy) to ``height_px`` rows (pixel
-        centres map as ``(u + 0.5) s - 0.5``)."""
+        """The same line in an image scaled by (sx, sy) to ``height_px`` rows
+        (:func:`scaled_px`)."""
         x_top, x_bottom = _scaled_ends(self.x_top, self.slope, sx, sy, height_px)
         return RowLine(x_top, x_bottom, height_px, self.points, self.residual_px * sx,
-                       (self.y_min_px + 0.5) * sy - 0.5, (self.y_max_px + 0.5) * sy - 0.5,
+                       scaled_px(self.y_min_px, sy), scaled_px(self.y_max_px, sy),
                        self.inferred)
 
 
@@ -82,12 +82,18 @@ class CentreLine:
         return CentreLine(x_top, x_bottom, height_px, self.left, self.right)
 
 
+def scaled_px(u, s):  # type: ignore[no-untyped-def]
+    """Pixel coordinate(s) ``u`` of an image, in that image scaled by ``s``: pixel
+    centres map to pixel centres, ``(u + 0.5) s - 0.5``. Floats or arrays."""
+    return (u + 0.5) * s - 0.5
+
+
 def _scaled_ends(x_top: float, slope: float, sx: float, sy: float, height_px: int
                  ) -> tuple[float, float]:
     """x at the top and bottom rows of a scaled image of the line x = x_top + slope y."""
     def x_at_scaled_row(v: float) -> float:
         y = (v + 0.5) / sy - 0.5  # the source row the scaled row v shows
-        return (x_top + slope * y + 0.5) * sx - 0.5
+        return scaled_px(x_top + slope * y, sx)
 
     return x_at_scaled_row(0.0), x_at_scaled_row(height_px - 1.0)
 
