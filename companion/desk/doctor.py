@@ -47,7 +47,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from paddypilot.companion import doctor
-    from paddypilot.companion.config import Config, load_config
+    from paddypilot.companion.config import Config, ConfigError, load_config
     from paddypilot.companion.run import RunConfig
     from paddypilot.guidance import GuidanceConfig
     from paddypilot.vision import DetectorConfig
@@ -60,7 +60,7 @@ def main(args: argparse.Namespace) -> int:
         try:
             run = replace(run, link=replace(run.link, connection=args.mavlink))
         except ValueError as e:
-            raise SystemExit(f"doctor: --mavlink: {e}") from None
+            raise ConfigError(f"--mavlink: {e}") from None
     say = (lambda _text: None) if args.json else \
         (lambda text: print(text, file=sys.stderr, flush=True))
     say(f"doctor: the camera {run.source} ({args.sample:g} s of frames) ...")

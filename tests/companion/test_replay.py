@@ -10,12 +10,17 @@ from paddypilot.sim.dataset import synth_frames
 from paddypilot.vision import CropRowDetector
 
 
-def test_replay_of_a_video_matches_detect(tmp_path, capsys):
-    video = tmp_path / "clip.mp4"
-    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 10, (640, 480))
-    for img, _ in synth_frames(6, "moderate", seed=8):
+def write_video(path, fourcc: str, frames: int) -> None:
+    """``frames`` moderate synthetic frames, 640x480 at 10 frames/s."""
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), 10, (640, 480))
+    for img, _ in synth_frames(frames, "moderate", seed=8):
         w.write(img)
     w.release()
+
+
+def test_replay_of_a_video_matches_detect(tmp_path, capsys):
+    video = tmp_path / "clip.mp4"
+    write_video(video, "mp4v", 6)
     log = tmp_path / "clip.jsonl"
     out = tmp_path / "annotated.mp4"
     assert main(["replay", str(video), "--synthetic-camera", "--log", str(log),
@@ -78,10 +83,7 @@ def test_replay_of_a_recording_cut_short_replays_what_is_there_and_says_so(tmp_p
     import pytest
 
     video = tmp_path / "clip.avi"
-    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (640, 480))
-    for img, _ in synth_frames(8, "moderate", seed=8):
-        w.write(img)
-    w.release()
+    write_video(video, "MJPG", 8)
     data = video.read_bytes()
     cut = tmp_path / "cut.avi"
     cut.write_bytes(data[: len(data) // 2])  # a recorder that lost power
@@ -95,10 +97,7 @@ def test_replay_of_a_recording_cut_short_replays_what_is_there_and_says_so(tmp_p
     assert f"stops after frame {there} of the 8 it claims" in err
     # An MP4 cut before its index is no video at all: said at once, not retried.
     mp4 = tmp_path / "clip.mp4"
-    w = cv2.VideoWriter(str(mp4), cv2.VideoWriter_fourcc(*"mp4v"), 10, (640, 480))
-    for img, _ in synth_frames(4, "moderate", seed=8):
-        w.write(img)
-    w.release()
+    write_video(mp4, "mp4v", 4)
     (tmp_path / "cut.mp4").write_bytes(mp4.read_bytes()[: mp4.stat().st_size // 2])
     with pytest.raises(SystemExit, match="not a video this OpenCV can read"):
         main(["replay", str(tmp_path / "cut.mp4"), "--synthetic-camera", "--quiet"])
