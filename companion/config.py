@@ -17,6 +17,7 @@ is allowed (:class:`ConfigError`).
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import tomllib
 import types
@@ -90,6 +91,23 @@ def _table(section: str, key: str, value: Any, cls: type) -> Any:
     return build_section(cls, f"{section}.{key}", value)
 
 
+def _hints(unknown: list[str], known: Any) -> str:
+    """What each unknown name was probably meant to be: a near spelling of a known one,
+    or a key of another section (a key written outside its section, or in the wrong
+    one). ``""`` when nothing is near."""
+    homes: dict[str, list[str]] = {}
+    for section, cls in tables().items():
+        for f in dataclasses.fields(cls):
+            homes.setdefault(f.name, []).append(f"[{section}]")
+    said = []
+    for name in unknown:
+        if near := difflib.get_close_matches(name, list(known), n=1, cutoff=0.8):
+            said.append(f"{name!r}: did you mean {near[0]!r}?")
+        elif name in homes:
+            said.append(f"{name!r} is a key of {' and '.join(homes[name])}")
+    return f" ({'; '.join(said)})" if said else ""
+
+
 def build_section(cls: type, section: str, values: dict[str, Any]) -> Any:
     """Construct dataclass ``cls`` from a TOML table, validating every key (and the
     tables of fields that are dataclasses themselves)."""
@@ -97,8 +115,8 @@ def build_section(cls: type, section: str, values: dict[str, Any]) -> Any:
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(values) - set(fields))
     if unknown:
-        raise ConfigError(f"[{section}]: unknown key(s) {unknown}; known keys: "
-                          f"{sorted(fields)}")
+        raise ConfigError(f"[{section}]: unknown key(s) {unknown}{_hints(unknown, fields)}; "
+                          f"known keys: {sorted(fields)}")
     kwargs = {k: _table(section, k, v, hints[k]) if dataclasses.is_dataclass(hints[k])
               else _check_type(section, k, v, hints[k]) for k, v in values.items()}
     missing = [n for n, f in fields.items() if n not in kwargs
@@ -157,7 +175,8 @@ def parse_config(data: dict[str, Any], source: Path | None = None) -> Config:
     sections = SECTIONS
     unknown = sorted(set(data) - set(sections))
     if unknown:
-        raise ConfigError(f"unknown section(s) {unknown}; known sections: {sorted(sections)}")
+        raise ConfigError(f"unknown section(s) {unknown}{_hints(unknown, sections)}; "
+                          f"known sections: {sorted(sections)}")
     built: dict[str, Any] = {}
     for name, cls in sections.items():
         table = data.get(name)

@@ -24,9 +24,9 @@ class CameraConfig:
     Attributes
     ----------
     height_m : float
-        Optical centre above the water surface (required).
+        Optical centre above the water surface.
     pitch_deg : float
-        Tilt of the optical axis (required); see ``pitch_reference``.
+        Tilt of the optical axis; see ``pitch_reference``.
     pitch_reference : {"below_horizontal", "from_vertical"}
         How ``pitch_deg`` is measured: depression below the horizon (the paper's 60 deg)
         or angle from straight down.
@@ -35,6 +35,9 @@ class CameraConfig:
         same aspect are scaled to it, another aspect is refused (see
         ``CameraModel.with_size``). With ``hfov_deg`` alone any frame size works:
         square pixels and a centred principal point at the frames' own size.
+    hfov_deg : float or None
+        Horizontal field of view (deg), from the lens's data sheet, when there are no
+        calibrated intrinsics.
     fx_px, fy_px, cx_px, cy_px : float or None
         Calibrated intrinsics (``paddypilot calibrate`` writes them). When absent,
         ``hfov_deg`` gives square pixels and a centred principal point.

@@ -133,6 +133,9 @@ class DetectorConfig:
         in the frame's own pixels; 0 works at whatever size the camera delivers. The
         strips, islands and cells scale with the working size, so a 1280x720 camera
         costs what a 640x360 one does.
+    reference_height_px : int
+        The image height (px) at which the pixel sizes above hold; other heights scale
+        them (areas with the square).
     keep_debug : bool
         Keep intermediate images and points in the result (for overlays).
     """

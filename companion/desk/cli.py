@@ -51,9 +51,23 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def quiet_opencv() -> None:
+    """OpenCV's own warnings off (``[ WARN:0@0.07] global cap_v4l.cpp:915 ...``) unless
+    OPENCV_LOG_LEVEL asks for them: every case they describe (a file that does not
+    decode, a camera index that does not open) is reported by paddypilot in words that
+    say what to do, and theirs came on top, several per second while a camera is retried."""
+    import os
+
+    if "OPENCV_LOG_LEVEL" not in os.environ:
+        import cv2
+
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from paddypilot.companion.config import ConfigError
 
+    quiet_opencv()
     argv = list(sys.argv[1:] if argv is None else argv)
     command = next((a for a in argv if not a.startswith("-")), None)
     args = build_parser(command).parse_args(argv)

@@ -104,13 +104,23 @@ def add_parallel_options(p: argparse.ArgumentParser, what: str) -> None:
 
 def image_paths(inputs: Sequence[Path]) -> list[Path]:
     """Files as given, and the images inside folders (sorted); missing paths kept so
-    that they are reported as unreadable, not silently dropped."""
+    that they are reported as unreadable, not silently dropped.
+
+    Raises
+    ------
+    ValueError
+        For a folder without an image in it (a wrong folder, or frames one level down),
+        which would otherwise give nothing and say nothing."""
     from paddypilot.companion.sources import IMAGE_SUFFIXES
 
     out: list[Path] = []
     for p in inputs:
         if p.is_dir():
-            out += sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
+            found = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
+            if not found:
+                raise ValueError(f"{p}: no images in this folder (looked for "
+                                 f"{', '.join(IMAGE_SUFFIXES)}; not in its subfolders)")
+            out += found
         else:
             out.append(p)
     return out

@@ -94,11 +94,14 @@ def section_text(name: str, cls: type, required_note: str = "") -> str:
     out = [f"[{name}]"]
     if required_note:
         out.append(f"# {required_note}")
+    last_doc = None
     for f in dataclasses.fields(cls):
         if not f.init or dataclasses.is_dataclass(hints[f.name]):
             continue  # a table of its own
         doc = docs.get(f.name) or \
             getattr(hints[f.name], "__name__", str(hints[f.name])).replace("typing.", "")
+        # Keys described together (``fx_px, fy_px : float``) share one comment.
+        shared, last_doc = doc == last_doc, doc
         choices = _choices(hints[f.name])
         if choices and not all(f'"{c}"' in doc for c in choices):
             doc += " Choices: " + ", ".join(f'"{c}"' for c in choices) + "."
@@ -108,6 +111,9 @@ def section_text(name: str, cls: type, required_note: str = "") -> str:
             line, doc = f"# {f.name} =", f"{doc} (unset by default)"
         else:
             line = f"{f.name} = {_toml_value(f.default)}"
+        if shared and f.default is not dataclasses.MISSING:
+            out.append(line)
+            continue
         if len(line) + 4 + len(doc) <= COMMENT_WIDTH:
             out.append(f"{line}  # {doc}")
         else:

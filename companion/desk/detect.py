@@ -86,10 +86,10 @@ def main(args: argparse.Namespace) -> int:
     if args.overlay:
         cfg = replace(cfg, keep_debug=True)
         args.overlay.mkdir(parents=True, exist_ok=True)
-    paths = image_paths(args.inputs)
     task = DetectImage(cfg, args.json, args.overlay)
     failed = 0
     try:
+        paths = image_paths(args.inputs)
         lines = ordered_map(task, paths, args.workers, args.scheduler)
         for path, line in zip(paths, lines, strict=True):
             if line is None:

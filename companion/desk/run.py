@@ -116,6 +116,8 @@ def main(args: argparse.Namespace) -> int:
     from paddypilot.companion.run import install_signal_handlers, link_config, new_log_path
 
     cfg, run, coverage = _settings(args)
+    if not _is_synthetic(run.source):  # a real camera: its model before anything opens
+        _configured_camera(cfg)
     log_path = new_log_path(run.log_dir)
     link = MavLink(link_config(run, log_path))
     if not link.connected:
@@ -184,6 +186,12 @@ def _settings(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     return cfg, run, coverage
 
 
+def _is_synthetic(spec: str) -> bool:
+    """The simulator's camera (``synthetic`` or ``synthetic:FIELD.toml``), which carries
+    its own camera model."""
+    return spec == "synthetic" or spec.startswith("synthetic:")
+
+
 def _open_source(run, link):  # type: ignore[no-untyped-def]
     """The frame source ``run.source`` names: a camera, stream, file or folder, or the
     simulator's synthetic camera (drawn from the pose the autopilot reports), the one
@@ -192,7 +200,7 @@ def _open_source(run, link):  # type: ignore[no-untyped-def]
 
     spec = run.source
     try:
-        if spec == "synthetic" or spec.startswith("synthetic:"):
+        if _is_synthetic(spec):
             from paddypilot.sim.camera_source import SyntheticCameraSource
 
             return SyntheticCameraSource(spec.partition(":")[2] or None, link.vehicle.latest,

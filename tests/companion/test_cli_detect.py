@@ -134,6 +134,23 @@ def test_config_init_writes_a_file_that_checks_and_round_trips(tmp_path, capsys)
     assert "command_rate_hz" in err and "0.5" in err
 
 
+def test_config_template_says_each_thing_once():
+    """Keys described together (fx_px, fy_px, ...) share one comment, a required key says
+    'required' once, and every key has a description of its own (no bare type names)."""
+    from paddypilot.companion.desk.config import template
+
+    text = template()
+    intrinsics = "# Calibrated intrinsics (``paddypilot calibrate`` writes them)."
+    assert text.count(intrinsics) == 1
+    assert "\n# fy_px =\n# cx_px =\n# cy_px =\n" in text
+    assert text.count("# Image size the calibrated intrinsics belong to") == 1
+    assert "required" not in text.split("# height_m = ...")[1].split("\n")[0].replace(
+        "# required:", "", 1)
+    hfov = text.split("# hfov_deg =")[0].rsplit("\n# [camera]", 1)[1]
+    assert "field of view" in hfov
+    assert "int\nreference_height_px" not in text and "# int\n" not in text
+
+
 def test_clustering_option_selects_the_row_grouping(small_set, capsys):
     # Both groupings find the frame's rows; the paper's chains and the pencil differ in
     # the lines they fit, so the same frame gives two different answers.
@@ -157,6 +174,26 @@ def test_run_refuses_a_field_pass_it_cannot_do_before_anything_starts(tmp_path, 
     assert main([*base, "--lanes", "2", "--start-lane", "3"]) == 2
     assert "--start-lane must be a lane of the pass, 1 to 2" in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()
+
+
+def test_run_on_a_camera_without_a_camera_section_stops_before_opening_anything(tmp_path,
+                                                                                capsys):
+    """No [camera]: refused at once, before the camera is waited for (index 9 is no
+    camera here: the old order waited 5 s for it first) and before a log is started."""
+    with pytest.raises(SystemExit) as e:
+        main(["run", "--source", "9", "--mavlink", "udpout:127.0.0.1:9", "--dry-run",
+              "--log-dir", str(tmp_path / "runs"), "--duration", "0.1", "--quiet"])
+    assert "the camera is not configured" in str(e.value)
+    assert "no frame from" not in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_detect_on_a_folder_without_images_says_so(tmp_path, capsys):
+    (tmp_path / "frames").mkdir()
+    (tmp_path / "frames" / "notes.txt").write_text("not a frame")
+    with pytest.raises(SystemExit) as e:
+        main(["detect", str(tmp_path / "frames")])
+    assert "no images in this folder" in str(e.value)
 
 
 def test_the_start_lane_counts_from_1_in_the_config_as_on_the_command_line():

@@ -124,3 +124,21 @@ def test_record_is_a_switch_not_a_string():
     assert parse_config({"run": {"record": True}}).run.record is True
     with pytest.raises(ConfigError, match=r"\[run\] record = 'no': expected true or false"):
         parse_config({"run": {"record": "no"}})
+
+
+def test_an_unknown_key_is_answered_with_what_it_was_probably_meant_to_be():
+    """A misspelt key or section gets the near spelling; a key in the wrong section, or
+    outside any, gets the section it belongs to."""
+    cases = [({"detector": {"strip_heigth_px": 20}}, "did you mean 'strip_height_px'?"),
+             ({"guidanc": {"row_spacing_m": 0.3}}, "did you mean 'guidance'?"),
+             ({"row_spacing_m": 0.3}, "'row_spacing_m' is a key of [guidance]"),
+             ({"detector": {"row_spacing_m": 0.3}}, "'row_spacing_m' is a key of [guidance]"),
+             ({"run": {"connection": "udpin:0.0.0.0:14550"}},
+              "'connection' is a key of [run.link]")]
+    for document, hint in cases:
+        with pytest.raises(ConfigError) as e:
+            parse_config(document)
+        assert hint in str(e.value), (document, str(e.value))
+    with pytest.raises(ConfigError) as e:  # nothing near: no guess
+        parse_config({"detector": {"zzz": 1}})
+    assert "did you mean" not in str(e.value) and "is a key of" not in str(e.value)
