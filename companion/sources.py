@@ -59,6 +59,32 @@ class Frame:
     name: str = ""
 
 
+#: What each of a source's counters of lost frames and failures means, for people (a
+#: source's ``stats``; ``frames``, ``opened``, ``loops`` and ``dropped`` are not losses:
+#: a live camera's older frame is dropped for the newer one by design).
+SOURCE_LOSSES = {
+    "corrupt": "image file(s) that do not decode",
+    "empty": "frame(s) without image data",
+    "non_finite": "frame(s) with NaN or infinite pixels",
+    "bad_dtype": "frame(s) of a pixel type it does not take",
+    "bad_channels": "frame(s) of a channel count it does not take",
+    "wrong_size": "frame(s) of another size than the camera model's",
+    "read_failed": "failed read(s) of the video",
+    "truncated": "video(s) cut short of the frames they claim",
+    "unreadable": "video(s) that stopped opening",
+    "missing": "wait(s) for a file that was not there",
+    "open_failed": "failed opening(s) of the camera or stream",
+    "stalled": "stall(s) of the camera or stream (reopened)",
+}
+
+
+def source_losses(stats: dict[str, int]) -> str:
+    """The frames a source lost and why, in words (``""`` when it lost none): what a
+    run and its report tell the operator from the source's counters."""
+    return ", ".join(f"{stats[k]} {what}" for k, what in SOURCE_LOSSES.items()
+                     if stats.get(k))
+
+
 class FrameError(ValueError):
     """A frame that cannot be used; ``reason`` is the counter it goes under."""
 

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from paddypilot.companion.run_log import read_log
+from paddypilot.companion.sources import source_losses
 from paddypilot.guidance.track_figures import percentile, track_figures
 from paddypilot.guidance.types import PATH_PHASES
 
@@ -58,6 +59,7 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
              if f["estimate"].get("halted") and
              f["estimate"]["halted"] != p["estimate"].get("halted")]
     lanes, turns = _lanes_and_turns(frames, t[0])
+    end = next((r for r in reversed(records) if r.get("type") == "end"), None)
     poses = [(f["pose"]["north_m"], f["pose"]["east_m"]) for f in frames if f.get("pose")]
     distance = float(np.sum(np.hypot(*np.diff(np.array(poses), axis=0).T))) \
         if len(poses) > 1 else None
@@ -81,6 +83,10 @@ def summarise_log(path: str | Path) -> dict[str, Any]:
         "turns": turns,
         "field": next((r["field"] for r in reversed(records) if r.get("type") == "field"),
                       header.get("field")),
+        # A log without its end record is one whose run did not shut down: a crash, a
+        # power cut, or a run still going.
+        "ended": end is not None,
+        "source_losses": source_losses(end.get("source_stats", {})) if end else None,
     }
 
 
@@ -149,6 +155,8 @@ def summary_rows(s: dict[str, Any]) -> list[tuple[str, str]]:
         ("Rows lost at", ", ".join(_s(v) for v in s["rows_lost_at_s"]) or "never"),
         ("Stopped by the companion at", ", ".join(f"{_s(t)} ({why})" for t, why in
                                                    s["halted_at_s"]) or "never"),
+        ("Frames the source lost", "- (the log has no end record: the run did not shut "
+         "down, or is still going)" if not s["ended"] else s["source_losses"] or "none"),
     ]
     return rows
 

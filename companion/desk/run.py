@@ -114,6 +114,7 @@ def main(args: argparse.Namespace) -> int:
     from paddypilot.companion.build import build_companion
     from paddypilot.companion.link import MavLink
     from paddypilot.companion.run import install_signal_handlers, link_config, new_log_path
+    from paddypilot.companion.sources import source_losses
 
     cfg, run, coverage = _settings(args)
     if not _is_synthetic(run.source):  # a real camera: its model before anything opens
@@ -149,6 +150,9 @@ def main(args: argparse.Namespace) -> int:
     print(f"paddypilot run: source {run.source}, autopilot {run.link.connection}, output "
           f"{run.output}{' (dry run)' if run.dry_run else ''}; log {log_path}", file=sys.stderr)
     status = comp.run(args.duration)
+    if lost := source_losses(comp.source.stats):
+        print(f"run: the source skipped or retried: {lost} (counted in the log's end "
+              "record)", file=sys.stderr)
     if comp.source.exhausted:
         cut = " (it stops short of the frames it claims: cut off while recording?)" \
             if comp.source.stats["truncated"] else ""

@@ -46,3 +46,35 @@ def test_report_of_a_broken_log_is_a_clear_error(tmp_path):
     bad.write_text('{"type": "header"}\n')
     with pytest.raises(SystemExit, match="no frame records"):
         main(["report", str(bad)])
+
+
+def test_run_and_its_report_say_what_frames_the_source_lost(tmp_path, capsys):
+    """A folder with an image that does not decode: run skips it and says so at the end,
+    and the report names it; a log cut before its end record (a crash) says that
+    instead of claiming the source lost nothing."""
+    import cv2
+
+    from paddypilot.sim.dataset import synth_frames
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i, (img, _) in enumerate(synth_frames(3, "weak", seed=4)):
+        cv2.imwrite(str(frames / f"{i:03d}.jpg"), img)
+    (frames / "003.jpg").write_bytes(b"not a jpeg")
+    cam = tmp_path / "cam.toml"
+    cam.write_text("[camera]\nheight_m = 1.5\npitch_deg = 60\nhfov_deg = 60\n")
+    assert main(["run", "--config", str(cam), "--source", str(frames), "--dry-run",
+                 "--mavlink", "udpout:127.0.0.1:9", "--log-dir", str(tmp_path / "runs"),
+                 "--quiet"]) == 0
+    assert "the source skipped or retried: 1 image file(s) that do not decode" in \
+        capsys.readouterr().err
+    log = next((tmp_path / "runs").glob("run-*.jsonl"))
+    s = summarise_log(log)
+    assert s["ended"] and s["source_losses"] == "1 image file(s) that do not decode"
+    crashed = tmp_path / "crashed.jsonl"
+    crashed.write_text("".join(log.read_text().splitlines(keepends=True)[:-1]))
+    s = summarise_log(crashed)
+    assert not s["ended"] and s["source_losses"] is None
+    from paddypilot.companion.desk.report import summary_rows
+
+    assert "no end record" in dict(summary_rows(s))["Frames the source lost"]
