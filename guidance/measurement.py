@@ -16,6 +16,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
+
 from paddypilot.guidance.camera import CameraModel
 
 
@@ -139,40 +141,72 @@ def project_rows(rows: Sequence[RowLike], cam: CameraModel, image_height_px: int
 VIEW_EDGE_FRAC = 0.08
 #: Angle between the two lane rows on the ground at which that factor is exp(-1).
 PARALLEL_TOLERANCE_DEG = 5.0
-#: RMS distance of the other rows from the lattice of row positions, in row spacings,
-#: at which the lattice factor is exp(-1).
+#: RMS distance of the rows from their lattice, in row spacings, at which the lattice
+#: factor is exp(-1).
 LATTICE_TOLERANCE = 0.2
 #: Rows within this many spacings of the lane centre are checked against the lattice.
 LATTICE_REACH_SPACINGS = 2.5
+#: Other rows it takes to fit the lattice's spacing rather than take the configured one:
+#: with two, the rows over-determine it.
+LATTICE_FIT_MIN_OTHERS = 2
 
 
 def _gauss(x: float, width: float) -> float:
     return math.exp(-((x / width) ** 2))
 
 
-def lattice_error(centre: GroundLine, others: Sequence[GroundLine], row_spacing_m: float,
-                  forward_m: float) -> float:
-    """RMS distance, in row spacings, of ``others`` from the nearest row position of
-    the lattice a lane centred on ``centre`` implies (centre +- (k + 1/2) spacings),
-    measured across the lane ``forward_m`` ahead of the control point, where the rows
-    are seen (extrapolating to the vehicle would magnify small angle errors), over the
-    rows within ``LATTICE_REACH_SPACINGS`` of the centre; 0 without any."""
+def _across(centre: GroundLine, g: GroundLine, forward_m: float) -> float:
+    """Where ``g`` crosses the line across the lane ``forward_m`` ahead of the control
+    point, in metres right of the lane centre (point + s * direction, from the lane
+    centre's point, along the lane's normal)."""
     (dx, dy), (cx, cy) = centre.direction, centre.point_m
-    sq: list[float] = []
+    px, py = g.point_m[0] - cx, g.point_m[1] - cy
+    gx, gy = g.direction
+    s = (forward_m - (px * dx + py * dy)) / max(gx * dx + gy * dy, 1e-6)
+    return (py + s * gy) * dx - (px + s * gx) * dy
+
+
+def lattice_error(centre: GroundLine, others: Sequence[GroundLine], row_spacing_m: float,
+                  forward_m: float, lane: Sequence[GroundLine] = ()) -> float:
+    """RMS distance, in row spacings, of the rows about a lane centred on ``centre``
+    from the lattice of equally spaced rows, measured across the lane ``forward_m``
+    ahead of the control point, where the rows are seen (extrapolating to the vehicle
+    would magnify small angle errors), over the rows within ``LATTICE_REACH_SPACINGS``
+    of the centre; 0 without any of ``others``.
+
+    With fewer than ``LATTICE_FIT_MIN_OTHERS`` other rows the lattice is the one the
+    lane implies at the configured spacing (centre +- (k + 1/2) ``row_spacing_m``) and
+    the error is the others' distance from it. With more, and the ``lane``'s own two
+    rows given, the lattice is fitted to all of them (an offset and a spacing, least
+    squares on each row's whole index) and the error is the residual's standard error
+    in fitted spacings: the factor asks whether the rows are equally spaced, and the
+    spacing factor whether that spacing is the configured one. At the configured
+    spacing, a camera whose height or pitch is a few percent off (a hand-held camera,
+    footage replayed without the hull's attitude) puts a row k spacings out k times
+    that error off its place, and the rows that are evenly spaced fail the test."""
+    rel = []
     for g in others:
-        # Where g crosses the lane's cross line forward_m ahead, measured along the lane:
-        # point + s * direction, from the lane centre's point, along the lane's normal.
-        px, py = g.point_m[0] - cx, g.point_m[1] - cy
-        gx, gy = g.direction
-        s = (forward_m - (px * dx + py * dy)) / max(gx * dx + gy * dy, 1e-6)
-        rel = ((py + s * gy) * dx - (px + s * gx) * dy) / row_spacing_m - 0.5
+        r = _across(centre, g, forward_m) / row_spacing_m - 0.5
         # The lane's neighbours only: a row k spacings out is off its place by k times
         # any error of the spacing, of the camera's pitch or of the feature height (a
         # forward camera sees ten rows and more), and a phantom row that could be taken
         # for a lane row lies next to the lane.
-        if abs(rel + 0.5) <= LATTICE_REACH_SPACINGS:
-            sq.append((rel - round(rel)) ** 2)
-    return math.sqrt(sum(sq) / len(sq)) if sq else 0.0
+        if abs(r + 0.5) <= LATTICE_REACH_SPACINGS:
+            rel.append(r)
+    if not rel:
+        return 0.0
+    if len(rel) < LATTICE_FIT_MIN_OTHERS or len(lane) != 2:
+        return math.sqrt(sum((r - round(r)) ** 2 for r in rel) / len(rel))
+    u = np.array([_across(centre, g, forward_m) / row_spacing_m - 0.5 for g in lane] + rel)
+    offset, spacing = 0.0, 1.0
+    for _ in range(2):  # whole indices at the configured spacing, then at the fitted one
+        k = np.round((u - offset) / spacing)
+        a = np.stack([np.ones_like(k), k], axis=1)
+        (offset, spacing), *_ = np.linalg.lstsq(a, u, rcond=None)
+        if not np.isfinite(spacing) or spacing <= 0.0 or np.ptp(k) == 0:
+            return math.inf
+    residual = u - (offset + spacing * k)
+    return float(math.sqrt(residual @ residual / (len(u) - 2)) / spacing)
 
 
 def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: float,
@@ -221,10 +255,12 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
       detected row's direction is good to about a degree);
     * spacing: ``exp(-((m / c - 1) / tolerance)^2)`` for measured m and configured c;
     * lattice: ``exp(-(e / 0.2)^2)`` for the RMS distance e, in row spacings, of the
-      ``others`` from the row positions the lane implies (its rows plus whole
-      spacings). Crop rows are planted equally spaced; rows of a pencil are parallel
-      by construction, so a set of chance alignments (duckweed patches, weeds) shows
-      itself by where its lines lie, not by their angles. 1 without other rows;
+      rows about the lane from equally spaced positions (:func:`lattice_error`: with
+      one other row, its distance from the lane's rows plus whole spacings; with more,
+      the residual of the lattice fitted to them all). Crop rows are planted equally
+      spaced; rows of a pencil are parallel by construction, so a set of chance
+      alignments (duckweed patches, weeds) shows itself by where its lines lie, not by
+      their angles. 1 without other rows;
     * span: ``1 / span``. The lane's own rows were not seen, and a pair of lines
       ``span`` spacings apart is a chance alignment ``span`` times as likely as one
       about a single spacing apart. The spacing check of such a pair is on the whole
@@ -261,7 +297,7 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
         "parallel": _gauss(parallel_deg, PARALLEL_TOLERANCE_DEG),
         "spacing": _gauss(span * (spacing / row_spacing_m - 1.0), spacing_tolerance),
         "lattice": _gauss(lattice_error(centre, others, row_spacing_m,
-                                        (gl.point_m[0] + gr.point_m[0]) / 2.0),
+                                        (gl.point_m[0] + gr.point_m[0]) / 2.0, (gl, gr)),
                           LATTICE_TOLERANCE),
         "span": 1.0 / span,
     }

@@ -367,6 +367,34 @@ def test_lattice_error_is_zero_on_the_lattice_and_grows_off_it():
     assert lattice_error(turned_centre, turned, 0.30, 1.0) == pytest.approx(0.0, abs=1e-9)
 
 
+def test_the_lattice_asks_for_equal_spacing_and_leaves_the_scale_to_the_spacing_factor():
+    """Rows evenly spaced 15 % wider than configured (a camera a few percent high, or
+    pitched off): with two other rows or more the fitted lattice holds them (the lane's
+    width is the spacing factor's to judge), where the configured lattice puts the rows
+    next to the lane 0.225 spacings off. A phantom line between rows fails either way."""
+    from paddypilot.guidance.measurement import GroundLine, lattice_error
+
+    fwd = np.array([1.0, 0.0])
+    centre = GroundLine(np.array([0.0, 0.0]), fwd)
+
+    def row(offset_m: float) -> GroundLine:
+        return GroundLine(np.array([0.5, offset_m]), fwd)
+
+    wide = 0.30 * 1.15
+    lane = (row(-wide / 2), row(wide / 2))
+    others = [row(-1.5 * wide), row(1.5 * wide)]  # the rows next to the lane's
+    assert lattice_error(centre, others, 0.30, 1.0, lane) == pytest.approx(0.0, abs=1e-9)
+    configured = lattice_error(centre, others, 0.30, 1.0)  # no lane rows: not fitted
+    assert configured == pytest.approx(0.225)  # (1.5 * 1.15 - 0.5) spacings from 1
+    # A line in the middle of the next lane, among rows on the lattice: off by half a
+    # spacing, which no spacing fits (residual standard error over 4 - 2 degrees).
+    phantom = lattice_error(centre, [row(-1.5 * wide), row(wide), row(1.5 * wide)], 0.30,
+                            1.0, lane)
+    assert phantom > 0.2
+    # One other row: the configured lattice, as before (it cannot tell a scale).
+    assert lattice_error(centre, [row(1.5 * wide)], 0.30, 1.0, lane) == pytest.approx(0.225)
+
+
 # -- a pitching, rolling hull ----------------------------------------------------------------
 @pytest.mark.parametrize(("roll", "pitch"), [(0.0, 8.5), (0.0, -8.5), (5.0, 3.0)])
 def test_rows_seen_from_a_pitched_hull_give_the_truth_only_with_its_attitude(roll, pitch):
