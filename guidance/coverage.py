@@ -28,7 +28,7 @@ import numpy as np
 
 from paddypilot.guidance.config import CoverageConfig
 from paddypilot.guidance.control import SteeringCommand, pursuit_command
-from paddypilot.guidance.current import DriftObserver
+from paddypilot.guidance.current import INITIAL_CURRENT_SD_M_S, DriftObserver
 from paddypilot.guidance.follower import Guidance
 from paddypilot.guidance.lane_lock import LaneState
 from paddypilot.guidance.turns import (
@@ -91,6 +91,7 @@ class FieldPass:
         self._lanes_disagreed = False  # entering, a tracked frame saw another lane
         self._seen: list[tuple[float, float, float]] = []  # (t, N, E) of the lane centre
         self._current_m_s = 0.0
+        self._current_known: tuple[float, float] | None = None  # (when, its sd m/s)
         self._drift = DriftObserver()
         self._water_m_s = 0.0  # the current the last turn drifted in
         self.turn_speed_m_s = config.turn_speed_m_s
@@ -139,6 +140,7 @@ class FieldPass:
         # The water's drift as measured along the lane, before the turn's frames (rows
         # seen askew, or none) can sway the observer; the next lane runs the other way.
         self._current_m_s = -g.current_across_m_s
+        self._current_known = (t_s, g.current_sd_m_s)
         line = self._fitted_line(g.lane)
         if line is None and pose is not None and out.estimate.heading_err_deg is not None \
                 and out.estimate.xte_m is not None:
@@ -320,10 +322,20 @@ class FieldPass:
         assert self.frame is not None and self.plan is not None
         line = self.frame.next_lane(self.plan.step_m, self.plan.side, t_s)
         self._disputed_m = None
-        self.guidance.enter_lane(line, self._current_m_s)
+        self.guidance.enter_lane(line, self._current_m_s, self._current_sd_m_s(t_s))
         self._tracked_frames = 0
         self._entry_xte_m = None
         self._lanes_disagreed = False
+
+    def _current_sd_m_s(self, t_s: float) -> float:
+        """How well the current is known entering the next lane: as the last lane's
+        observer left it, grown by its random walk over the turn (m/s)."""
+        if self._current_known is None:
+            return INITIAL_CURRENT_SD_M_S
+        t0, sd = self._current_known
+        walk = self.guidance.config.current_walk_m_s
+        return min(math.sqrt(sd * sd + walk * walk * max(t_s - t0, 0.0)),
+                   INITIAL_CURRENT_SD_M_S)
 
     def _entry_failure(self) -> str:
         """Why the new lane was not entered by the entry path's end."""

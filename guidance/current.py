@@ -26,6 +26,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+#: Initial uncertainty of the current, m/s, when nothing is known of the water.
+INITIAL_CURRENT_SD_M_S = 0.3
+
 
 @dataclass
 class CurrentObserver:
@@ -45,6 +48,12 @@ class CurrentObserver:
     lane_jump_m : float
         A measurement this far from the prediction is another lane's centre: the
         cross-track state jumps to it and the current is kept.
+    current_m_s, current_sd_m_s : float
+        The current at the start and its uncertainty (standard deviation), m/s: nothing
+        known (``INITIAL_CURRENT_SD_M_S``) by default; a field pass's next lane starts
+        from what the last one measured, grown by the walk over the turn. A boat
+        entering a lane is still swinging out of its turn, and the sideslip that its
+        heading does not explain would otherwise be read as a current.
     """
 
     xte_noise_m: float
@@ -52,6 +61,7 @@ class CurrentObserver:
     current_walk_m_s: float
     lane_jump_m: float
     current_m_s: float = 0.0
+    current_sd_m_s: float = INITIAL_CURRENT_SD_M_S
     # The state (e, c) and its covariance (p00, p01, p10, p11), on floats: a 2-state
     # filter costs less written out than through NumPy's per-call overhead.
     _x: tuple[float, float] | None = field(default=None, repr=False)
@@ -59,8 +69,13 @@ class CurrentObserver:
     _t_s: float = field(default=0.0, repr=False)
     _input_m_s: float = field(default=0.0, repr=False)
 
-    #: Initial uncertainty of the current, m/s: nothing is known of the water at first.
-    INITIAL_CURRENT_SD_M_S = 0.3
+    def __post_init__(self) -> None:
+        self._p = (0.0, 0.0, 0.0, self.current_sd_m_s ** 2)
+
+    @property
+    def current_sd(self) -> float:
+        """The current's standard deviation now, m/s."""
+        return math.sqrt(max(self._p[3], 0.0))
 
     def update(self, t_s: float, xte_m: float, heading_err_deg: float,
                speed_m_s: float) -> float:
@@ -70,7 +85,7 @@ class CurrentObserver:
         r = self.xte_noise_m ** 2
         if self._x is None:
             self._x = (xte_m, self.current_m_s)
-            self._p = (r, 0.0, 0.0, self.INITIAL_CURRENT_SD_M_S ** 2)
+            self._p = (r, 0.0, 0.0, self.current_sd_m_s ** 2)
             self._t_s, self._input_m_s = t_s, u_sin_h
             return self.current_m_s
         dt = max(t_s - self._t_s, 0.0)

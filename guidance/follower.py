@@ -23,7 +23,7 @@ from dataclasses import replace
 from paddypilot.guidance.camera import CameraModel
 from paddypilot.guidance.config import GuidanceConfig
 from paddypilot.guidance.control import Controller, desired_speed
-from paddypilot.guidance.current import CurrentObserver
+from paddypilot.guidance.current import INITIAL_CURRENT_SD_M_S, CurrentObserver
 from paddypilot.guidance.filter import Estimate, GuidanceFilter
 from paddypilot.guidance.lane_lock import LaneLock, LaneState
 from paddypilot.guidance.measurement import (
@@ -111,22 +111,31 @@ class Guidance:
         self.lanes.leave()
         self.rows_end.clear()
 
-    def enter_lane(self, line: LaneLine, current_across_m_s: float = 0.0) -> None:
+    def enter_lane(self, line: LaneLine, current_across_m_s: float = 0.0,
+                   current_sd_m_s: float = INITIAL_CURRENT_SD_M_S) -> None:
         """Look for the rows of a planned lane whose centre is predicted at ``line`` (a
         field pass entering its next lane, ``LaneLock.enter``): what was tracked of the
-        last lane is dropped. ``current_across_m_s``: the water's drift across the new
-        lane (to its right) as far as it is known, the observer's start."""
+        last lane is dropped. ``current_across_m_s`` +- ``current_sd_m_s``: the water's
+        drift across the new lane (to its right) as far as it is known, the observer's
+        start."""
         self.rows_end.clear()
         self.filter.reset()
         self.controller.reset()
         self.lanes.enter(line)
         self.current_across_m_s = current_across_m_s
-        self._current = self._current_observer(current_across_m_s)
+        self._current = self._current_observer(current_across_m_s, current_sd_m_s)
 
-    def _current_observer(self, current_m_s: float = 0.0) -> CurrentObserver:
+    @property
+    def current_sd_m_s(self) -> float:
+        """The uncertainty (standard deviation) of ``current_across_m_s``, m/s."""
+        return self._current.current_sd
+
+    def _current_observer(self, current_m_s: float = 0.0,
+                          current_sd_m_s: float = INITIAL_CURRENT_SD_M_S) -> CurrentObserver:
         c = self.config
         return CurrentObserver(c.xte_noise_m, c.sway_noise_m_s, c.current_walk_m_s,
-                               lane_jump_m=0.5 * c.row_spacing_m, current_m_s=current_m_s)
+                               lane_jump_m=0.5 * c.row_spacing_m, current_m_s=current_m_s,
+                               current_sd_m_s=current_sd_m_s)
 
     # -- measuring -----------------------------------------------------------------------
     def camera_for(self, width_px: int, height_px: int, pose: VehiclePose | None = None

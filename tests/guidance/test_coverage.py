@@ -7,6 +7,7 @@ import pytest
 
 from paddypilot.guidance import CoverageConfig, FieldPass, Guidance, GuidanceConfig
 from paddypilot.guidance.control import SteeringCommand, pursuit_command
+from paddypilot.guidance.current import INITIAL_CURRENT_SD_M_S
 from paddypilot.guidance.filter import Estimate, RowState
 from paddypilot.guidance.lane_lock import LaneState
 from paddypilot.guidance.measurement import Measurement
@@ -320,3 +321,33 @@ def test_a_turn_in_a_current_goes_faster():
     assert fp.turn_speed_m_s == pytest.approx(0.8)
     assert fp.plan is not None and fp.steer(t + 30.1, _pose(0.1, 0.3, 180.0), _output(
         t + 30.1, state=RowState.LOST)).command.speed_m_s == pytest.approx(0.8)
+
+
+def test_the_next_lane_starts_from_the_current_the_last_one_measured_and_how_well():
+    """The water is the same water after the turn: the next lane's observer starts from
+    the last lane's current (the other way round) and its uncertainty grown by the walk
+    over the turn, not from nothing known."""
+    guidance = Guidance(synthetic_camera(), GuidanceConfig())
+    guidance.lanes.lane = LaneLine(0.0, 0.0, 0.0, 0.0)
+    for k in range(200):  # 20 s along lane 1, carried right at 0.1 m/s: e = -0.1 t
+        m = Measurement(heading_err_deg=0.0, xte_m=-0.01 * k, row_spacing_m=0.3,
+                        confidence=0.6, factors={})
+        guidance._update_current(0.1 * k, m, _pose(0.05 * k, 0.0, 0.0))
+    measured, sd = guidance.current_across_m_s, guidance.current_sd_m_s
+    assert measured == pytest.approx(0.1, abs=0.01) and sd < 0.05
+    fp = FieldPass(CoverageConfig(lanes=2), guidance)
+    fp.steer(20.0, _pose(9.8, 0.0, 0.0), _output(20.0, halted="end of rows"))
+    entering: list[tuple[float, float, float]] = []
+
+    def frames(t):
+        if fp.phase is Phase.ENTERING and not entering:
+            entering.append((t, guidance.current_across_m_s, guidance.current_sd_m_s))
+        return None
+
+    _drive_along(fp, 20.0, 80.0, frames)
+    (t_entered, current, current_sd), = entering
+    walk = guidance.config.current_walk_m_s
+    assert current == pytest.approx(-measured)
+    assert current_sd == pytest.approx(math.sqrt(sd * sd + walk * walk * (t_entered - 20.0)),
+                                       rel=0.05)
+    assert current_sd < 0.5 * INITIAL_CURRENT_SD_M_S

@@ -44,3 +44,29 @@ def test_the_neighbouring_lane_is_the_same_water():
         e = -0.01 * k + (0.3 if k >= 20 else 0.0)
         c = obs.update(0.1 * k, e, 0.0, 0.0)
     assert c == pytest.approx(0.1, abs=0.01)
+
+
+def test_a_current_known_from_the_last_lane_is_not_read_again_from_a_boat_entering():
+    """Entering a lane, the boat is still 20 deg off its rows and the camera's first
+    cross-track errors scatter by 3 cm (the twin and SITL: +-4 cm frame to frame there).
+    Started with nothing known, the observer reads 0.24 m/s of current into them on
+    average (the crab the law then steered with swung to its 25 deg limit); started
+    from the last lane's current and its uncertainty, grown over the turn, it stays
+    near the water's."""
+    true_c, dt, speed = 0.1, 0.1, 0.5
+
+    def worst_error(sd: float, seed: int) -> float:
+        rng = np.random.default_rng(seed)
+        obs = CurrentObserver(xte_noise_m=0.02, sway_noise_m_s=0.03, current_walk_m_s=0.02,
+                              lane_jump_m=0.15, current_m_s=true_c, current_sd_m_s=sd)
+        e, worst = 0.0, 0.0
+        for k in range(30):  # 3 s, the heading error 20 -> 8 deg
+            h = 20.0 - 12.0 * k / 30
+            c = obs.update(k * dt, e + rng.normal(0.0, 0.03), h, speed)
+            worst = max(worst, abs(c - true_c)) if k else worst
+            e += (speed * math.sin(math.radians(h)) - true_c) * dt
+        return worst
+
+    fresh = np.mean([worst_error(0.3, seed) for seed in range(20)])
+    carried = np.mean([worst_error(0.1, seed) for seed in range(20)])  # 0.02 + a 25 s walk
+    assert fresh > 0.15 and carried < 0.5 * fresh, (fresh, carried)
