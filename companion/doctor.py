@@ -33,7 +33,12 @@ import numpy as np
 
 from paddypilot.companion.link import STREAMS_HZ, LinkConfig, MavLink
 from paddypilot.companion.setpoints import OUTPUTS_BY_AUTOPILOT, autopilot_name, output_for
-from paddypilot.companion.sources import FrameSource, LiveCaptureSource, open_source
+from paddypilot.companion.sources import (
+    FrameSource,
+    LiveCaptureSource,
+    open_source,
+    source_losses,
+)
 from paddypilot.mavlink import STEERED_VEHICLE_TYPES, mav, vehicle_type_name
 from paddypilot.vision import CropRowDetector, DetectorConfig
 from paddypilot.vision.indices import grey_index, has_colour
@@ -131,15 +136,19 @@ def _sample(source: FrameSource, sample_s: float, timeout_s: float
 
 def _camera_checks(source: FrameSource, spec: str, frames: list[np.ndarray],
                    times: list[float], found: CameraFindings) -> list[Check]:
+    lost = source_losses(source.stats)
     if not frames:
-        skipped = dict(source.stats)
         return [Check("camera", "opens", "fail", f"{spec}: no frame"
-                      + (f" ({skipped})" if skipped else ""),
+                      + (f" ({lost})" if lost else ""),
                       "check the cable and that no other program holds the camera "
                       "(`fuser /dev/video0`); the user needs the video group")]
     h, w = frames[0].shape[:2]
     found.frame_size = (w, h)
-    checks = [Check("camera", "opens", "pass", f"{spec}: {len(frames)} frames")]
+    checks = [Check("camera", "opens", "warn" if lost else "pass",
+                    f"{spec}: {len(frames)} frames" + (f"; lost {lost}" if lost else ""),
+                    "run skips and counts such frames; many of them from a camera mean a "
+                    "loose cable or a USB port short of power, from files damaged copies"
+                    if lost else "")]
     live = isinstance(source, LiveCaptureSource)
     asked = live and source.capture.width_px is not None
     mismatches = source.mismatches if live else []

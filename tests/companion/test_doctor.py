@@ -100,6 +100,22 @@ def test_a_recording_without_a_link_is_checked_as_a_camera(recording, config):
 
 
 @pytest.mark.integration
+def test_frames_the_source_lost_are_a_warning_with_their_count(config, tmp_path):
+    """A folder with an image that does not decode: the camera opens with a warning that
+    names what was lost (a run would skip and count it), not a plain pass."""
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i, (img, _) in enumerate(synth_frames(3, "weak", seed=2)):
+        cv2.imwrite(str(frames / f"{i:03d}.jpg"), img)
+    (frames / "003.jpg").write_bytes(b"broken")
+    code, report = doctor("--config", str(config), "--no-link", "--source", str(frames),
+                          "--sample", "1")
+    check = by_name(report)["camera: opens"]
+    assert code == 0 and check["status"] == "warn", report
+    assert "3 frames; lost 1 image file(s) that do not decode" in check["found"]
+
+
+@pytest.mark.integration
 def test_a_recording_that_is_no_video_fails_as_such_not_as_a_cable(recording, config,
                                                                    tmp_path):
     cut = tmp_path / "cut.mp4"  # an MP4 cut before its index: OpenCV cannot open it
