@@ -49,11 +49,12 @@ class CurrentObserver:
         A measurement this far from the prediction is another lane's centre: the
         cross-track state jumps to it and the current is kept.
     current_m_s, current_sd_m_s : float
-        The current at the start and its uncertainty (standard deviation), m/s: nothing
-        known (``INITIAL_CURRENT_SD_M_S``) by default; a field pass's next lane starts
-        from what the last one measured, grown by the walk over the turn. A boat
-        entering a lane is still swinging out of its turn, and the sideslip that its
-        heading does not explain would otherwise be read as a current.
+        The current and its uncertainty (standard deviation), m/s: at the start, and
+        as estimated since. Nothing is known (``INITIAL_CURRENT_SD_M_S``) by default; a
+        field pass's next lane starts from what the last one measured, grown by the
+        walk over the turn. A boat entering a lane is still swung out of its turn: its
+        first cross-track errors scatter, and a sideslip its heading does not explain
+        would otherwise be read as a current.
     """
 
     xte_noise_m: float
@@ -68,14 +69,6 @@ class CurrentObserver:
     _p: tuple[float, float, float, float] = field(default=(0.0, 0.0, 0.0, 0.0), repr=False)
     _t_s: float = field(default=0.0, repr=False)
     _input_m_s: float = field(default=0.0, repr=False)
-
-    def __post_init__(self) -> None:
-        self._p = (0.0, 0.0, 0.0, self.current_sd_m_s ** 2)
-
-    @property
-    def current_sd(self) -> float:
-        """The current's standard deviation now, m/s."""
-        return math.sqrt(max(self._p[3], 0.0))
 
     def update(self, t_s: float, xte_m: float, heading_err_deg: float,
                speed_m_s: float) -> float:
@@ -105,6 +98,7 @@ class CurrentObserver:
         self._p = (p00 - k0 * p00, p01 - k0 * p01, p10 - k1 * p00, p11 - k1 * p01)
         self._t_s, self._input_m_s = t_s, u_sin_h
         self.current_m_s = self._x[1]
+        self.current_sd_m_s = math.sqrt(max(self._p[3], 0.0))
         return self.current_m_s
 
 

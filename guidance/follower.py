@@ -128,7 +128,7 @@ class Guidance:
     @property
     def current_sd_m_s(self) -> float:
         """The uncertainty (standard deviation) of ``current_across_m_s``, m/s."""
-        return self._current.current_sd
+        return self._current.current_sd_m_s
 
     def _current_observer(self, current_m_s: float = 0.0,
                           current_sd_m_s: float = INITIAL_CURRENT_SD_M_S) -> CurrentObserver:

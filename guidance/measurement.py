@@ -176,14 +176,15 @@ def lattice_error(centre: GroundLine, others: Sequence[GroundLine], row_spacing_
 
     With fewer than ``LATTICE_FIT_MIN_OTHERS`` other rows the lattice is the one the
     lane implies at the configured spacing (centre +- (k + 1/2) ``row_spacing_m``) and
-    the error is the others' distance from it. With more, and the ``lane``'s own two
-    rows given, the lattice is fitted to all of them (an offset and a spacing, least
-    squares on each row's whole index) and the error is the residual's standard error
-    in fitted spacings: the factor asks whether the rows are equally spaced, and the
-    spacing factor whether that spacing is the configured one. At the configured
-    spacing, a camera whose height or pitch is a few percent off (a hand-held camera,
-    footage replayed without the hull's attitude) puts a row k spacings out k times
-    that error off its place, and the rows that are evenly spaced fail the test."""
+    the error is the others' RMS distance from it. With that many or more, and the
+    ``lane``'s own two rows given, the lattice is fitted to all of them (an offset and
+    a spacing, least squares on each row's whole index) and the error is the
+    residual's standard error in fitted spacings: the factor asks whether the rows
+    are equally spaced, and the spacing factor whether that spacing is the configured
+    one. At the configured spacing, a camera whose height or pitch is a few percent off
+    (a hand-held camera, footage replayed without the hull's attitude) puts a row k
+    spacings out k times that error off its place, and rows evenly spaced fail the
+    test."""
     rel = []
     for g in others:
         r = _across(centre, g, forward_m) / row_spacing_m - 0.5
