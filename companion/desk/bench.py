@@ -8,7 +8,8 @@ scikit-image's ``threshold_multiotsu``: the ratios are what to compare across ma
 ``--suite`` measures what the speed goals are stated in, each as a ratio to a baseline
 of the same run: ``detect`` against one plain pass (``cvtColor`` to grey and
 ``cv2.threshold`` with Otsu) on the same frames, for every level and for each labelled
-folder given; the tail (p99 and max over the median) of each set; a 320x240 frame's
+folder given, split into the method's own pixel passes (its floor) and the point stages
+after them; the tail (p99 and max over the median) of each set; a 320x240 frame's
 time over a 640x480 one's; detect over a sequence (a camera driven down a lane), the
 vanishing point tracked from frame to frame as in ``run``, against the same frames each
 alone; and the loop's own latency (:func:`loop_latency`) on that sequence: capture to the
@@ -108,6 +109,12 @@ def run_bench(width_px: int = 640, height_px: int = 480, n_frames: int = 30,
     return out
 
 
+#: The detector's stages that pass over the pixels (``Detection.timings_ms`` keys): the
+#: method's own floor, since no detector of it can skip them. The rest of a detection,
+#: from the strips' points to the guidance line, is its point stages.
+PIXEL_STAGES = ("resize", "index", "threshold", "islands", "features")
+
+
 def _grey_otsu(img: np.ndarray) -> None:
     """The baseline pass: grey and a two-class Otsu threshold, in OpenCV."""
     grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
@@ -123,21 +130,33 @@ def time_set(frames: list[np.ndarray], repeats: int = 3,
     ``ratio_max_over_median``: what the machine did, its other processes included) and
     over each frame's best of ``repeats`` runs (``ratio_frame_p99_over_median``,
     ``ratio_frame_max_over_median``: what the frame costs the detector, the slow frames
-    of the data, with a busy machine's pauses taken out as ``timeit`` does)."""
+    of the data, with a busy machine's pauses taken out as ``timeit`` does).
+
+    Each detection is also split, from its own stage timings, into its pixel passes
+    (:data:`PIXEL_STAGES`, the floor) and the point stages after them, each as a ratio
+    to the grey+Otsu pass."""
     det = CropRowDetector(config or DetectorConfig())
-    detect, base = [], []
+    detect, base, pixel = [], [], []
     for img in frames:
         det.detect(img)  # warm-up of this frame's buffers
         _grey_otsu(img)
         for _ in range(repeats):
-            detect += _time(lambda img=img: det.detect(img), 1)
+            t0 = time.perf_counter()
+            found = det.detect(img)
+            detect.append((time.perf_counter() - t0) * 1e3)
+            pixel.append(sum(found.timings_ms.get(k, 0.0) for k in PIXEL_STAGES))
             base += _time(lambda img=img: _grey_otsu(img), 1)
     d = np.asarray(detect)
     per_frame = d.reshape(len(frames), repeats).min(axis=1)
     median = float(np.median(d))
     frame_median = float(np.median(per_frame))
     base_ms = float(np.median(base))
+    pixel_ms = float(np.median(pixel))
+    points_ms = float(np.median(d - np.asarray(pixel)))
     return {"frames": len(frames), "detect_median_ms": median,
+            "pixel_passes_median_ms": pixel_ms, "point_stages_median_ms": points_ms,
+            "ratio_pixel_passes_over_grey_otsu": pixel_ms / base_ms,
+            "ratio_point_stages_over_grey_otsu": points_ms / base_ms,
             "detect_p95_ms": float(np.percentile(d, 95)),
             "detect_p99_ms": float(np.percentile(d, 99)), "detect_max_ms": float(d.max()),
             "grey_otsu_median_ms": base_ms,
@@ -277,14 +296,17 @@ def loop_latency(frames: list[np.ndarray], n_commands: int = 100, fps: float = 1
 def format_suite(r: dict[str, object]) -> str:
     lines = [f"detect against one grey+Otsu pass on the same frames, {r['threads']} thread(s)",
              "  (tail: p99 and max over the median, of every run / of each frame's best run)",
+             "  (pixel: its passes over the pixels, index to strips, the method's floor;"
+             " points: the stages after them; both as ratios to grey+Otsu)",
              f"  {'set':<36} {'frames':>6} {'detect ms':>9} {'grey+otsu':>9} {'ratio':>6} "
-             f"{'p99/med':>13} {'max/med':>13}"]
+             f"{'pixel':>6} {'points':>6} {'p99/med':>13} {'max/med':>13}"]
     for name, v in r["sets"].items():  # type: ignore[union-attr]
         p99 = f"{v['ratio_p99_over_median']:5.2f}x/{v['ratio_frame_p99_over_median']:4.2f}x"
         top = f"{v['ratio_max_over_median']:5.2f}x/{v['ratio_frame_max_over_median']:4.2f}x"
         lines.append(f"  {name[-36:]:<36} {v['frames']:>6} {v['detect_median_ms']:9.2f} "
                      f"{v['grey_otsu_median_ms']:9.3f} {v['ratio_detect_over_grey_otsu']:5.1f}x"
-                     f" {p99} {top}")
+                     f" {v['ratio_pixel_passes_over_grey_otsu']:5.1f}x"
+                     f" {v['ratio_point_stages_over_grey_otsu']:5.1f}x {p99} {top}")
     lines.append(f"  320x240 over 640x480 (moderate): {r['ratio_320x240_over_640x480']:.2f}x "
                  f"({r['detect_320x240_median_ms']:.2f} / {r['detect_640x480_median_ms']:.2f}"
                  " ms)")

@@ -16,6 +16,14 @@ def test_a_sets_ratios_are_its_medians_over_the_same_runs_baseline():
     assert r["frames"] == 2
     assert r["ratio_detect_over_grey_otsu"] == pytest.approx(
         r["detect_median_ms"] / r["grey_otsu_median_ms"])
+    # The pixel passes are part of each detection they were timed in, the rest is its
+    # point stages: neither can exceed the detection's own median.
+    assert 0 < r["pixel_passes_median_ms"] <= r["detect_median_ms"]
+    assert 0 < r["point_stages_median_ms"] <= r["detect_median_ms"]
+    assert r["ratio_pixel_passes_over_grey_otsu"] == pytest.approx(
+        r["pixel_passes_median_ms"] / r["grey_otsu_median_ms"])
+    assert r["ratio_point_stages_over_grey_otsu"] == pytest.approx(
+        r["point_stages_median_ms"] / r["grey_otsu_median_ms"])
     assert r["detect_median_ms"] <= r["detect_p95_ms"] <= r["detect_p99_ms"] <= \
         r["detect_max_ms"]
     assert r["ratio_max_over_median"] >= r["ratio_p99_over_median"] >= 1.0
