@@ -144,15 +144,21 @@ def add_detector_options(p: argparse.ArgumentParser, many_methods: bool = False)
     p.add_argument("--clustering", choices=CLUSTERINGS, default=None,
                    help="pencil (default): rows as lines through one vanishing point all "
                    "feature points vote for; paper: the paper's vertical clustering")
+    p.add_argument("--work-width", type=int, default=None, metavar="PX", dest="work_width_px",
+                   help="detect frames wider than this on a copy resized to it, the aspect "
+                   "kept, and give the rows in the frame's own pixels ([detector] "
+                   "work_width_px; default 640, the paper's; 0 = at the frame's own size). "
+                   "A slow board trades accuracy for time here: see docs/detector.md, Speed")
     p.add_argument("--config", type=Path, default=None,
                    help="TOML file whose [detector] section sets any DetectorConfig field")
 
 
 def detector_config(args: argparse.Namespace, method: str | None = None):  # type: ignore[no-untyped-def]
-    """DetectorConfig from --config, then --method / --index / --clustering on top."""
+    """DetectorConfig from --config, then --method / --index / --clustering /
+    --work-width on top."""
     from dataclasses import replace
 
-    from paddypilot.companion.config import load_config
+    from paddypilot.companion.config import ConfigError, load_config
 
     cfg = load_config(args.config).detector if args.config else None
     from paddypilot.vision import DetectorConfig
@@ -166,7 +172,12 @@ def detector_config(args: argparse.Namespace, method: str | None = None):  # typ
         overrides["index"] = args.index
     if getattr(args, "clustering", None):
         overrides["clustering"] = args.clustering
-    return replace(cfg, **overrides)
+    if getattr(args, "work_width_px", None) is not None:
+        overrides["work_width_px"] = args.work_width_px
+    try:
+        return replace(cfg, **overrides)
+    except ValueError as e:  # a value the detector refuses, named by its key
+        raise ConfigError(f"[detector] {e}") from None
 
 
 def add_coverage_options(p: argparse.ArgumentParser, demo: bool = False) -> None:

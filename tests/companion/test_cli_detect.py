@@ -286,3 +286,20 @@ def test_overlay_of_a_frame_wider_than_the_working_width(small_set, tmp_path, ca
     chain = det.debug["row_clusters"][0]
     x, y = (chain.x[0] + 0.5) * 2 - 0.5, (chain.y[0] + 0.5) * 2 - 0.5
     assert tuple(out[round(y), round(x)]) == _PALETTE[0]  # the point is on its own pixel
+
+
+def test_work_width_option_sets_the_detectors_working_size(small_set, tmp_path, capsys):
+    # A 640x480 frame at --work-width 320 is detected on a half-size copy: the rows come
+    # back in the frame's own pixels, near where they are at full size, and not the same.
+    frame = str(small_set / "0000.jpg")
+    rows = {}
+    for width in ("0", "320"):
+        assert main(["detect", frame, "--json", "--work-width", width]) == 0
+        rec = json.loads(capsys.readouterr().out)
+        assert (rec["width"], rec["height"]) == (640, 480)
+        rows[width] = [r["x_bottom"] for r in rec["rows"]]
+    assert len(rows["0"]) == len(rows["320"]) >= 4
+    assert rows["0"] != rows["320"]
+    assert np.allclose(rows["0"], rows["320"], atol=15.0)
+    assert main(["detect", frame, "--work-width", "-1"]) != 0
+    assert "work_width_px must be >= 0" in capsys.readouterr().err
