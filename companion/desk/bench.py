@@ -10,7 +10,8 @@ of the same run: ``detect`` against one plain pass (``cvtColor`` to grey and
 ``cv2.threshold`` with Otsu) on the same frames, for every level and for each labelled
 folder given, split into the method's own pixel passes (its floor) and the point stages
 after them; the tail (p99 and max over the median) of each set; a 320x240 frame's
-time over a 640x480 one's; detect over a sequence (a camera driven down a lane), the
+time over a 640x480 one's; the moderate set and each folder at the working widths of
+:data:`WORK_WIDTHS_PX`; detect over a sequence (a camera driven down a lane), the
 vanishing point tracked from frame to frame as in ``run``, against the same frames each
 alone; and the loop's own latency (:func:`loop_latency`) on that sequence: capture to the
 setpoint leaving the socket in ``run``'s loop, against the detector's time on the same
@@ -109,6 +110,9 @@ def run_bench(width_px: int = 640, height_px: int = 480, n_frames: int = 30,
     return out
 
 
+#: Working widths (``DetectorConfig.work_width_px``) the suite times, the paper's first.
+WORK_WIDTHS_PX = (640, 480, 320)
+
 #: The detector's stages that pass over the pixels (``Detection.timings_ms`` keys): the
 #: method's own floor, since no detector of it can skip them. The rest of a detection,
 #: from the strips' points to the guidance line, is its point stages.
@@ -189,6 +193,13 @@ def time_sequence(frames: list[np.ndarray], repeats: int = 3,
             "ratio_tracked_over_grey_otsu": t_med / b_med}
 
 
+def _at_work_widths(frames: list[np.ndarray], repeats: int) -> dict[str, float]:
+    """Detect's median ms on ``frames`` at each of :data:`WORK_WIDTHS_PX` (frames no
+    wider than a width are detected at their own size)."""
+    return {str(w): time_set(frames, repeats, DetectorConfig(work_width_px=w))
+            ["detect_median_ms"] for w in WORK_WIDTHS_PX}
+
+
 def run_suite(n_frames: int = 20, repeats: int = 3,
               datasets: tuple[str, ...] = ()) -> dict[str, object]:
     """The speed goals' ratios: every level at 640x480, the labelled folders given, and
@@ -202,16 +213,19 @@ def run_suite(n_frames: int = 20, repeats: int = 3,
     for level in LEVELS:
         rendered[level] = [img for img, _ in synth_frames(n_frames, level, seed=2024)]
         sets[level] = time_set(rendered[level], repeats)
+    widths: dict[str, dict[str, float]] = {"moderate": _at_work_widths(rendered["moderate"],
+                                                                        repeats)}
     for root in datasets:
         frames = [img for path, _ in dataset_items(root)
                   if (img := cv2.imread(str(path), cv2.IMREAD_COLOR)) is not None]
         sets[str(root)] = time_set(frames, repeats)
+        widths[str(root)] = _at_work_widths(frames, repeats)
     small = [img for img, _ in synth_frames(n_frames, "moderate", seed=2024, width_px=320,
                                             height_px=240)]
     # The same poses at 640x480 are the moderate set, timed again beside the small one.
     t_small, t_large = time_set(small, repeats), time_set(rendered["moderate"], repeats)
     sequence = [img for img, _ in drive_frames("moderate", 2 * n_frames, seed=2024)]
-    return {"threads": cv2.getNumThreads(), "sets": sets,
+    return {"threads": cv2.getNumThreads(), "sets": sets, "work_widths_ms": widths,
             "sequence": time_sequence(sequence, repeats),
             "ratio_320x240_over_640x480": (t_small["detect_median_ms"]
                                            / t_large["detect_median_ms"]),
@@ -310,6 +324,10 @@ def format_suite(r: dict[str, object]) -> str:
     lines.append(f"  320x240 over 640x480 (moderate): {r['ratio_320x240_over_640x480']:.2f}x "
                  f"({r['detect_320x240_median_ms']:.2f} / {r['detect_640x480_median_ms']:.2f}"
                  " ms)")
+    for name, by_width in r.get("work_widths_ms", {}).items():  # type: ignore[union-attr]
+        at = [f"{w} px {ms:.2f} ms ({ms / by_width[str(WORK_WIDTHS_PX[0])]:.2f}x)"
+              for w, ms in by_width.items()]
+        lines.append(f"  working width, {name[-36:]}: {', '.join(at)}")
     seq = r.get("sequence")
     if isinstance(seq, dict):
         lines.append(f"  a sequence of {seq['frames']} moderate frames, VP tracked: "
