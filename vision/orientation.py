@@ -85,9 +85,11 @@ def orientation_field(grey: np.ndarray, cell_px: int, smooth_cells: float = 1.5,
         with the cells (3 takes a fourteenth of the time of 1, at the same accuracy on
         the real sets and the synthetic ones).
     """
-    h, w = grey.shape
     cell = max(1, int(cell_px))
-    small = cv2.resize(grey, (max(1, w // cell), max(1, h // cell)),
+    # Whole cells only (the last partial row or column of cells left out): an area
+    # resize by a whole factor is OpenCV's fast path, 5x the speed of a fractional one.
+    h, w = (n // cell * cell or n for n in grey.shape)
+    small = cv2.resize(grey[:h, :w], (max(1, w // cell), max(1, h // cell)),
                        interpolation=cv2.INTER_AREA).astype(np.float32)
     if pre_blur_cells > 0:
         small = cv2.GaussianBlur(small, (0, 0), pre_blur_cells)
