@@ -116,6 +116,13 @@ class Detection:
                        guidance=guidance, lane=lane, lane_rows=lane_rows, vanishing_point=vp)
 
 
+#: The largest fractional factor :func:`downsized` shrinks by bilinearly. Its 2 x 2 taps
+#: weigh the input pixels unevenly at larger factors: 512x512 to 320 px (1.6) that way
+#: gave d-bar +0.36 px and guidance ok -0.032 on crdld-train against INTER_AREA; 4/3
+#: (640x480 or 1280x720 to 480 px) and 16/15 (512x512 to 480) gave every set's figures
+#: within a frame or two of INTER_AREA's (docs/detector.md, Speed).
+BILINEAR_MAX_SCALE = 1.5
+
 #: The band a vanishing point may lie in: its upper and lower lines, each as its image
 #: rows at the left and right edges (``-inf`` for a line at infinity).
 VpBand = tuple[tuple[float, float], tuple[float, float]]
@@ -161,6 +168,31 @@ def blank_above(grey: np.ndarray, line_px: tuple[float, float]) -> tuple[np.ndar
     return out, top
 
 
+def downsized(image: np.ndarray, width_px: int, height_px: int) -> np.ndarray:
+    """``image`` shrunk to ``width_px`` x ``height_px``, each output pixel an average of
+    the input's under it, with pixel centres where one resize puts them,
+    (u + 0.5) s - 0.5.
+
+    An exact k x k box average first (``INTER_AREA`` at a whole factor k, OpenCV's fast
+    path: 0.3-0.4 ms from 1280x720 or 1280x960), then bilinear for what is left when
+    that is a factor of at most :data:`BILINEAR_MAX_SCALE`. ``INTER_AREA`` at a
+    fractional factor costs 1.2-5 ms (from 640x480, 512x512, 1280x720 and 1280x960 to
+    widths 480 and 320), more than every pass of the detector on the result. A larger
+    fractional factor (no whole one fits: 512x512 to 320 px, 1.6) keeps ``INTER_AREA``.
+    """
+    h, w = image.shape[:2]
+    whole = min(w // width_px, h // height_px)
+    k = next((f for f in range(whole, 1, -1) if w % f == 0 and h % f == 0), 1)
+    if k > 1:
+        image = cv2.resize(image, (w // k, h // k), interpolation=cv2.INTER_AREA)
+        h, w = image.shape[:2]
+    if (w, h) == (width_px, height_px):
+        return image
+    bilinear = w <= BILINEAR_MAX_SCALE * width_px and h <= BILINEAR_MAX_SCALE * height_px
+    return cv2.resize(image, (width_px, height_px),
+                      interpolation=cv2.INTER_LINEAR if bilinear else cv2.INTER_AREA)
+
+
 class CropRowDetector:
     """Detects crop rows in BGR frames; see :class:`DetectorConfig` for the knobs."""
 
@@ -202,7 +234,7 @@ class CropRowDetector:
             return self._detect(bgr, previous, ground_top_px, vp_band_px)
         t0 = time.perf_counter()
         work_h = max(1, round(h * work_w / w))
-        small = cv2.resize(bgr, (work_w, work_h), interpolation=cv2.INTER_AREA)
+        small = downsized(bgr, work_w, work_h)
         resize_ms = (time.perf_counter() - t0) * 1e3
         s = work_h / h
         def scaled(line: tuple[float, float]) -> tuple[float, float]:
