@@ -10,12 +10,12 @@ of the same run: ``detect`` against one plain pass (``cvtColor`` to grey and
 ``cv2.threshold`` with Otsu) on the same frames, for every level and for each labelled
 folder given, split into the method's own pixel passes (its floor) and the point stages
 after them; the tail (p99 and max over the median) of each set; a 320x240 frame's
-time over a 640x480 one's; the moderate set and each folder at the working widths of
-:data:`WORK_WIDTHS_PX`; detect over a sequence (a camera driven down a lane), the
-vanishing point tracked from frame to frame as in ``run``, against the same frames each
-alone; and the loop's own latency (:func:`loop_latency`) on that sequence: capture to the
-setpoint leaving the socket in ``run``'s loop, against the detector's time on the same
-frames in the same loop.
+time over a 640x480 one's; the moderate set, moderate frames of a 1280x720 camera and
+each folder at the working widths of :data:`WORK_WIDTHS_PX`; detect over a sequence (a
+camera driven down a lane), the vanishing point tracked from frame to frame as in
+``run``, against the same frames each alone; and the loop's own latency
+(:func:`loop_latency`) on that sequence: capture to the setpoint leaving the socket in
+``run``'s loop, against the detector's time on the same frames in the same loop.
 """
 
 from __future__ import annotations
@@ -213,8 +213,11 @@ def run_suite(n_frames: int = 20, repeats: int = 3,
     for level in LEVELS:
         rendered[level] = [img for img, _ in synth_frames(n_frames, level, seed=2024)]
         sets[level] = time_set(rendered[level], repeats)
-    widths: dict[str, dict[str, float]] = {"moderate": _at_work_widths(rendered["moderate"],
-                                                                        repeats)}
+    hd = [img for img, _ in synth_frames(n_frames, "moderate", seed=2024, width_px=1280,
+                                         height_px=720)]
+    widths: dict[str, dict[str, float]] = {
+        "moderate": _at_work_widths(rendered["moderate"], repeats),
+        "moderate, 1280x720": _at_work_widths(hd, repeats)}
     for root in datasets:
         frames = [img for path, _ in dataset_items(root)
                   if (img := cv2.imread(str(path), cv2.IMREAD_COLOR)) is not None]
