@@ -118,9 +118,9 @@ class Detection:
 
 #: The largest fractional factor :func:`downsized` shrinks by bilinearly. Its 2 x 2 taps
 #: weigh the input pixels unevenly at larger factors: 512x512 to 320 px (1.6) that way
-#: gave d-bar +0.36 px and guidance ok -0.032 on crdld-train against INTER_AREA; 4/3
-#: (640x480 or 1280x720 to 480 px) and 16/15 (512x512 to 480) gave every set's figures
-#: within a frame or two of INTER_AREA's (docs/detector.md, Speed).
+#: gave d-bar +0.36 px and guidance ok -0.032 on crdld-train against INTER_AREA; 3/2
+#: (1920x1080 halved, to 640 px), 4/3 (640x480, or 1280x720 halved, to 480 px) and 16/15
+#: (512x512 to 480) gave every set's figures within a frame or two of INTER_AREA's.
 BILINEAR_MAX_SCALE = 1.5
 
 #: The band a vanishing point may lie in: its upper and lower lines, each as its image
@@ -173,18 +173,17 @@ def downsized(image: np.ndarray, width_px: int, height_px: int) -> np.ndarray:
     the input's under it, with pixel centres where one resize puts them,
     (u + 0.5) s - 0.5.
 
-    An exact k x k box average first (``INTER_AREA`` at a whole factor k, OpenCV's fast
-    path: 0.3-0.4 ms from 1280x720 or 1280x960), then bilinear for what is left when
-    that is a factor of at most :data:`BILINEAR_MAX_SCALE`. ``INTER_AREA`` at a
-    fractional factor costs 1.2-5 ms (from 640x480, 512x512, 1280x720 and 1280x960 to
-    widths 480 and 320), more than every pass of the detector on the result. A larger
-    fractional factor (no whole one fits: 512x512 to 320 px, 1.6) keeps ``INTER_AREA``.
+    Halved while it is still twice the size or more (``INTER_AREA`` at a factor of
+    exactly 2, an exact 2 x 2 box average and OpenCV's fastest path: 0.28 ms from
+    1280x720), then bilinear for what is left when that is a factor of at most
+    :data:`BILINEAR_MAX_SCALE`. One ``INTER_AREA`` resize costs 1.2-5 ms at a
+    fractional factor and 1.2-3.5 ms at 3 or 4 (1280x720 and 1920x1080 to widths 640,
+    480 and 320), more than every pass of the detector on the result. A larger
+    fractional factor (512x512 to 320 px, 1.6) keeps ``INTER_AREA``.
     """
     h, w = image.shape[:2]
-    whole = min(w // width_px, h // height_px)
-    k = next((f for f in range(whole, 1, -1) if w % f == 0 and h % f == 0), 1)
-    if k > 1:
-        image = cv2.resize(image, (w // k, h // k), interpolation=cv2.INTER_AREA)
+    while w % 2 == 0 and h % 2 == 0 and w >= 2 * width_px and h >= 2 * height_px:
+        image = cv2.resize(image, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
         h, w = image.shape[:2]
     if (w, h) == (width_px, height_px):
         return image

@@ -9,11 +9,12 @@ from paddypilot.vision.rows import scaled_px
 
 
 @pytest.mark.parametrize(("size", "work"), [
-    ((1280, 720), (480, 270)),   # box 2, then bilinear 3/4
-    ((1280, 960), (320, 240)),   # box 4 alone
-    ((512, 512), (480, 480)),    # bilinear 15/16 alone
-    ((1920, 1080), (640, 360)),  # box 3 alone
-    ((1001, 701), (320, 224)),   # no whole factor divides it: area at 3.1
+    ((1280, 720), (480, 270)),   # halved, then bilinear 4/3
+    ((1280, 960), (320, 240)),   # halved twice
+    ((512, 512), (480, 480)),    # bilinear 16/15 alone
+    ((1920, 1080), (640, 360)),  # halved, then bilinear 3/2
+    ((2592, 1944), (640, 480)),  # halved twice, then bilinear 81/80
+    ((1001, 701), (320, 224)),   # odd, never halved: area at 3.1
 ])
 def test_a_linear_image_comes_out_sampled_at_the_pixel_centres_one_resize_uses(size, work):
     # Averaging and bilinear interpolation both keep a linear image linear, so the
