@@ -183,6 +183,19 @@ def test_island_filter_matches_a_reference_at_any_component_count(n_specks):
     assert (remove_small_islands(m, 30) == expected).all()
 
 
+def test_island_filter_past_what_16_bit_labels_hold():
+    # 76 800 one-pixel specks 2 px apart (none 8-connected to another) and one big
+    # island: more components than 16-bit labels hold, so the filter labels in 32 bits.
+    m = np.zeros((480, 640), np.uint8)
+    m[::2, ::2] = 1
+    m[100:110, 100:110] = 1
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    assert n > 65536
+    big = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= 30)
+    assert len(big) == 2  # the background and the island (with the specks it touches)
+    assert (remove_small_islands(m, 30) == (labels == big[1])).all()
+
+
 # -- feature points ---------------------------------------------------------------------------
 def test_two_strips_two_bars_give_points_at_bar_centres():
     m = np.zeros((40, 100), np.uint8)
