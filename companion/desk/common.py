@@ -144,13 +144,17 @@ def add_detector_options(p: argparse.ArgumentParser, many_methods: bool = False)
     p.add_argument("--clustering", choices=CLUSTERINGS, default=None,
                    help="pencil (default): rows as lines through one vanishing point all "
                    "feature points vote for; paper: the paper's vertical clustering")
+    add_work_width_option(p)
+    p.add_argument("--config", type=Path, default=None,
+                   help="TOML file whose [detector] section sets any DetectorConfig field")
+
+
+def add_work_width_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--work-width", type=int, default=None, metavar="PX", dest="work_width_px",
-                   help="detect frames wider than this on a copy resized to it, the aspect "
+                   help="detect frames wider than this on a copy shrunk to it, the aspect "
                    "kept, and give the rows in the frame's own pixels ([detector] "
                    "work_width_px; default 640, the paper's; 0 = at the frame's own size). "
                    "A slow board trades accuracy for time here: see docs/detector.md, Speed")
-    p.add_argument("--config", type=Path, default=None,
-                   help="TOML file whose [detector] section sets any DetectorConfig field")
 
 
 def detector_config(args: argparse.Namespace, method: str | None = None):  # type: ignore[no-untyped-def]
@@ -158,7 +162,7 @@ def detector_config(args: argparse.Namespace, method: str | None = None):  # typ
     --work-width on top."""
     from dataclasses import replace
 
-    from paddypilot.companion.config import ConfigError, load_config
+    from paddypilot.companion.config import load_config
 
     cfg = load_config(args.config).detector if args.config else None
     from paddypilot.vision import DetectorConfig
@@ -172,10 +176,19 @@ def detector_config(args: argparse.Namespace, method: str | None = None):  # typ
         overrides["index"] = args.index
     if getattr(args, "clustering", None):
         overrides["clustering"] = args.clustering
-    if getattr(args, "work_width_px", None) is not None:
-        overrides["work_width_px"] = args.work_width_px
+    return with_detector_overrides(replace(cfg, **overrides), args)
+
+
+def with_detector_overrides(cfg, args: argparse.Namespace):  # type: ignore[no-untyped-def]
+    """``cfg`` (a DetectorConfig) with --work-width on top, where it was given."""
+    from dataclasses import replace
+
+    from paddypilot.companion.config import ConfigError
+
+    if getattr(args, "work_width_px", None) is None:
+        return cfg
     try:
-        return replace(cfg, **overrides)
+        return replace(cfg, work_width_px=args.work_width_px)
     except ValueError as e:  # a value the detector refuses, named by its key
         raise ConfigError(f"[detector] {e}") from None
 

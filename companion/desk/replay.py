@@ -20,7 +20,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from paddypilot.companion.desk.common import add_parallel_options, progress
+from paddypilot.companion.desk.common import (
+    add_parallel_options,
+    add_work_width_option,
+    progress,
+    with_detector_overrides,
+)
 from paddypilot.companion.frame_path import process_frame
 from paddypilot.companion.record import annotate
 from paddypilot.companion.run_log import RunLog
@@ -282,6 +287,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log", type=Path, help="telemetry log to write (default: beside the "
                    "recording, NAME.replay.jsonl)")
     p.add_argument("--overlay", type=Path, metavar="OUT.mp4", help="annotated video")
+    add_work_width_option(p)
     add_parallel_options(p, "recordings")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
@@ -318,7 +324,7 @@ def main(args: argparse.Namespace) -> int:
             "Without one, estimate it from this footage: 'paddypilot calibrate "
             f"--from-footage {first} --row-spacing M --hfov DEG --write cam.toml' "
             f"(or --height M), then 'paddypilot replay {first} --config cam.toml'")
-    detector = cfg.detector if cfg else DetectorConfig()
+    detector = with_detector_overrides(cfg.detector if cfg else DetectorConfig(), args)
     guidance = cfg.guidance if cfg else GuidanceConfig()
     recordings: list[Path] = args.recording
     if len(recordings) > 1:

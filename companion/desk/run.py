@@ -9,8 +9,10 @@ from pathlib import Path
 from paddypilot.companion.desk.common import (
     add_capture_options,
     add_coverage_options,
+    add_work_width_option,
     capture_from_args,
     coverage_from_args,
+    with_detector_overrides,
 )
 
 #: How long ``run`` waits for a live camera's first frame before it goes on without
@@ -50,6 +52,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "udpout:HOST:PORT, tcp:HOST:PORT or /dev/ttyX,BAUD")
     p.add_argument("--config", type=Path, help="paddypilot.toml ([run], [camera], "
                    "[detector], [guidance]); options given here override it")
+    add_work_width_option(p)
     p.add_argument("--output", choices=OUTPUTS,
                    help="guidance message kind (default attitude: SET_ATTITUDE_TARGET heading "
                    "+ thrust)")
@@ -117,6 +120,7 @@ def main(args: argparse.Namespace) -> int:
     from paddypilot.companion.sources import source_losses
 
     cfg, run, coverage = _settings(args)
+    detector = with_detector_overrides(cfg.detector, args)
     if not _is_synthetic(run.source):  # a real camera: its model before anything opens
         _configured_camera(cfg)
     log_path = new_log_path(run.log_dir)
@@ -142,7 +146,7 @@ def main(args: argparse.Namespace) -> int:
         from paddypilot.companion.record import VideoRecorder
 
         recorder = VideoRecorder(log_path, fps=run.source_fps or run.capture.fps or 10.0)
-    comp = build_companion(run, source, link, camera, cfg.detector, cfg.guidance, coverage,
+    comp = build_companion(run, source, link, camera, detector, cfg.guidance, coverage,
                            log_path=log_path, header_extra={"source": source.describe()},
                            status_stream=None if args.quiet else sys.stderr,
                            recorder=recorder, preview=preview)

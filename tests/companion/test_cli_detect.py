@@ -303,3 +303,18 @@ def test_work_width_option_sets_the_detectors_working_size(small_set, tmp_path, 
     assert np.allclose(rows["0"], rows["320"], atol=15.0)
     assert main(["detect", frame, "--work-width", "-1"]) != 0
     assert "work_width_px must be >= 0" in capsys.readouterr().err
+
+
+def test_run_takes_the_working_width_and_refuses_a_bad_one_before_anything_starts(
+        tmp_path, capsys):
+    from paddypilot.companion.run_log import read_log
+
+    runs = tmp_path / "runs"
+    base = ["run", "--source", "synthetic:", "--mavlink", "udpout:127.0.0.1:9",
+            "--log-dir", str(runs), "--duration", "0.3", "--quiet", "--dry-run"]
+    assert main([*base, "--work-width", "-1"]) == 2
+    assert "[detector] work_width_px must be >= 0" in capsys.readouterr().err
+    assert not runs.exists()  # no log was started
+    assert main([*base, "--work-width", "320"]) == 0
+    header, _ = read_log(next(runs.glob("*.jsonl")))
+    assert header["detector"]["work_width_px"] == 320

@@ -7,7 +7,7 @@ import cv2
 from paddypilot.companion.desk.cli import main
 from paddypilot.companion.run_log import read_log
 from paddypilot.sim.dataset import synth_frames
-from paddypilot.vision import CropRowDetector
+from paddypilot.vision import CropRowDetector, DetectorConfig
 
 
 def write_video(path, fourcc: str, frames: int) -> None:
@@ -109,3 +109,21 @@ def test_replay_of_frames_named_by_a_glob(tmp_path, capsys):
     assert main(["replay", str(tmp_path / "*.jpg"), "--synthetic-camera", "--quiet",
                  "--log", str(tmp_path / "glob.jsonl")]) == 0
     assert "replayed 3 frames" in capsys.readouterr().out
+
+
+def test_replay_at_another_working_width(tmp_path, capsys):
+    # --work-width reaches the detector: the log says so, and the rows are those of a
+    # detector at that width, in the frames' own pixels.
+    for i, (img, _) in enumerate(synth_frames(3, "moderate", seed=8)):
+        cv2.imwrite(str(tmp_path / f"{i:03d}.png"), img)
+    log = tmp_path / "w320.jsonl"
+    assert main(["replay", str(tmp_path), "--synthetic-camera", "--quiet", "--log", str(log),
+                 "--work-width", "320"]) == 0
+    header, records = read_log(log)
+    assert header["detector"]["work_width_px"] == 320
+    first = next(r for r in records if r["type"] == "frame")
+    img = cv2.imread(str(tmp_path / "000.png"))
+    det = CropRowDetector(DetectorConfig(work_width_px=320)).detect(img)
+    assert first["rows"] == json.loads(json.dumps([r.as_dict() for r in det.rows]))
+    assert first["rows"] != json.loads(json.dumps(
+        [r.as_dict() for r in CropRowDetector().detect(img).rows]))
