@@ -14,7 +14,7 @@ import sys
 import time
 from collections import Counter
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -28,7 +28,7 @@ from paddypilot.companion.desk.common import (
 )
 from paddypilot.companion.frame_path import process_frame
 from paddypilot.companion.record import annotate
-from paddypilot.companion.run_log import RunLog
+from paddypilot.companion.run_log import RunLog, read_log
 from paddypilot.companion.sinks import frame_record
 from paddypilot.companion.sources import (
     Frame,
@@ -42,6 +42,7 @@ from paddypilot.guidance import (
     GuidanceConfig,
     GuidanceOutput,
     RowState,
+    VehiclePose,
 )
 from paddypilot.guidance.track_figures import percentile
 from paddypilot.sim.clock import SimClock
@@ -193,12 +194,38 @@ class TrackingStats:
         return "\n".join(lines)
 
 
+#: A frame's capture time (s, the run's clock) and the autopilot's pose then (None: none
+#: known), as a run's log has them.
+RecordedPose = tuple[float, VehiclePose | None]
+
+
+def recorded_poses(log_path: Path) -> list[RecordedPose]:
+    """Capture time and pose of each frame a run recorded (``run --record``): its
+    ``RUN.raw.mp4`` holds the frames the detector processed, in the order of the log's
+    frame records (a frame whose detection failed is logged, not recorded)."""
+    if not log_path.is_file():
+        raise ValueError(f"--poses {log_path}: no such log")
+    _, records = read_log(log_path)
+    frames = [r for r in records if r.get("type") == "frame" and "error" not in r]
+    if not frames:
+        raise ValueError(f"--poses {log_path}: no frame records (not a run's telemetry log?)")
+    if not any(r.get("pose") for r in frames):
+        raise ValueError(f"--poses {log_path}: no frame has a pose (the run had no "
+                         "autopilot position); replay without --poses")
+    return [(float(r["t_capture_s"]), VehiclePose(**r["pose"]) if r.get("pose") else None)
+            for r in frames]
+
+
 def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None = None,
            detector: DetectorConfig | None = None, guidance: GuidanceConfig | None = None,
-           fps: float | None = None, stats: TrackingStats | None = None) -> Iterator[int]:
+           fps: float | None = None, stats: TrackingStats | None = None,
+           poses: list[RecordedPose] | None = None) -> Iterator[int]:
     """Process the recording; yields the frame count as it goes (for a progress bar).
     ``stats``, when given, is filled with the tracking figures, which also end the
-    log (its ``end`` record's ``tracking``)."""
+    log (its ``end`` record's ``tracking``). With ``poses`` (:func:`recorded_poses`),
+    frame i is processed at the i-th capture time and pose, as the run processed it
+    (the horizon, the VP band and the ground geometry follow the hull's attitude);
+    frames past the last pose are left out."""
     detector = detector or DetectorConfig()
     guidance = guidance or GuidanceConfig()
     stats = stats if stats is not None else TrackingStats()
@@ -208,14 +235,21 @@ def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None
     gd = Guidance(camera, guidance)
     log = RunLog(log_path, {"mode": "replay", "recording": str(path), "fps": rate,
                                   "camera": camera.to_dict(), "detector": asdict(detector),
-                                  "guidance": asdict(guidance)})
+                                  "guidance": asdict(guidance),
+                                  "poses": len(poses) if poses is not None else None})
     writer = None
     n = 0
     d = None
     try:
         for frame in frames:
+            pose = None
+            if poses is not None:
+                if n >= len(poses):
+                    break
+                t_s, pose = poses[n]
+                frame = replace(frame, t_capture_s=t_s)
             t0 = time.perf_counter()
-            result = process_frame(det, gd, frame.image, frame.t_capture_s, previous=d)
+            result = process_frame(det, gd, frame.image, frame.t_capture_s, pose, d)
             d, out = result.detection, result.output
             h, w = frame.image.shape[:2]
             record = frame_record(frame, d, out, (time.perf_counter() - t0) * 1e3,
@@ -287,6 +321,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log", type=Path, help="telemetry log to write (default: beside the "
                    "recording, NAME.replay.jsonl)")
     p.add_argument("--overlay", type=Path, metavar="OUT.mp4", help="annotated video")
+    p.add_argument("--poses", type=Path, metavar="RUN.jsonl",
+                   help="replay a run's own recording (run --record writes RUN.raw.mp4 "
+                   "beside its log RUN.jsonl) with each frame's capture time and the "
+                   "autopilot's pose as the run had them: the hull's roll and pitch move "
+                   "the horizon and the ground under the camera. Without it every frame "
+                   "is taken from a level hull, on the recording's own clock")
     add_work_width_option(p)
     add_parallel_options(p, "recordings")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -300,6 +340,7 @@ def main(args: argparse.Namespace) -> int:
         ReplayFile,
         TrackingStats,
         recorded_frames,
+        recorded_poses,
         replay,
         replay_log_path,
     )
@@ -328,9 +369,9 @@ def main(args: argparse.Namespace) -> int:
     guidance = cfg.guidance if cfg else GuidanceConfig()
     recordings: list[Path] = args.recording
     if len(recordings) > 1:
-        if args.log or args.overlay:
-            raise SystemExit("replay: --log and --overlay name one output: give one "
-                             "recording (with many, each log goes beside its recording)")
+        if args.log or args.overlay or args.poses:
+            raise SystemExit("replay: --log, --overlay and --poses belong to one recording: "
+                             "give one (with many, each log goes beside its recording)")
         task = ReplayFile(camera, detector, guidance, args.fps)
         try:
             counts = ordered_map(task, recordings, args.workers, args.scheduler)
@@ -344,9 +385,10 @@ def main(args: argparse.Namespace) -> int:
     log = args.log or replay_log_path(recording)
     stats = TrackingStats()
     try:
+        poses = recorded_poses(args.poses) if args.poses else None
         _, _, total, _ = recorded_frames(recording, args.fps)
         run = replay(recording, camera, log, args.overlay, detector, guidance, args.fps,
-                     stats)
+                     stats, poses)
         done = 0
         for count in progress(run, total, "replay", args.quiet):
             done = count
@@ -354,6 +396,10 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit(f"replay: {e}") from None
     video = f", video {args.overlay}" if args.overlay else ""
     print(f"replayed {done} frames; log {log}{video}")
+    if poses is not None and total != len(poses):
+        print(f"replay: {args.poses} has {len(poses)} recorded frames and {recording} "
+              f"{total}: matched in order from the first, {done} replayed (the log of "
+              "another run, or of one that was rotated or cut short?)", file=sys.stderr)
     skipped = dict(stats.skipped)
     if skipped.pop("truncated", 0):
         # (the reads that failed before the source gave up are attempts, not frames)

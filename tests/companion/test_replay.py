@@ -1,12 +1,17 @@
 """Replay of a recorded video reproduces the detections of ``detect`` frame by frame."""
 
 import json
+import subprocess
+import sys
 
 import cv2
+import numpy as np
+import pytest
 
 from paddypilot.companion.desk.cli import main
 from paddypilot.companion.run_log import read_log
 from paddypilot.sim.dataset import synth_frames
+from paddypilot.sim.loopback import free_udp_port
 from paddypilot.vision import CropRowDetector, DetectorConfig
 
 
@@ -127,3 +132,70 @@ def test_replay_at_another_working_width(tmp_path, capsys):
     assert first["rows"] == json.loads(json.dumps([r.as_dict() for r in det.rows]))
     assert first["rows"] != json.loads(json.dumps(
         [r.as_dict() for r in CropRowDetector().detect(img).rows]))
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_a_runs_own_recording_replays_with_the_poses_it_was_taken_at(tmp_path, capsys):
+    """``run --record`` against ``paddypilot sim`` (its own process, real MAVLink on
+    loopback, waves on), then ``replay RUN.raw.mp4 --poses RUN.jsonl``: each frame is
+    processed at the run's capture time and pose, so the replay sees what the run saw.
+    Under way the twin's hull sits bow-up, and a replay taken from a level hull puts the
+    VP band where the frames do not have it."""
+    port = free_udp_port()
+    sim = subprocess.Popen([sys.executable, "-m", "paddypilot", "sim", "--engage",
+                            "--mavlink", f"udpin:127.0.0.1:{port}", "--duration", "60"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert main(["run", "--source", "synthetic:", "--mavlink",
+                     f"udpout:127.0.0.1:{port}", "--record", "--duration", "6", "--quiet",
+                     "--log-dir", str(tmp_path / "runs")]) == 0
+    finally:
+        sim.terminate()
+        sim.wait(10)
+    run_log = next((tmp_path / "runs").glob("*.jsonl"))
+    raw = run_log.with_suffix(".raw.mp4")
+    _, run_records = read_log(run_log)
+    ran = [r for r in run_records if r["type"] == "frame" and "error" not in r]
+    assert sum(r["pose"] is not None for r in ran) >= 0.9 * len(ran) >= 20
+    capsys.readouterr()
+
+    def replayed(*extra):
+        log = tmp_path / f"replay{len(extra)}.jsonl"
+        assert main(["replay", str(raw), "--synthetic-camera", "--quiet", "--log", str(log),
+                     *extra]) == 0
+        return [r for r in read_log(log)[1] if r["type"] == "frame"]
+
+    with_poses, level = replayed("--poses", str(run_log)), replayed()
+    assert len(with_poses) == len(ran)
+    assert [r["t_capture_s"] for r in with_poses] == [r["t_capture_s"] for r in ran]
+    same_state = np.mean([a["estimate"]["state"] == b["estimate"]["state"]
+                          for a, b in zip(ran, with_poses, strict=True)])
+    assert same_state >= 0.9
+    dx = [abs(a["measurement"]["xte_m"] - b["measurement"]["xte_m"])
+          for a, b in zip(ran, with_poses, strict=True) if a["measurement"] and b["measurement"]]
+    assert len(dx) >= 0.8 * len(ran) and np.median(dx) < 0.01  # the frames are re-encoded
+
+    def tracking(frames):
+        return np.mean([r["estimate"]["state"] == "tracking" for r in frames])
+
+    assert tracking(with_poses) > tracking(level)
+
+
+def test_poses_that_cannot_be_used_are_refused(tmp_path, capsys):
+    write_video(tmp_path / "clip.mp4", "mp4v", 2)
+    base = ["replay", str(tmp_path / "clip.mp4"), "--synthetic-camera", "--quiet"]
+    with pytest.raises(SystemExit, match="no such log"):
+        main([*base, "--poses", str(tmp_path / "none.jsonl")])
+    # A run's log without an autopilot's position (a file's frames, no autopilot there).
+    (tmp_path / "cam.toml").write_text("[camera]\nhfov_deg = 60.0\nheight_m = 1.0\n"
+                                       "pitch_deg = 50.0\n")
+    assert main(["run", "--source", str(tmp_path / "clip.mp4"), "--config",
+                 str(tmp_path / "cam.toml"), "--mavlink", "udpout:127.0.0.1:9",
+                 "--duration", "2", "--quiet", "--dry-run",
+                 "--log-dir", str(tmp_path / "runs")]) == 0
+    log = next((tmp_path / "runs").glob("*.jsonl"))
+    with pytest.raises(SystemExit, match="no frame has a pose"):
+        main([*base, "--poses", str(log)])
+    with pytest.raises(SystemExit, match="belong to one recording"):
+        main([*base[:2], str(tmp_path / "clip.mp4"), "--synthetic-camera", "--poses", str(log)])
