@@ -382,6 +382,11 @@ def main(args: argparse.Namespace) -> int:
               f"(NAME.replay.jsonl)")
         return 0
     recording = recordings[0]
+    beside = recording.with_name(recording.name.removesuffix(".raw.mp4") + ".jsonl")
+    if args.poses is None and recording.name.endswith(".raw.mp4") and beside.is_file():
+        print(f"replay: {recording.name} is a run's recording: '--poses {beside}' replays "
+              "it at the capture times and hull attitude the run had (without it, from a "
+              "level hull)", file=sys.stderr)
     log = args.log or replay_log_path(recording)
     stats = TrackingStats()
     try:

@@ -167,6 +167,8 @@ def test_a_runs_own_recording_replays_with_the_poses_it_was_taken_at(tmp_path, c
         return [r for r in read_log(log)[1] if r["type"] == "frame"]
 
     with_poses, level = replayed("--poses", str(run_log)), replayed()
+    # The level replay, and only it, says how to give the run's poses.
+    assert capsys.readouterr().err.count(f"'--poses {run_log}' replays it") == 1
     assert len(with_poses) == len(ran)
     assert [r["t_capture_s"] for r in with_poses] == [r["t_capture_s"] for r in ran]
     same_state = np.mean([a["estimate"]["state"] == b["estimate"]["state"]
