@@ -10,10 +10,11 @@ of the same run: ``detect`` against one plain pass (``cvtColor`` to grey and
 ``cv2.threshold`` with Otsu) on the same frames, for every level and for each labelled
 folder given, split into the method's own pixel passes (its floor) and the point stages
 after them; the tail (p99 and max over the median) of each set; a 320x240 frame's
-time over a 640x480 one's; the moderate set, moderate frames of a 1280x720 camera and
-each folder at the working widths of :data:`WORK_WIDTHS_PX`; detect over a sequence (a
-camera driven down a lane), the vanishing point tracked from frame to frame as in
-``run``, against the same frames each alone; and the loop's own latency
+time over a 640x480 one's; the moderate set, moderate frames of the camera sizes of
+:data:`CAMERA_SIZES_PX` and each folder at the working widths of
+:data:`WORK_WIDTHS_PX`; detect over a sequence (a camera driven down a lane), the
+vanishing point tracked from frame to frame as in ``run``, against the same frames each
+alone; and the loop's own latency
 (:func:`loop_latency`) on that sequence: capture to the setpoint leaving the socket in
 ``run``'s loop, against the detector's time on the same frames in the same loop.
 """
@@ -110,8 +111,10 @@ def run_bench(width_px: int = 640, height_px: int = 480, n_frames: int = 30,
     return out
 
 
-#: Working widths (``DetectorConfig.work_width_px``) the suite times, the paper's first.
+#: Working widths (``DetectorConfig.work_width_px``) the suite times, the paper's first,
+#: on frames of these common camera sizes besides 640x480.
 WORK_WIDTHS_PX = (640, 480, 320)
+CAMERA_SIZES_PX = ((1280, 720), (1920, 1080))
 
 #: The detector's stages that pass over the pixels (``Detection.timings_ms`` keys): the
 #: method's own floor, since no detector of it can skip them. The rest of a detection,
@@ -213,11 +216,12 @@ def run_suite(n_frames: int = 20, repeats: int = 3,
     for level in LEVELS:
         rendered[level] = [img for img, _ in synth_frames(n_frames, level, seed=2024)]
         sets[level] = time_set(rendered[level], repeats)
-    hd = [img for img, _ in synth_frames(n_frames, "moderate", seed=2024, width_px=1280,
-                                         height_px=720)]
-    widths: dict[str, dict[str, float]] = {
-        "moderate": _at_work_widths(rendered["moderate"], repeats),
-        "moderate, 1280x720": _at_work_widths(hd, repeats)}
+    widths: dict[str, dict[str, float]] = {"moderate": _at_work_widths(rendered["moderate"],
+                                                                        repeats)}
+    for w, h in CAMERA_SIZES_PX:
+        frames = [img for img, _ in synth_frames(n_frames, "moderate", seed=2024, width_px=w,
+                                                 height_px=h)]
+        widths[f"moderate, {w}x{h}"] = _at_work_widths(frames, repeats)
     for root in datasets:
         frames = [img for path, _ in dataset_items(root)
                   if (img := cv2.imread(str(path), cv2.IMREAD_COLOR)) is not None]

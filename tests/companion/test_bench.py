@@ -48,7 +48,8 @@ def test_bench_suite_json_covers_every_level_and_the_given_dataset(tmp_path, cap
     assert sets[str(tmp_path)]["frames"] == 2
     assert r["suite"]["ratio_320x240_over_640x480"] > 0
     widths = r["suite"]["work_widths_ms"]  # the moderate set and each folder, each width
-    assert set(widths) == {"moderate", "moderate, 1280x720", str(tmp_path)}
+    assert set(widths) == {"moderate", "moderate, 1280x720", "moderate, 1920x1080",
+                           str(tmp_path)}
     assert all(set(v) == {"640", "480", "320"} and min(v.values()) > 0
                for v in widths.values())
     seq = r["suite"]["sequence"]  # a drive down a lane, the VP tracked as in run
