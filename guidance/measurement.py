@@ -16,8 +16,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-import numpy as np
-
 from paddypilot.guidance.camera import CameraModel
 
 
@@ -198,16 +196,31 @@ def lattice_error(centre: GroundLine, others: Sequence[GroundLine], row_spacing_
         return 0.0
     if len(rel) < LATTICE_FIT_MIN_OTHERS or len(lane) != 2:
         return math.sqrt(sum((r - round(r)) ** 2 for r in rel) / len(rel))
-    u = np.array([_across(centre, g, forward_m) / row_spacing_m - 0.5 for g in lane] + rel)
+    u = [_across(centre, g, forward_m) / row_spacing_m - 0.5 for g in lane] + rel
     offset, spacing = 0.0, 1.0
     for _ in range(2):  # whole indices at the configured spacing, then at the fitted one
-        k = np.round((u - offset) / spacing)
-        a = np.stack([np.ones_like(k), k], axis=1)
-        (offset, spacing), *_ = np.linalg.lstsq(a, u, rcond=None)
-        if not np.isfinite(spacing) or spacing <= 0.0 or np.ptp(k) == 0:
+        k = [round((v - offset) / spacing) for v in u]
+        fit = _straight_line_fit(k, u)
+        if fit is None or fit[1] <= 0.0:
             return math.inf
-    residual = u - (offset + spacing * k)
-    return float(math.sqrt(residual @ residual / (len(u) - 2)) / spacing)
+        offset, spacing = fit
+    sq = sum((v - offset - spacing * i) ** 2 for i, v in zip(k, u, strict=True))
+    return math.sqrt(sq / (len(u) - 2)) / spacing
+
+
+def _straight_line_fit(x: Sequence[float], y: Sequence[float]) -> tuple[float, float] | None:
+    """Least-squares (intercept, slope) of y = a + b x, or None when the x are all equal.
+    Python floats: a handful of rows on the per-frame path, where NumPy's calls cost
+    more than the sums."""
+    n = len(x)
+    sx, sy = sum(x), sum(y)
+    sxx = sum(v * v for v in x)
+    sxy = sum(a * b for a, b in zip(x, y, strict=True))
+    det = n * sxx - sx * sx
+    if det == 0:
+        return None
+    slope = (n * sxy - sx * sy) / det
+    return (sy - slope * sx) / n, slope
 
 
 def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: float,
