@@ -36,12 +36,24 @@ def annotate(img: np.ndarray, det: Detection, out: GuidanceOutput, link_state: s
     return pic
 
 
+#: What ``--record`` adds to the log's name for the raw frames (``RUN.jsonl`` ->
+#: ``RUN.raw.mp4``).
+RAW_SUFFIX = ".raw.mp4"
+
+
+def log_of_recording(raw: Path) -> Path | None:
+    """The log a run wrote beside its raw recording (None: not a run's recording)."""
+    if not raw.name.endswith(RAW_SUFFIX):
+        return None
+    return raw.with_name(raw.name.removesuffix(RAW_SUFFIX) + ".jsonl")
+
+
 class VideoRecorder:
     """Raw and annotated MP4 writers, opened on the first frame (its size and ``fps``)."""
 
     def __init__(self, base: str | Path, fps: float = 10.0) -> None:
         base = Path(base)
-        self.raw_path = base.with_suffix(".raw.mp4")
+        self.raw_path = base.with_suffix(RAW_SUFFIX)
         self.annotated_path = base.with_suffix(".annotated.mp4")
         self.fps = fps
         self._raw: cv2.VideoWriter | None = None

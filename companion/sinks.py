@@ -45,12 +45,23 @@ def frame_record(frame, det: Detection | None, out: GuidanceOutput, processing_m
     }
 
 
+#: The pose's fields the log keeps for each frame.
+POSE_RECORD_KEYS = ("north_m", "east_m", "yaw_deg", "roll_deg", "pitch_deg", "vn_m_s",
+                    "ve_m_s")
+
+
 def pose_record(pose: VehiclePose | None) -> dict[str, float] | None:
     """The pose at a frame's capture, as the log keeps it."""
     if pose is None:
         return None
-    return {k: round(getattr(pose, k), 4) for k in (
-        "north_m", "east_m", "yaw_deg", "roll_deg", "pitch_deg", "vn_m_s", "ve_m_s")}
+    return {k: round(getattr(pose, k), 4) for k in POSE_RECORD_KEYS}
+
+
+def pose_from_record(record: dict[str, float] | None) -> VehiclePose | None:
+    """The pose a frame's log record kept (:func:`pose_record`), back."""
+    if record is None:
+        return None
+    return VehiclePose(**{k: float(record[k]) for k in POSE_RECORD_KEYS})
 
 
 class FrameSinks:

@@ -160,14 +160,10 @@ def add_work_width_option(p: argparse.ArgumentParser) -> None:
 def detector_config(args: argparse.Namespace, method: str | None = None):  # type: ignore[no-untyped-def]
     """DetectorConfig from --config, then --method / --index / --clustering /
     --work-width on top."""
-    from dataclasses import replace
-
     from paddypilot.companion.config import load_config
-
-    cfg = load_config(args.config).detector if args.config else None
     from paddypilot.vision import DetectorConfig
 
-    cfg = cfg or DetectorConfig()
+    cfg = load_config(args.config).detector if args.config else DetectorConfig()
     overrides = {}
     m = method or getattr(args, "method", None)
     if m:
@@ -176,20 +172,23 @@ def detector_config(args: argparse.Namespace, method: str | None = None):  # typ
         overrides["index"] = args.index
     if getattr(args, "clustering", None):
         overrides["clustering"] = args.clustering
-    return with_detector_overrides(replace(cfg, **overrides), args)
+    return with_detector_overrides(cfg, args, **overrides)
 
 
-def with_detector_overrides(cfg, args: argparse.Namespace):  # type: ignore[no-untyped-def]
-    """``cfg`` (a DetectorConfig) with --work-width on top, where it was given."""
+def with_detector_overrides(cfg, args: argparse.Namespace, **overrides: object):  # type: ignore[no-untyped-def]
+    """``cfg`` (a DetectorConfig) with ``overrides`` and --work-width, where given, on
+    top; a value the detector refuses is a ConfigError naming its key."""
     from dataclasses import replace
 
     from paddypilot.companion.config import ConfigError
 
-    if getattr(args, "work_width_px", None) is None:
+    if getattr(args, "work_width_px", None) is not None:
+        overrides["work_width_px"] = args.work_width_px
+    if not overrides:
         return cfg
     try:
-        return replace(cfg, work_width_px=args.work_width_px)
-    except ValueError as e:  # a value the detector refuses, named by its key
+        return replace(cfg, **overrides)
+    except ValueError as e:
         raise ConfigError(f"[detector] {e}") from None
 
 

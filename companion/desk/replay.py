@@ -27,9 +27,9 @@ from paddypilot.companion.desk.common import (
     with_detector_overrides,
 )
 from paddypilot.companion.frame_path import process_frame
-from paddypilot.companion.record import annotate
+from paddypilot.companion.record import annotate, log_of_recording
 from paddypilot.companion.run_log import RunLog, read_log
-from paddypilot.companion.sinks import frame_record
+from paddypilot.companion.sinks import frame_record, pose_from_record
 from paddypilot.companion.sources import (
     Frame,
     ImageFolderSource,
@@ -212,8 +212,7 @@ def recorded_poses(log_path: Path) -> list[RecordedPose]:
     if not any(r.get("pose") for r in frames):
         raise ValueError(f"--poses {log_path}: no frame has a pose (the run had no "
                          "autopilot position); replay without --poses")
-    return [(float(r["t_capture_s"]), VehiclePose(**r["pose"]) if r.get("pose") else None)
-            for r in frames]
+    return [(float(r["t_capture_s"]), pose_from_record(r.get("pose"))) for r in frames]
 
 
 def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None = None,
@@ -382,8 +381,8 @@ def main(args: argparse.Namespace) -> int:
               f"(NAME.replay.jsonl)")
         return 0
     recording = recordings[0]
-    beside = recording.with_name(recording.name.removesuffix(".raw.mp4") + ".jsonl")
-    if args.poses is None and recording.name.endswith(".raw.mp4") and beside.is_file():
+    beside = log_of_recording(recording)
+    if args.poses is None and beside is not None and beside.is_file():
         print(f"replay: {recording.name} is a run's recording: '--poses {beside}' replays "
               "it at the capture times and hull attitude the run had (without it, from a "
               "level hull)", file=sys.stderr)
