@@ -49,6 +49,11 @@ def row_spacing_px(x_top: np.ndarray, x_bottom: np.ndarray, height_px: int) -> f
     return float(np.median(np.diff(xs, axis=0)))
 
 
+#: A detection matches a true row when its d-bar is under this share of the frame's row
+#: spacing (:func:`row_spacing_px`).
+MATCH_TOLERANCE_FRAC = 0.3
+
+
 @dataclass(frozen=True)
 class FrameMatch:
     """Matching of one frame's detections to its true rows."""
@@ -59,12 +64,14 @@ class FrameMatch:
     n_true: int
     n_false_positive: int
     tolerance_px: float
+    #: The detections counted as false positives (indices into the detections given).
+    false_positive_ids: tuple[int, ...] = ()
 
 
 def match_rows(det_xt: np.ndarray, det_xb: np.ndarray, true_xt: np.ndarray,
                true_xb: np.ndarray, height_px: int, width_px: int,
                partial_xt: np.ndarray | None = None, partial_xb: np.ndarray | None = None,
-               tolerance_frac: float = 0.3) -> FrameMatch:
+               tolerance_frac: float = MATCH_TOLERANCE_FRAC) -> FrameMatch:
     """Greedy one-to-one matching by d-bar, within ``tolerance_frac`` of the row spacing.
 
     A detection matching no true row counts as a false positive unless it matches a
@@ -88,15 +95,16 @@ def match_rows(det_xt: np.ndarray, det_xb: np.ndarray, true_xt: np.ndarray,
         used_d.add(i)
         used_t.add(j)
         pairs.append((i, j))
-    fp = 0
+    fp = []
     for i in range(len(det_xt)):
         if i in used_d:
             continue
         on_partial = partial_xt is not None and any(
             d_bar(det_xt[i], det_xb[i], pt, pb, height_px) < tol
             for pt, pb in zip(partial_xt, partial_xb, strict=True))
-        fp += not on_partial
+        if not on_partial:
+            fp.append(i)
     thetas = [line_angle_deg(det_xt[i], det_xb[i], true_xt[j], true_xb[j], height_px)
               for i, j in pairs]
     dbars = [float(cost[i, j]) for i, j in pairs]
-    return FrameMatch(pairs, thetas, dbars, len(true_xt), fp, tol)
+    return FrameMatch(pairs, thetas, dbars, len(true_xt), len(fp), tol, tuple(fp))

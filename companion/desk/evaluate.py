@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 from collections import defaultdict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -29,7 +29,7 @@ from paddypilot.companion.desk.parallel import ordered_map
 from paddypilot.guidance.track_figures import percentile
 from paddypilot.sim.labels import Label, dataset_items
 from paddypilot.vision import CropRowDetector, DetectorConfig, central_line
-from paddypilot.vision.metrics import d_bar, match_rows
+from paddypilot.vision.metrics import MATCH_TOLERANCE_FRAC, d_bar, match_rows
 
 
 @dataclass
@@ -49,6 +49,12 @@ class Tally:
     pose_frames: int = 0
     heading_abs_err: list[float] = field(default_factory=list)
     xte_abs_err: list[float] = field(default_factory=list)
+    # Where it fails (see FrameScore)
+    guidance_none: int = 0
+    guidance_wrong: int = 0
+    wrong_row_under_camera: int = 0
+    missed_outermost: int = 0
+    false_positives_beyond: int = 0
 
     def summary(self) -> dict[str, float | int | None]:
         def mean(v: list[float]) -> float | None:
@@ -69,6 +75,11 @@ class Tally:
             "false_positives": self.n_false_positive,
             "ms_median": float(np.median(self.ms)) if self.ms else None,
             "unreadable": self.unreadable,
+            "guidance_none": self.guidance_none,
+            "guidance_wrong": self.guidance_wrong,
+            "guidance_wrong_row_under_camera": self.wrong_row_under_camera,
+            "missed_outermost": self.missed_outermost,
+            "false_positives_beyond_outermost": self.false_positives_beyond,
         } | self.pose_summary()
 
     def pose_summary(self) -> dict[str, float | int | None]:
@@ -83,6 +94,14 @@ class Tally:
                 "heading_err_deg_p50": percentile(h, 50), "heading_err_deg_p95": percentile(h, 95),
                 "xte_err_m_p50": percentile(x, 50), "xte_err_m_p95": percentile(x, 95)}
 
+
+#: A true row this close to the bottom-centre pixel (in the frame's row spacings, the unit
+#: of the match tolerance) is "under the camera": the lane on either side of it is the
+#: camera's, and a detected row end off by that much on the other side gives the other
+#: lane, a whole spacing from the true line. A real field robot driven along its crop
+#: rows (crdld-v2-test) is often there; counting these frames tells that cap apart from
+#: the detector's misses.
+ROW_UNDER_CAMERA_SPACINGS = 0.1
 
 #: A frame's guidance is "within tolerance" of the true pose at these errors (issue 4).
 POSE_HEADING_TOL_DEG = 1.0
@@ -115,6 +134,36 @@ class FrameScore:
     guidance: bool | None  # within tolerance; None: the label has no guidance line
     has_pose: bool  # the label has a true pose (synthetic sets)
     pose_err: tuple[float, float] | None  # (|heading err| deg, |xte err| m); None: a miss
+    #: d-bar of the guidance line from the true one (px); None: no line, or no truth.
+    guidance_err_px: float | None = None
+    #: The nearest true row's distance from the bottom-centre pixel at the image's
+    #: bottom, in the frame's row spacings (None: no true row).
+    row_under_camera_spacings: float | None = None
+    #: True rows missed that are the outermost labelled row on their side of the image.
+    missed_outermost: int = 0
+    #: False positives beyond the outermost labelled row (at the image's bottom).
+    false_positives_beyond: int = 0
+
+    @property
+    def row_under_camera(self) -> bool:
+        return self.row_under_camera_spacings is not None and \
+            self.row_under_camera_spacings <= ROW_UNDER_CAMERA_SPACINGS
+
+    def record(self) -> dict[str, object]:
+        """The frame's figures, for ``evaluate --frames`` (JSON-ready)."""
+        guidance = None if self.guidance is None else "ok" if self.guidance else \
+            "none" if self.guidance_err_px is None else "wrong"
+        return {"true_rows": self.n_true, "detected_rows": self.n_detected,
+                "matched_rows": len(self.dbar), "false_positives": self.n_false_positive,
+                "false_positives_beyond_outermost": self.false_positives_beyond,
+                "missed_outermost": self.missed_outermost,
+                "d_bar_px": [round(v, 2) for v in self.dbar],
+                "guidance": guidance,
+                "guidance_err_px": None if self.guidance_err_px is None
+                else round(self.guidance_err_px, 2),
+                "row_under_camera_spacings": None if self.row_under_camera_spacings is None
+                else round(self.row_under_camera_spacings, 3),
+                "ms": round(self.ms, 2)}
 
 
 def frame_score(det, label: Label) -> FrameScore:  # type: ignore[no-untyped-def]
@@ -130,15 +179,24 @@ def frame_score(det, label: Label) -> FrameScore:  # type: ignore[no-untyped-def
     dxt, dxb = ends(det.rows)
     m = match_rows(dxt, dxb, txt, txb, h, w, pxt, pxb)
     truth = true_guidance(label)
-    guidance = None
+    guidance, err_px = None, None
     if truth is not None:
-        guidance = det.guidance is not None and bool(
-            d_bar(det.guidance.x_top, det.guidance.x_bottom, truth[0], truth[1], h)
-            < m.tolerance_px)
+        if det.guidance is not None:
+            err_px = d_bar(det.guidance.x_top, det.guidance.x_bottom, truth[0], truth[1], h)
+        guidance = err_px is not None and bool(err_px < m.tolerance_px)
     has_pose = label.truth.get("xte_m") is not None and bool(label.camera)
+    under, missed_outer, beyond = None, 0, 0
+    if len(txb):
+        spacing_px = m.tolerance_px / MATCH_TOLERANCE_FRAC
+        under = float(np.min(np.abs(txb - (w - 1) / 2.0))) / spacing_px
+        missed_outer = len({int(np.argmin(txb)), int(np.argmax(txb))} -
+                           {j for _, j in m.pairs})
+        beyond = sum(1 for i in m.false_positive_ids
+                     if not txb.min() <= dxb[i] <= txb.max())
     return FrameScore(tuple(m.theta_deg), tuple(m.d_bar_px), m.n_true, len(det.rows),
                       m.n_false_positive, det.total_ms, guidance, has_pose,
-                      pose_error(det, label) if has_pose else None)
+                      pose_error(det, label) if has_pose else None, err_px, under,
+                      missed_outer, beyond)
 
 
 def add_score(tally: Tally, score: FrameScore | None) -> None:
@@ -161,6 +219,13 @@ def add_score(tally: Tally, score: FrameScore | None) -> None:
     if score.guidance is not None:
         tally.guidance_frames += 1
         tally.guidance_ok += score.guidance
+        if not score.guidance:
+            wrong = score.guidance_err_px is not None
+            tally.guidance_wrong += wrong
+            tally.guidance_none += not wrong
+            tally.wrong_row_under_camera += wrong and score.row_under_camera
+    tally.missed_outermost += score.missed_outermost
+    tally.false_positives_beyond += score.false_positives_beyond
 
 
 def pose_error(det, label: Label) -> tuple[float, float] | None:  # type: ignore[no-untyped-def]
@@ -203,8 +268,14 @@ class ScoreFrame:
         return [frame_score(detector_for(c).detect(img), label) for c in self.configs]
 
 
+#: What :func:`evaluate` hands each frame's scores to: the image, its label, the method
+#: and the score (None: the image could not be read).
+FrameSink = Callable[[Path, Label, str, "FrameScore | None"], None]
+
+
 def evaluate(root: str | Path, methods: list[str], base: DetectorConfig | None = None,
              workers: int | None = 1, scheduler: str | None = None,
+             on_frame: FrameSink | None = None,
              ) -> Iterator[tuple[int, int, dict[tuple[str, str], Tally]]]:
     """Evaluate every method on every frame of a labelled folder.
 
@@ -212,7 +283,8 @@ def evaluate(root: str | Path, methods: list[str], base: DetectorConfig | None =
     and, for a set of several conditions, by (``ALL_CONDITIONS``, method) for all its
     frames, so that a caller can show progress; the last yield holds the final numbers. With
     ``workers`` > 1 (or a Dask ``scheduler``) the frames are scored in parallel and
-    added up in order: the same numbers as one worker (but the timings)."""
+    added up in order: the same numbers as one worker (but the timings). ``on_frame``
+    is given every frame's score per method, in the set's order."""
     from dataclasses import replace
 
     items = dataset_items(root)
@@ -222,8 +294,10 @@ def evaluate(root: str | Path, methods: list[str], base: DetectorConfig | None =
     yield 0, len(items), tallies
     conditions = {label.condition for _, label in items}
     scores = ordered_map(task, items, workers, scheduler)
-    for n, ((_, label), per_method) in enumerate(zip(items, scores, strict=True), 1):
+    for n, ((path, label), per_method) in enumerate(zip(items, scores, strict=True), 1):
         for m, score in zip(methods, per_method, strict=True):
+            if on_frame is not None:
+                on_frame(path, label, m, score)
             add_score(tallies[(label.condition, m)], score)
             if len(conditions) > 1:
                 add_score(tallies[(ALL_CONDITIONS, m)], score)
@@ -256,6 +330,7 @@ def format_table(tallies: dict[tuple[str, str], Tally]) -> str:
             f"{f(s['guidance_ok'], '7.3f')} {f(s['ms_median'], '6.2f')}")
     lines.append("theta: mean angle to the true row (deg, Eq. 28); d-bar: mean distance "
                  "(px, Eq. 29-31); guide: share of frames with the guidance line in tolerance")
+    lines += failure_lines(tallies)
     pose = [(k, t.pose_summary()) for k, t in sorted(tallies.items(), key=_all_last)
             if t.pose_frames]
     if pose:
@@ -276,6 +351,31 @@ def format_table(tallies: dict[tuple[str, str], Tally]) -> str:
     return "\n".join(lines)
 
 
+def failure_lines(tallies: dict[tuple[str, str], Tally]) -> list[str]:
+    """Where each method fails on the whole set (its every frame): the guidance misses
+    with no line and with the wrong one (and how many of those had a true row under the
+    camera, ``ROW_UNDER_CAMERA_SPACINGS``), the rows missed that were the outermost
+    labelled ones, the false positives beyond them."""
+    whole = [k for k in tallies if k[0] == ALL_CONDITIONS] or list(tallies)
+    lines = []
+    for cond, method in sorted(whole, key=lambda k: k[1]):
+        t = tallies[(cond, method)]
+        missed = t.n_true - len(t.theta)
+        lines.append(
+            f"{method}: guidance missed in {t.guidance_none + t.guidance_wrong} of "
+            f"{t.guidance_frames} frames: {t.guidance_none} no line, {t.guidance_wrong} "
+            f"the wrong one ({t.wrong_row_under_camera} with a true row under the camera); "
+            f"rows missed {missed} ({t.missed_outermost} the outermost labelled); false "
+            f"positives {t.n_false_positive} ({t.false_positives_beyond} beyond the "
+            "outermost labelled row)")
+    if lines:
+        lines.insert(0, "")
+        lines.append(f"under the camera: within {ROW_UNDER_CAMERA_SPACINGS} row spacings of "
+                     "the bottom-centre pixel, where a row end that far off picks the "
+                     "lane on its other side; evaluate --frames FILE lists every frame")
+    return lines
+
+
 # -- the subcommand ------------------------------------------------------------
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from paddypilot.companion.desk.cli import SUBCOMMANDS
@@ -291,6 +391,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_detector_options(p, many_methods=True)
     add_parallel_options(p, "frames")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--frames", type=Path, metavar="FILE",
+                   help="also write every frame's figures, a JSON object per frame and "
+                   "method per line: image, condition, method, true/detected/matched rows, "
+                   "false positives, d-bar per matched row, guidance (ok, wrong, none) "
+                   "and its error in px, the true row nearest the bottom centre in row "
+                   "spacings; to find the frames a change fixed or broke")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
 
@@ -302,15 +408,33 @@ def main(args: argparse.Namespace) -> int:
     from paddypilot.companion.desk.evaluate import ALL_CONDITIONS, evaluate, format_table
 
     methods = args.methods or ["otsu3", "otsu2"]
+    frames_file = None
+    if args.frames is not None:
+        try:
+            frames_file = open(args.frames, "w", encoding="utf-8")
+        except OSError as e:
+            raise SystemExit(f"evaluate: cannot write --frames {args.frames}: "
+                             f"{e.strerror}") from None
+
+    def write_frame(path: Path, label: Label, method: str, score: FrameScore | None) -> None:
+        assert frames_file is not None
+        rec = {"image": path.name, "condition": label.condition, "method": method}
+        rec |= {"unreadable": True} if score is None else score.record()
+        frames_file.write(json.dumps(rec) + "\n")
+
     try:
         run = evaluate(args.dataset, methods, detector_config(args, methods[0]),
-                       args.workers, args.scheduler)
+                       args.workers, args.scheduler,
+                       on_frame=write_frame if frames_file is not None else None)
         first = next(run)
         tallies = first[2]  # updated in place by every later step of the run
         for _ in progress(run, first[1], "evaluate", args.quiet or args.json):
             pass
     except ValueError as e:
         raise SystemExit(f"evaluate: {e}") from None
+    finally:
+        if frames_file is not None:
+            frames_file.close()
     if args.json:
         print(json.dumps({f"{c}/{m}": t.summary() for (c, m), t in sorted(tallies.items())},
                          indent=1))
