@@ -39,6 +39,7 @@ from paddypilot.companion.sources import (
     open_source,
     source_losses,
 )
+from paddypilot.guidance.config import GPS_FIX_LABELS, GPS_FIXES, CoverageConfig
 from paddypilot.mavlink import STEERED_VEHICLE_TYPES, mav, vehicle_type_name
 from paddypilot.vision import CropRowDetector, DetectorConfig
 from paddypilot.vision.indices import grey_index, has_colour
@@ -226,6 +227,8 @@ class LinkFindings:
 
     autopilot: int | None = None
     params: dict[str, float] | None = None
+    #: The GPS fix it reported (``guidance.config.GPS_FIXES``; None: none heard).
+    gps_fix: str | None = None
 
 
 def check_link(config: LinkConfig, timeout_s: float, sample_s: float
@@ -254,7 +257,7 @@ def check_link(config: LinkConfig, timeout_s: float, sample_s: float
         _listen(link, sample_s)
         rates = {k: (link.stats[f"rx_{k}"] - before.get(f"rx_{k}", 0)) / sample_s
                  for k in ("ATTITUDE", "LOCAL_POSITION_NED")}
-        found.autopilot, found.params = v.autopilot, dict(v.params)
+        found.autopilot, found.params, found.gps_fix = v.autopilot, dict(v.params), v.gps_fix
         return _vehicle_checks(link) + _estimate_checks(link) + \
             _stream_checks(rates) + _param_checks(v.autopilot, v.params), found
     finally:
@@ -376,6 +379,26 @@ def _param_checks(autopilot: int | None, params: dict[str, float]) -> list[Check
 
 
 # -- the configuration against what was found ----------------------------------------------
+def check_field_pass(coverage: CoverageConfig, link: LinkFindings) -> list[Check]:
+    """A pass of several lanes turns only on the GPS fix it asks for
+    (``CoverageConfig.min_gps_fix``): said before the boat sets out, not at the first
+    lane's end."""
+    need = coverage.min_gps_fix
+    if coverage.lanes < 2 or link.gps_fix is None or need == "none":
+        return []
+    have = link.gps_fix
+    ok = GPS_FIXES.index(have) >= GPS_FIXES.index(need)
+    detail = f"GPS {GPS_FIX_LABELS[have]}, the turns need {GPS_FIX_LABELS[need]}"
+    if ok:
+        return [Check("config", "field pass", "pass", f"{coverage.lanes} lanes: {detail}")]
+    return [Check("config", "field pass", "warn",
+                  f"{coverage.lanes} lanes: {detail}; the pass will hold at the end of the "
+                  "first lane",
+                  "wait for the RTK fix (base station and corrections reaching the "
+                  "autopilot), or pass one lane at a time; [coverage] min_gps_fix lowers "
+                  "the need, at the risk of entering a neighbour lane")]
+
+
 def check_config(camera_model: object | None, camera: CameraFindings, link: LinkFindings,
                  output: str, cruise_speed_m_s: float) -> list[Check]:
     """``camera_model`` is the configured CameraModel (None without a [camera])."""

@@ -370,7 +370,7 @@ class Companion:
     def _set_output(self, out: GuidanceOutput, pose: VehiclePose | None) -> None:
         """Guidance's output, through the field pass (which steers through the headland
         and turns), becomes the one the commander sends."""
-        out = self.field_pass.steer(self.clock.now(), pose, out)
+        out = self.field_pass.steer(self.clock.now(), pose, out, self.link.vehicle.gps_fix)
         self.last_output = out
         self._announce_phase()
         new = out.estimate.state

@@ -37,6 +37,15 @@ def mode_name(autopilot: int, vehicle_type: int, custom_mode: int) -> str:
 #: Seconds of attitude and position kept to look up the pose at a frame's capture.
 POSE_HISTORY_S = 2.0
 
+#: MAVLink's GPS_FIX_TYPE as ``guidance.config.GPS_FIXES`` names the fixes.
+GPS_FIX_NAMES = {
+    mav.GPS_FIX_TYPE_NO_GPS: "none", mav.GPS_FIX_TYPE_NO_FIX: "none",
+    mav.GPS_FIX_TYPE_2D_FIX: "2d", mav.GPS_FIX_TYPE_3D_FIX: "3d",
+    mav.GPS_FIX_TYPE_DGPS: "dgps", mav.GPS_FIX_TYPE_RTK_FLOAT: "rtk_float",
+    mav.GPS_FIX_TYPE_RTK_FIXED: "rtk_fixed", mav.GPS_FIX_TYPE_STATIC: "none",
+    mav.GPS_FIX_TYPE_PPP: "rtk_float",
+}
+
 
 class AutopilotTime:
     """The autopilot's clock (``time_boot_ms``) mapped onto ours.
@@ -164,6 +173,15 @@ class VehicleState:
                                             and not self.ekf_flags & bad)
         gps_ok = self.gps_fix_type is None or self.gps_fix_type >= mav.GPS_FIX_TYPE_3D_FIX
         return ekf_ok and gps_ok
+
+    @property
+    def gps_fix(self) -> str | None:
+        """The GPS fix as ``guidance.config.GPS_FIXES`` names it (None: not reported).
+        A static fix is a base station's, nothing to steer by; PPP is good to
+        decimetres, as RTK float."""
+        if self.gps_fix_type is None:
+            return None
+        return GPS_FIX_NAMES.get(self.gps_fix_type, "none")
 
     def pose(self) -> tuple[float, float, float] | None:
         """(north_m, east_m, yaw_deg) once position and attitude are known."""

@@ -303,6 +303,14 @@ class GuidanceConfig:
             raise ValueError("reset_after_outliers must be >= 1")
 
 
+#: GNSS fixes from the worst to the best, as ``CoverageConfig.min_gps_fix`` names them
+#: (the companion maps MAVLink's GPS_FIX_TYPE onto them).
+GPS_FIXES = ("none", "2d", "3d", "dgps", "rtk_float", "rtk_fixed")
+#: How the ground station is told each fix.
+GPS_FIX_LABELS = {"none": "no fix", "2d": "2D", "3d": "3D", "dgps": "DGPS",
+                  "rtk_float": "RTK float", "rtk_fixed": "RTK fixed"}
+
+
 @dataclass(frozen=True)
 class CoverageConfig:
     """The ``[coverage]`` section: a pass over the field, lane after lane.
@@ -365,6 +373,16 @@ class CoverageConfig:
         ``overrun_slack_m``), is held.
     overrun_slack_s, overrun_slack_m : float
         See ``overrun_factor``.
+    min_gps_fix : {"none", "3d", "dgps", "rtk_float", "rtk_fixed"}
+        The least GNSS fix (as the autopilot reports it, GPS_RAW_INT) a turn starts
+        and goes on with. Which lane is next rests on the position over the turn,
+        vision only telling where in its lane the boat comes out: the position must
+        not wander half a lane (10-15 cm at 0.2-0.3 m rows) in 20-25 s. RTK fixed
+        does not (SITL's EKF: 5.4 cm p95 over a turn); a plain GPS can wander
+        decimetres in that time, and the boat then enters a neighbour lane as readily
+        as the planned one. Below it the pass holds at the lane's end (or where the fix was
+        lost) and says so; "none" checks nothing. An autopilot that reports no fix
+        at all is taken at its word.
     """
 
     lanes: int = 1
@@ -385,8 +403,12 @@ class CoverageConfig:
     overrun_factor: float = 1.5
     overrun_slack_s: float = 5.0
     overrun_slack_m: float = 2.0
+    min_gps_fix: Literal["none", "3d", "dgps", "rtk_float", "rtk_fixed"] = "rtk_fixed"
 
     def __post_init__(self) -> None:
+        if self.min_gps_fix not in GPS_FIXES or self.min_gps_fix == "2d":
+            raise ValueError("min_gps_fix must be one of none, 3d, dgps, rtk_float, "
+                             f"rtk_fixed, got {self.min_gps_fix!r}")
         if self.lanes < 1:
             raise ValueError(f"lanes must be >= 1, got {self.lanes}")
         if self.lane_step < 1:

@@ -26,7 +26,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from paddypilot.guidance.config import CoverageConfig
+from paddypilot.guidance.config import GPS_FIX_LABELS, GPS_FIXES, CoverageConfig
 from paddypilot.guidance.control import SteeringCommand, pursuit_command
 from paddypilot.guidance.current import INITIAL_CURRENT_SD_M_S, DriftObserver
 from paddypilot.guidance.follower import Guidance
@@ -37,7 +37,7 @@ from paddypilot.guidance.turns import (
     turn_kind,
     turn_side,
 )
-from paddypilot.guidance.types import GuidanceOutput, LaneLine, Phase, VehiclePose
+from paddypilot.guidance.types import PATH_PHASES, GuidanceOutput, LaneLine, Phase, VehiclePose
 
 #: The finished lane's line is fitted to where its centre was seen over the last
 #: LINE_FIT_M (m) of it, at most LINE_FIT_POINTS frames, if they span LINE_FIT_MIN_M.
@@ -117,15 +117,19 @@ class FieldPass:
             self._end_turn("operator took over", t_s)
             self.phase, self.reason = Phase.ENDED, "operator took over"
 
-    def steer(self, t_s: float, pose: VehiclePose | None, out: GuidanceOutput
-              ) -> GuidanceOutput:
-        """Guidance's output while following a lane, or the pass's own command."""
+    def steer(self, t_s: float, pose: VehiclePose | None, out: GuidanceOutput,
+              gps_fix: str | None = None) -> GuidanceOutput:
+        """Guidance's output while following a lane, or the pass's own command.
+        ``gps_fix``: the autopilot's GNSS fix now (one of ``GPS_FIXES``; None: not
+        reported), which the turns must have (``CoverageConfig.min_gps_fix``)."""
         if self.phase is Phase.FOLLOWING:
             if out.end_of_rows:
                 if self.last_lane:
                     self.phase = Phase.DONE
                 else:
                     self._start_turn(t_s, pose, out)
+        if self.phase.value in PATH_PHASES and self._fix_short_of_turns(gps_fix):
+            self._held(self._fix_reason(gps_fix), t_s)
         if self.phase is Phase.DONE:  # stopped at the end of the last lane's rows
             return replace(out, phase=self.phase.value)
         if self.phase is Phase.HELD:
@@ -135,6 +139,21 @@ class FieldPass:
         return self._follow_path(t_s, pose, out)
 
     # -- inside --------------------------------------------------------------------------
+    def _fix_short_of_turns(self, gps_fix: str | None) -> bool:
+        """The GNSS fix is worse than the turns need (an unreported one is not)."""
+        need = self.config.min_gps_fix
+        return gps_fix is not None and need != "none" and \
+            GPS_FIXES.index(gps_fix) < GPS_FIXES.index(need)
+
+    def _fix_reason(self, gps_fix: str | None) -> str:
+        """"GPS 3D, not RTK fixed: ..." (the ground station's 50 characters end after
+        the fixes)."""
+        have = GPS_FIX_LABELS[gps_fix or "none"]
+        need = GPS_FIX_LABELS[self.config.min_gps_fix]
+        spacing = self.guidance.config.row_spacing_m
+        return (f"GPS {have}, not {need}: the position cannot tell {spacing:.2f} m lanes "
+                "apart over a turn")
+
     def _start_turn(self, t_s: float, pose: VehiclePose | None, out: GuidanceOutput) -> None:
         c, g = self.config, self.guidance
         # The water's drift as measured along the lane, before the turn's frames (rows

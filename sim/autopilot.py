@@ -125,6 +125,9 @@ class SimAutopilot:
                 link.setup_signing(signing_key, sign_outgoing=True)
         self.conn = self.links[0]  # the link a request came from, while handling it
         self.boat = boat or Boat()
+        #: The fix its GPS reports once it has one (GPS_FIX_TYPE): SITL's RTK fixed;
+        #: a plain GPS is 3.
+        self.gps_fix_type = GPS_FIX_SITL
         self.control = RoverControl(control)
         self.home = (home_lat_deg, home_lon_deg)
         self.system_id = system_id
@@ -480,7 +483,8 @@ class SimAutopilot:
         lat, lon = self._lat_lon_e7(n, e)
         fixed = self.clock.now() >= self.origin_at_s
         return self.conn.mav.gps_raw_int_encode(
-            int(self.clock.now() * 1e6), GPS_FIX_SITL if fixed else 0, lat, lon, 0, 121, 65535,
+            int(self.clock.now() * 1e6), self.gps_fix_type if fixed else 0, lat, lon, 0, 121,
+            65535,
             int(100 * math.hypot(*self.boat.velocity_ne)), 65535, 10 if fixed else 0)
 
     def _msg_vfr_hud(self):  # type: ignore[no-untyped-def]

@@ -76,6 +76,7 @@ def main(args: argparse.Namespace) -> int:
     model = cfg.camera.model() if cfg.camera is not None else None
     checks += doctor.check_config(model, camera, link, run.output,
                                   cfg.guidance.cruise_speed_m_s)
+    checks += doctor.check_field_pass(cfg.coverage, link)
     checks += doctor.check_disk(run.log_dir, run.log_max_mb)
     failed = any(c.status == "fail" for c in checks)
     if args.json:

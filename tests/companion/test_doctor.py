@@ -19,9 +19,10 @@ from paddypilot.companion.doctor import (
     _speed_check,
     check_config,
     check_disk,
+    check_field_pass,
     format_table,
 )
-from paddypilot.guidance import CameraConfig
+from paddypilot.guidance import CameraConfig, CoverageConfig
 from paddypilot.mavlink import mav
 from paddypilot.sim.dataset import synth_frames
 from paddypilot.sim.loopback import free_udp_port
@@ -66,6 +67,7 @@ def test_against_the_twin_every_check_passes_but_the_failsafe(recording, config)
     sim = subprocess.Popen([sys.executable, "-m", "paddypilot", "sim", "--mavlink",
                             f"udpin:127.0.0.1:{port}", "--duration", "60"], cwd=ROOT,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    config.write_text(config.read_text() + "[coverage]\nlanes = 4\n")  # a field pass
     try:
         time.sleep(2.0)  # the twin binds its socket
         code, report = doctor("--config", str(config), "--source", str(recording),
@@ -79,7 +81,7 @@ def test_against_the_twin_every_check_passes_but_the_failsafe(recording, config)
     for name in ("link: position estimate", "link: local position", "link: GPS",
                  "link: ATTITUDE rate", "link: LOCAL_POSITION_NED rate", "config: output",
                  "config: speed limit", "config: camera model", "camera: rows in view",
-                 "camera: frame rate", "disk: log folder"):
+                 "camera: frame rate", "disk: log folder", "config: field pass"):
         assert checks[name]["status"] == "pass", checks[name]
     assert checks["link: mode"]["found"] == "MANUAL, disarmed"
     # The twin, as ArduPilot by default, has no GCS failsafe: a warning with its fix.
@@ -189,6 +191,22 @@ def test_the_config_is_judged_against_what_was_found():
     assert checks["camera model"].status == "fail" and checks["output"].status == "fail"
     # ArduPilot falls back to CRUISE_SPEED where WP_SPEED is 0.
     assert _speed_check({"WP_SPEED": 0.0, "CRUISE_SPEED": 1.0}, 0.8).status == "pass"
+
+
+def test_a_field_pass_without_the_gps_fix_its_turns_need_is_a_warning_with_its_fix():
+    four = CoverageConfig(lanes=4)
+    (plain,) = check_field_pass(four, LinkFindings(gps_fix="3d"))
+    assert plain.status == "warn" and plain.found.startswith(
+        "4 lanes: GPS 3D, the turns need RTK fixed; the pass will hold"), plain.found
+    assert "min_gps_fix" in plain.fix
+    (rtk,) = check_field_pass(four, LinkFindings(gps_fix="rtk_fixed"))
+    assert rtk.status == "pass"
+    (float_ok,) = check_field_pass(CoverageConfig(lanes=4, min_gps_fix="rtk_float"),
+                                   LinkFindings(gps_fix="rtk_float"))
+    assert float_ok.status == "pass"
+    # One lane has no turn; a link not checked (or silent on its GPS) says nothing.
+    assert check_field_pass(CoverageConfig(), LinkFindings(gps_fix="3d")) == []
+    assert check_field_pass(four, LinkFindings()) == []
 
 
 def test_the_disk_check_and_the_table(tmp_path):

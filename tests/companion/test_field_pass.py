@@ -85,6 +85,31 @@ def test_a_stale_position_in_the_turn_holds_and_tells_the_ground_station(tmp_pat
 
 
 @pytest.mark.slow
+def test_a_plain_gps_holds_at_the_lanes_end_and_tells_the_ground_station(tmp_path):
+    """Which lane is next rests on the position over the turn: with a plain GPS (fix
+    3D, the twin's GPS_RAW_INT) the pass does not turn into a lane it cannot tell from
+    its neighbours, but stops at the end of the first one's rows."""
+    sc = Scenario(distance_m=4.0, lanes=2, seed=4)
+    world = BuiltinWorld(sc, tmp_path, coverage=sc.coverage())
+    try:
+        world.sim.gps_fix_type = 3
+        fp = world.comp.field_pass
+        while fp.phase is Phase.FOLLOWING:
+            if world.comp.link_state is not LinkState.COMMANDING:
+                world.hold_at_start()
+            world.tick()
+            assert world.clock.now() < 60.0, "never reached the end of the rows"
+        fp, texts = _held(world, 1.0)
+        assert fp.phase is Phase.HELD and fp.reason.startswith("GPS 3D, not RTK fixed"), \
+            fp.reason
+        assert fp.lane == 0 and fp.turns[-1].outcome == fp.reason
+        assert any("PASS HELD IN LANE 1/2: GPS 3D, NOT RTK" in t for t in texts), texts
+        assert _stopped(world)
+    finally:
+        world.close()
+
+
+@pytest.mark.slow
 def test_rows_missing_in_the_new_lane_hold_and_tell_the_ground_station(tmp_path):
     world = _world_at_the_turn(tmp_path)
     try:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from paddypilot.guidance import CoverageConfig, FieldPass, Guidance, GuidanceConfig
+from paddypilot.guidance.config import GPS_FIX_LABELS
 from paddypilot.guidance.control import SteeringCommand, pursuit_command
 from paddypilot.guidance.current import INITIAL_CURRENT_SD_M_S
 from paddypilot.guidance.filter import Estimate, RowState
@@ -245,6 +246,40 @@ def test_a_stale_position_in_the_turn_ends_in_hold():
     out = fp.steer(15.1, None, _output(15.1, state=RowState.LOST))
     assert fp.phase is Phase.HELD and "position stale" in fp.reason
     assert not out.steers and out.command.speed_m_s == 0.0
+
+
+@pytest.mark.parametrize("fix", ["3d", "dgps", "rtk_float"])
+def test_a_gps_short_of_rtk_fixed_holds_at_the_lanes_end_rather_than_guess_the_next(fix):
+    guidance = Guidance(synthetic_camera(), GuidanceConfig(row_spacing_m=0.25))
+    guidance.lanes.lane = LaneLine(0.0, 0.0, 0.0, 0.0)
+    fp = FieldPass(CoverageConfig(lanes=2), guidance)
+    out = fp.steer(10.0, _pose(9.8, 0.0, 0.0), _output(10.0, halted="end of rows"), fix)
+    assert fp.phase is Phase.HELD and not out.steers and out.command.speed_m_s == 0.0
+    assert fp.reason.startswith(f"GPS {GPS_FIX_LABELS[fix]}, not RTK fixed: the position "
+                                "cannot tell 0.25 m lanes apart"), fp.reason
+    assert fp.turns[-1].outcome == fp.reason  # the summary's turn log says why
+    # The fix a pass asks for is the operator's: with 3D enough, the same boat turns.
+    fp = FieldPass(CoverageConfig(lanes=2, min_gps_fix="3d"), guidance)
+    fp.steer(10.0, _pose(9.8, 0.0, 0.0), _output(10.0, halted="end of rows"), fix)
+    assert fp.phase is Phase.HEADLAND
+
+
+def test_rtk_fixed_or_an_unreported_fix_turns_and_a_fix_lost_in_the_turn_holds():
+    for fix in ("rtk_fixed", None):
+        fp, _ = _pass_at_the_end_of_lane_1()
+        out = fp.steer(10.1, _pose(9.9, 0.0, 0.0), _output(10.1, state=RowState.LOST), fix)
+        assert fp.phase is Phase.HEADLAND and out.steers
+    _drive_along(fp, 10.1, 20.0)
+    assert fp.phase is Phase.TURNING
+    out = fp.steer(20.1, _pose(*fp.frame.to_ned(*fp.plan.points[-40]), 180.0),
+                   _output(20.1, state=RowState.LOST), "3d")  # RTK lost in the turn
+    assert fp.phase is Phase.HELD and fp.reason.startswith("GPS 3D, not RTK fixed")
+    assert not out.steers
+
+
+def test_a_gps_fix_the_turns_cannot_ask_for_is_refused():
+    with pytest.raises(ValueError, match="min_gps_fix must be one of"):
+        CoverageConfig(min_gps_fix="rtk")
 
 
 def test_a_turn_that_overruns_its_time_ends_in_hold():
