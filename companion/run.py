@@ -48,6 +48,7 @@ from paddypilot.guidance import (
     RowState,
     VehiclePose,
 )
+from paddypilot.guidance.config import GPS_FIX_LABELS
 from paddypilot.guidance.types import PATH_PHASES, Phase
 from paddypilot.vision import CropRowDetector, Detection, DetectorConfig
 
@@ -293,6 +294,12 @@ class Companion:
         if new is LinkState.COMMANDING and self.commanding_since_s is None:
             self.commanding_since_s = self.clock.now()
         self.announcer.announce(*self.gate.announcement())
+        fix = self.link.vehicle.gps_fix
+        if new is LinkState.COMMANDING and self.field_pass.fix_short_of_turns(fix):
+            # Said as the pass sets out, not only where it holds at the first lane's end.
+            need = GPS_FIX_LABELS[self.field_pass.config.min_gps_fix]
+            self.announcer.announce(f"PADDYPILOT GPS {GPS_FIX_LABELS[fix or 'none']}: TURNS "
+                                    f"NEED {need}".upper()[:50], "warning")
         if old in (LinkState.WAITING, LinkState.LINK_LOST) and \
                 new in (LinkState.ADVISORY, LinkState.COMMANDING):
             # The ground station may have missed the row state while the link was down.

@@ -128,7 +128,7 @@ class FieldPass:
                     self.phase = Phase.DONE
                 else:
                     self._start_turn(t_s, pose, out)
-        if self.phase.value in PATH_PHASES and self._fix_short_of_turns(gps_fix):
+        if self.phase.value in PATH_PHASES and self.fix_short_of_turns(gps_fix):
             self._held(self._fix_reason(gps_fix), t_s)
         if self.phase is Phase.DONE:  # stopped at the end of the last lane's rows
             return replace(out, phase=self.phase.value)
@@ -139,10 +139,11 @@ class FieldPass:
         return self._follow_path(t_s, pose, out)
 
     # -- inside --------------------------------------------------------------------------
-    def _fix_short_of_turns(self, gps_fix: str | None) -> bool:
-        """The GNSS fix is worse than the turns need (an unreported one is not)."""
+    def fix_short_of_turns(self, gps_fix: str | None) -> bool:
+        """The GNSS fix is worse than the turns need (an unreported one is not; a single
+        lane has no turn)."""
         need = self.config.min_gps_fix
-        return gps_fix is not None and need != "none" and \
+        return self.config.lanes > 1 and gps_fix is not None and need != "none" and \
             GPS_FIXES.index(gps_fix) < GPS_FIXES.index(need)
 
     def _fix_reason(self, gps_fix: str | None) -> str:

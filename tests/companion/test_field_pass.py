@@ -104,6 +104,7 @@ def test_a_plain_gps_holds_at_the_lanes_end_and_tells_the_ground_station(tmp_pat
             fp.reason
         assert fp.lane == 0 and fp.turns[-1].outcome == fp.reason
         assert any("PASS HELD IN LANE 1/2: GPS 3D, NOT RTK" in t for t in texts), texts
+        assert "PADDYPILOT GPS 3D: TURNS NEED RTK FIXED" in texts, texts  # as it set out
         assert _stopped(world)
     finally:
         world.close()
