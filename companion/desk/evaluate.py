@@ -376,6 +376,66 @@ def failure_lines(tallies: dict[tuple[str, str], Tally]) -> list[str]:
     return lines
 
 
+#: Frames named per line of :func:`compare_frames`'s changes.
+CHANGED_FRAMES_SHOWN = 10
+
+
+def compare_frames(before: list[dict], after: list[dict]) -> list[str]:
+    """What changed between two runs' ``--frames`` records, per method: the frames
+    whose guidance line became right (fixed) or stopped being right (broken), and the
+    rows matched, gained and lost; frames only one run has are counted apart."""
+    def key(r: dict) -> tuple[str, str]:
+        return r["image"], r["method"]
+
+    old = {key(r): r for r in before if not r.get("unreadable")}
+    lines = []
+    for method in sorted({r["method"] for r in after}):
+        new = {key(r): r for r in after if r["method"] == method and not r.get("unreadable")}
+        both = [k for k in new if k in old]
+        fixed = sorted(k[0] for k in both if new[k]["guidance"] == "ok" != old[k]["guidance"])
+        broken = sorted(k[0] for k in both if old[k]["guidance"] == "ok" != new[k]["guidance"])
+        gained = sum(max(new[k]["matched_rows"] - old[k]["matched_rows"], 0) for k in both)
+        lost = sum(max(old[k]["matched_rows"] - new[k]["matched_rows"], 0) for k in both)
+        lines.append(f"{method}: {len(both)} frames in both runs ({len(new) - len(both)} "
+                     f"in this one only); guidance fixed in {len(fixed)}, broken in "
+                     f"{len(broken)}; "
+                     f"rows matched +{gained} -{lost}")
+        for what, names in (("fixed", fixed), ("broken", broken)):
+            if names:
+                more = len(names) - CHANGED_FRAMES_SHOWN
+                lines.append(f"  {what}: {', '.join(names[:CHANGED_FRAMES_SHOWN])}"
+                             + (f" and {more} more" if more > 0 else ""))
+    return lines
+
+
+def read_frames(path: Path) -> list[dict]:
+    """The records an earlier ``evaluate --frames`` wrote (a clear error for a file
+    that is not one)."""
+    import json
+
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise SystemExit(f"evaluate: cannot read --against {path}: {e.strerror}") from None
+    records = []
+    for n, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            needs = {"image", "method"} | (set() if rec.get("unreadable")
+                                           else {"guidance", "matched_rows"})
+            if not needs <= rec.keys():
+                raise ValueError(f"no {', '.join(sorted(needs - rec.keys()))}")
+        except (ValueError, AttributeError) as e:
+            raise SystemExit(f"evaluate: --against {path} line {n} is not a record of "
+                             f"evaluate --frames ({e})") from None
+        records.append(rec)
+    if not records:
+        raise SystemExit(f"evaluate: --against {path} holds no frames")
+    return records
+
+
 # -- the subcommand ------------------------------------------------------------
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from paddypilot.companion.desk.cli import SUBCOMMANDS
@@ -397,6 +457,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "false positives, d-bar per matched row, guidance (ok, wrong, none) "
                    "and its error in px, the true row nearest the bottom centre in row "
                    "spacings; to find the frames a change fixed or broke")
+    p.add_argument("--against", type=Path, metavar="FILE",
+                   help="an earlier run's --frames file: also print, per method, the "
+                   "frames whose guidance line this run fixed or broke and the rows "
+                   "matched gained and lost (judge a detector change on every frame, "
+                   "not on the averages)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=main)
 
@@ -408,6 +473,8 @@ def main(args: argparse.Namespace) -> int:
     from paddypilot.companion.desk.evaluate import ALL_CONDITIONS, evaluate, format_table
 
     methods = args.methods or ["otsu3", "otsu2"]
+    before = read_frames(args.against) if args.against is not None else None
+    records: list[dict] = []
     frames_file = None
     if args.frames is not None:
         try:
@@ -416,16 +483,19 @@ def main(args: argparse.Namespace) -> int:
             raise SystemExit(f"evaluate: cannot write --frames {args.frames}: "
                              f"{e.strerror}") from None
 
-    def write_frame(path: Path, label: Label, method: str, score: FrameScore | None) -> None:
-        assert frames_file is not None
+    def keep_frame(path: Path, label: Label, method: str, score: FrameScore | None) -> None:
         rec = {"image": path.name, "condition": label.condition, "method": method}
         rec |= {"unreadable": True} if score is None else score.record()
-        frames_file.write(json.dumps(rec) + "\n")
+        if frames_file is not None:
+            frames_file.write(json.dumps(rec) + "\n")
+        if before is not None:
+            records.append(rec)
 
+    per_frame = frames_file is not None or before is not None
     try:
         run = evaluate(args.dataset, methods, detector_config(args, methods[0]),
                        args.workers, args.scheduler,
-                       on_frame=write_frame if frames_file is not None else None)
+                       on_frame=keep_frame if per_frame else None)
         first = next(run)
         tallies = first[2]  # updated in place by every later step of the run
         for _ in progress(run, first[1], "evaluate", args.quiet or args.json):
@@ -440,6 +510,13 @@ def main(args: argparse.Namespace) -> int:
                          indent=1))
     else:
         print(format_table(tallies))
+    if before is not None:
+        changes = compare_frames(before, records)
+        if args.json:
+            print(json.dumps({"against": str(args.against), "changes": changes}))
+        else:
+            print(f"\nagainst {args.against}:")
+            print("\n".join(changes))
     # (counted once: under the first method, in each condition but the whole set's)
     unreadable = sum(t.unreadable for (cond, m), t in tallies.items()
                      if m == methods[0] and cond != ALL_CONDITIONS)

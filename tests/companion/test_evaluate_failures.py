@@ -12,6 +12,7 @@ from paddypilot.companion.desk.evaluate import (
     ALL_CONDITIONS,
     Tally,
     add_score,
+    compare_frames,
     format_table,
     frame_score,
 )
@@ -119,3 +120,57 @@ def test_evaluate_frames_to_a_path_it_cannot_write_is_a_clear_error(two_conditio
     with pytest.raises(SystemExit, match="cannot write --frames"):
         main(["evaluate", str(two_conditions), "--quiet",
               "--frames", str(tmp_path / "no" / "such" / "dir" / "f.jsonl")])
+
+
+def _rec(image, guidance, matched, method="auto"):
+    return {"image": image, "method": method, "guidance": guidance, "matched_rows": matched}
+
+
+def test_two_runs_compared_name_the_frames_fixed_and_broken():
+    before = [_rec("a.jpg", "ok", 3), _rec("b.jpg", "wrong", 2), _rec("c.jpg", "none", 1),
+              _rec("d.jpg", "ok", 3), {"image": "e.jpg", "method": "auto", "unreadable": True}]
+    after = [_rec("a.jpg", "wrong", 2), _rec("b.jpg", "ok", 3), _rec("c.jpg", "ok", 3),
+             _rec("d.jpg", "ok", 3), _rec("e.jpg", "ok", 3), _rec("f.jpg", "ok", 2)]
+    head, fixed, broken = compare_frames(before, after)
+    # (e.jpg was unreadable before, f.jpg was not there)
+    assert head == "auto: 4 frames in both runs (2 in this one only); guidance fixed in " \
+        "2, broken in 1; rows matched +3 -1"
+    assert fixed == "  fixed: b.jpg, c.jpg" and broken == "  broken: a.jpg"
+    # Many changes: the first ten by name, the rest counted.
+    many = [_rec(f"{i:02d}.jpg", "none", 0) for i in range(13)]
+    lines = compare_frames(many, [_rec(f"{i:02d}.jpg", "ok", 2) for i in range(13)])
+    assert lines[1].endswith("09.jpg and 3 more")
+
+
+def test_evaluate_against_an_earlier_run(two_conditions, tmp_path, capsys):
+    first = tmp_path / "first.jsonl"
+    assert main(["evaluate", str(two_conditions), "--method", "auto", "--quiet",
+                 "--frames", str(first)]) == 0
+    capsys.readouterr()
+    # The same detector again: nothing fixed, nothing broken, every frame compared.
+    assert main(["evaluate", str(two_conditions), "--method", "auto", "--quiet",
+                 "--against", str(first)]) == 0
+    out = capsys.readouterr().out
+    assert "auto: 4 frames in both runs (0 in this one only); guidance fixed in 0, broken " \
+        "in 0; rows matched +0 -0" in out
+    # A detector that sees no rows at all breaks every frame the first got right.
+    cfg = tmp_path / "blind.toml"
+    cfg.write_text("[detector]\ncrop_min_exg = 0.99\n")
+    ok = sum(json.loads(line)["guidance"] == "ok" for line in first.read_text().splitlines())
+    assert ok >= 3  # the synthetic frames' lines are right
+    assert main(["evaluate", str(two_conditions), "--method", "auto", "--quiet",
+                 "--config", str(cfg), "--against", str(first)]) == 0
+    assert f"guidance fixed in 0, broken in {ok};" in capsys.readouterr().out
+
+
+def test_against_a_file_that_is_no_frames_record_is_a_clear_error(two_conditions,
+                                                                   tmp_path):
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"image": "a.jpg", "method": "auto"}\n')
+    with pytest.raises(SystemExit, match="line 1 is not a record of evaluate --frames"):
+        main(["evaluate", str(two_conditions), "--against", str(bad)])
+    bad.write_text("not json\n")
+    with pytest.raises(SystemExit, match="line 1 is not a record"):
+        main(["evaluate", str(two_conditions), "--against", str(bad)])
+    with pytest.raises(SystemExit, match="cannot read --against"):
+        main(["evaluate", str(two_conditions), "--against", str(tmp_path / "none.jsonl")])
