@@ -44,6 +44,10 @@ from paddypilot.guidance.types import PATH_PHASES, GuidanceOutput, LaneLine, Pha
 LINE_FIT_M = 10.0
 LINE_FIT_POINTS = 400
 LINE_FIT_MIN_M = 2.0
+#: A turn holds once its GNSS fix has been short of the turns' need this long (s): an
+#: RTK fix falls to float for a moment when a correction comes late, and the position
+#: moves centimetres in that time; a turn is never started on a short fix.
+FIX_LOSS_GRACE_S = 2.0
 #: Below this speed over ground (m/s) the pursuit steers the heading, not the course.
 COURSE_MIN_SPEED_M_S = 0.2
 #: A current weaker than this (m/s) is not named in a held turn's reason.
@@ -83,6 +87,7 @@ class FieldPass:
         self.frame: LaneLine | None = None
         self.plan: TurnPlan | None = None
         self._disputed_m: float | None = None  # the rows' offset from the planned lane
+        self._fix_short_since: float | None = None  # in a turn, the GNSS fix short since
         self._progress_i = 0
         self._travelled_m = 0.0
         self._last_xy: tuple[float, float] | None = None
@@ -128,8 +133,8 @@ class FieldPass:
                     self.phase = Phase.DONE
                 else:
                     self._start_turn(t_s, pose, out)
-        if self.phase.value in PATH_PHASES and self.fix_short_of_turns(gps_fix):
-            self._held(self._fix_reason(gps_fix), t_s)
+        if self.phase.value in PATH_PHASES:
+            self._check_fix(t_s, gps_fix)
         if self.phase is Phase.DONE:  # stopped at the end of the last lane's rows
             return replace(out, phase=self.phase.value)
         if self.phase is Phase.HELD:
@@ -145,6 +150,18 @@ class FieldPass:
         need = self.config.min_gps_fix
         return self.config.lanes > 1 and gps_fix is not None and need != "none" and \
             GPS_FIXES.index(gps_fix) < GPS_FIXES.index(need)
+
+    def _check_fix(self, t_s: float, gps_fix: str | None) -> None:
+        """Hold a turn whose GNSS fix is short of the turns' need: at once at its start,
+        after ``FIX_LOSS_GRACE_S`` in it."""
+        if not self.fix_short_of_turns(gps_fix):
+            self._fix_short_since = None
+            return
+        if self._fix_short_since is None:
+            self._fix_short_since = t_s
+        started = self.turns[-1].started_s if self.turns else t_s
+        if t_s - started < 1e-9 or t_s - self._fix_short_since > FIX_LOSS_GRACE_S:
+            self._held(self._fix_reason(gps_fix), t_s)
 
     def _fix_reason(self, gps_fix: str | None) -> str:
         """"GPS 3D, not RTK fixed: ..." (the ground station's 50 characters end after

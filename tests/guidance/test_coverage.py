@@ -264,17 +264,33 @@ def test_a_gps_short_of_rtk_fixed_holds_at_the_lanes_end_rather_than_guess_the_n
     assert fp.phase is Phase.HEADLAND
 
 
+def _drive_with_fix(fp, t0, until_s, fix):
+    """As :func:`_drive_along`, with the GNSS fix ``fix(t)`` the autopilot reports."""
+    frame, plan = fp.frame, fp.plan
+    t, out = t0, None
+    while t < until_s and fp.phase not in (Phase.HELD, Phase.FOLLOWING):
+        t += 0.1
+        s = min((t - fp.turns[-1].started_s) * fp.config.turn_speed_m_s, plan.arc_m[-1])
+        i = min(int(np.searchsorted(plan.arc_m, s)), len(plan.arc_m) - 2)
+        (x0, y0), (x1, y1) = plan.points[i], plan.points[i + 1]
+        yaw = frame.yaw_deg + math.degrees(math.atan2(y1 - y0, x1 - x0))
+        out = fp.steer(t, _pose(*frame.to_ned(x0, y0), yaw), _output(t, state=RowState.LOST),
+                       fix(t))
+    return t, out
+
+
 def test_rtk_fixed_or_an_unreported_fix_turns_and_a_fix_lost_in_the_turn_holds():
     for fix in ("rtk_fixed", None):
         fp, _ = _pass_at_the_end_of_lane_1()
         out = fp.steer(10.1, _pose(9.9, 0.0, 0.0), _output(10.1, state=RowState.LOST), fix)
         assert fp.phase is Phase.HEADLAND and out.steers
-    _drive_along(fp, 10.1, 20.0)
-    assert fp.phase is Phase.TURNING
-    out = fp.steer(20.1, _pose(*fp.frame.to_ned(*fp.plan.points[-40]), 180.0),
-                   _output(20.1, state=RowState.LOST), "3d")  # RTK lost in the turn
+    # RTK falling to float for a second (a correction late) is ridden out ...
+    _drive_with_fix(fp, 10.1, 20.0, lambda t: "rtk_float" if 15.0 <= t < 16.0 else "rtk_fixed")
+    assert fp.phase is Phase.TURNING, fp.reason
+    # ... RTK lost for good holds the turn once it has been gone 2 s.
+    t, out = _drive_with_fix(fp, 20.0, 30.0, lambda t: "3d")
     assert fp.phase is Phase.HELD and fp.reason.startswith("GPS 3D, not RTK fixed")
-    assert not out.steers
+    assert 22.0 <= t <= 22.3 and not out.steers
 
 
 def test_a_gps_fix_the_turns_cannot_ask_for_is_refused():
