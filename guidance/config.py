@@ -380,9 +380,9 @@ class CoverageConfig:
         not wander half a lane (10-15 cm at 0.2-0.3 m rows) in 20-25 s. RTK fixed
         does not (SITL's EKF: 5.4 cm p95 over a turn); a plain GPS can wander
         decimetres in that time, and the boat then enters a neighbour lane as readily
-        as the planned one. Below it the pass holds at the lane's end (or where the fix was
-        lost) and says so; "none" checks nothing. An autopilot that reports no fix
-        at all is taken at its word.
+        as the planned one. Below it the pass holds at the lane's end (or where the
+        fix has been short for ``coverage.FIX_LOSS_GRACE_S``) and says so; "none"
+        checks nothing. An autopilot that reports no fix at all is taken at its word.
     """
 
     lanes: int = 1
