@@ -305,12 +305,18 @@ class Guidance:
         frames keep coming (a detector that falters, not a camera that went dark):
         no further than the last frame saw them (a frame whose rows ran out of the
         view says they go on that far, not for ever: on SITL, rows 0.2 m apart, the
-        boat coasted 0.9 m past the field's end on a view's reach it had passed)."""
+        boat coasted 0.9 m past the field's end on a view's reach it had passed), or
+        up to where they were seen to end. Rows shrink out of the view's near field
+        before their end (too few strips left to be a row), and the last frames that
+        find them see them short of it: on SITL (0.2 m rows, 0.45 m/s) the rows went
+        0.73 m before an end seen, the boat was declared lost 0.37 m before it, a
+        tenth of a metre short of its stopping distance, and the pass stopped mid-field
+        instead of turning."""
         left = self.rows_end.ahead(t_s, pose)
         frames_coming = self._last_frame_t is not None and \
             t_s - self._last_frame_t <= self.config.lost_after_s
-        seen = left is not None and left.distance_m > 0 and \
-            pose is not None and self.rows_end.newest_ahead_m(pose) > 0
+        seen = left is not None and left.distance_m > 0 and pose is not None and \
+            (left.end_seen or self.rows_end.newest_ahead_m(pose) > 0)
         self.filter.coast_limit_s = self.config.coast_seen_rows_s \
             if seen and frames_coming else None
 

@@ -660,6 +660,33 @@ def test_a_faltering_detector_coasts_no_further_than_the_rows_were_seen():
     assert not g.finished  # the rows were not seen to end: lost, not finished
 
 
+def test_rows_that_shrink_out_of_the_view_before_their_end_seen_stop_the_boat_there():
+    """As on SITL (0.2 m rows, 0.45 m/s): the rows leave the detector 0.75 m before the
+    end the frames saw, and the last two frames that find them see them 0.35 m short of
+    it. The boat coasts to the end and stops there, finished (a field pass turns), not
+    lost a tenth of a metre before its stopping distance."""
+    from paddypilot.guidance import Measurement
+
+    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
+    end_m, view_m, v, dt = 5.0, 1.7, 0.45, 0.1
+    outs = []
+    for k in range(140):
+        n = v * dt * k
+        pose = VehiclePose(n, 0.0, 0.0, vn_m_s=v)
+        left = end_m - n
+        m = None
+        if left > 0.75:
+            seen = min(view_m, left - (0.35 if left < 0.85 else 0.0))
+            m = Measurement(0.0, 0.0, 0.3, 0.9, {}, seen, seen == view_m)
+        outs.append((n, g.step(dt * k, m, pose)))
+    moving = [n for n, o in outs if o.command.speed_m_s > 0]
+    stopped = next(o for _, o in outs if o.command.speed_m_s == 0)
+    # Stopped its braking distance before the end (0.45 x 0.3 s + 0.45^2 / 2 at 1 m/s/s),
+    # at the end of the rows.
+    assert stopped.end_of_rows and g.finished
+    assert max(moving) == pytest.approx(end_m - 0.236, abs=0.06)
+
+
 @pytest.mark.parametrize("end_seen", [False, True])
 def test_only_an_end_seen_stops_a_boat_that_stops_further_than_it_sees(end_seen):
     # 1.7 m/s: the stop takes 2 m (0.3 s and 1 m/s/s), the camera sees 1.7 m ahead.
