@@ -575,6 +575,19 @@ def test_rows_that_run_out_of_the_view_are_no_end_at_a_few_frames_a_second():
     assert all(o.command.speed_m_s == 0.0 for n, o in outs if n > end_m)
 
 
+def _run_to_the_end(frame, speed_m_s, frames, dt_s=0.1):
+    """A boat along a lane at ``speed_m_s``, a frame every ``dt_s``: ``frame(k, n)`` is
+    frame k's measurement at n m along (None: no rows); the guidance and its
+    (n, output) per frame."""
+    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
+    outs = []
+    for k in range(frames):
+        n = speed_m_s * dt_s * k
+        pose = VehiclePose(n, 0.0, 0.0, vn_m_s=speed_m_s)
+        outs.append((n, g.step(dt_s * k, frame(k, n), pose)))
+    return g, outs
+
+
 @pytest.mark.parametrize(("strays", "ends_until_m"), [((83, 86), 0.9), ((84, 86, 87), 0.8)])
 def test_frames_that_see_the_rows_go_on_do_not_outvote_the_end_seen_before(strays,
                                                                              ends_until_m):
@@ -585,20 +598,17 @@ def test_frames_that_see_the_rows_go_on_do_not_outvote_the_end_seen_before(stray
     the end on them and lost the rows. The end the frames before saw still stops it."""
     from paddypilot.guidance import Measurement
 
-    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
-    end_m, view_m, v, dt = 5.0, 1.7, 0.5, 0.1
-    outs = []
-    for k in range(160):
-        n = v * dt * k
-        pose = VehiclePose(n, 0.0, 0.0, vn_m_s=v)
+    end_m, view_m = 5.0, 1.7
+
+    def frame(k, n):
         seen = min(view_m, end_m - n)
         if n < end_m - ends_until_m:
-            m = Measurement(0.0, 0.0, 0.3, 0.9, {}, seen, seen == view_m)
-        elif k in strays:  # 0.6-0.8 m before the end: a stray says they go on
-            m = Measurement(0.0, 0.0, 0.3, 0.4, {}, view_m, True)
-        else:
-            m = None
-        outs.append((n, g.step(dt * k, m, pose)))
+            return Measurement(0.0, 0.0, 0.3, 0.9, {}, seen, seen == view_m)
+        if k in strays:  # 0.6-0.8 m before the end: a stray says they go on
+            return Measurement(0.0, 0.0, 0.3, 0.4, {}, view_m, True)
+        return None
+
+    g, outs = _run_to_the_end(frame, 0.5, 160)
     moving = [n for n, o in outs if o.command.speed_m_s > 0]
     # Told to stop the braking distance before the end (0.5 x 0.3 s + 0.5^2 / 2 at 1 m/s/s).
     assert max(moving) == pytest.approx(end_m - 0.275, abs=0.1)
@@ -667,18 +677,16 @@ def test_rows_that_shrink_out_of_the_view_before_their_end_seen_stop_the_boat_th
     lost a tenth of a metre before its stopping distance."""
     from paddypilot.guidance import Measurement
 
-    g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
-    end_m, view_m, v, dt = 5.0, 1.7, 0.45, 0.1
-    outs = []
-    for k in range(140):
-        n = v * dt * k
-        pose = VehiclePose(n, 0.0, 0.0, vn_m_s=v)
+    end_m, view_m = 5.0, 1.7
+
+    def frame(_k, n):
         left = end_m - n
-        m = None
-        if left > 0.75:
-            seen = min(view_m, left - (0.35 if left < 0.85 else 0.0))
-            m = Measurement(0.0, 0.0, 0.3, 0.9, {}, seen, seen == view_m)
-        outs.append((n, g.step(dt * k, m, pose)))
+        if left <= 0.75:
+            return None
+        seen = min(view_m, left - (0.35 if left < 0.85 else 0.0))
+        return Measurement(0.0, 0.0, 0.3, 0.9, {}, seen, seen == view_m)
+
+    g, outs = _run_to_the_end(frame, 0.45, 140)
     moving = [n for n, o in outs if o.command.speed_m_s > 0]
     stopped = next(o for _, o in outs if o.command.speed_m_s == 0)
     # Stopped its braking distance before the end (0.45 x 0.3 s + 0.45^2 / 2 at 1 m/s/s),
