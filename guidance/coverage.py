@@ -37,7 +37,7 @@ from paddypilot.guidance.turns import (
     turn_kind,
     turn_side,
 )
-from paddypilot.guidance.types import PATH_PHASES, GuidanceOutput, LaneLine, Phase, VehiclePose
+from paddypilot.guidance.types import GuidanceOutput, LaneLine, Phase, VehiclePose
 
 #: The finished lane's line is fitted to where its centre was seen over the last
 #: LINE_FIT_M (m) of it, at most LINE_FIT_POINTS frames, if they span LINE_FIT_MIN_M.
@@ -132,16 +132,14 @@ class FieldPass:
                 if self.last_lane:
                     self.phase = Phase.DONE
                 else:
-                    self._start_turn(t_s, pose, out)
-        if self.phase.value in PATH_PHASES:
-            self._check_fix(t_s, gps_fix)
+                    self._start_turn(t_s, pose, out, gps_fix)
         if self.phase is Phase.DONE:  # stopped at the end of the last lane's rows
             return replace(out, phase=self.phase.value)
         if self.phase is Phase.HELD:
             return self._hold(out, self.reason or "held")
         if self.phase in (Phase.FOLLOWING, Phase.ENDED):
             return replace(out, phase=self.phase.value)
-        return self._follow_path(t_s, pose, out)
+        return self._follow_path(t_s, pose, out, gps_fix)
 
     # -- inside --------------------------------------------------------------------------
     def fix_short_of_turns(self, gps_fix: str | None) -> bool:
@@ -151,17 +149,15 @@ class FieldPass:
         return self.config.lanes > 1 and gps_fix is not None and need != "none" and \
             GPS_FIXES.index(gps_fix) < GPS_FIXES.index(need)
 
-    def _check_fix(self, t_s: float, gps_fix: str | None) -> None:
-        """Hold a turn whose GNSS fix is short of the turns' need: at once at its start,
-        after ``FIX_LOSS_GRACE_S`` in it."""
+    def _fix_lost_too_long(self, t_s: float, gps_fix: str | None) -> bool:
+        """In a turn, the GNSS fix has been short of the turns' need for longer than
+        ``FIX_LOSS_GRACE_S``."""
         if not self.fix_short_of_turns(gps_fix):
             self._fix_short_since = None
-            return
+            return False
         if self._fix_short_since is None:
             self._fix_short_since = t_s
-        started = self.turns[-1].started_s if self.turns else t_s
-        if t_s - started < 1e-9 or t_s - self._fix_short_since > FIX_LOSS_GRACE_S:
-            self._held(self._fix_reason(gps_fix), t_s)
+        return t_s - self._fix_short_since > FIX_LOSS_GRACE_S
 
     def _fix_reason(self, gps_fix: str | None) -> str:
         """"GPS 3D, not RTK fixed: ..." (the ground station's 50 characters end after
@@ -172,7 +168,8 @@ class FieldPass:
         return (f"GPS {have}, not {need}: the position cannot tell {spacing:.2f} m lanes "
                 "apart over a turn")
 
-    def _start_turn(self, t_s: float, pose: VehiclePose | None, out: GuidanceOutput) -> None:
+    def _start_turn(self, t_s: float, pose: VehiclePose | None, out: GuidanceOutput,
+                    gps_fix: str | None) -> None:
         c, g = self.config, self.guidance
         # The water's drift as measured along the lane, before the turn's frames (rows
         # seen askew, or none) can sway the observer; the next lane runs the other way.
@@ -189,6 +186,10 @@ class FieldPass:
         if line is None or pose is None:
             self._held("no lane line for the turn", t_s)
             return
+        if self.fix_short_of_turns(gps_fix):  # a turn is never started on a short fix
+            self._held(self._fix_reason(gps_fix), t_s)
+            return
+        self._fix_short_since = None
         along = line.along_from(pose)
         ahead = max(out.rows_left_m or 0.0, 0.0)
         r = math.radians(line.yaw_deg)
@@ -223,12 +224,15 @@ class FieldPass:
         return replace(out, command=SteeringCommand(0.0, 0.0, 0.0), phase=self.phase.value,
                        halted=reason)
 
-    def _follow_path(self, t_s: float, pose: VehiclePose | None, out: GuidanceOutput
-                     ) -> GuidanceOutput:
+    def _follow_path(self, t_s: float, pose: VehiclePose | None, out: GuidanceOutput,
+                     gps_fix: str | None) -> GuidanceOutput:
         c, plan, frame = self.config, self.plan, self.frame
         assert plan is not None and frame is not None
         if pose is None:
             self._held("position stale in the turn", t_s)
+            return self._hold(out, self.reason or "")
+        if self._fix_lost_too_long(t_s, gps_fix):
+            self._held(self._fix_reason(gps_fix), t_s)
             return self._hold(out, self.reason or "")
         x, y = frame.to_lane(pose.north_m, pose.east_m)
         self._drift.add(math.radians(pose.yaw_deg), pose.vn_m_s, pose.ve_m_s)

@@ -62,10 +62,15 @@ class FrameMatch:
     theta_deg: list[float]
     d_bar_px: list[float]
     n_true: int
-    n_false_positive: int
     tolerance_px: float
+    #: The frame's row spacing the tolerance is a share of (px).
+    spacing_px: float
     #: The detections counted as false positives (indices into the detections given).
-    false_positive_ids: tuple[int, ...] = ()
+    false_positive_ids: tuple[int, ...]
+
+    @property
+    def n_false_positive(self) -> int:
+        return len(self.false_positive_ids)
 
 
 def match_rows(det_xt: np.ndarray, det_xb: np.ndarray, true_xt: np.ndarray,
@@ -79,7 +84,8 @@ def match_rows(det_xt: np.ndarray, det_xb: np.ndarray, true_xt: np.ndarray,
     The tolerance is ``tolerance_frac`` times the frame's true row spacing (or of W/5
     with fewer than two true rows)."""
     spacing = row_spacing_px(true_xt, true_xb, height_px)
-    tol = tolerance_frac * (spacing if np.isfinite(spacing) else width_px / 5.0)
+    spacing = spacing if np.isfinite(spacing) else width_px / 5.0
+    tol = tolerance_frac * spacing
     cost = np.array([[d_bar(dt, db, tt, tb, height_px) for tt, tb in zip(true_xt, true_xb,
                                                                           strict=True)]
                      for dt, db in zip(det_xt, det_xb, strict=True)]).reshape(len(det_xt),
@@ -107,4 +113,4 @@ def match_rows(det_xt: np.ndarray, det_xb: np.ndarray, true_xt: np.ndarray,
     thetas = [line_angle_deg(det_xt[i], det_xb[i], true_xt[j], true_xb[j], height_px)
               for i, j in pairs]
     dbars = [float(cost[i, j]) for i, j in pairs]
-    return FrameMatch(pairs, thetas, dbars, len(true_xt), len(fp), tol, tuple(fp))
+    return FrameMatch(pairs, thetas, dbars, len(true_xt), tol, spacing, tuple(fp))

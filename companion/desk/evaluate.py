@@ -29,7 +29,7 @@ from paddypilot.companion.desk.parallel import ordered_map
 from paddypilot.guidance.track_figures import percentile
 from paddypilot.sim.labels import Label, dataset_items
 from paddypilot.vision import CropRowDetector, DetectorConfig, central_line
-from paddypilot.vision.metrics import MATCH_TOLERANCE_FRAC, d_bar, match_rows
+from paddypilot.vision.metrics import d_bar, match_rows
 
 
 @dataclass
@@ -145,20 +145,26 @@ class FrameScore:
     false_positives_beyond: int = 0
 
     @property
+    def guidance_outcome(self) -> str | None:
+        """"ok", "wrong" (a line out of tolerance), "none" (no line); None: the label
+        has no guidance line."""
+        if self.guidance is None:
+            return None
+        return "ok" if self.guidance else "none" if self.guidance_err_px is None else "wrong"
+
+    @property
     def row_under_camera(self) -> bool:
         return self.row_under_camera_spacings is not None and \
             self.row_under_camera_spacings <= ROW_UNDER_CAMERA_SPACINGS
 
     def record(self) -> dict[str, object]:
         """The frame's figures, for ``evaluate --frames`` (JSON-ready)."""
-        guidance = None if self.guidance is None else "ok" if self.guidance else \
-            "none" if self.guidance_err_px is None else "wrong"
         return {"true_rows": self.n_true, "detected_rows": self.n_detected,
                 "matched_rows": len(self.dbar), "false_positives": self.n_false_positive,
                 "false_positives_beyond_outermost": self.false_positives_beyond,
                 "missed_outermost": self.missed_outermost,
                 "d_bar_px": [round(v, 2) for v in self.dbar],
-                "guidance": guidance,
+                "guidance": self.guidance_outcome,
                 "guidance_err_px": None if self.guidance_err_px is None
                 else round(self.guidance_err_px, 2),
                 "row_under_camera_spacings": None if self.row_under_camera_spacings is None
@@ -187,8 +193,7 @@ def frame_score(det, label: Label) -> FrameScore:  # type: ignore[no-untyped-def
     has_pose = label.truth.get("xte_m") is not None and bool(label.camera)
     under, missed_outer, beyond = None, 0, 0
     if len(txb):
-        spacing_px = m.tolerance_px / MATCH_TOLERANCE_FRAC
-        under = float(np.min(np.abs(txb - (w - 1) / 2.0))) / spacing_px
+        under = float(np.min(np.abs(txb - (w - 1) / 2.0))) / m.spacing_px
         missed_outer = len({int(np.argmin(txb)), int(np.argmax(txb))} -
                            {j for _, j in m.pairs})
         beyond = sum(1 for i in m.false_positive_ids
@@ -219,11 +224,10 @@ def add_score(tally: Tally, score: FrameScore | None) -> None:
     if score.guidance is not None:
         tally.guidance_frames += 1
         tally.guidance_ok += score.guidance
-        if not score.guidance:
-            wrong = score.guidance_err_px is not None
-            tally.guidance_wrong += wrong
-            tally.guidance_none += not wrong
-            tally.wrong_row_under_camera += wrong and score.row_under_camera
+        wrong = score.guidance_outcome == "wrong"
+        tally.guidance_wrong += wrong
+        tally.guidance_none += score.guidance_outcome == "none"
+        tally.wrong_row_under_camera += wrong and score.row_under_camera
     tally.missed_outermost += score.missed_outermost
     tally.false_positives_beyond += score.false_positives_beyond
 
