@@ -71,6 +71,11 @@ class Turn:
     #: How far the lane vision locked onto lay from the planned next lane when vision
     #: took over (m): what the position alone got wrong over the turn.
     entry_offset_m: float | None = None
+    #: Where the boat was handed to vision: how far before the rows' start (m, negative
+    #: among the rows already), and its course off the lane's direction (deg, signed as
+    #: the heading error: positive = the lane runs to its right).
+    entry_before_rows_m: float | None = None
+    entry_course_deg: float | None = None
 
 
 class FieldPass:
@@ -265,11 +270,13 @@ class FieldPass:
             if out.halted is not None and not out.end_of_rows:
                 self._held(f"{out.halted} entering lane {self.lane + 2}", t_s)
                 return self._hold(out, self.reason or "")
-            course_err = abs((self._course_rad(pose) - math.radians(frame.yaw_deg))
-                             % (2 * math.pi) - math.pi)  # the entry runs back along -x
-            lined_up = off_m <= c.lined_up_m and math.degrees(course_err) <= c.lined_up_deg
+            # The entry runs back along -x: its direction is the frame's plus 180 deg.
+            course_deg = math.degrees((math.radians(frame.yaw_deg) - self._course_rad(pose))
+                                      % (2 * math.pi) - math.pi)
+            lined_up = off_m + self._lag_drift_m(course_deg) <= c.lined_up_m and \
+                abs(course_deg) <= c.lined_up_deg
             handed = self._maybe_hand_over(t_s, out, lined_up or x <= 0.0,
-                                           self._entry_offset_m(pose))
+                                           self._entry_offset_m(pose), x, course_deg)
             if handed is not None:
                 return handed
             if i >= len(pts) - 2 or x < -c.entry_search_m:  # at the path's end
@@ -345,6 +352,18 @@ class FieldPass:
         abeam = centre + ((last - centre) @ d) * d
         return LaneLine(float(abeam[0]), float(abeam[1]),
                         math.degrees(math.atan2(d[1], d[0])) % 360.0, line.t_s)
+
+    def _lag_drift_m(self, course_deg: float) -> float:
+        """How much further across the lane a boat handed to vision with its course
+        ``course_deg`` off the lane is carried before the law has turned it: about
+        v tau sin(theta), v the cruise speed and tau the heading's time constant (m).
+
+        On SITL at 0.2 m rows, handed over 6-8 deg off (within the old 8 deg), the boat
+        went 8-10 cm across, to the edge of its 10 cm half lane; a rudder boat's v tau
+        hardly changes with its speed, so slowing down would not shorten it."""
+        gc = self.guidance.config
+        return gc.cruise_speed_m_s * gc.heading_time_constant_s * \
+            abs(math.sin(math.radians(course_deg)))
 
     @staticmethod
     def _course_rad(pose: VehiclePose) -> float:
@@ -426,7 +445,8 @@ class FieldPass:
         self._lanes_disagreed |= not same_lane
 
     def _maybe_hand_over(self, t_s: float, out: GuidanceOutput, ready: bool,
-                         offset_m: float | None) -> GuidanceOutput | None:
+                         offset_m: float | None, before_rows_m: float, course_deg: float
+                         ) -> GuidanceOutput | None:
         """Vision takes over once it has tracked the new lane for ``entry_frames`` and
         the boat is ``ready``: lined up on the entry (or among the rows already)."""
         if self._tracked_frames < self.config.entry_frames or not ready:
@@ -436,7 +456,9 @@ class FieldPass:
             self._disputed_m = offset_m
             return None
         if self.turns:
-            self.turns[-1] = replace(self.turns[-1], entry_offset_m=offset_m)
+            self.turns[-1] = replace(self.turns[-1], entry_offset_m=offset_m,
+                                     entry_before_rows_m=before_rows_m,
+                                     entry_course_deg=course_deg)
         self.guidance.lanes.entered()
         self._end_turn("entered", t_s)
         self._seen.clear()  # the last lane's line

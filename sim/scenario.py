@@ -45,7 +45,7 @@ from paddypilot.sim.boat import Disturbances
 from paddypilot.sim.camera_source import SyntheticCameraSource
 from paddypilot.sim.clock import SimClock
 from paddypilot.sim.loopback import free_udp_port
-from paddypilot.sim.summary import Track, plot_track, summarise
+from paddypilot.sim.summary import Track, plot_track, summarise, write_track
 from paddypilot.sim.world import FieldPlacement
 from paddypilot.vision import DetectorConfig
 
@@ -294,11 +294,13 @@ def _summary(track: Track, comp: Companion, placement: FieldPlacement, sc: Scena
              wall_s: float, sim_s: float, autopilot: str, out: Path,
              ground_station: dict[str, Any] | None = None) -> dict[str, Any]:
     """The run's figures (:func:`summarise`), which autopilot it was against and what
-    the ground station saw of the telemetry; the track's plot goes to ``out``."""
+    the ground station saw of the telemetry; the track (``track.csv``) and its plot go
+    to ``out``."""
     summary = summarise(track, comp, placement, sc, wall_s, sim_s)
     summary["autopilot"] = autopilot
     if ground_station is not None:
         summary["ground_station"] = ground_station
+    write_track(track, out / "track.csv")
     plot_track(track, placement, out / "demo.png")
     return summary
 

@@ -3,6 +3,7 @@ and its summary (the figures ``demo`` prints and its ``--json``), and the plot."
 
 from __future__ import annotations
 
+import csv
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -285,6 +286,22 @@ def _last_lane_end(track: Track, placement: FieldPlacement, sc: Scenario, last: 
     return {"reached_end": reached,
             "stopped_at_end": past_end is not None and past_end <= 0.5,
             "stopped_past_end_m": past_end}
+
+
+def write_track(track: Track, path: Path) -> None:
+    """The track the summary's figures come from, one sample a row (CSV): time (s),
+    position along the rows and across the first lane's centre (m, right positive),
+    speed along the rows (m/s), whether the companion guided, the pass's lane (from 0)
+    and phase, and the reported position's error from the truth (m, empty without it)."""
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "along_m", "xte_m", "speed_m_s", "guiding", "lane", "phase",
+                    "estimate_error_m"])
+        for row in zip(track.t, track.along, track.xte, track.speed, track.guiding,
+                       track.lane, track.phase, track.estimate_error, strict=True):
+            t, along, xte, speed, guiding, lane, phase, err = row
+            w.writerow([f"{t:.3f}", f"{along:.4f}", f"{xte:.4f}", f"{speed:.3f}",
+                        int(guiding), lane, phase, "" if math.isnan(err) else f"{err:.4f}"])
 
 
 def plot_track(track: Track, placement: FieldPlacement, path: Path) -> None:

@@ -138,7 +138,8 @@ def main(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         print(format_summary(summary))
-        print(f"  log {args.out / 'run.jsonl'}, plot {args.out / 'demo.png'}")
+        print(f"  log {args.out / 'run.jsonl'}, track {args.out / 'track.csv'}, "
+              f"plot {args.out / 'demo.png'}")
     return 0
 
 

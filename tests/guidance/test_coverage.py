@@ -105,9 +105,10 @@ def _pass_at_the_end_of_lane_1(**kw):
     return fp, guidance
 
 
-def _drive_along(fp, t0, until_s, frames=None, water_ne=(0.0, 0.0)):
+def _drive_along(fp, t0, until_s, frames=None, water_ne=(0.0, 0.0), entry_yaw_off_deg=0.0):
     """Move a perfect boat along the pass's path at its speed; ``frames(t)`` gives the
-    frame output seen at t (or None); ``water_ne`` shows in its velocity only."""
+    frame output seen at t (or None); ``water_ne`` shows in its velocity only; entering,
+    the boat goes ``entry_yaw_off_deg`` off the path's direction (still on the path)."""
     frame, plan = fp.frame, fp.plan
     arc = plan.arc_m
     t, out = t0, None
@@ -120,6 +121,8 @@ def _drive_along(fp, t0, until_s, frames=None, water_ne=(0.0, 0.0)):
         n, e = frame.to_ned(x0, y0)
         if frames is not None and (seen := frames(t)) is not None:
             fp.saw_frame(seen)
+        if fp.phase is Phase.ENTERING:
+            yaw += entry_yaw_off_deg
         out = fp.steer(t, _pose(n, e, yaw, water_ne=water_ne),
                        _output(t, state=RowState.LOST))
         if fp.phase in (Phase.HELD, Phase.FOLLOWING, Phase.DONE):
@@ -142,6 +145,26 @@ def test_the_pass_turns_into_the_planned_lane_and_hands_over_to_vision():
     # Guidance looks for the next lane 0.3 m to the right (east), running south.
     assert guidance.lane is not None and guidance.lane_committed
     assert fp.lanes_completed == 1
+
+
+@pytest.mark.parametrize("course_off_deg", [2.0, -2.0, 6.0, -6.0])
+def test_vision_takes_over_before_the_rows_only_once_the_course_is_lined_up(course_off_deg):
+    # Handed over 6-8 deg off, the boat went 8-10 cm across its lane before vision's law
+    # had turned it (SITL, 0.2 m rows): v tau sin(6 deg) = 0.8 m/s x 1 s x 0.10 = 8 cm.
+    fp, _ = _pass_at_the_end_of_lane_1()
+
+    def frames(t):
+        return _output(t, measured=True) if fp.phase is Phase.ENTERING else None
+
+    _drive_along(fp, 10.0, 80.0, frames, entry_yaw_off_deg=course_off_deg)
+    turn = fp.turns[-1]
+    assert fp.phase is Phase.FOLLOWING and turn.outcome == "entered", (fp.phase, fp.reason)
+    # The course is signed as the heading error: positive, the lane runs to its right.
+    assert turn.entry_course_deg == pytest.approx(-course_off_deg, abs=0.5)
+    if abs(course_off_deg) < 3.0:
+        assert turn.entry_before_rows_m > 0.5  # as soon as it tracked the lane
+    else:
+        assert turn.entry_before_rows_m <= 0.0  # only among the rows
 
 
 def _enter_with_rows_off_the_plan(offset_m):
