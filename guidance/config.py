@@ -361,12 +361,10 @@ class CoverageConfig:
         on which lane it is (at half a spacing it is a coin toss): the pass holds,
         saying how far, rather than enter a guess.
     lined_up_m, lined_up_deg : float
-        ... and the boat must be lined up on the entry (or among the rows already): its
-        course within this angle of the entry's direction, and within this distance of
-        the path once the heading's lag has carried it on (the distance off the path
-        plus v tau sin(course error), the cruise speed and ``heading_time_constant_s``:
-        3.6 deg on the path at the defaults). A boat handed over while still swinging
-        out of the turn starts its lane off the centre and heading away.
+        ... and the boat must be lined up on the entry, within this distance of the path
+        and this angle of its direction over ground (or among the rows already): a boat
+        handed over while still swinging out of the turn starts its lane off the centre
+        and heading away.
     max_path_error_m : float
         Largest distance from the planned path before the pass holds.
     overrun_factor : float

@@ -273,8 +273,7 @@ class FieldPass:
             # The entry runs back along -x: its direction is the frame's plus 180 deg.
             course_deg = math.degrees((math.radians(frame.yaw_deg) - self._course_rad(pose))
                                       % (2 * math.pi) - math.pi)
-            lined_up = off_m + self._lag_drift_m(course_deg) <= c.lined_up_m and \
-                abs(course_deg) <= c.lined_up_deg
+            lined_up = off_m <= c.lined_up_m and abs(course_deg) <= c.lined_up_deg
             handed = self._maybe_hand_over(t_s, out, lined_up or x <= 0.0,
                                            self._entry_offset_m(pose), x, course_deg)
             if handed is not None:
@@ -352,18 +351,6 @@ class FieldPass:
         abeam = centre + ((last - centre) @ d) * d
         return LaneLine(float(abeam[0]), float(abeam[1]),
                         math.degrees(math.atan2(d[1], d[0])) % 360.0, line.t_s)
-
-    def _lag_drift_m(self, course_deg: float) -> float:
-        """How much further across the lane a boat handed to vision with its course
-        ``course_deg`` off the lane is carried before the law has turned it: about
-        v tau sin(theta), v the cruise speed and tau the heading's time constant (m).
-
-        On SITL at 0.2 m rows, handed over 6-8 deg off (within the old 8 deg), the boat
-        went 8-10 cm across, to the edge of its 10 cm half lane; a rudder boat's v tau
-        hardly changes with its speed, so slowing down would not shorten it."""
-        gc = self.guidance.config
-        return gc.cruise_speed_m_s * gc.heading_time_constant_s * \
-            abs(math.sin(math.radians(course_deg)))
 
     @staticmethod
     def _course_rad(pose: VehiclePose) -> float:

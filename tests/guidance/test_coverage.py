@@ -147,10 +147,10 @@ def test_the_pass_turns_into_the_planned_lane_and_hands_over_to_vision():
     assert fp.lanes_completed == 1
 
 
-@pytest.mark.parametrize("course_off_deg", [2.0, -2.0, 6.0, -6.0])
-def test_vision_takes_over_before_the_rows_only_once_the_course_is_lined_up(course_off_deg):
-    # Handed over 6-8 deg off, the boat went 8-10 cm across its lane before vision's law
-    # had turned it (SITL, 0.2 m rows): v tau sin(6 deg) = 0.8 m/s x 1 s x 0.10 = 8 cm.
+@pytest.mark.parametrize("course_off_deg", [6.0, -6.0, 12.0, -12.0])
+def test_vision_takes_over_before_the_rows_only_with_the_course_lined_up(course_off_deg):
+    # lined_up_deg (8): a boat still swinging out of the turn is handed over only once
+    # among the rows; the turn log says where and at what course it was.
     fp, _ = _pass_at_the_end_of_lane_1()
 
     def frames(t):
@@ -161,7 +161,7 @@ def test_vision_takes_over_before_the_rows_only_once_the_course_is_lined_up(cour
     assert fp.phase is Phase.FOLLOWING and turn.outcome == "entered", (fp.phase, fp.reason)
     # The course is signed as the heading error: positive, the lane runs to its right.
     assert turn.entry_course_deg == pytest.approx(-course_off_deg, abs=0.5)
-    if abs(course_off_deg) < 3.0:
+    if abs(course_off_deg) <= fp.config.lined_up_deg:
         assert turn.entry_before_rows_m > 0.5  # as soon as it tracked the lane
     else:
         assert turn.entry_before_rows_m <= 0.0  # only among the rows
