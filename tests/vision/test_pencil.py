@@ -250,3 +250,15 @@ def test_a_vanishing_point_that_moved_beyond_the_tracked_grid_is_searched_in_ful
     full = find_vanishing_point(hc.x, hc.y, W)
     assert not p.tracked
     assert (p.d, p.t) == (full.d, full.t)
+
+
+def test_a_low_camera_sees_its_rows_fan_out_past_45_deg_but_never_parallel_at_45():
+    # A forward camera at 5 deg pitch has the rows' VP in the image, 50 px above the
+    # median point row: turned 8 deg from the rows, the VP sits 70 px aside, t = 1.4
+    # (a real 1280x720 rover recording at 640 px: 13 % of its frames were refused).
+    d = 1.0 / 50.0
+    assert Pencil(W / 2.0, 224.0, d, 70.0 * d).forward_visible(W)
+    # Parallel lines at 45 deg (a tree line's branches) are no forward camera's rows,
+    # nor is a VP a forward camera's 35 deg of heading never puts that far aside.
+    assert not Pencil(W / 2.0, 224.0, 0.0, 1.0).forward_visible(W)
+    assert not Pencil(W / 2.0, 224.0, d, 1.2 * W * d).forward_visible(W)
