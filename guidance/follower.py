@@ -30,6 +30,7 @@ from paddypilot.guidance.measurement import (
     GroundLine,
     Measurement,
     RowLike,
+    full_support_points,
     measure,
     project_rows,
 )
@@ -232,7 +233,9 @@ class Guidance:
         if chosen is None and fallback is None:
             return None
         lane, ground, others, span = chosen if chosen is not None else (fallback, None, (), 1)
+        support = full_support_points(self.ground_top_px(width_px, height_px, pose), height_px)
         return measure(lane[0], lane[1], cam, row_spacing_m=c.row_spacing_m,
+                       full_support_points=support,
                        spacing_tolerance=c.row_spacing_tolerance,
                        plane_height_m=c.feature_height_m, ground=ground, others=others,
                        span=span)

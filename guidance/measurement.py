@@ -147,6 +147,26 @@ LATTICE_REACH_SPACINGS = 2.5
 #: Other rows it takes to fit the lattice's spacing rather than take the configured one:
 #: with two, the rows over-determine it.
 LATTICE_FIT_MIN_OTHERS = 2
+#: Points at which a row seen down the whole frame has the support factor's 1 - 1/e (a
+#: point per strip of ``vision``'s, whose height scales with the frame's).
+FULL_SUPPORT_POINTS = 8.0
+
+
+def full_support_points(ground_top_px: tuple[float, float] | None, height_px: int) -> float:
+    """The support asked of a row in a frame whose ground starts at ``ground_top_px``
+    (the horizon and the band under it where rows merge, at the left and right edges;
+    None: the whole frame is ground).
+
+    A row's points come one per strip, and only the strips below the ground's top have
+    any: a forward camera that sees the horizon offers its rows a fraction of a paddy
+    camera's strips (a real rover recording at 5 deg pitch: 55 %), and asking them as
+    many points as a row down the whole frame failed 16 % of its frames on support
+    alone. The count scales with the share of the frame that is ground (a row is
+    detected only with points from ``DetectorConfig.pencil_min_strips`` strips)."""
+    if ground_top_px is None:
+        return FULL_SUPPORT_POINTS
+    top = min(max(0.5 * (ground_top_px[0] + ground_top_px[1]), 0.0), float(height_px))
+    return FULL_SUPPORT_POINTS * (1.0 - top / height_px)
 
 
 def _gauss(x: float, width: float) -> float:
@@ -225,7 +245,7 @@ def _straight_line_fit(x: Sequence[float], y: Sequence[float]) -> tuple[float, f
 
 def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: float,
             spacing_tolerance: float = 0.2, plane_height_m: float = 0.0,
-            full_support_points: int = 8,
+            full_support_points: float = FULL_SUPPORT_POINTS,
             ground: tuple[GroundLine, GroundLine] | None = None,
             others: Sequence[GroundLine] = (), span: int = 1) -> Measurement | None:
     """Heading error, cross-track error and confidence from the two lane rows.
@@ -239,8 +259,9 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
         Configured row spacing, for the spacing check.
     spacing_tolerance : float
         Relative spacing error at which that factor is exp(-1).
-    full_support_points : int
-        Points per row at which the support factor reaches 1 - 1/e.
+    full_support_points : float
+        Points per row at which the support factor reaches 1 - 1/e (see
+        :func:`full_support_points`).
     ground : (GroundLine, GroundLine), optional
         The two rows already projected with :func:`project_row` (not projected again).
     others : sequence of GroundLine

@@ -835,3 +835,31 @@ def test_a_planned_lane_takes_the_rows_nearest_its_predicted_line_until_handed_o
     assert g.lanes.lock(seen, 1.1, boat).xte_m == pytest.approx(-0.2)
     g.lanes.entered()
     assert g.lanes.state is LaneState.COMMITTED and g.lanes.planned is None
+
+
+# -- a camera that sees the horizon ----------------------------------------------------------
+def test_a_camera_that_sees_the_horizon_asks_its_rows_for_fewer_points():
+    # A rover's forward camera 5 deg down: the ground starts under the horizon, 40 % of
+    # the way down, and a row's points (one per strip) come from the strips below it.
+    from paddypilot.guidance.camera import CameraModel
+    from paddypilot.guidance.measurement import FULL_SUPPORT_POINTS, full_support_points
+
+    assert full_support_points(None, 480) == FULL_SUPPORT_POINTS
+    assert full_support_points((180.0, 180.0), 360) == pytest.approx(FULL_SUPPORT_POINTS / 2)
+    cam = CameraModel.from_hfov(640, 360, 69.0, height_m=0.9, pitch_deg=5.0)
+    g = Guidance(cam, GuidanceConfig(row_spacing_m=0.75))
+    top = g.ground_top_px(640, 360)
+    assert top is not None and 0.35 < min(top) / 360 < 0.6
+
+    def row(y_m):  # the image of the ground line y = y_m, 2 to 8 m ahead
+        uv, _ = cam.ground_to_pixels(np.array([[2.0, y_m], [8.0, y_m]]))
+        (u0, v0), (u1, v1) = uv
+        slope = (u1 - u0) / (v1 - v0)
+        return ImageRow(u0 - slope * v0, u0 + slope * (359 - v0), v1, 359.0, points=5)
+
+    m = g.measure_rows([row(-0.375), row(0.375)], None, 640, 360)
+    whole_frame = measure(row(-0.375), row(0.375), cam, row_spacing_m=0.75)
+    assert m is not None and whole_frame is not None
+    assert m.factors["support"] > whole_frame.factors["support"] + 0.15
+    assert m.factors["support"] == pytest.approx(
+        1 - math.exp(-5 / full_support_points(top, 360)))
