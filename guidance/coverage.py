@@ -53,8 +53,13 @@ COURSE_MIN_SPEED_M_S = 0.2
 #: A current weaker than this (m/s) is not named in a held turn's reason.
 MIN_REPORTED_CURRENT_M_S = 0.05
 #: A turn goes at least this many times as fast as the water it turns in (see
-#: ``CoverageConfig.turn_speed_m_s``).
-CURRENT_TURN_SPEED_RATIO = 4.0
+#: ``CoverageConfig.turn_speed_m_s``). Over ground the boat turns on the planned radius
+#: R, through the water on one that tightens by about c / v where the current carries
+#: it round: at 4x (0.4-0.5 m/s in 0.1 m/s) the bulb's last arc into the current comes
+#: within 7 % of the boat's tightest turn (0.97 m against 1.3 m / 1.25), and on SITL at
+#: 0.2 m rows the lane after it fell to 96.8-96.9 % in lane in 2 of 4 passes; at 0.7 m/s,
+#: 16 lanes of 16 at 100 %.
+CURRENT_TURN_SPEED_RATIO = 7.0
 
 
 # -- following a path -----------------------------------------------------------------------

@@ -376,25 +376,28 @@ def test_a_turn_tells_the_current_from_its_drift_across_the_heading():
     assert obs.current_ne() == pytest.approx(c, abs=1e-9)
 
 
-def test_a_turn_in_a_current_goes_faster():
-    # 0.2 m/s of water along the rows: the turn at 4 x 0.2 = 0.8 m/s (the cruise speed
-    # caps it), not 0.5 (SITL and the twin: carried 1 m off the path and held).
+@pytest.mark.parametrize(("water_m_s", "turn_m_s"), [(0.2, 0.8), (0.1, 0.7)])
+def test_a_turn_in_a_current_goes_faster(water_m_s, turn_m_s):
+    # 0.2 m/s of water along the rows: the turn at the cruise speed, 0.8 m/s (7 x 0.2
+    # capped), not 0.5 (SITL and the twin: carried 1 m off the path and held); 0.1 m/s:
+    # 0.7 m/s (SITL, 0.2 m rows: at 0.5 the lane after the turn into the current fell
+    # short of 100 % in lane).
     fp, guidance = _pass_at_the_end_of_lane_1(lanes=3)
     assert fp.turn_speed_m_s == 0.5
 
     def frames(t):
         return _output(t, measured=True) if fp.phase is Phase.ENTERING else None
 
-    t, _ = _drive_along(fp, 10.0, 80.0, frames, water_ne=(-0.2, 0.0))
+    t, _ = _drive_along(fp, 10.0, 80.0, frames, water_ne=(-water_m_s, 0.0))
     assert fp.phase is Phase.FOLLOWING and fp.lane == 1, (fp.phase, fp.reason)
     # Already within the first turn, once its heading had swept enough to tell.
-    assert fp.turn_speed_m_s == pytest.approx(0.8)
+    assert fp.turn_speed_m_s == pytest.approx(turn_m_s)
     guidance.lanes.lane = LaneLine(0.0, 0.3, 180.0, t)  # lane 2 runs south
     fp.steer(t + 30, _pose(0.2, 0.3, 180.0), _output(t + 30, halted="end of rows"))
     assert fp.phase is Phase.HEADLAND
-    assert fp.turn_speed_m_s == pytest.approx(0.8)
+    assert fp.turn_speed_m_s == pytest.approx(turn_m_s)
     assert fp.plan is not None and fp.steer(t + 30.1, _pose(0.1, 0.3, 180.0), _output(
-        t + 30.1, state=RowState.LOST)).command.speed_m_s == pytest.approx(0.8)
+        t + 30.1, state=RowState.LOST)).command.speed_m_s == pytest.approx(turn_m_s)
 
 
 def test_the_next_lane_starts_from_the_current_the_last_one_measured_and_how_well():
