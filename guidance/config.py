@@ -161,7 +161,11 @@ class GuidanceConfig:
     reset_after_outliers : int
         This many consecutive outliers re-initialise the filter on the measurement.
     xte_noise_m, heading_noise_deg : float
-        Measurement noise at confidence 1.
+        Measurement noise at confidence 1. The cross-track noise is at least
+        ``XTE_NOISE_SPACINGS`` row spacings (:attr:`xte_noise_at_spacing_m`): the
+        rows' width and their plants' scatter, and with them where the detector puts a
+        row, grow with the spacing, and a 2 cm noise on 2.5 m vine rows gated good
+        frames out as outliers (a real drone clip: 5.5 % of them).
     xte_accel_m_s2, heading_accel_deg_s2 : float
         Process noise (random acceleration) of the constant-velocity filters used when
         the vehicle's pose is not known.
@@ -302,6 +306,16 @@ class GuidanceConfig:
         if self.reset_after_outliers < 1:
             raise ValueError("reset_after_outliers must be >= 1")
 
+    @property
+    def xte_noise_at_spacing_m(self) -> float:
+        """The cross-track measurement noise at confidence 1 at these rows' spacing:
+        ``xte_noise_m``, or ``XTE_NOISE_SPACINGS`` of a spacing when that is more (m)."""
+        return max(self.xte_noise_m, XTE_NOISE_SPACINGS * self.row_spacing_m)
+
+
+#: The least cross-track measurement noise, in row spacings: the default 2 cm at 0.3 m
+#: rows (see ``GuidanceConfig.xte_noise_m``).
+XTE_NOISE_SPACINGS = 0.02 / 0.3
 
 #: GNSS fixes from the worst to the best, as ``CoverageConfig.min_gps_fix`` names them
 #: (the companion maps MAVLink's GPS_FIX_TYPE onto them).

@@ -106,7 +106,7 @@ class _ErrorFilters:
     def __init__(self, c: GuidanceConfig, t_s: float, m: Measurement) -> None:
         self.c = c
         self.t = t_s
-        self.xte = _CV1D(m.xte_m, c.xte_noise_m**2, 0.1**2)
+        self.xte = _CV1D(m.xte_m, c.xte_noise_at_spacing_m**2, 0.1**2)
         self.hdg = _CV1D(m.heading_err_deg, c.heading_noise_deg**2, 5.0**2)
 
     def predict(self, t_s: float, coasting: bool) -> None:
@@ -224,11 +224,13 @@ class GuidanceFilter:
 
     def _noise(self, m: Measurement) -> tuple[float, float]:
         c = self.config
-        return (c.xte_noise_m / m.confidence) ** 2, (c.heading_noise_deg / m.confidence) ** 2
+        return (c.xte_noise_at_spacing_m / m.confidence) ** 2, \
+            (c.heading_noise_deg / m.confidence) ** 2
 
     def _start(self, m: Measurement, t: float, pose: VehiclePose | None) -> None:
         c = self.config
-        self.model = (_LineModel(c, t, m, pose, (c.xte_noise_m**2, c.heading_noise_deg**2))
+        self.model = (_LineModel(c, t, m, pose, (c.xte_noise_at_spacing_m**2,
+                                                 c.heading_noise_deg**2))
                       if pose is not None else _ErrorFilters(c, t, m))
         self._last_accept = t
         self._outliers = 0

@@ -134,7 +134,7 @@ class Guidance:
     def _current_observer(self, current_m_s: float = 0.0,
                           current_sd_m_s: float = INITIAL_CURRENT_SD_M_S) -> CurrentObserver:
         c = self.config
-        return CurrentObserver(c.xte_noise_m, c.sway_noise_m_s, c.current_walk_m_s,
+        return CurrentObserver(c.xte_noise_at_spacing_m, c.sway_noise_m_s, c.current_walk_m_s,
                                lane_jump_m=0.5 * c.row_spacing_m, current_m_s=current_m_s,
                                current_sd_m_s=current_sd_m_s)
 

@@ -156,6 +156,22 @@ def test_filter_rejects_an_outlier_and_follows_a_real_change():
     assert e.accepted and abs(e.xte_m - 0.25) < 1e-9
 
 
+@pytest.mark.parametrize(("spacing_m", "noise_m"), [(0.2, 0.02), (0.3, 0.02), (2.5, 2.5 / 15)])
+def test_the_cross_track_noise_grows_with_wide_rows(spacing_m, noise_m):
+    # Vine rows 2.5 m apart: where a row is found scatters by a share of the spacing,
+    # and a frame 20 cm off the track is not a wild one (a real drone clip: 2 cm of
+    # noise gated 5.5 % of its frames out, 14 cm off); paddy rows keep their 2 cm.
+    from paddypilot.guidance import Measurement
+
+    c = GuidanceConfig(row_spacing_m=spacing_m)
+    assert c.xte_noise_at_spacing_m == pytest.approx(noise_m)
+    f = GuidanceFilter(c)
+    for k in range(20):
+        f.step(0.1 * k, Measurement(0.0, 0.0, spacing_m, 0.7, {}))
+    e = f.step(2.0, Measurement(0.0, 0.2, spacing_m, 0.7, {}))
+    assert e.outlier is (spacing_m < 1.0)
+
+
 def test_filter_time_never_runs_backwards():
     f = GuidanceFilter()
     f.step(1.0, meas())
