@@ -26,6 +26,14 @@ def test_short_run_stays_in_lane_and_stops_at_the_end(level, tmp_path):
     kinds = {r["command"]["kind"] for r in records if r.get("command")}
     assert "guidance" in kinds and (kinds & {"stop", "hold"})
     assert (tmp_path / "demo.png").exists()
+    # The track the figures come from, one sample a row: the summary's worst
+    # cross-track error is one of its samples (written to 0.1 mm).
+    import csv
+    with (tmp_path / "track.csv").open() as f:
+        track = list(csv.DictReader(f))
+    assert track and set(track[0]) >= {"t_s", "along_m", "xte_m", "guiding", "phase"}
+    errors = [abs(float(r["xte_m"])) for r in track if r["guiding"] == "1"]
+    assert min(abs(e - s["max_xte_all_m"]) for e in errors) < 6e-5
 
 
 @pytest.mark.slow
