@@ -216,4 +216,11 @@ def _calibrate_from_footage(args: argparse.Namespace) -> int:
     else:
         print(text, end="")
         print(f"calibrate: {summary}", file=sys.stderr)
+    off = result.loop_disagreement()
+    if off is not None:
+        print(f"calibrate: warning: on these frames the loop measures the lane "
+              f"{100 * off:+.0f} % off the row spacing written ({result.loop_width_m:.3f} m "
+              f"against {m.row_spacing_m:.3f} m), and replay and run will doubt the "
+              "spacing: give --feature-height (the plants' height above the water), or "
+              "measure the rows' spacing once and give --row-spacing", file=sys.stderr)
     return 0

@@ -24,6 +24,9 @@ from paddypilot.vision import CropRowDetector, Detection, DetectorConfig
 
 #: Frames taken from a recording at most (evenly spread over it).
 MAX_FRAMES = 120
+#: With the height given, a lane the loop measures this much wider or narrower than
+#: the spacing written is said in the section (the spacing check's tolerance is 0.2).
+LOOP_DISAGREES_FRAC = 0.05
 
 
 @dataclass
@@ -35,6 +38,17 @@ class FootageCalibration:
     mount: FootageMount | None = None
     frames_read: int = 0
     frames_used: int = 0
+    #: With the height given: the lane width the loop measures on these frames at the
+    #: mount written (m; None when it measured none).
+    loop_width_m: float | None = None
+
+    def loop_disagreement(self) -> float | None:
+        """How much wider (positive) the loop measures the lane than the spacing
+        written, as a fraction, when that is more than ``LOOP_DISAGREES_FRAC``."""
+        if self.mount is None or self.loop_width_m is None:
+            return None
+        frac = self.loop_width_m / self.mount.row_spacing_m - 1.0
+        return frac if abs(frac) > LOOP_DISAGREES_FRAC else None
 
     def section(self, plane_height_m: float = 0.0) -> str:
         """The ``[camera]`` and ``[guidance]`` TOML text ``run`` and ``replay`` read."""
@@ -49,6 +63,13 @@ class FootageCalibration:
                           f"cx_px = {c.cx_px:.3f}\ncy_px = {c.cy_px:.3f}\n"
                           f"dist_coeffs = [{dist}]")
         feature = f"\nfeature_height_m = {plane_height_m:.3f}" if plane_height_m else ""
+        off = self.loop_disagreement()
+        warning = "" if off is None else (
+            f"# The loop measures the lane {100 * abs(off):.0f} % "
+            f"{'wider' if off > 0 else 'narrower'} on these frames "
+            f"({self.loop_width_m:.3f} m): its spacing\n"
+            "# check will doubt them. Plants well above the water do that: give\n"
+            "# --feature-height, or measure the rows' spacing once and give --row-spacing.\n")
         return f"""# Written by 'paddypilot calibrate --from-footage' from {m.frames} frames of
 # {self.recording} (median over the frames; +- their spread, the hull's motion in it):
 #   pitch {m.pitch_deg:.2f} +- {m.pitch_sd_deg:.2f} deg,
@@ -57,7 +78,7 @@ class FootageCalibration:
 #   camera height {m.height_m:.3f} m.
 # Check the pitch against an inclinometer once: a field that is not flat, or rows
 # that curve, bias it.
-[camera]
+{warning}[camera]
 {intrinsics}
 height_m = {m.height_m:.3f}
 pitch_deg = {m.pitch_deg:.2f}
@@ -122,8 +143,25 @@ def calibrate_from_footage(recording: Path, intrinsics: CameraModel, *,
     # A known spacing is kept and the height follows what the loop measures; a known
     # height keeps the lattice's spacing, the nearer the field's (the loop's includes
     # the canopy's height above the water unless --feature-height says it).
-    result.mount = mount if row_spacing_m is None else \
-        height_for_the_loop(mount, camera, used, plane_height_m)
+    if row_spacing_m is None:
+        result.mount = mount
+        widths = loop_lane_widths_m(mount, camera, used, plane_height_m)
+        result.loop_width_m = float(np.median(widths)) if len(widths) else None
+    else:
+        result.mount = height_for_the_loop(mount, camera, used, plane_height_m)
+
+
+def loop_lane_widths_m(mount: FootageMount, camera: CameraModel,
+                       detections: Sequence[Detection], plane_height_m: float) -> np.ndarray:
+    """The lane width the loop measures (``guidance.measurement.measure``, between the
+    lane's own two rows near the boat) on each of these frames at ``mount``, m."""
+    cam = replace(camera, height_m=mount.height_m, pitch_deg=mount.pitch_deg,
+                  roll_deg=mount.roll_deg)
+    g = Guidance(cam, GuidanceConfig(row_spacing_m=mount.row_spacing_m,
+                                     feature_height_m=plane_height_m))
+    return np.array([m.row_spacing_m for d in detections
+                     if (m := g.measure_rows(d.lane_rows, d.lane, d.width_px, d.height_px))
+                     is not None and m.factors.get("span", 1.0) == 1.0])
 
 
 def height_for_the_loop(mount: FootageMount, camera: CameraModel,
@@ -133,19 +171,13 @@ def height_for_the_loop(mount: FootageMount, camera: CameraModel,
     spacing it gives.
 
     The mount's scale comes from the lattice of all the rows of a frame; the loop
-    measures one lane's width, between the lane's own two rows near the boat
-    (``guidance.measurement.measure``), and the two differ by several percent (the far
-    rows' angles, the canopy's height above the water): on a hand-carried maize clip
-    the loop measured 13 % more than the lattice, and its spacing check then doubted
-    half the frames of the footage the camera was calibrated on. The lane's measured
-    width is proportional to the height above the rows' plane."""
-    cam = replace(camera, height_m=mount.height_m, pitch_deg=mount.pitch_deg,
-                  roll_deg=mount.roll_deg)
-    g = Guidance(cam, GuidanceConfig(row_spacing_m=mount.row_spacing_m,
-                                     feature_height_m=plane_height_m))
-    widths = np.array([m.row_spacing_m for d in detections
-                       if (m := g.measure_rows(d.lane_rows, d.lane, d.width_px, d.height_px))
-                       is not None and m.factors.get("span", 1.0) == 1.0])
+    measures one lane's width (:func:`loop_lane_widths_m`), and the two differ by
+    several percent (the far rows' angles, the canopy's height above the water): on a
+    hand-carried maize clip the loop measured 13 % more than the lattice, and its
+    spacing check then doubted half the frames of the footage the camera was
+    calibrated on. The lane's measured width is proportional to the height above the
+    rows' plane."""
+    widths = loop_lane_widths_m(mount, camera, detections, plane_height_m)
     if len(widths) == 0:
         return mount
     median = float(np.median(widths))

@@ -147,3 +147,19 @@ def test_footage_of_two_frame_sizes_is_refused(tmp_path):
         for _ in calibrate_from_footage(tmp_path, result.intrinsics, height_m=0.9,
                                         result=result):
             pass
+
+
+def test_a_height_the_loop_disagrees_with_is_said(tmp_path):
+    # The same foliage with the height given: the spacing written is the lattice's, and
+    # the loop's lane comes out 9 % wider; replay would doubt it, so calibrate says so.
+    path = footage(tmp_path, 35.0, 0.9, n=10, size=(960, 540))
+    cfg = tmp_path / "paddypilot.toml"
+    r = run_cli("calibrate", "--from-footage", path, "--height", 0.9, "--hfov", HFOV,
+                "--write", cfg, "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "warning: on these frames the loop measures the lane +" in r.stderr, r.stderr
+    text = cfg.read_text()
+    assert "# The loop measures the lane" in text and "--row-spacing" in text
+    width = float(re.search(r"wider on these frames \((\d+\.\d+) m\)", text).group(1))
+    spacing = float(re.search(r"^row_spacing_m = (\S+)", text, re.M).group(1))
+    assert width / spacing - 1.0 > 0.05
