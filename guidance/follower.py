@@ -55,6 +55,9 @@ class Guidance:
         self._sized: dict[tuple[int, int], CameraModel] = {}
         self._attitude_camera: tuple[tuple[tuple[int, int], float, float], CameraModel] \
             | None = None
+        # A frame asks for its ground's top twice (the detector's blanking, the support
+        # its rows are asked for) on one camera: the last one is kept.
+        self._ground_top: tuple[CameraModel, tuple[float, float] | None] | None = None
         self.lanes = LaneLock(self.config, self.filter)
         self.rows_end = RowsEndTracker(self.config.coast_seen_rows_s)
         self.crab_deg = 0.0  # heading minus course the command allows for
@@ -168,12 +171,15 @@ class Guidance:
         if c.merged_rows_frac <= 0:
             return None
         cam = self.camera_for(width_px, height_px, pose)
+        if self._ground_top is not None and self._ground_top[0] is cam:
+            return self._ground_top[1]
         min_px = c.merged_rows_frac * width_px
         ends = [cam.rows_merge_row_px(c.row_spacing_m, min_px, u, c.feature_height_m)
                 for u in (0.0, width_px - 1.0)]
-        if all(e == -math.inf for e in ends):
-            return None
-        return (max(ends[0], 0.0), max(ends[1], 0.0))
+        top = None if all(e == -math.inf for e in ends) else \
+            (max(ends[0], 0.0), max(ends[1], 0.0))
+        self._ground_top = (cam, top)
+        return top
 
     def vp_band_px(self, width_px: int, height_px: int, pose: VehiclePose | None = None
                    ) -> tuple[tuple[float, float], tuple[float, float]] | None:

@@ -161,12 +161,12 @@ def full_support_points(ground_top_px: tuple[float, float] | None, height_px: in
     any: a forward camera that sees the horizon offers its rows a fraction of a paddy
     camera's strips (a real rover recording at 5 deg pitch: 55 %), and asking them as
     many points as a row down the whole frame failed 16 % of its frames on support
-    alone. The count scales with the share of the frame that is ground (a row is
-    detected only with points from ``DetectorConfig.pencil_min_strips`` strips)."""
+    alone. The count scales with the share of the frame that is ground, and is never
+    under one point (a ground's top at the frame's bottom leaves none)."""
     if ground_top_px is None:
         return FULL_SUPPORT_POINTS
     top = min(max(0.5 * (ground_top_px[0] + ground_top_px[1]), 0.0), float(height_px))
-    return FULL_SUPPORT_POINTS * (1.0 - top / height_px)
+    return max(FULL_SUPPORT_POINTS * (1.0 - top / height_px), 1.0)
 
 
 def _gauss(x: float, width: float) -> float:

@@ -68,15 +68,15 @@ class Pencil:
         """x where the ray from the VP through (x, y) crosses the reference row."""
         return project(x, y, self.x_ref, self.y_ref, self.d, self.t)
 
-    def forward_visible(self, width_px: int, max_tan: float = math.inf) -> bool:
+    def forward_visible(self, width_px: int) -> bool:
         """Whether a forward camera can see this VP (:func:`max_vp_tan`).
 
-        Not capped at the search grid's +-1 by default: the fit may leave the grid for
+        Not capped at the search grid's +-1: the fit may leave the grid for
         a VP close above the reference row, where a low camera (pitch 5 deg, the
         horizon in view) sees its rows fan out well past 45 deg, their VP in the image
         (a real 1280x720 rover recording: |t| = 1.3 for a VP 50 px above it, the rows
         of 13 % of its frames refused)."""
-        return abs(self.t) <= float(max_vp_tan(np.float64(self.d), width_px, max_tan))
+        return abs(self.t) <= float(max_vp_tan(np.float64(self.d), width_px, math.inf))
 
     def spacing_model(self, spacing_ref_px: float, floor_px: float) -> SpacingModel:
         """s(y) for a row spacing ``spacing_ref_px`` on the reference row."""

@@ -86,19 +86,23 @@ def test_the_camera_it_writes_is_what_replay_tracks_with(tmp_path):
     assert "check [camera] height_m and pitch_deg" in r.stdout
 
 
-def test_the_loop_measures_the_row_spacing_it_was_calibrated_with(tmp_path):
-    # 35 deg down over foliage: the lattice of all the rows and the lane width the loop
-    # measures between its own two rows were 9 % apart here; the height written is the
-    # one at which the loop's lane width is the given spacing.
-    path = footage(tmp_path, 35.0, 0.9, n=10, size=(960, 540))
-    cfg = tmp_path / "paddypilot.toml"
-    r = run_cli("calibrate", "--from-footage", path, "--row-spacing", 0.3, "--hfov", HFOV,
+@pytest.fixture(scope="module")
+def foliage(tmp_path_factory):
+    """35 deg down over foliage: the lattice of all the rows and the lane width the loop
+    measures between its own two rows come out 9 % apart."""
+    return footage(tmp_path_factory.mktemp("foliage"), 35.0, 0.9, n=10, size=(960, 540))
+
+
+def test_the_loop_measures_the_row_spacing_it_was_calibrated_with(foliage, tmp_path):
+    # The height written is the one at which the loop's lane width is the given spacing.
+    cfg, log = tmp_path / "paddypilot.toml", tmp_path / "lane.replay.jsonl"
+    r = run_cli("calibrate", "--from-footage", foliage, "--row-spacing", 0.3, "--hfov", HFOV,
                 "--write", cfg, "--quiet")
     assert r.returncode == 0, r.stderr
-    r = run_cli("replay", path, "--config", cfg, "--quiet")
+    r = run_cli("replay", foliage, "--config", cfg, "--log", log, "--quiet")
     assert r.returncode == 0, r.stderr
-    widths = [f["measurement"]["row_spacing_m"] for f in map(json.loads, (
-        tmp_path / "lane.replay.jsonl").read_text().splitlines())
+    widths = [f["measurement"]["row_spacing_m"] for f in map(json.loads,
+                                                               log.read_text().splitlines())
         if f.get("type") == "frame" and f.get("measurement")]
     assert len(widths) >= 8
     assert abs(float(np.median(widths)) / 0.3 - 1.0) <= 0.03, np.median(widths)
@@ -149,12 +153,11 @@ def test_footage_of_two_frame_sizes_is_refused(tmp_path):
             pass
 
 
-def test_a_height_the_loop_disagrees_with_is_said(tmp_path):
-    # The same foliage with the height given: the spacing written is the lattice's, and
-    # the loop's lane comes out 9 % wider; replay would doubt it, so calibrate says so.
-    path = footage(tmp_path, 35.0, 0.9, n=10, size=(960, 540))
+def test_a_height_the_loop_disagrees_with_is_said(foliage, tmp_path):
+    # The height given: the spacing written is the lattice's, and the loop's lane comes
+    # out 9 % wider; replay would doubt it, so calibrate says so.
     cfg = tmp_path / "paddypilot.toml"
-    r = run_cli("calibrate", "--from-footage", path, "--height", 0.9, "--hfov", HFOV,
+    r = run_cli("calibrate", "--from-footage", foliage, "--height", 0.9, "--hfov", HFOV,
                 "--write", cfg, "--quiet")
     assert r.returncode == 0, r.stderr
     assert "warning: on these frames the loop measures the lane +" in r.stderr, r.stderr

@@ -862,10 +862,16 @@ def test_a_camera_that_sees_the_horizon_asks_its_rows_for_fewer_points():
 
     assert full_support_points(None, 480) == FULL_SUPPORT_POINTS
     assert full_support_points((180.0, 180.0), 360) == pytest.approx(FULL_SUPPORT_POINTS / 2)
+    assert full_support_points((360.0, 360.0), 360) == 1.0  # no ground: one point, not 0
     cam = CameraModel.from_hfov(640, 360, 69.0, height_m=0.9, pitch_deg=5.0)
     g = Guidance(cam, GuidanceConfig(row_spacing_m=0.75))
     top = g.ground_top_px(640, 360)
     assert top is not None and 0.35 < min(top) / 360 < 0.6
+    # Kept for the frame's camera, and found anew for a hull pitched bow-up.
+    assert g.ground_top_px(640, 360) == top
+    bow_up = g.ground_top_px(640, 360, VehiclePose(0.0, 0.0, 0.0, pitch_deg=2.0))
+    assert bow_up is not None and bow_up[0] > top[0] + 10
+    assert g.ground_top_px(640, 360) == top
 
     def row(y_m):  # the image of the ground line y = y_m, 2 to 8 m ahead
         uv, _ = cam.ground_to_pixels(np.array([[2.0, y_m], [8.0, y_m]]))
