@@ -144,8 +144,8 @@ PARALLEL_TOLERANCE_DEG = 5.0
 LATTICE_TOLERANCE = 0.2
 #: Rows within this many spacings of the lane centre are checked against the lattice.
 LATTICE_REACH_SPACINGS = 2.5
-#: Other rows it takes to fit the lattice's spacing rather than take the configured one:
-#: with two, the rows over-determine it.
+#: Other rows it takes to fit the lattice's spacing to all the rows rather than take the
+#: lane's own width: with two, the rows over-determine it.
 LATTICE_FIT_MIN_OTHERS = 2
 #: Points at which a row seen down the whole frame has the support factor's 1 - 1/e (a
 #: point per strip of ``vision``'s, whose height scales with the frame's).
@@ -185,24 +185,31 @@ def _across(centre: GroundLine, g: GroundLine, forward_m: float) -> float:
 
 
 def lattice_error(centre: GroundLine, others: Sequence[GroundLine], row_spacing_m: float,
-                  forward_m: float, lane: Sequence[GroundLine] = ()) -> float:
+                  forward_m: float, lane: Sequence[GroundLine] = (), span: int = 1) -> float:
     """RMS distance, in row spacings, of the rows about a lane centred on ``centre``
     from the lattice of equally spaced rows, measured across the lane ``forward_m``
     ahead of the control point, where the rows are seen (extrapolating to the vehicle
     would magnify small angle errors), over the rows within ``LATTICE_REACH_SPACINGS``
     of the centre; 0 without any of ``others``.
 
-    With fewer than ``LATTICE_FIT_MIN_OTHERS`` other rows the lattice is the one the
-    lane implies at the configured spacing (centre +- (k + 1/2) ``row_spacing_m``) and
-    the error is the others' RMS distance from it. With that many or more, and the
-    ``lane``'s own two rows given, the lattice is fitted to all of them (an offset and
-    a spacing, least squares on each row's whole index) and the error is the
-    residual's standard error in fitted spacings: the factor asks whether the rows
-    are equally spaced, and the spacing factor whether that spacing is the configured
-    one. At the configured spacing, a camera whose height or pitch is a few percent off
-    (a hand-held camera, footage replayed without the hull's attitude) puts a row k
-    spacings out k times that error off its place, and rows evenly spaced fail the
-    test."""
+    Given the ``lane``'s own two rows (``span`` spacings apart), the factor asks only
+    whether the rows are equally spaced, and leaves whether that spacing is the
+    configured one to the spacing factor. With ``LATTICE_FIT_MIN_OTHERS`` other rows or
+    more the lattice is fitted to all of them (an offset and a spacing, least squares
+    on each row's whole index, twice, the indices first taken at the lane's own width
+    and at the configured spacing, the better fit kept) and the error is the
+    residual's standard error in fitted spacings;
+    with fewer, it is the others' RMS distance from the lane's lattice, in lane
+    widths. Either way a lane measured some way off the configured spacing is judged
+    once, not twice: a low forward camera pitched a degree off what its model says
+    (a rover's, footage replayed without the hull's attitude) measures lanes 4 % off
+    per degree, and a row k spacings out lies k times that off the configured lattice;
+    a row 2.5 spacings out, its index rounded at the configured spacing with the lane
+    20 % narrow, was given its neighbour's index and the fit failed evenly spaced rows
+    (a drone's vineyard clip: lattice factor 0.02 at one roll, 0.97 a degree away).
+
+    Without the lane's rows the lattice is the lane's at the configured spacing
+    (centre +- (k + 1/2) ``row_spacing_m``)."""
     rel = []
     for g in others:
         r = _across(centre, g, forward_m) / row_spacing_m - 0.5
@@ -214,11 +221,28 @@ def lattice_error(centre: GroundLine, others: Sequence[GroundLine], row_spacing_
             rel.append(r)
     if not rel:
         return 0.0
-    if len(rel) < LATTICE_FIT_MIN_OTHERS or len(lane) != 2:
+    if len(lane) != 2:
         return math.sqrt(sum((r - round(r)) ** 2 for r in rel) / len(rel))
-    u = [_across(centre, g, forward_m) / row_spacing_m - 0.5 for g in lane] + rel
-    offset, spacing = 0.0, 1.0
-    for _ in range(2):  # whole indices at the configured spacing, then at the fitted one
+    # In configured spacings, the lane's right row less half a spacing (0 on the lattice).
+    ends = sorted(_across(centre, g, forward_m) / row_spacing_m - 0.5 for g in lane)
+    offset, spacing = ends[1], max((ends[1] - ends[0]) / span, 1e-6)
+    if len(rel) < LATTICE_FIT_MIN_OTHERS:
+        return math.sqrt(sum(((r - offset) / spacing - round((r - offset) / spacing)) ** 2
+                             for r in rel) / len(rel))
+    u = ends + rel
+    # Whole indices from the lane's lattice or the configured one, whichever fits the
+    # rows better: either may be the one that is off (a lane whose row was found a
+    # little to one side, a camera pitched off its model).
+    return min(_fitted_lattice_error(u, offset, spacing),
+               _fitted_lattice_error(u, ends[1], 1.0))
+
+
+def _fitted_lattice_error(u: Sequence[float], offset: float, spacing: float) -> float:
+    """The residual standard error, in fitted spacings, of the lattice fitted to rows at
+    ``u`` (configured spacings across the lane), their whole indices taken from the
+    lattice (``offset``, ``spacing``) and then from the one fitted (inf when no
+    increasing lattice fits)."""
+    for _ in range(2):
         k = [round((v - offset) / spacing) for v in u]
         fit = _straight_line_fit(k, u)
         if fit is None or fit[1] <= 0.0:
@@ -291,8 +315,9 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
     * spacing: ``exp(-((m / c - 1) / tolerance)^2)`` for measured m and configured c;
     * lattice: ``exp(-(e / 0.2)^2)`` for the RMS distance e, in row spacings, of the
       rows about the lane from equally spaced positions (:func:`lattice_error`: with
-      one other row, its distance from the lane's rows plus whole spacings; with more,
-      the residual of the lattice fitted to them all). Crop rows are planted equally
+      one other row, its distance from the lane's rows plus whole lane widths; with
+      more, the residual of the lattice fitted to them all; the lane's width itself is
+      the spacing factor's to judge). Crop rows are planted equally
       spaced; rows of a pencil are parallel by construction, so a set of chance
       alignments (duckweed patches, weeds) shows itself by where its lines lie, not by
       their angles. 1 without other rows;
@@ -332,7 +357,8 @@ def measure(left: RowLike, right: RowLike, cam: CameraModel, *, row_spacing_m: f
         "parallel": _gauss(parallel_deg, PARALLEL_TOLERANCE_DEG),
         "spacing": _gauss(span * (spacing / row_spacing_m - 1.0), spacing_tolerance),
         "lattice": _gauss(lattice_error(centre, others, row_spacing_m,
-                                        (gl.point_m[0] + gr.point_m[0]) / 2.0, (gl, gr)),
+                                        (gl.point_m[0] + gr.point_m[0]) / 2.0, (gl, gr),
+                                        span),
                           LATTICE_TOLERANCE),
         "span": 1.0 / span,
     }

@@ -30,10 +30,13 @@ def point_line_distance(px: float, py: float, xt: float, xb: float, height_px: i
 
 
 def d_bar(xt_det: float, xb_det: float, xt_true: float, xb_true: float,
-          height_px: int) -> float:
+          height_px: int, top_px: float = 0.0) -> float:
     """d-bar of Eq. 29-31: mean distance of the detected line's T1 and B1 from the true
-    line, pixels."""
-    d1 = point_line_distance(xt_det, 0.0, xt_true, xb_true, height_px)
+    line, pixels. ``top_px``: the image row of T1 (the paper's is the top border; for a
+    camera that sees the horizon, the top of the ground, above which a row's line is
+    an extrapolation into the sky)."""
+    d1 = point_line_distance(xt_det + (xb_det - xt_det) * top_px / (height_px - 1.0),
+                             top_px, xt_true, xb_true, height_px)
     d2 = point_line_distance(xb_det, height_px - 1.0, xt_true, xb_true, height_px)
     return (d1 + d2) / 2.0
 

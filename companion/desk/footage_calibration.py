@@ -27,6 +27,13 @@ MAX_FRAMES = 120
 #: With the height given, a lane the loop measures this much wider or narrower than
 #: the spacing written is said in the section (the spacing check's tolerance is 0.2).
 LOOP_DISAGREES_FRAC = 0.05
+#: The spacing check written allows this many times the spread of the lane widths over
+#: the footage (``GuidanceConfig.row_spacing_tolerance``, never under its default): the
+#: check's factor is exp(-1) at its tolerance, and the default's 0.2 is that of a 10 %
+#: spread. A low forward camera measures its lanes about 4 % wider per degree it pitches
+#: further up than its model says; a rover's recording, replayed without the hull's
+#: attitude, spread them 13 %, and at the default the check doubted one frame in 12.
+SPACING_TOLERANCE_SPREADS = 2.0
 
 
 @dataclass
@@ -50,6 +57,14 @@ class FootageCalibration:
         frac = self.loop_width_m / self.mount.row_spacing_m - 1.0
         return frac if abs(frac) > LOOP_DISAGREES_FRAC else None
 
+    def spacing_tolerance(self) -> float | None:
+        """The spacing check's tolerance for this camera when the footage asks for more
+        than the default (``SPACING_TOLERANCE_SPREADS`` times its spread), else None."""
+        if self.mount is None:
+            return None
+        wanted = SPACING_TOLERANCE_SPREADS * self.mount.spacing_sd_frac
+        return wanted if wanted > GuidanceConfig().row_spacing_tolerance else None
+
     def section(self, plane_height_m: float = 0.0) -> str:
         """The ``[camera]`` and ``[guidance]`` TOML text ``run`` and ``replay`` read."""
         m, c = self.mount, self.intrinsics
@@ -63,6 +78,11 @@ class FootageCalibration:
                           f"cx_px = {c.cx_px:.3f}\ncy_px = {c.cy_px:.3f}\n"
                           f"dist_coeffs = [{dist}]")
         feature = f"\nfeature_height_m = {plane_height_m:.3f}" if plane_height_m else ""
+        tol = self.spacing_tolerance()
+        tolerance = "" if tol is None else (
+            f"\n# The lane widths spread {100 * m.spacing_sd_frac:.1f} % over these frames: "
+            f"the spacing check\n# allows {SPACING_TOLERANCE_SPREADS:g} times that.\n"
+            f"row_spacing_tolerance = {tol:.3f}")
         off = self.loop_disagreement()
         warning = "" if off is None else (
             f"# The loop measures the lane {100 * abs(off):.0f} % "
@@ -85,7 +105,7 @@ pitch_deg = {m.pitch_deg:.2f}
 roll_deg = {m.roll_deg:.2f}
 
 [guidance]
-row_spacing_m = {m.row_spacing_m:.3f}{feature}
+row_spacing_m = {m.row_spacing_m:.3f}{feature}{tolerance}
 """
 
 

@@ -116,7 +116,8 @@ class TrackingStats:
     """How steadily a recording was tracked after its first ``settle_s``: the share of
     frames in which guidance was tracking the rows, why it did not in the others, the
     lane widths it measured (against ``row_spacing_m``), and the frame-to-frame jitter of
-    the image's guidance line (d-bar between consecutive lines, Eq. 29-31, pixels)."""
+    the image's guidance line (d-bar between consecutive lines, Eq. 29-31, pixels, over
+    the ground the camera sees: below the horizon and the band where rows merge)."""
 
     settle_s: float = SETTLE_S
     row_spacing_m: float | None = None  # the configured spacing, for the width hint
@@ -133,14 +134,18 @@ class TrackingStats:
 
     def add(self, t_s: float, state: str, line: tuple[float, float] | None,
             width_px: int, height_px: int, reason: str | None = None,
-            lane_width_m: float | None = None) -> None:
+            lane_width_m: float | None = None, ground_top_px: float = 0.0) -> None:
         """One frame at ``t_s``: guidance's row state, the image guidance line (x at the
         top and bottom rows; None without one), why it was not tracking
-        (:func:`why_not_tracking`) and the lane width it measured, if any."""
+        (:func:`why_not_tracking`), the lane width it measured, if any, and the image
+        row the ground starts at (the line's jitter is measured below it: a rover's
+        camera that sees the horizon put 40 % of its guidance line's jitter in the
+        sky, where the line is an extrapolation of rows seen below)."""
         self._t0 = t_s if self._t0 is None else self._t0
         self.width_px = width_px
         if line is not None and self._last is not None:
-            jump = d_bar(line[0], line[1], self._last[0], self._last[1], height_px)
+            jump = d_bar(line[0], line[1], self._last[0], self._last[1], height_px,
+                         ground_top_px)
             if t_s - self._t0 >= self.settle_s:
                 self.jitter_px.append(jump)
         self._last = line
@@ -257,9 +262,11 @@ def replay(path: Path, camera: CameraModel, log_path: Path, overlay: Path | None
                 record["error"] = result.error
             log.write(record)
             line = (d.guidance.x_top, d.guidance.x_bottom) if d and d.guidance else None
+            ground = gd.ground_top_px(w, h, pose)
             stats.add(frame.t_capture_s, out.estimate.state.value, line, w, h,
                       why_not_tracking(d, out, guidance.min_confidence),
-                      out.measurement.row_spacing_m if out.measurement else None)
+                      out.measurement.row_spacing_m if out.measurement else None,
+                      0.5 * (ground[0] + ground[1]) if ground is not None else 0.0)
             stats.colourless += not has_colour(frame.image)
             if overlay is not None and d is not None:
                 if writer is None:

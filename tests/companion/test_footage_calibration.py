@@ -166,3 +166,31 @@ def test_a_height_the_loop_disagrees_with_is_said(foliage, tmp_path):
     width = float(re.search(r"wider on these frames \((\d+\.\d+) m\)", text).group(1))
     spacing = float(re.search(r"^row_spacing_m = (\S+)", text, re.M).group(1))
     assert width / spacing - 1.0 > 0.05
+
+
+@pytest.mark.parametrize(("spread", "tolerance"), [(0.05, None), (0.10, None), (0.13, 0.26)])
+def test_footage_whose_lane_widths_spread_widens_the_spacing_check(tmp_path, spread,
+                                                                   tolerance):
+    """A low forward camera replayed without the hull's attitude measures its lanes
+    4 % off per degree of pitch: the spacing check the section writes allows twice the
+    footage's spread, never less than the default (the default's 0.2 is a 10 % spread's).
+    What it writes is what ``run`` and ``replay`` load."""
+    from paddypilot.companion.config import load_config
+    from paddypilot.guidance.config import GuidanceConfig
+    from paddypilot.guidance.selfcal import FootageMount
+
+    result = FootageCalibration(tmp_path / "lane.mp4", intrinsics_from_hfov(HFOV).with_size(
+        1280, 720))
+    result.mount = FootageMount(pitch_deg=4.3, pitch_sd_deg=2.0, roll_deg=3.0,
+                                roll_sd_deg=3.4, height_m=0.91, row_spacing_m=0.75,
+                                spacing_sd_frac=spread, frames=150)
+    cfg = tmp_path / "paddypilot.toml"
+    cfg.write_text(result.section())
+    loaded = load_config(cfg).guidance
+    assert loaded.row_spacing_m == pytest.approx(0.75)
+    if tolerance is None:
+        assert result.spacing_tolerance() is None
+        assert loaded.row_spacing_tolerance == GuidanceConfig().row_spacing_tolerance
+    else:
+        assert loaded.row_spacing_tolerance == pytest.approx(tolerance, abs=1e-3)
+        assert f"spread {100 * spread:.1f} %" in cfg.read_text()

@@ -201,3 +201,20 @@ def test_poses_that_cannot_be_used_are_refused(tmp_path, capsys):
         main([*base, "--poses", str(log)])
     with pytest.raises(SystemExit, match="belong to one recording"):
         main([*base[:2], str(tmp_path / "clip.mp4"), "--synthetic-camera", "--poses", str(log)])
+
+
+def test_the_guidance_lines_jitter_is_measured_on_the_ground_the_camera_sees():
+    """A forward camera that sees the horizon: a row's line above the ground is its
+    extrapolation into the sky, where a small turn of the fit moves it most. Lines
+    turning 2 px at the ground's top and 6 px at the frame's top, about their point at
+    the bottom, jitter by the 2 px below the ground's top, not the frame's 6."""
+    from paddypilot.companion.desk.replay import TrackingStats
+
+    h, ground_top = 721, 480.0  # (x moves linearly with y: 6 px at y 0, 2 at y 480)
+    lines = [(600.0 + 6.0 * (i % 2), 640.0) for i in range(8)]
+    sky, ground = TrackingStats(settle_s=0.0), TrackingStats(settle_s=0.0)
+    for i, line in enumerate(lines):
+        sky.add(i * 0.1, "tracking", line, 1280, h)
+        ground.add(i * 0.1, "tracking", line, 1280, h, ground_top_px=ground_top)
+    assert sky.summary()["jitter_px_median"] == pytest.approx(3.0, abs=0.05)  # (6 + 0) / 2
+    assert ground.summary()["jitter_px_median"] == pytest.approx(1.0, abs=0.05)  # (2 + 0) / 2

@@ -407,8 +407,34 @@ def test_the_lattice_asks_for_equal_spacing_and_leaves_the_scale_to_the_spacing_
     phantom = lattice_error(centre, [row(-1.5 * wide), row(wide), row(1.5 * wide)], 0.30,
                             1.0, lane)
     assert phantom > 0.2
-    # One other row: the configured lattice, as before (it cannot tell a scale).
-    assert lattice_error(centre, [row(1.5 * wide)], 0.30, 1.0, lane) == pytest.approx(0.225)
+    # One other row: on the lattice of the lane's own width, and a line in the middle
+    # of the next lane fails there.
+    assert lattice_error(centre, [row(1.5 * wide)], 0.30, 1.0, lane) == pytest.approx(0.0)
+    assert lattice_error(centre, [row(wide)], 0.30, 1.0, lane) == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("width_ratio", [0.75, 0.78])
+def test_evenly_spaced_rows_fit_the_lattice_however_far_the_lane_is_off_its_spacing(
+        width_ratio):
+    """A camera a few degrees off its model (a drone's vineyard clip: lanes 20 % narrow)
+    or a low forward one pitched off (4 % per degree on a rover's recording): rows two
+    and three spacings out, their indices rounded at the configured spacing, took their
+    neighbours' and the lattice failed rows evenly spaced. Indexed from the lane's own
+    width too, they fit."""
+    from paddypilot.guidance.measurement import GroundLine, lattice_error
+
+    fwd = np.array([1.0, 0.0])
+    centre = GroundLine(np.array([0.0, 0.0]), fwd)
+
+    def row(offset_m: float) -> GroundLine:
+        return GroundLine(np.array([0.5, offset_m]), fwd)
+
+    w = 0.30 * width_ratio
+    lane = (row(-w / 2), row(w / 2))
+    others = [row(sign * (k + 0.5) * w) for k in (1, 2, 3) for sign in (-1, 1)]
+    assert lattice_error(centre, others, 0.30, 1.0, lane) == pytest.approx(0.0, abs=1e-9)
+    # ... and a phantom line midway in the next lane still fails.
+    assert lattice_error(centre, [*others, row(w)], 0.30, 1.0, lane) > 0.2
 
 
 # -- a pitching, rolling hull ----------------------------------------------------------------
