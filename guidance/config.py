@@ -102,7 +102,10 @@ class GuidanceConfig:
         Configured distance between crop rows; measured spacing is checked against it.
     row_spacing_tolerance : float
         Relative disagreement of measured and configured spacing at which the spacing
-        factor of the confidence has fallen to exp(-1).
+        factor of the confidence has fallen to exp(-1). The default suits lanes whose
+        measured widths spread 10 %; ``calibrate --from-footage`` writes twice the
+        spread it measures when that is more (a low forward camera whose hull's
+        attitude is not known: a rover recording's 13 %).
     feature_height_m : float
         Height above the water of what the detector sees of a row; image lines are
         projected onto that plane (0 = the water).
