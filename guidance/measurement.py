@@ -195,18 +195,19 @@ def lattice_error(centre: GroundLine, others: Sequence[GroundLine], row_spacing_
     Given the ``lane``'s own two rows (``span`` spacings apart), the factor asks only
     whether the rows are equally spaced, and leaves whether that spacing is the
     configured one to the spacing factor. With ``LATTICE_FIT_MIN_OTHERS`` other rows or
-    more the lattice is fitted to all of them (an offset and a spacing, least squares
-    on each row's whole index, twice, the indices first taken at the lane's own width
+    more, the lattice is fitted to all of them (an offset and a spacing, least squares
+    on each row's whole index, twice; the indices taken first at the lane's own width
     and at the configured spacing, the better fit kept) and the error is the
-    residual's standard error in fitted spacings;
-    with fewer, it is the others' RMS distance from the lane's lattice, in lane
-    widths. Either way a lane measured some way off the configured spacing is judged
-    once, not twice: a low forward camera pitched a degree off what its model says
-    (a rover's, footage replayed without the hull's attitude) measures lanes 4 % off
-    per degree, and a row k spacings out lies k times that off the configured lattice;
-    a row 2.5 spacings out, its index rounded at the configured spacing with the lane
-    20 % narrow, was given its neighbour's index and the fit failed evenly spaced rows
-    (a drone's vineyard clip: lattice factor 0.02 at one roll, 0.97 a degree away).
+    residual's standard error in fitted spacings. With fewer, it is the others' RMS
+    distance from the lane's own lattice, in lane widths.
+
+    Either way a lane measured off the configured spacing is judged once, not twice:
+    a low forward camera pitched a degree off its model (a rover's footage, replayed
+    without the hull's attitude) measures its lanes 4 % off per degree, and a row k
+    spacings out lies k times that off the configured lattice. Indexed at the
+    configured spacing alone, a row 2.5 spacings out beside a lane 20 % narrow took
+    its neighbour's index and evenly spaced rows failed (a drone's vineyard clip:
+    lattice factor 0.02 at one roll, 0.97 a degree away).
 
     Without the lane's rows the lattice is the lane's at the configured spacing
     (centre +- (k + 1/2) ``row_spacing_m``)."""
