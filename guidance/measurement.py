@@ -147,6 +147,9 @@ LATTICE_REACH_SPACINGS = 2.5
 #: Other rows it takes to fit the lattice's spacing to all the rows rather than take the
 #: lane's own width: with two, the rows over-determine it.
 LATTICE_FIT_MIN_OTHERS = 2
+#: The spacing check allows lane widths that spread s (robust relative sd) from frame
+#: to frame with a tolerance of this many times s (:func:`spacing_tolerance_for`).
+SPACING_TOLERANCE_SPREADS = 2.0
 #: Points at which a row seen down the whole frame has the support factor's 1 - 1/e (a
 #: point per strip of ``vision``'s, whose height scales with the frame's).
 FULL_SUPPORT_POINTS = 8.0
@@ -167,6 +170,17 @@ def full_support_points(ground_top_px: tuple[float, float] | None, height_px: in
         return FULL_SUPPORT_POINTS
     top = min(max(0.5 * (ground_top_px[0] + ground_top_px[1]), 0.0), float(height_px))
     return max(FULL_SUPPORT_POINTS * (1.0 - top / height_px), 1.0)
+
+
+def spacing_tolerance_for(spread_frac: float) -> float:
+    """The spacing check's tolerance (``GuidanceConfig.row_spacing_tolerance``) that lets
+    lane widths spreading ``spread_frac`` from frame to frame pass: the factor is exp(-1)
+    at its tolerance, so a lane two spreads off keeps that much (the default 0.2 is a
+    10 % spread's). A low forward camera measures its lanes about 4 % wider per degree
+    it pitches further up than its model says: a rover recording replayed without the
+    hull's attitude spread them 13 %, and at the default the check doubted one frame in
+    12."""
+    return SPACING_TOLERANCE_SPREADS * spread_frac
 
 
 def _gauss(x: float, width: float) -> float:

@@ -19,6 +19,7 @@ from paddypilot.companion.desk.replay import recorded_frames
 from paddypilot.guidance.camera import CameraModel
 from paddypilot.guidance.config import GuidanceConfig
 from paddypilot.guidance.follower import Guidance
+from paddypilot.guidance.measurement import SPACING_TOLERANCE_SPREADS, spacing_tolerance_for
 from paddypilot.guidance.selfcal import FootageMount, MountEstimate, combine, mount_from_rows
 from paddypilot.vision import CropRowDetector, Detection, DetectorConfig
 
@@ -27,13 +28,6 @@ MAX_FRAMES = 120
 #: With the height given, a lane the loop measures this much wider or narrower than
 #: the spacing written is said in the section (the spacing check's tolerance is 0.2).
 LOOP_DISAGREES_FRAC = 0.05
-#: The spacing check written allows this many times the spread of the lane widths over
-#: the footage (``GuidanceConfig.row_spacing_tolerance``, never under its default): the
-#: check's factor is exp(-1) at its tolerance, and the default's 0.2 is that of a 10 %
-#: spread. A low forward camera measures its lanes about 4 % wider per degree it pitches
-#: further up than its model says; a rover's recording, replayed without the hull's
-#: attitude, spread them 13 %, and at the default the check doubted one frame in 12.
-SPACING_TOLERANCE_SPREADS = 2.0
 
 
 @dataclass
@@ -58,11 +52,12 @@ class FootageCalibration:
         return frac if abs(frac) > LOOP_DISAGREES_FRAC else None
 
     def spacing_tolerance(self) -> float | None:
-        """The spacing check's tolerance for this camera when the footage asks for more
-        than the default (``SPACING_TOLERANCE_SPREADS`` times its spread), else None."""
+        """The spacing check's tolerance for this camera when the spread of the lane
+        widths over the footage asks for more than the default
+        (``guidance.measurement.spacing_tolerance_for``), else None."""
         if self.mount is None:
             return None
-        wanted = SPACING_TOLERANCE_SPREADS * self.mount.spacing_sd_frac
+        wanted = spacing_tolerance_for(self.mount.spacing_sd_frac)
         return wanted if wanted > GuidanceConfig().row_spacing_tolerance else None
 
     def section(self, plane_height_m: float = 0.0) -> str:

@@ -88,6 +88,10 @@ SOURCE_EVENTS = frozenset({"frames", "opened", "loops"})
 #: What the first this many seconds of a recording are left out of its tracking figures
 #: for: the detector's first full search and the filter's acquisition.
 SETTLE_S = 1.0
+#: Lanes measured on the median within this fraction of the row spacing doubted by the
+#: spacing check are told apart by their spread, not their width: the camera's height
+#: and pitch are right, its attitude frame to frame unknown.
+LANE_WIDTH_ON_SPACING_FRAC = 0.05
 
 
 def why_not_tracking(detection: Detection | None, output: GuidanceOutput,
@@ -162,10 +166,13 @@ class TrackingStats:
         j = np.asarray(self.jitter_px)
         median = float(np.median(j)) if len(j) else None
         width = float(np.median(self.lane_width_m)) if self.lane_width_m else None
+        spread = float(1.4826 * np.median(np.abs(np.asarray(self.lane_width_m) / width - 1.0))
+                       ) if width else None
         return {"settle_s": self.settle_s, "frames": self.frames,
                 "tracking_frac": self.tracking / self.frames if self.frames else None,
                 "not_tracking": dict(self.not_tracking.most_common()),
                 "lane_width_m_median": width,
+                "lane_width_spread_frac": spread,
                 "row_spacing_m": self.row_spacing_m,
                 "jitter_px_median": median,
                 "jitter_px_p90": percentile(j, 90),
@@ -191,11 +198,19 @@ class TrackingStats:
             lines.append(f"lane width measured: median {width:.3f} m against row_spacing_m "
                          f"{spacing:.3f} ({100 * (width / spacing - 1):+.0f} %)")
             commonest = self.not_tracking.most_common(1)
+            spread = s["lane_width_spread_frac"]
             if commonest and commonest[0][0] == "low confidence: spacing":
-                lines.append("  the lane is measured at another width than the rows' "
-                             "spacing: check [camera] height_m and pitch_deg (or let "
-                             "'calibrate --from-footage' measure them) and "
-                             "[guidance] row_spacing_m")
+                if abs(width / spacing - 1) <= LANE_WIDTH_ON_SPACING_FRAC and spread:
+                    lines.append(f"  the lane is measured at the rows' spacing on the median, "
+                                 f"but its width spreads {100 * spread:.0f} % from frame to "
+                                 "frame (the camera's attitude, which replay knows only "
+                                 "with --poses): 'calibrate --from-footage' sets [guidance] "
+                                 "row_spacing_tolerance to allow the spread it measures")
+                else:
+                    lines.append("  the lane is measured at another width than the rows' "
+                                 "spacing: check [camera] height_m and pitch_deg (or let "
+                                 "'calibrate --from-footage' measure them) and "
+                                 "[guidance] row_spacing_m")
         return "\n".join(lines)
 
 

@@ -218,3 +218,25 @@ def test_the_guidance_lines_jitter_is_measured_on_the_ground_the_camera_sees():
         ground.add(i * 0.1, "tracking", line, 1280, h, ground_top_px=ground_top)
     assert sky.summary()["jitter_px_median"] == pytest.approx(3.0, abs=0.05)  # (6 + 0) / 2
     assert ground.summary()["jitter_px_median"] == pytest.approx(1.0, abs=0.05)  # (2 + 0) / 2
+
+
+def test_lanes_right_on_the_median_but_spread_are_told_from_a_wrong_camera():
+    """Doubted by the spacing check, lanes measured at the spacing on the median but
+    spread frame to frame (a camera whose attitude replay does not know) point at the
+    spacing check's tolerance; lanes half as wide again point at the camera's height."""
+    from paddypilot.companion.desk.replay import TrackingStats
+
+    def stats(scale: float) -> str:
+        s = TrackingStats(settle_s=0.0, row_spacing_m=0.3)
+        widths = scale * 0.3 * (1.0 + 0.15 * np.sin(np.arange(40)))  # spread about 15 %
+        for i, w in enumerate(widths):
+            tracking = abs(w / (scale * 0.3) - 1.0) < 0.1
+            s.add(i * 0.1, "tracking" if tracking else "coasting", (300.0, 320.0), 640, 480,
+                  None if tracking else "low confidence: spacing", float(w))
+        return s.describe()
+
+    spread = stats(1.0)
+    assert "spreads" in spread and "row_spacing_tolerance" in spread
+    assert "check [camera] height_m" not in spread
+    wide = stats(1.5)
+    assert "check [camera] height_m" in wide and "spreads" not in wide
