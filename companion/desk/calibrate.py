@@ -211,8 +211,8 @@ def _calibrate_from_footage(args: argparse.Namespace) -> int:
                f"+- {m.roll_sd_deg:.2f} deg, row spacing {m.row_spacing_m:.3f} m, height "
                f"{m.height_m:.3f} m, from {m.frames} of {result.frames_read} frames")
     if (tol := result.spacing_tolerance()) is not None:
-        summary += (f"; the lane widths spread {100 * m.spacing_sd_frac:.0f} %: spacing check "
-                    f"tolerance {tol:.2f}")
+        summary += (f"; the spacing spreads {100 * m.spacing_sd_frac:.0f} % frame to frame: "
+                    f"spacing check tolerance {tol:.2f}")
     if args.write:
         args.write.write_text(text)
         print(f"wrote {args.write}: {summary}")

@@ -52,8 +52,8 @@ class FootageCalibration:
         return frac if abs(frac) > LOOP_DISAGREES_FRAC else None
 
     def spacing_tolerance(self) -> float | None:
-        """The spacing check's tolerance for this camera when the spread of the lane
-        widths over the footage asks for more than the default
+        """The spacing check's tolerance for this camera when the spread of the spacing
+        measured frame to frame over the footage asks for more than the default
         (``guidance.measurement.spacing_tolerance_for``), else None."""
         if self.mount is None:
             return None
@@ -75,7 +75,7 @@ class FootageCalibration:
         feature = f"\nfeature_height_m = {plane_height_m:.3f}" if plane_height_m else ""
         tol = self.spacing_tolerance()
         tolerance = "" if tol is None else (
-            f"\n# The lane widths spread {100 * m.spacing_sd_frac:.1f} % over these frames: "
+            f"\n# The spacing measured frame to frame spreads {100 * m.spacing_sd_frac:.1f} %: "
             f"the spacing check\n# allows {SPACING_TOLERANCE_SPREADS:g} times that.\n"
             f"row_spacing_tolerance = {tol:.3f}")
         off = self.loop_disagreement()

@@ -193,4 +193,4 @@ def test_footage_whose_lane_widths_spread_widens_the_spacing_check(tmp_path, spr
         assert loaded.row_spacing_tolerance == GuidanceConfig().row_spacing_tolerance
     else:
         assert loaded.row_spacing_tolerance == pytest.approx(tolerance, abs=1e-3)
-        assert f"spread {100 * spread:.1f} %" in cfg.read_text()
+        assert f"spreads {100 * spread:.1f} %" in cfg.read_text()
