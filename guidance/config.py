@@ -113,6 +113,15 @@ class GuidanceConfig:
         Project each frame's rows through the camera at the hull's roll and pitch when
         the frame was taken (the autopilot's ATTITUDE, interpolated to the capture): a
         boat pitching in waves otherwise misreads the rows' spacing and direction.
+    unknown_roll_deg : float
+        How far the camera's roll may be from its mount's in a frame that comes without
+        the hull's attitude (``replay`` without ``--poses``, or ``hull_attitude``
+        false): such a frame is measured at the roll, in whole degrees within +- this,
+        whose rows make the most confident lane. A wrong roll squeezes one side of the
+        ground picture, and rows evenly spaced fail the lattice check: a hand-carried
+        maize clip, replayed at its mount's roll, tracked 83 %, at the best roll within
+        its 4.6 deg of spread 91 %. ``calibrate --from-footage`` writes the footage's
+        roll spread. 0: the mount's roll.
     merged_rows_frac : float
         Where rows come closer in the image than this fraction of its width (the band
         under the horizon, computed from the camera at the frame's hull attitude,
@@ -233,6 +242,7 @@ class GuidanceConfig:
     row_spacing_tolerance: float = 0.2
     feature_height_m: float = 0.0
     hull_attitude: bool = True
+    unknown_roll_deg: float = 0.0
     merged_rows_frac: float = 0.01
     vp_band_deg: float = 5.0
     min_confidence: float = 0.25
@@ -289,7 +299,7 @@ class GuidanceConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("lane_memory_s", "lane_memory_m", "making_way_m_s", "max_crab_deg",
-                     "stop_latency_s"):
+                     "stop_latency_s", "unknown_roll_deg"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.xte_integral_gain < 0 or self.xte_integral_limit_m < 0:

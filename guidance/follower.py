@@ -42,6 +42,9 @@ from paddypilot.guidance.types import GuidanceOutput, LaneLine, VehiclePose
 MAX_LANE_SPAN = 3
 #: Consecutive poses further apart than this (s) are not compared for a position jump.
 POSE_JUMP_WINDOW_S = 0.5
+#: Rolls tried for a frame without the hull's attitude (``unknown_roll_deg``) are this
+#: far apart (deg): the roll moves a row about a percent of a spacing per degree.
+ROLL_SEARCH_STEP_DEG = 1.0
 
 
 class Guidance:
@@ -53,6 +56,7 @@ class Guidance:
         self.filter = GuidanceFilter(self.config)
         self.controller = Controller(self.config)
         self._sized: dict[tuple[int, int], CameraModel] = {}
+        self._rolled: dict[tuple[int, int, float], CameraModel] = {}
         self._attitude_camera: tuple[tuple[tuple[int, int], float, float], CameraModel] \
             | None = None
         # A frame asks for its ground's top twice (the detector's blanking, the support
@@ -232,19 +236,45 @@ class Guidance:
         """The measurement of the lane around the control point among ``rows``
         (:meth:`choose_lane`), checked against the other rows; else of ``fallback`` (the
         image's central pair); None without a lane. The rows are projected through the
-        camera on the hull's attitude at ``pose`` (a pitching boat must not bias them)."""
+        camera on the hull's attitude at ``pose`` (a pitching boat must not bias them);
+        without it, at the roll within ``GuidanceConfig.unknown_roll_deg`` that gives the
+        most confident measurement."""
+        c = self.config
+        support = full_support_points(self.ground_top_px(width_px, height_px, pose), height_px)
+        best: Measurement | None = None
+        for cam in self._cameras_to_measure_with(width_px, height_px, pose):
+            chosen = self.choose_lane(rows, cam)
+            if chosen is None and fallback is None:
+                continue
+            lane, ground, others, span = chosen if chosen is not None else (fallback, None, (),
+                                                                            1)
+            m = measure(lane[0], lane[1], cam, row_spacing_m=c.row_spacing_m,
+                        full_support_points=support,
+                        spacing_tolerance=c.row_spacing_tolerance,
+                        plane_height_m=c.feature_height_m, ground=ground, others=others,
+                        span=span)
+            if m is not None and (best is None or m.confidence > best.confidence):
+                best = m  # (ties keep the roll nearer the mount's, tried first)
+        return best
+
+    def _cameras_to_measure_with(self, width_px: int, height_px: int,
+                                 pose: VehiclePose | None) -> list[CameraModel]:
+        """The camera of a frame taken at ``pose``; for a frame without the hull's
+        attitude, also the camera rolled by each whole ``ROLL_SEARCH_STEP_DEG`` within
+        ``unknown_roll_deg`` of its mount, the nearer rolls first (cached)."""
         cam = self.camera_for(width_px, height_px, pose)
         c = self.config
-        chosen = self.choose_lane(rows, cam)
-        if chosen is None and fallback is None:
-            return None
-        lane, ground, others, span = chosen if chosen is not None else (fallback, None, (), 1)
-        support = full_support_points(self.ground_top_px(width_px, height_px, pose), height_px)
-        return measure(lane[0], lane[1], cam, row_spacing_m=c.row_spacing_m,
-                       full_support_points=support,
-                       spacing_tolerance=c.row_spacing_tolerance,
-                       plane_height_m=c.feature_height_m, ground=ground, others=others,
-                       span=span)
+        if c.unknown_roll_deg <= 0 or (pose is not None and c.hull_attitude):
+            return [cam]
+        steps = int(c.unknown_roll_deg / ROLL_SEARCH_STEP_DEG + 1e-9)
+        cams = [cam]
+        for k in range(1, steps + 1):
+            for roll in (k * ROLL_SEARCH_STEP_DEG, -k * ROLL_SEARCH_STEP_DEG):
+                key = (width_px, height_px, roll)
+                if key not in self._rolled:
+                    self._rolled[key] = cam.with_hull_attitude(roll, 0.0)
+                cams.append(self._rolled[key])
+        return cams
 
     # -- time steps ------------------------------------------------------------------------
     def step(self, t_s: float, m: Measurement | None, pose: VehiclePose | None = None

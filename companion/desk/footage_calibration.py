@@ -18,7 +18,7 @@ import numpy as np
 from paddypilot.companion.desk.replay import recorded_frames
 from paddypilot.guidance.camera import CameraModel
 from paddypilot.guidance.config import GuidanceConfig
-from paddypilot.guidance.follower import Guidance
+from paddypilot.guidance.follower import ROLL_SEARCH_STEP_DEG, Guidance
 from paddypilot.guidance.measurement import SPACING_TOLERANCE_SPREADS, spacing_tolerance_for
 from paddypilot.guidance.selfcal import FootageMount, MountEstimate, combine, mount_from_rows
 from paddypilot.vision import CropRowDetector, Detection, DetectorConfig
@@ -78,6 +78,10 @@ class FootageCalibration:
             f"\n# The spacing measured frame to frame spreads {100 * m.spacing_sd_frac:.1f} %: "
             f"the spacing check\n# allows {SPACING_TOLERANCE_SPREADS:g} times that.\n"
             f"row_spacing_tolerance = {tol:.3f}")
+        roll = "" if m.roll_sd_deg < ROLL_SEARCH_STEP_DEG else (
+            f"\n# The roll spreads {m.roll_sd_deg:.1f} deg over these frames: a frame replayed "
+            "without the\n# hull's attitude is measured at the roll within that which fits "
+            f"its rows best.\nunknown_roll_deg = {m.roll_sd_deg:.1f}")
         off = self.loop_disagreement()
         warning = "" if off is None else (
             f"# The loop measures the lane {100 * abs(off):.0f} % "
@@ -100,7 +104,7 @@ pitch_deg = {m.pitch_deg:.2f}
 roll_deg = {m.roll_deg:.2f}
 
 [guidance]
-row_spacing_m = {m.row_spacing_m:.3f}{feature}{tolerance}
+row_spacing_m = {m.row_spacing_m:.3f}{feature}{tolerance}{roll}
 """
 
 

@@ -194,3 +194,21 @@ def test_footage_whose_lane_widths_spread_widens_the_spacing_check(tmp_path, spr
     else:
         assert loaded.row_spacing_tolerance == pytest.approx(tolerance, abs=1e-3)
         assert f"spreads {100 * spread:.1f} %" in cfg.read_text()
+
+
+@pytest.mark.parametrize(("roll_sd", "written"), [(0.5, 0.0), (3.4, 3.4)])
+def test_footage_whose_roll_spreads_is_replayed_at_the_roll_its_rows_fit(tmp_path, roll_sd,
+                                                                         written):
+    # A hull that rolls a degree or more over the footage: replay without its attitude
+    # searches the roll within that spread (GuidanceConfig.unknown_roll_deg).
+    from paddypilot.companion.config import load_config
+    from paddypilot.guidance.selfcal import FootageMount
+
+    result = FootageCalibration(tmp_path / "lane.mp4", intrinsics_from_hfov(HFOV).with_size(
+        1280, 720))
+    result.mount = FootageMount(pitch_deg=4.3, pitch_sd_deg=2.0, roll_deg=3.0,
+                                roll_sd_deg=roll_sd, height_m=0.91, row_spacing_m=0.75,
+                                spacing_sd_frac=0.05, frames=150)
+    cfg = tmp_path / "paddypilot.toml"
+    cfg.write_text(result.section())
+    assert load_config(cfg).guidance.unknown_roll_deg == pytest.approx(written)

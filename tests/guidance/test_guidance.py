@@ -465,6 +465,55 @@ def test_rows_seen_from_a_pitched_hull_give_the_truth_only_with_its_attitude(rol
     assert abs(level_view.heading_err_deg - truth.heading_err_deg) > 0.25
 
 
+def _rows_seen_rolled(roll_deg: float, phantom: bool = False):
+    """A 25 deg camera's view of 15 rows from a hull rolled ``roll_deg``, as image rows
+    (below the horizon), with a phantom line midway in the lane right of the boat's;
+    the level camera, and the truth of the pose."""
+    from dataclasses import replace
+
+    lay = FieldLayout(n_rows=15)
+    fld = generate_field(lay, appearance_for("weak"), 2)
+    level = replace(SynthCamera().model(640, 480), pitch_deg=25.0)
+    rolled = level.with_hull_attitude(roll_deg, 0.0)
+    pose = FieldPose(1.0, lay.lane_centre_y_m(7) + 0.06, 3.0)
+    seen = frame_truth(fld, rolled, pose)
+    top = rolled.horizon_row_px() + 60
+    rows = sorted((ImageRow(r.x_at(0.0), r.x_bottom, max(r.y_top, top), r.y_bottom, 20, 0.0)
+                   for r in seen.rows), key=lambda r: r.x_bottom)
+    if phantom:
+        i = next(k for k, r in enumerate(rows) if r.x_bottom > 319.5)
+        a, b = rows[i], rows[i + 1]
+        rows.insert(i + 1, ImageRow((a.x_top + b.x_top) / 2, (a.x_bottom + b.x_bottom) / 2,
+                                    a.y_min_px, a.y_max_px, 20, 0.0))
+    return rows, level, frame_truth(fld, level, pose), lay.row_spacing_m
+
+
+def test_a_frame_without_the_hulls_attitude_is_measured_at_the_roll_its_rows_fit():
+    """Replayed footage has no hull attitude: a camera rolled 5 deg off its model
+    squeezes one side of the ground picture. Measured at the roll within
+    ``unknown_roll_deg`` that makes the most confident lane, the frame gives the truth;
+    a frame with the hull's attitude is measured at that attitude only."""
+    rows, level, truth, spacing = _rows_seen_rolled(5.0)
+    mount = Guidance(level, GuidanceConfig(row_spacing_m=spacing)).measure_rows(
+        rows, None, 640, 480)
+    assert abs(mount.xte_m - truth.xte_m) > 1e-3  # (at the mount's roll it is off)
+    g = Guidance(level, GuidanceConfig(row_spacing_m=spacing, unknown_roll_deg=6.0))
+    searched = g.measure_rows(rows, None, 640, 480)
+    assert searched.xte_m == pytest.approx(truth.xte_m, abs=2e-4)
+    assert searched.heading_err_deg == pytest.approx(truth.heading_err_deg, abs=5e-3)
+    assert searched.confidence > mount.confidence
+    on_hull = g.measure_rows(rows, None, 640, 480, VehiclePose(0, 0, 0))  # level, it says
+    assert on_hull.confidence == pytest.approx(mount.confidence)
+    assert on_hull.xte_m == pytest.approx(mount.xte_m)
+
+
+def test_the_roll_searched_does_not_even_out_a_phantom_line():
+    # A line midway in the next lane stays off the lattice at every roll tried.
+    rows, level, _, spacing = _rows_seen_rolled(5.0, phantom=True)
+    g = Guidance(level, GuidanceConfig(row_spacing_m=spacing, unknown_roll_deg=8.0))
+    assert g.measure_rows(rows, None, 640, 480).factors["lattice"] < 0.5
+
+
 # -- the lane line in the local frame ---------------------------------------------------------
 def _line_errors(n, e, yaw, theta_deg, d_m):
     """(xte, heading error) of a vehicle at (n, e, yaw) to the line at distance d_m from
