@@ -242,8 +242,8 @@ def lattice_error(centre: GroundLine, others: Sequence[GroundLine], row_spacing_
     ends = sorted(_across(centre, g, forward_m) / row_spacing_m - 0.5 for g in lane)
     offset, spacing = ends[1], max((ends[1] - ends[0]) / span, 1e-6)
     if len(rel) < LATTICE_FIT_MIN_OTHERS:
-        return math.sqrt(sum(((r - offset) / spacing - round((r - offset) / spacing)) ** 2
-                             for r in rel) / len(rel))
+        k = [(r - offset) / spacing for r in rel]  # in lane widths from the right row
+        return math.sqrt(sum((v - round(v)) ** 2 for v in k) / len(k))
     u = ends + rel
     # Whole indices from the lane's lattice or the configured one, whichever fits the
     # rows better: either may be the one that is off (a lane whose row was found a

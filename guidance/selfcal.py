@@ -33,6 +33,7 @@ from typing import Protocol
 import numpy as np
 
 from paddypilot.guidance.camera import CameraModel
+from paddypilot.guidance.track_figures import median_and_spread
 
 #: Rolls tried per frame (deg): the mount's roll plus a hull's heel.
 ROLL_RANGE_DEG = 8.0
@@ -168,8 +169,9 @@ def mount_from_rows(camera: CameraModel, rows: Sequence[ImageRow], vp: np.ndarra
 
 @dataclass(frozen=True)
 class FootageMount:
-    """The mount over a recording: medians and robust spreads (1.4826 MAD) of the frames'
-    estimates, and the scale that follows from the one length given."""
+    """The mount over a recording: medians and robust spreads
+    (``track_figures.median_and_spread``) of the frames' estimates, and the scale that
+    follows from the one length given."""
 
     pitch_deg: float
     pitch_sd_deg: float
@@ -190,14 +192,9 @@ def combine(estimates: Sequence[MountEstimate], *, height_m: float | None = None
     if not estimates:
         raise ValueError("no frame showed three rows or more to estimate the mount from")
 
-    def robust(v: Sequence[float]) -> tuple[float, float]:
-        a = np.asarray(v, float)
-        med = float(np.median(a))
-        return med, float(1.4826 * np.median(np.abs(a - med)))
-
-    pitch, pitch_sd = robust([e.pitch_deg for e in estimates])
-    roll, roll_sd = robust([e.roll_deg for e in estimates])
-    s1, s1_sd = robust([e.spacing_per_height for e in estimates])
+    pitch, pitch_sd = median_and_spread([e.pitch_deg for e in estimates])
+    roll, roll_sd = median_and_spread([e.roll_deg for e in estimates])
+    s1, s1_sd = median_and_spread([e.spacing_per_height for e in estimates])
     if height_m is not None:
         spacing, height = s1 * (height_m - plane_height_m), height_m
     else:

@@ -2,8 +2,8 @@
 
 One place for the cross-track RMS, the largest error and the share of time within the
 lane, which the demo's summary, the report of a run's log, the benchmarks and the tests
-all quote (each under the keys it has always written), and the percentile of a
-possibly empty sample.
+all quote (each under the keys it has always written), the percentile of a possibly
+empty sample, and a sample's median and robust spread.
 """
 
 from __future__ import annotations
@@ -18,6 +18,21 @@ def percentile(values: ArrayLike, q: float) -> float | None:
     """The ``q``-th percentile of ``values``, None when there are none."""
     a = np.asarray(values, float)
     return float(np.percentile(a, q)) if a.size else None
+
+
+#: The median absolute deviation times this is a normal sample's standard deviation.
+MAD_TO_SD = 1.4826
+
+
+def median_and_spread(values: ArrayLike) -> tuple[float, float]:
+    """The median of ``values`` and their robust spread (``MAD_TO_SD`` times the median
+    absolute deviation): a few wild values (a phantom lane, a frame's stray VP) move
+    neither. ValueError when there are none."""
+    a = np.asarray(values, float)
+    if not a.size:
+        raise ValueError("no values to take the median and spread of")
+    med = float(np.median(a))
+    return med, float(MAD_TO_SD * np.median(np.abs(a - med)))
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ from paddypilot.guidance.config import GuidanceConfig
 from paddypilot.guidance.follower import ROLL_SEARCH_STEP_DEG, Guidance
 from paddypilot.guidance.measurement import SPACING_TOLERANCE_SPREADS, spacing_tolerance_for
 from paddypilot.guidance.selfcal import FootageMount, MountEstimate, combine, mount_from_rows
+from paddypilot.guidance.track_figures import median_and_spread
 from paddypilot.vision import CropRowDetector, Detection, DetectorConfig
 
 #: Frames taken from a recording at most (evenly spread over it).
@@ -199,10 +200,9 @@ def height_for_the_loop(mount: FootageMount, camera: CameraModel,
     widths = loop_lane_widths_m(mount, camera, detections, plane_height_m)
     if len(widths) == 0:
         return mount
-    median = float(np.median(widths))
+    median, spread = median_and_spread(widths)
     above = (mount.height_m - plane_height_m) * mount.row_spacing_m / median
-    return replace(mount, height_m=plane_height_m + above,
-                   spacing_sd_frac=float(1.4826 * np.median(np.abs(widths / median - 1.0))))
+    return replace(mount, height_m=plane_height_m + above, spacing_sd_frac=spread / median)
 
 
 def intrinsics_from_hfov(hfov_deg: float) -> CameraModel:

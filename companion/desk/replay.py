@@ -44,7 +44,7 @@ from paddypilot.guidance import (
     RowState,
     VehiclePose,
 )
-from paddypilot.guidance.track_figures import percentile
+from paddypilot.guidance.track_figures import median_and_spread, percentile
 from paddypilot.sim.clock import SimClock
 from paddypilot.vision import CropRowDetector, Detection, DetectorConfig
 from paddypilot.vision.indices import has_colour
@@ -165,14 +165,13 @@ class TrackingStats:
     def summary(self) -> dict[str, float | int | None]:
         j = np.asarray(self.jitter_px)
         median = float(np.median(j)) if len(j) else None
-        width = float(np.median(self.lane_width_m)) if self.lane_width_m else None
-        spread = float(1.4826 * np.median(np.abs(np.asarray(self.lane_width_m) / width - 1.0))
-                       ) if width else None
+        width, spread = median_and_spread(self.lane_width_m) if self.lane_width_m else \
+            (None, None)
         return {"settle_s": self.settle_s, "frames": self.frames,
                 "tracking_frac": self.tracking / self.frames if self.frames else None,
                 "not_tracking": dict(self.not_tracking.most_common()),
                 "lane_width_m_median": width,
-                "lane_width_spread_frac": spread,
+                "lane_width_spread_frac": spread / width if width else None,
                 "row_spacing_m": self.row_spacing_m,
                 "jitter_px_median": median,
                 "jitter_px_p90": percentile(j, 90),
