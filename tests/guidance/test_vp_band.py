@@ -7,6 +7,7 @@ import pytest
 
 from paddypilot.guidance import Guidance, GuidanceConfig
 from paddypilot.guidance.camera import CameraModel
+from paddypilot.guidance.types import VehiclePose
 from paddypilot.sim.dataset import SynthCamera, drive_frames
 from paddypilot.sim.field import FieldLayout, generate_field
 from paddypilot.sim.levels import appearance_for
@@ -72,7 +73,7 @@ def test_a_camera_looking_straight_down_tracks_rows_whose_vp_is_at_infinity():
     # infinity, and a frame whose pencil fit lies outside the band was searched about
     # the band's middle at the column of that VP (inf: NaN cast to a bin, ValueError).
     # Five of these frames fit a VP outside the band (nearly parallel lines place it
-    # poorly) and give no rows: a limit of the band for a camera looking straight down.
+    # poorly) and gave no rows; held on the band's edge, every frame gives its rows.
     cam = CameraModel.from_hfov(640, 480, 60.0, height_m=1.0, pitch_deg=90.0)
     g = Guidance(cam, GuidanceConfig())
     det, previous, found = CropRowDetector(), None, 0
@@ -81,4 +82,31 @@ def test_a_camera_looking_straight_down_tracks_rows_whose_vp_is_at_infinity():
         previous = det.detect(img, previous, g.ground_top_px(640, 480),
                               g.vp_band_px(640, 480))
         found += len(previous.rows) >= 2
-    assert found >= 15
+    assert found == 20
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_rows_short_of_their_end_under_a_pitched_hull_keep_a_vp_on_the_band(seed):
+    # The twin, 0.3 m rows, a current from the right: the hull pitched 7-8 deg bow down
+    # and crabbed 8.6 deg into the water as the rows' end came into view. The short rows
+    # fitted a pencil whose VP lay 400 px above a band 700 px deep, every search was
+    # refused, and the lane was lost 1.6 m before its end: the pass never turned. Held
+    # on the band's edge, the pencil is the rows' in every frame until 0.8 m before the
+    # end (refused, 3 and 1 frames of these 20 gave none).
+    lay = FieldLayout(row_spacing_m=0.3, n_rows=13, row_length_m=15.0, headland_m=7.0)
+    cam = synthetic_camera()
+    fld = generate_field(lay, appearance_for("moderate"), seed)
+    g = Guidance(cam, GuidanceConfig(row_spacing_m=0.3))
+    det = CropRowDetector()
+    pose = VehiclePose(0.0, 0.0, 8.6, roll_deg=1.0, pitch_deg=-8.0)
+    hull = cam.with_hull_attitude(pose.roll_deg, pose.pitch_deg)
+    previous, measured, frames = None, 0, 0
+    for x in np.arange(13.4, 14.2, 0.04):  # 1.6 m to 0.8 m before the end
+        img = render_frame(fld, hull, FieldPose(x, lay.lane_centre_y_m(6), pose.yaw_deg),
+                           np.random.default_rng(int(x * 100)))
+        previous = det.detect(img, previous, g.ground_top_px(640, 480, pose),
+                              g.vp_band_px(640, 480, pose))
+        m = g.measure_rows(previous.lane_rows, previous.lane, 640, 480, pose)
+        frames += 1
+        measured += m is not None and m.confidence >= g.config.min_confidence
+    assert measured == frames, (measured, frames)
