@@ -37,7 +37,8 @@ def process_frame(detector: CropRowDetector, guidance: Guidance, image: np.ndarr
     # camera model cannot take raises here, as it does in guidance: not a frame's fault.
     ground_top = guidance.ground_top_px(w, h, pose)
     try:
-        det = detector.detect(image, previous, ground_top, guidance.vp_band_px(w, h, pose))
+        det = detector.detect(image, previous, ground_top, guidance.vp_band_px(w, h, pose),
+                              guidance.lattice_px(w, h, pose))
     except Exception as e:  # any fault of one frame is reported, not raised
         return FrameResult(None, guidance.step(t_capture_s, None, pose),
                            f"{type(e).__name__}: {e}")

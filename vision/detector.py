@@ -128,6 +128,10 @@ BILINEAR_MAX_SCALE = 1.5
 #: A VP held on the band's edge is put this far inside it (px), so that rounding does
 #: not leave it outside by :func:`in_vp_band`'s test.
 BAND_INSIDE_PX = 1e-3
+#: A pencil held on the VP band's edge is taken only when its rows' spacing at the
+#: image's bottom is within this factor of the camera's (``lattice_px``): half as far
+#: apart again, or two-thirds, but not every other row.
+HELD_LATTICE_RATIO = 1.5
 #: Fits of a pencil held inside a tilted band (a rolled camera): the VP's column, at
 #: which its bounds are taken, moves with the fit, and the next fit starts there.
 BAND_FIT_ROUNDS = 2
@@ -221,7 +225,8 @@ class CropRowDetector:
 
     def detect(self, bgr: np.ndarray, previous: Detection | None = None,
                ground_top_px: tuple[float, float] | None = None,
-               vp_band_px: VpBand | None = None) -> Detection:
+               vp_band_px: VpBand | None = None,
+               lattice_px: float | None = None) -> Detection:
         """Rows and guidance line of one frame.
 
         Parameters
@@ -243,7 +248,12 @@ class CropRowDetector:
             (rows at the left and right edges): rows on level water meet on the horizon,
             and with a camera model its band is known (``Guidance.vp_band_px``). A VP
             found outside it is not taken; the VP is searched about the horizon instead,
-            and without one there no rows are given.
+            and held inside the band there (on its edge when the points' own fit lies
+            beyond) when its rows' spacing at the image's bottom is within
+            ``HELD_LATTICE_RATIO`` of ``lattice_px``; else no rows are given.
+        lattice_px : float, optional
+            The rows' spacing at the image's bottom row the camera model expects
+            (``Guidance.lattice_px``). Without it a VP is never held in the band.
         """
         if bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
             raise ValueError(f"expected an (H, W, 3) uint8 BGR image, got {bgr.shape} "
@@ -251,7 +261,7 @@ class CropRowDetector:
         h, w = bgr.shape[:2]
         work_w = self.config.work_width_px
         if not 0 < work_w < w:
-            return self._detect(bgr, previous, ground_top_px, vp_band_px)
+            return self._detect(bgr, previous, ground_top_px, vp_band_px, lattice_px)
         t0 = time.perf_counter()
         work_h = max(1, round(h * work_w / w))
         small = downsized(bgr, work_w, work_h)
@@ -263,13 +273,14 @@ class CropRowDetector:
         ground = None if ground_top_px is None else scaled(ground_top_px)
         band = None if vp_band_px is None else (scaled(vp_band_px[0]), scaled(vp_band_px[1]))
         det = self._detect(small, previous.scaled(work_w, work_h) if previous else None,
-                           ground, band)
+                           ground, band, None if lattice_px is None else lattice_px * s)
         det.timings_ms["resize"] = resize_ms
         return det.scaled(w, h)
 
     def _detect(self, bgr: np.ndarray, previous: Detection | None,
                 ground_top_px: tuple[float, float] | None,
-                vp_band_px: VpBand | None = None) -> Detection:
+                vp_band_px: VpBand | None = None,
+                lattice_px: float | None = None) -> Detection:
         """:meth:`detect` at the image's own size."""
         cfg = self.config
         h_img, w_img = bgr.shape[:2]
@@ -302,7 +313,8 @@ class CropRowDetector:
             near = previous.vanishing_point if previous is not None and \
                 age < cfg.vp_full_search_frames else None
             chains, rows, spacing, vp, tracked = self._pencil_search(
-                hc, grey, mask, w_img, h_img, near, previous, ground_top_px, vp_band_px)
+                hc, grey, mask, w_img, h_img, near, previous, ground_top_px, vp_band_px,
+                lattice_px)
             vp_age = age if tracked else 0
         else:
             chains, rows, spacing, vp = self._paper_rows(hc, w_img, h_img)
@@ -327,7 +339,8 @@ class CropRowDetector:
                        w_img: int, h_img: int, near: np.ndarray | None,
                        previous: Detection | None,
                        ground_top_px: tuple[float, float] | None = None,
-                       vp_band_px: VpBand | None = None
+                       vp_band_px: VpBand | None = None,
+                       lattice_px: float | None = None
                        ) -> tuple[list[RowCluster], list[RowLine], SpacingModel,
                                   np.ndarray | None, bool]:
         """Rows of the pencil: tracked near the last frame's VP when there is one, else
@@ -381,8 +394,12 @@ class CropRowDetector:
         x0 = w_img / 2.0 if at_infinity else float(near[0] / near[2])
         found = self._pencil_rows(hc, mass, w_img, h_img, lowest,
                                   prior=vp_band_middle(vp_band_px, w_img, x0),
-                                  band=vp_band_px)
-        if kept(found[3]):
+                                  band=vp_band_px if lattice_px is not None else None)
+        # Held there, weeds and glints in the headland make a pencil as well: the rows'
+        # lattice must be the camera's (in the headland of a twin pass, 2-3 "rows"
+        # 2-4 times as far apart as the crop's, in most frames of the turn).
+        if kept(found[3]) and (lattice_px is None or 1.0 / HELD_LATTICE_RATIO <= float(
+                found[2].at(h_img - 1.0)) / lattice_px <= HELD_LATTICE_RATIO):
             return (*found[:4], False)
         return [], [], found[2], None, False
 

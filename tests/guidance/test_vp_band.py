@@ -59,7 +59,7 @@ def test_narrow_rows_stay_tracked_until_their_end_is_near(seed):
         img = render_frame(fld, cam, FieldPose(x, lay.lane_centre_y_m(6), 0.0),
                            np.random.default_rng(int(x * 100)))
         previous = det.detect(img, previous, g.ground_top_px(640, 480),
-                              g.vp_band_px(640, 480))
+                              g.vp_band_px(640, 480), g.lattice_px(640, 480))
         m = g.measure_rows(previous.lane_rows, previous.lane, 640, 480)
         if m is None or m.confidence < g.config.min_confidence:
             lost_at = 15.0 - x
@@ -80,7 +80,7 @@ def test_a_camera_looking_straight_down_tracks_rows_whose_vp_is_at_infinity():
     for img, _ in drive_frames("moderate", 20, seed=5, camera=SynthCamera(
             hfov_deg=60.0, height_m=1.0, pitch_deg=90.0)):
         previous = det.detect(img, previous, g.ground_top_px(640, 480),
-                              g.vp_band_px(640, 480))
+                              g.vp_band_px(640, 480), g.lattice_px(640, 480))
         found += len(previous.rows) >= 2
     assert found == 20
 
@@ -105,7 +105,7 @@ def test_rows_short_of_their_end_under_a_pitched_hull_keep_a_vp_on_the_band(seed
         img = render_frame(fld, hull, FieldPose(x, lay.lane_centre_y_m(6), pose.yaw_deg),
                            np.random.default_rng(int(x * 100)))
         previous = det.detect(img, previous, g.ground_top_px(640, 480, pose),
-                              g.vp_band_px(640, 480, pose))
+                              g.vp_band_px(640, 480, pose), g.lattice_px(640, 480, pose))
         m = g.measure_rows(previous.lane_rows, previous.lane, 640, 480, pose)
         frames += 1
         measured += m is not None and m.confidence >= g.config.min_confidence
