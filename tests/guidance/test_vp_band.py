@@ -110,3 +110,45 @@ def test_rows_short_of_their_end_under_a_pitched_hull_keep_a_vp_on_the_band(seed
         frames += 1
         measured += m is not None and m.confidence >= g.config.min_confidence
     assert measured == frames, (measured, frames)
+
+
+@pytest.mark.slow
+def test_weeds_in_the_headland_are_not_held_on_the_band_as_rows():
+    # Past the rows' end a strong field's weeds and glints still fit a pencil, whose VP
+    # lies anywhere. Held on the band's edge whatever its lattice, they made "rows" in
+    # 85 of these 108 frames (refused whenever the VP left the band, 37), and a turn
+    # that sees rows in the headland enters and ends lanes on them. Held only on the
+    # camera's lattice: 23.
+    lay = FieldLayout(row_spacing_m=0.2, n_rows=13, row_length_m=15.0, headland_m=7.0)
+    cam = synthetic_camera()
+    g = Guidance(cam, GuidanceConfig(row_spacing_m=0.2))
+    with_rows, frames = 0, 0
+    for seed in (1, 2):
+        fld = generate_field(lay, appearance_for("strong"), seed)
+        for pitch in (0.0, 6.0):
+            pose = VehiclePose(0.0, 0.0, 0.0, pitch_deg=pitch)
+            hull = cam.with_hull_attitude(0.0, pitch)
+            det, previous = CropRowDetector(), None
+            for x in np.arange(15.3, 18.0, 0.1):  # the camera sees only the headland
+                img = render_frame(fld, hull, FieldPose(x, lay.lane_centre_y_m(6), 0.0),
+                                   np.random.default_rng(int(x * 100)))
+                previous = det.detect(img, previous, g.ground_top_px(640, 480, pose),
+                                      g.vp_band_px(640, 480, pose),
+                                      g.lattice_px(640, 480, pose))
+                with_rows += len(previous.rows) >= 2
+                frames += 1
+    assert with_rows <= 0.25 * frames, (with_rows, frames)
+
+
+@pytest.mark.parametrize("pitch_deg", [90.0, 60.0, 20.0])
+def test_the_lattice_the_camera_expects_is_two_rows_projected(pitch_deg):
+    # The spacing at the image's bottom of rows 0.3 m apart: the ground point seen at
+    # the bottom centre, and the point 0.3 m to its side, projected back.
+    cam = CameraModel.from_hfov(640, 480, 60.0, height_m=1.2, pitch_deg=pitch_deg)
+    g = Guidance(cam, GuidanceConfig(row_spacing_m=0.3))
+    xy, ok = cam.pixels_to_ground(np.array([[cam.cx_px, 479.0]]))
+    assert ok[0]
+    uv, _ = cam.ground_to_pixels(np.array([xy[0], xy[0] + [0.0, 0.3]]))
+    assert g.lattice_px(640, 480) == pytest.approx(abs(uv[1, 0] - uv[0, 0]), rel=1e-6)
+    if pitch_deg == 90.0:
+        assert g.lattice_px(640, 480) == pytest.approx(cam.fx_px * 0.3 / 1.2)
