@@ -17,6 +17,30 @@ from paddypilot.vision import CropRowDetector
 from paddypilot.vision.detector import in_vp_band, vp_band_middle
 
 
+def lane_field(row_spacing_m: float, headland_m: float, level: str, seed: int):
+    """A 15 m field of 13 rows and guidance for the synthetic camera over it."""
+    lay = FieldLayout(row_spacing_m=row_spacing_m, n_rows=13, row_length_m=15.0,
+                      headland_m=headland_m)
+    return (lay, generate_field(lay, appearance_for(level), seed),
+            Guidance(synthetic_camera(), GuidanceConfig(row_spacing_m=row_spacing_m)))
+
+
+def drive_lane(fld, lay, g: Guidance, xs, pose: VehiclePose | None = None):
+    """(x, detection, measurement) of frames taken down the field's middle lane at
+    ``xs`` (m), from a hull at ``pose``'s attitude and heading (level, along the rows,
+    without one), with guidance told the attitude, each frame tracked from the last."""
+    cam = g.camera if pose is None else g.camera.with_hull_attitude(pose.roll_deg,
+                                                                      pose.pitch_deg)
+    yaw = 0.0 if pose is None else pose.yaw_deg
+    det, previous = CropRowDetector(), None
+    for x in xs:
+        img = render_frame(fld, cam, FieldPose(x, lay.lane_centre_y_m(6), yaw),
+                           np.random.default_rng(int(x * 100)))
+        previous = det.detect(img, previous, g.ground_top_px(640, 480, pose),
+                              g.vp_band_px(640, 480, pose), g.lattice_px(640, 480, pose))
+        yield x, previous, g.measure_rows(previous.lane_rows, previous.lane, 640, 480, pose)
+
+
 def test_the_band_brackets_the_horizon_and_holds_only_vps_inside_it():
     cam = synthetic_camera()
     g = Guidance(cam, GuidanceConfig(vp_band_deg=5.0))
@@ -49,18 +73,9 @@ def test_narrow_rows_stay_tracked_until_their_end_is_near(seed):
     # view, the short rows fitted a pencil through a VP far below the horizon as well
     # (the lane's rows askew on the water, confidence 0) from 1.6 m (seed 0) or 1.2 m
     # (seed 1) before the end. Within the band they stay tracked until under a metre.
-    lay = FieldLayout(row_spacing_m=0.2, n_rows=13, row_length_m=15.0, headland_m=5.0)
-    cam = synthetic_camera()
-    fld = generate_field(lay, appearance_for("moderate"), seed)
-    g = Guidance(cam, GuidanceConfig(row_spacing_m=0.2))
-    det = CropRowDetector()
-    previous, lost_at = None, None
-    for x in np.arange(11.0, 15.0, 0.08):
-        img = render_frame(fld, cam, FieldPose(x, lay.lane_centre_y_m(6), 0.0),
-                           np.random.default_rng(int(x * 100)))
-        previous = det.detect(img, previous, g.ground_top_px(640, 480),
-                              g.vp_band_px(640, 480), g.lattice_px(640, 480))
-        m = g.measure_rows(previous.lane_rows, previous.lane, 640, 480)
+    lay, fld, g = lane_field(0.2, 5.0, "moderate", seed)
+    lost_at = None
+    for x, _, m in drive_lane(fld, lay, g, np.arange(11.0, 15.0, 0.08)):
         if m is None or m.confidence < g.config.min_confidence:
             lost_at = 15.0 - x
             break
@@ -93,23 +108,12 @@ def test_rows_short_of_their_end_under_a_pitched_hull_keep_a_vp_on_the_band(seed
     # refused, and the lane was lost 1.6 m before its end: the pass never turned. Held
     # on the band's edge, the pencil is the rows' in every frame until 0.8 m before the
     # end (refused, 3 and 1 frames of these 20 gave none).
-    lay = FieldLayout(row_spacing_m=0.3, n_rows=13, row_length_m=15.0, headland_m=7.0)
-    cam = synthetic_camera()
-    fld = generate_field(lay, appearance_for("moderate"), seed)
-    g = Guidance(cam, GuidanceConfig(row_spacing_m=0.3))
-    det = CropRowDetector()
+    lay, fld, g = lane_field(0.3, 7.0, "moderate", seed)
     pose = VehiclePose(0.0, 0.0, 8.6, roll_deg=1.0, pitch_deg=-8.0)
-    hull = cam.with_hull_attitude(pose.roll_deg, pose.pitch_deg)
-    previous, measured, frames = None, 0, 0
-    for x in np.arange(13.4, 14.2, 0.04):  # 1.6 m to 0.8 m before the end
-        img = render_frame(fld, hull, FieldPose(x, lay.lane_centre_y_m(6), pose.yaw_deg),
-                           np.random.default_rng(int(x * 100)))
-        previous = det.detect(img, previous, g.ground_top_px(640, 480, pose),
-                              g.vp_band_px(640, 480, pose), g.lattice_px(640, 480, pose))
-        m = g.measure_rows(previous.lane_rows, previous.lane, 640, 480, pose)
-        frames += 1
-        measured += m is not None and m.confidence >= g.config.min_confidence
-    assert measured == frames, (measured, frames)
+    # 1.6 m to 0.8 m before the end
+    measured = [m is not None and m.confidence >= g.config.min_confidence
+                for _, _, m in drive_lane(fld, lay, g, np.arange(13.4, 14.2, 0.04), pose)]
+    assert all(measured), (sum(measured), len(measured))
 
 
 @pytest.mark.slow
@@ -119,25 +123,14 @@ def test_weeds_in_the_headland_are_not_held_on_the_band_as_rows():
     # 85 of these 108 frames (refused whenever the VP left the band, 37), and a turn
     # that sees rows in the headland enters and ends lanes on them. Held only on the
     # camera's lattice: 23.
-    lay = FieldLayout(row_spacing_m=0.2, n_rows=13, row_length_m=15.0, headland_m=7.0)
-    cam = synthetic_camera()
-    g = Guidance(cam, GuidanceConfig(row_spacing_m=0.2))
-    with_rows, frames = 0, 0
+    with_rows = []
     for seed in (1, 2):
-        fld = generate_field(lay, appearance_for("strong"), seed)
+        lay, fld, g = lane_field(0.2, 7.0, "strong", seed)
         for pitch in (0.0, 6.0):
-            pose = VehiclePose(0.0, 0.0, 0.0, pitch_deg=pitch)
-            hull = cam.with_hull_attitude(0.0, pitch)
-            det, previous = CropRowDetector(), None
-            for x in np.arange(15.3, 18.0, 0.1):  # the camera sees only the headland
-                img = render_frame(fld, hull, FieldPose(x, lay.lane_centre_y_m(6), 0.0),
-                                   np.random.default_rng(int(x * 100)))
-                previous = det.detect(img, previous, g.ground_top_px(640, 480, pose),
-                                      g.vp_band_px(640, 480, pose),
-                                      g.lattice_px(640, 480, pose))
-                with_rows += len(previous.rows) >= 2
-                frames += 1
-    assert with_rows <= 0.25 * frames, (with_rows, frames)
+            with_rows += [len(d.rows) >= 2 for _, d, _ in drive_lane(
+                fld, lay, g, np.arange(15.3, 18.0, 0.1),  # the camera sees only headland
+                VehiclePose(0.0, 0.0, 0.0, pitch_deg=pitch))]
+    assert sum(with_rows) <= 0.25 * len(with_rows), (sum(with_rows), len(with_rows))
 
 
 @pytest.mark.parametrize("pitch_deg", [90.0, 60.0, 20.0])
