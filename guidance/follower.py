@@ -198,6 +198,12 @@ class Guidance:
         # (A camera pitched further down sees the horizon higher: the upper line.)
         return cam.horizon_ends_px(tol), cam.horizon_ends_px(-tol)
 
+    @property
+    def follows_a_lane(self) -> bool:
+        """Whether a lane is being followed: not a field pass's headland, turn or entry
+        into its next lane, nor a held state."""
+        return self.lanes.state in (LaneState.SEEKING, LaneState.COMMITTED)
+
     def lattice_px(self, width_px: int, height_px: int, pose: VehiclePose | None = None
                    ) -> float | None:
         """The rows' spacing the camera expects at the bottom of a frame of this size
