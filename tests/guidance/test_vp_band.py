@@ -7,7 +7,7 @@ import pytest
 
 from paddypilot.guidance import Guidance, GuidanceConfig
 from paddypilot.guidance.camera import CameraModel
-from paddypilot.guidance.types import VehiclePose
+from paddypilot.guidance.types import LaneLine, VehiclePose
 from paddypilot.sim.dataset import SynthCamera, drive_frames
 from paddypilot.sim.field import FieldLayout, generate_field
 from paddypilot.sim.levels import appearance_for
@@ -145,3 +145,16 @@ def test_the_lattice_the_camera_expects_is_two_rows_projected(pitch_deg):
     assert g.lattice_px(640, 480) == pytest.approx(abs(uv[1, 0] - uv[0, 0]), rel=1e-6)
     if pitch_deg == 90.0:
         assert g.lattice_px(640, 480) == pytest.approx(cam.fx_px * 0.3 / 1.2)
+
+
+def test_only_a_lane_being_followed_has_its_rows_held_on_the_band():
+    # A field pass's headland, turn and entry see the new lane's rows begin: held on the
+    # band there, a boat still swung out of its turn took the lane over early.
+    g = Guidance(synthetic_camera(), GuidanceConfig())
+    assert g.follows_a_lane  # seeking the lane it is in
+    g.lanes.leave()
+    assert not g.follows_a_lane
+    g.lanes.enter(LaneLine(0.0, 0.3, 0.0))
+    assert not g.follows_a_lane
+    g.lanes.entered()
+    assert g.follows_a_lane
