@@ -36,14 +36,8 @@ def process_frame(detector: CropRowDetector, guidance: Guidance, image: np.ndarr
     # the detector leaves it out (sky, trees, the far headland). A frame whose size the
     # camera model cannot take raises here, as it does in guidance: not a frame's fault.
     ground_top = guidance.ground_top_px(w, h, pose)
-    # The rows of a lane being followed may be held on the VP band when their fit leaves
-    # it (their end in view under a pitched hull); a new lane's first rows may not: seen
-    # that way a boat still swung out of its turn took the lane over earlier, at 7 deg
-    # to it instead of 6, and overshot it (a twin pass at 0.2 m, 96 % in lane 2).
-    lattice = guidance.lattice_px(w, h, pose) if guidance.follows_a_lane else None
     try:
-        det = detector.detect(image, previous, ground_top, guidance.vp_band_px(w, h, pose),
-                              lattice)
+        det = detector.detect(image, previous, ground_top, guidance.vp_band_px(w, h, pose))
     except Exception as e:  # any fault of one frame is reported, not raised
         return FrameResult(None, guidance.step(t_capture_s, None, pose),
                            f"{type(e).__name__}: {e}")

@@ -395,7 +395,12 @@ class CameraModel:
         h = self.height_px
 
         def spacing_px(v: float) -> float:
-            return self.row_spacing_px(v, row_spacing_m, u, plane_height_m)
+            xy, ok = self.pixels_to_ground(np.array([[u, v]]), plane_height_m)
+            if not ok[0]:
+                return 0.0
+            p = np.array([xy[0, 0], xy[0, 1], -plane_height_m])
+            depth = float((p - self._p_v) @ self._r_vc[:, 2])
+            return self.fx_px * row_spacing_m / max(depth, 1e-9)
 
         top = max(self.horizon_row_px(u), 0.0)
         if spacing_px(top + 1e-6) >= min_spacing_px:
@@ -410,19 +415,6 @@ class CameraModel:
             else:
                 lo = mid
         return hi
-
-    def row_spacing_px(self, v_px: float, row_spacing_m: float, u_px: float | None = None,
-                       plane_height_m: float = 0.0) -> float:
-        """Image spacing at pixel (``u_px``, ``v_px``) (column: centre by default) of rows
-        ``row_spacing_m`` apart on the water, ``f s / z`` with ``z`` the depth of the
-        ground point seen there along the optical axis; 0 where the pixel sees no water."""
-        u = self.cx_px if u_px is None else u_px
-        xy, ok = self.pixels_to_ground(np.array([[u, v_px]]), plane_height_m)
-        if not ok[0]:
-            return 0.0
-        p = np.array([xy[0, 0], xy[0, 1], -plane_height_m])
-        depth = float((p - self._p_v) @ self._r_vc[:, 2])
-        return self.fx_px * row_spacing_m / max(depth, 1e-9)
 
     def _rows_merge_row_pinhole(self, row_spacing_m: float, min_spacing_px: float,
                                 u_px: float, plane_height_m: float) -> float:

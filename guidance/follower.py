@@ -198,22 +198,6 @@ class Guidance:
         # (A camera pitched further down sees the horizon higher: the upper line.)
         return cam.horizon_ends_px(tol), cam.horizon_ends_px(-tol)
 
-    @property
-    def follows_a_lane(self) -> bool:
-        """Whether a lane is being followed: not a field pass's headland, turn or entry
-        into its next lane, nor a held state."""
-        return self.lanes.state in (LaneState.SEEKING, LaneState.COMMITTED)
-
-    def lattice_px(self, width_px: int, height_px: int, pose: VehiclePose | None = None
-                   ) -> float | None:
-        """The rows' spacing the camera expects at the bottom of a frame of this size
-        taken at ``pose`` (px, at the crop's ``feature_height_m``); None where the
-        bottom row sees no water."""
-        cam = self.camera_for(width_px, height_px, pose)
-        s = cam.row_spacing_px(height_px - 1.0, self.config.row_spacing_m,
-                               plane_height_m=self.config.feature_height_m)
-        return s if s > 0 else None
-
     def choose_lane(self, rows: Sequence[RowLike], cam: CameraModel
                     ) -> tuple[tuple[RowLike, RowLike], tuple[GroundLine, GroundLine],
                                list[GroundLine], int] | None:

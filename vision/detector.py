@@ -41,8 +41,6 @@ from paddypilot.vision.islands import remove_small_islands
 from paddypilot.vision.orientation import orientation_field, vanishing_point_from_orientation
 from paddypilot.vision.pencil import (
     CropMass,
-    Pencil,
-    d_bounds_for_rows,
     fit_pencil,
     pencil_clusters,
     pencil_row_lines,
@@ -125,17 +123,6 @@ class Detection:
 #: (512x512 to 480) gave every set's figures within a frame or two of INTER_AREA's.
 BILINEAR_MAX_SCALE = 1.5
 
-#: A VP held on the band's edge is put this far inside it (px), so that rounding does
-#: not leave it outside by :func:`in_vp_band`'s test.
-BAND_INSIDE_PX = 1e-3
-#: A pencil held on the VP band's edge is taken only when its rows' spacing at the
-#: image's bottom is within this factor of the camera's (``lattice_px``): half as far
-#: apart again, or two-thirds, but not every other row.
-HELD_LATTICE_RATIO = 1.5
-#: Fits of a pencil held inside a tilted band (a rolled camera): the VP's column, at
-#: which its bounds are taken, moves with the fit, and the next fit starts there.
-BAND_FIT_ROUNDS = 2
-
 #: The band a vanishing point may lie in: its upper and lower lines, each as its image
 #: rows at the left and right edges (``-inf`` for a line at infinity).
 VpBand = tuple[tuple[float, float], tuple[float, float]]
@@ -163,18 +150,6 @@ def vp_band_middle(band: VpBand, width_px: int, x: float) -> np.ndarray:
     upper, lower = _line_y(band[0], x, width_px), _line_y(band[1], x, width_px)
     y = lower if math.isinf(upper) else 0.5 * (upper + lower)
     return np.array([x, y, 1.0])
-
-
-def pencil_d_bounds(pencil: Pencil, band: VpBand | None, width_px: int
-                    ) -> tuple[float, float]:
-    """The range of the pencil's ``d`` that keeps its VP inside the band, at the VP's
-    column (the band's lines tilt with the camera's roll; at infinity, the image's
-    middle column); without a band, any VP above the reference row."""
-    if band is None:
-        return 0.0, math.inf
-    x = width_px / 2.0 if pencil.d <= 0 else pencil.x_ref + pencil.t / pencil.d
-    return d_bounds_for_rows(pencil.y_ref, _line_y(band[0], x, width_px) + BAND_INSIDE_PX,
-                             _line_y(band[1], x, width_px) - BAND_INSIDE_PX)
 
 
 def blank_above(grey: np.ndarray, line_px: tuple[float, float]) -> tuple[np.ndarray, int]:
@@ -225,8 +200,7 @@ class CropRowDetector:
 
     def detect(self, bgr: np.ndarray, previous: Detection | None = None,
                ground_top_px: tuple[float, float] | None = None,
-               vp_band_px: VpBand | None = None,
-               lattice_px: float | None = None) -> Detection:
+               vp_band_px: VpBand | None = None) -> Detection:
         """Rows and guidance line of one frame.
 
         Parameters
@@ -248,12 +222,7 @@ class CropRowDetector:
             (rows at the left and right edges): rows on level water meet on the horizon,
             and with a camera model its band is known (``Guidance.vp_band_px``). A VP
             found outside it is not taken; the VP is searched about the horizon instead,
-            and held inside the band there (on its edge when the points' own fit lies
-            beyond) when its rows' spacing at the image's bottom is within
-            ``HELD_LATTICE_RATIO`` of ``lattice_px``; else no rows are given.
-        lattice_px : float, optional
-            The rows' spacing at the image's bottom row the camera model expects
-            (``Guidance.lattice_px``). Without it a VP is never held in the band.
+            and without one there no rows are given.
         """
         if bgr.ndim != 3 or bgr.shape[2] != 3 or bgr.dtype != np.uint8:
             raise ValueError(f"expected an (H, W, 3) uint8 BGR image, got {bgr.shape} "
@@ -261,7 +230,7 @@ class CropRowDetector:
         h, w = bgr.shape[:2]
         work_w = self.config.work_width_px
         if not 0 < work_w < w:
-            return self._detect(bgr, previous, ground_top_px, vp_band_px, lattice_px)
+            return self._detect(bgr, previous, ground_top_px, vp_band_px)
         t0 = time.perf_counter()
         work_h = max(1, round(h * work_w / w))
         small = downsized(bgr, work_w, work_h)
@@ -273,14 +242,13 @@ class CropRowDetector:
         ground = None if ground_top_px is None else scaled(ground_top_px)
         band = None if vp_band_px is None else (scaled(vp_band_px[0]), scaled(vp_band_px[1]))
         det = self._detect(small, previous.scaled(work_w, work_h) if previous else None,
-                           ground, band, None if lattice_px is None else lattice_px * s)
+                           ground, band)
         det.timings_ms["resize"] = resize_ms
         return det.scaled(w, h)
 
     def _detect(self, bgr: np.ndarray, previous: Detection | None,
                 ground_top_px: tuple[float, float] | None,
-                vp_band_px: VpBand | None = None,
-                lattice_px: float | None = None) -> Detection:
+                vp_band_px: VpBand | None = None) -> Detection:
         """:meth:`detect` at the image's own size."""
         cfg = self.config
         h_img, w_img = bgr.shape[:2]
@@ -313,8 +281,7 @@ class CropRowDetector:
             near = previous.vanishing_point if previous is not None and \
                 age < cfg.vp_full_search_frames else None
             chains, rows, spacing, vp, tracked = self._pencil_search(
-                hc, grey, mask, w_img, h_img, near, previous, ground_top_px, vp_band_px,
-                lattice_px)
+                hc, grey, mask, w_img, h_img, near, previous, ground_top_px, vp_band_px)
             vp_age = age if tracked else 0
         else:
             chains, rows, spacing, vp = self._paper_rows(hc, w_img, h_img)
@@ -339,8 +306,7 @@ class CropRowDetector:
                        w_img: int, h_img: int, near: np.ndarray | None,
                        previous: Detection | None,
                        ground_top_px: tuple[float, float] | None = None,
-                       vp_band_px: VpBand | None = None,
-                       lattice_px: float | None = None
+                       vp_band_px: VpBand | None = None
                        ) -> tuple[list[RowCluster], list[RowLine], SpacingModel,
                                   np.ndarray | None, bool]:
         """Rows of the pencil: tracked near the last frame's VP when there is one, else
@@ -385,34 +351,26 @@ class CropRowDetector:
         if kept(found[3]):
             return (*found[:4], False)
         # Rows seen over part of the image only (their end in view) fit a pencil through
-        # a VP far from the horizon as well as through the true one: the search about
-        # the band's middle, the VP held inside it (on its edge when the points' own
-        # least squares lies beyond: a hull pitched 8 deg, the rows' end 1.6 m ahead,
-        # fitted a VP 400 px above a band 700 px deep, and the lane was lost).
+        # a VP far below the horizon as well as through the true one: the search about
+        # the band's middle, and nothing outside it.
         assert vp_band_px is not None
         at_infinity = near is None or abs(float(near[2])) < 1e-12  # (parallel rows)
         x0 = w_img / 2.0 if at_infinity else float(near[0] / near[2])
         found = self._pencil_rows(hc, mass, w_img, h_img, lowest,
-                                  prior=vp_band_middle(vp_band_px, w_img, x0),
-                                  band=vp_band_px if lattice_px is not None else None)
-        # Held there, weeds and glints in the headland make a pencil as well: the rows'
-        # lattice must be the camera's (in the headland of a twin pass, 2-3 "rows"
-        # 2-4 times as far apart as the crop's, in most frames of the turn).
-        if kept(found[3]) and (lattice_px is None or 1.0 / HELD_LATTICE_RATIO <= float(
-                found[2].at(h_img - 1.0)) / lattice_px <= HELD_LATTICE_RATIO):
+                                  prior=vp_band_middle(vp_band_px, w_img, x0))
+        if kept(found[3]):
             return (*found[:4], False)
         return [], [], found[2], None, False
 
     def _pencil_rows(self, hc: StripClusters, mass: CropMass, w_img: int, h_img: int,
                      lowest: float | None = None, near: np.ndarray | None = None,
-                     prior: np.ndarray | None = None, band: VpBand | None = None
+                     prior: np.ndarray | None = None
                      ) -> tuple[list[RowCluster], list[RowLine], SpacingModel,
                                 np.ndarray | None, bool]:
         """Rows of the pencil through the vanishing point the points vote for, searched
         only ``near`` a given one, or about a ``prior``, or in full; the fitted VP
         (homogeneous; None without a pencil), and whether a VP was found at all.
-        ``lowest``: the lowest image row a tracked or prior VP may lie on; ``band``:
-        the VP is held inside it (``pencil_d_bounds``), from the grouping on."""
+        ``lowest``: the lowest image row a tracked or prior VP may lie on."""
         cfg = self.config
         if near is None and prior is None:
             lowest = None  # the points' own full search: a VP above them all
@@ -420,8 +378,6 @@ class CropRowDetector:
                                       search_full=near is None, lowest_vp_y_px=lowest)
         if pencil is None:
             return [], [], row_spacing_model(hc, w_img), None, False
-        d_bounds = pencil_d_bounds(pencil, band, w_img)
-        pencil = replace(pencil, d=min(max(pencil.d, d_bounds[0]), d_bounds[1]))
         chains, spacing_ref = pencil_clusters(hc, pencil, w_img, cfg.pencil_min_strips,
                                               cfg.pencil_window_frac,
                                               cfg.pencil_separation_frac, mass=mass)
@@ -436,7 +392,8 @@ class CropRowDetector:
                 return [], [], spacing, None, True
             outlier_px = cfg.outlier_frac * float(spacing.at(float(lone[0].y.mean())))
             return lone, [fit_row(lone[0], h_img, outlier_px)], spacing, None, True
-        pencil, crossings, chains = self._fit(chains, pencil, spacing_ref, band, w_img)
+        pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref, cfg.outlier_frac,
+                                               weight_power=cfg.pencil_weight_power)
         if not pencil.forward_visible(w_img):
             # The fit left what a forward camera sees (lines parallel at 45 deg through
             # a tree line's branches): no rows.
@@ -452,7 +409,9 @@ class CropRowDetector:
             if len(again) < 2:
                 break  # kept only when it is a finer lattice: the first was a multiple
             chains, spacing_ref = again, spacing_again
-            pencil, crossings, chains = self._fit(chains, pencil, spacing_ref, band, w_img)
+            pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref,
+                                                   cfg.outlier_frac,
+                                                   weight_power=cfg.pencil_weight_power)
         if not pencil.forward_visible(w_img):
             return [], [], spacing, None, True
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
@@ -460,20 +419,6 @@ class CropRowDetector:
         fitted = sorted(zip(rows, chains, strict=True), key=lambda rc: rc[0].x_bottom)
         return ([c for _, c in fitted], [r for r, _ in fitted], spacing,
                 pencil.homogeneous, True)
-
-    def _fit(self, chains: list[RowCluster], pencil: Pencil, spacing_ref_px: float,
-             band: VpBand | None, w_img: int
-             ) -> tuple[Pencil, np.ndarray, list[RowCluster]]:
-        """``vision.pencil.fit_pencil`` of the rows, the VP held inside ``band``."""
-        cfg = self.config
-        for _ in range(BAND_FIT_ROUNDS if band is not None else 1):
-            fitted = fit_pencil(chains, pencil, spacing_ref_px, cfg.outlier_frac,
-                                weight_power=cfg.pencil_weight_power,
-                                d_bounds=pencil_d_bounds(pencil, band, w_img))
-            if band is None or in_vp_band(fitted[0].homogeneous, band, w_img):
-                break
-            pencil = fitted[0]
-        return fitted
 
     def _paper_rows(self, hc: StripClusters, w_img: int, h_img: int
                     ) -> tuple[list[RowCluster], list[RowLine], SpacingModel, np.ndarray | None]:

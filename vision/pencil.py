@@ -303,8 +303,7 @@ def _line_params(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref: 
 
 
 def _solve_pencil(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref: float,
-                  d: float, t: float, iterations: int, scale: float | np.ndarray = 1.0,
-                  d_bounds: tuple[float, float] = (0.0, math.inf)
+                  d: float, t: float, iterations: int, scale: float | np.ndarray = 1.0
                   ) -> tuple[float, float, np.ndarray]:
     """The least squares of :func:`fit_pencil` on flat point arrays, by Gauss-Newton;
     points weighted by ``scale**2`` come with their ``x`` and ``dy`` multiplied by
@@ -315,13 +314,9 @@ def _solve_pencil(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref:
     ``dy_i (c_r - x_ref)`` in ``d`` and ``dy_i`` in ``t``; the normal equations
     are diagonal in the ``c_r``, so they are eliminated (Schur complement) and each
     step in ``d`` is a scalar division. The ``c_r`` and ``t`` are then re-solved
-    exactly for the new ``d`` (:func:`_line_params`). ``d`` stays within ``d_bounds``
-    (at least 0: the VP above the reference row), the cost being convex in ``d``
-    near its minimum, so a minimum outside them is taken at the nearer bound. With one
-    row only ``c_r`` and ``t`` are determined and ``d`` keeps its starting value
-    (brought within the bounds)."""
-    d_lo, d_hi = d_bounds
-    d = min(max(d, d_lo), d_hi)
+    exactly for the new ``d`` (:func:`_line_params`). ``d`` stays >= 0 (the VP above
+    the reference row). With one row only ``c_r`` and ``t`` are determined and
+    ``d`` keeps its starting value."""
     best = _line_params(x, dy, row, n, x_ref, d, scale)
     if best is None:
         s = np.broadcast_to(scale, x.shape)  # the rows' (weighted) mean x
@@ -347,7 +342,7 @@ def _solve_pencil(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref:
             break  # the rows are one line: the VP is not determined
         step_d = float(jd @ r) * s_tt / det
         for _halving in range(8):  # a step that does not lower the cost is halved
-            d_new = min(max(d + step_d, d_lo), d_hi)
+            d_new = max(d + step_d, 0.0)
             fit = _line_params(x, dy, row, n, x_ref, d_new, scale)
             if fit is not None and fit[2] <= current:
                 break
@@ -362,8 +357,7 @@ def _solve_pencil(x: np.ndarray, dy: np.ndarray, row: np.ndarray, n: int, x_ref:
 
 
 def fit_pencil(rows: list[RowCluster], pencil: Pencil, spacing_ref_px: float | None = None,
-               outlier_frac: float = 0.15, iterations: int = 8, weight_power: float = 0.0,
-               d_bounds: tuple[float, float] = (0.0, math.inf)
+               outlier_frac: float = 0.15, iterations: int = 8, weight_power: float = 0.0
                ) -> tuple[Pencil, np.ndarray, list[RowCluster]]:
     """Least-squares pencil: one VP and one line through it per row, fitted jointly.
 
@@ -383,10 +377,6 @@ def fit_pencil(rows: list[RowCluster], pencil: Pencil, spacing_ref_px: float | N
     so its points scatter further about its row's line there (p = 2 is the inverse
     variance of a scatter proportional to g; the strips' quantisation adds a part that
     does not grow with it). 0 is the paper's unweighted least squares.
-
-    ``d_bounds`` holds the VP between two image rows (see :func:`d_bounds_for_rows`):
-    the least squares within them, the VP on the nearer one when the unbounded fit
-    lies outside.
 
     With ``spacing_ref_px`` (the row spacing on the reference row), the pencil is
     fitted once more without the points farther from their line than
@@ -414,7 +404,7 @@ def fit_pencil(rows: list[RowCluster], pencil: Pencil, spacing_ref_px: float | N
     scale: float | np.ndarray = 1.0 if weight_power == 0 else \
         np.maximum(1.0 + pencil.d * dy, MIN_WEIGHT_SCALE) ** (-0.5 * weight_power)
     d, t, c = _solve_pencil(x * scale, dy * scale, row, n, x_ref, pencil.d, pencil.t,
-                            iterations, scale, d_bounds)
+                            iterations, scale)
     if spacing_ref_px is not None:
         resid = np.abs(x - c[row] - dy * (d * (c[row] - x_ref) - t))
         keep = resid <= outlier_frac * spacing_ref_px * (1.0 + d * dy)
@@ -424,21 +414,11 @@ def fit_pencil(rows: list[RowCluster], pencil: Pencil, spacing_ref_px: float | N
             if not isinstance(scale, float):
                 scale = scale[keep]
             d, t, c = _solve_pencil(x * scale, dy * scale, row, n, x_ref, d, t, iterations,
-                                    scale, d_bounds)
+                                    scale)
     split = np.cumsum(np.bincount(row, minlength=n))[:-1]
     kept = [RowCluster(xs, ys) for xs, ys in zip(np.split(x, split), np.split(y, split),
                                                   strict=True)]
     return Pencil(x_ref, y_ref, d, t), c, kept
-
-
-def d_bounds_for_rows(y_ref_px: float, upper_px: float, lower_px: float
-                      ) -> tuple[float, float]:
-    """The range of a pencil's ``d`` (:class:`Pencil`) that puts its VP between image
-    rows ``upper_px`` (``-inf``: a VP at infinity allowed) and ``lower_px``: the VP
-    lies ``1 / d`` above the reference row ``y_ref_px``, and never below it."""
-    d_lo = 0.0 if math.isinf(upper_px) else 1.0 / max(y_ref_px - upper_px, 1e-9)
-    d_hi = math.inf if lower_px >= y_ref_px else 1.0 / (y_ref_px - lower_px)
-    return d_lo, max(d_lo, d_hi)
 
 
 def pencil_row_lines(pencil: Pencil, crossings: np.ndarray, rows: list[RowCluster],

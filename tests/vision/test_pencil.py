@@ -6,7 +6,6 @@ import pytest
 from paddypilot.vision.clustering import RowCluster, StripClusters
 from paddypilot.vision.pencil import (
     Pencil,
-    d_bounds_for_rows,
     fit_pencil,
     pencil_clusters,
     pencil_row_lines,
@@ -170,46 +169,6 @@ def test_fit_pencil_reaches_the_least_squares_optimum_of_noisy_rows(seed):
                          pencil_row_lines(Pencil(W / 2, 240.0, ref.x[0], ref.x[1]), ref.x[2:],
                                           rows, H), strict=True):
         assert (got.x_top, got.x_bottom) == pytest.approx((want.x_top, want.x_bottom), abs=0.01)
-
-
-@pytest.mark.parametrize("seed", range(6))
-def test_a_pencil_held_between_two_image_rows_reaches_its_bounded_optimum(seed):
-    # The VP held inside a band (the horizon's, from the camera model) that leaves out
-    # the points' own optimum: the fit ends on the band's nearer edge at the least
-    # squares a general solver finds there, and a band holding the optimum changes
-    # nothing.
-    from scipy.optimize import least_squares
-
-    rows = noisy_pencil_rows(seed)
-    start = Pencil(W / 2, 240.0, 1 / 600.0, 0.0)
-    free, free_crossings, _ = fit_pencil(rows, start, iterations=50)
-    free_y = vp_xy(free)[1]
-    inside = d_bounds_for_rows(240.0, free_y - 100.0, free_y + 100.0)
-    held, _, _ = fit_pencil(rows, start, iterations=50, d_bounds=inside)
-    assert vp_xy(held) == pytest.approx(vp_xy(free), abs=1e-6)
-    lower = free_y - 150.0  # a band wholly above the points' VP
-    bounds = d_bounds_for_rows(240.0, -np.inf, lower)
-    held, crossings, _ = fit_pencil(rows, start, iterations=50, d_bounds=bounds)
-    assert vp_xy(held)[1] == pytest.approx(lower, abs=1e-6)
-
-    def residuals(p: np.ndarray) -> np.ndarray:
-        d, t, c = p[0], p[1], p[2:]
-        return np.concatenate([r.x - (c[i] + (r.y - 240.0) * (d * (c[i] - W / 2) - t))
-                               for i, r in enumerate(rows)])
-
-    lo = np.r_[bounds[0], -np.inf, [-np.inf] * len(rows)]
-    hi = np.r_[bounds[1], np.inf, [np.inf] * len(rows)]
-    ref = least_squares(residuals, np.r_[0.5 * (bounds[0] + bounds[1]), free.t,
-                                         free_crossings], bounds=(lo, hi), x_scale="jac",
-                        xtol=1e-15, ftol=1e-15, gtol=1e-15)
-    ours = float(np.sum(residuals(np.r_[held.d, held.t, crossings]) ** 2))
-    assert ours <= 2.0 * ref.cost * (1 + 1e-6) + 1e-9
-
-
-def test_d_bounds_put_the_vp_between_the_rows_given():
-    d_lo, d_hi = d_bounds_for_rows(240.0, -900.0, -300.0)
-    assert (240.0 - 1 / d_lo, 240.0 - 1 / d_hi) == pytest.approx((-900.0, -300.0))
-    assert d_bounds_for_rows(240.0, -np.inf, 300.0) == (0.0, np.inf)  # any VP above
 
 
 @pytest.mark.parametrize("seed", range(4))
