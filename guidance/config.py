@@ -208,6 +208,11 @@ class GuidanceConfig:
         Delta of the line-of-sight law: 4 zeta^2 v tau for the damping zeta wanted and
         the autopilot's heading time constant tau at speed v (1.4 m: zeta 0.8 with
         ArduPilot Rover's default heading loop on SITL's motorboat, tau 0.66 s at 0.8 m/s).
+    los_lag_m : float
+        L of the line-of-sight law: how far the boat runs on its course before the
+        autopilot's heading loop has turned it, v tau (0.53 m on SITL's motorboat: tau
+        0.66 s at 0.8 m/s); the law aims from the cross-track error e + L sin psi_e
+        the boat will have by then. 0 is the plain law.
     stanley_gain : float
         k of the Stanley law, 1/s.
     stanley_softening_m_s : float
@@ -268,6 +273,7 @@ class GuidanceConfig:
     max_crab_deg: float = 25.0
     control_law: Literal["los", "stanley", "pure_pursuit"] = "los"
     los_lookahead_m: float = 1.4
+    los_lag_m: float = 0.53
     stanley_gain: float = 1.5
     stanley_softening_m_s: float = 0.3
     xte_integral_gain: float = 0.1
@@ -299,7 +305,7 @@ class GuidanceConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("lane_memory_s", "lane_memory_m", "making_way_m_s", "max_crab_deg",
-                     "stop_latency_s", "unknown_roll_deg"):
+                     "stop_latency_s", "unknown_roll_deg", "los_lag_m"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.xte_integral_gain < 0 or self.xte_integral_limit_m < 0:

@@ -14,6 +14,15 @@ does not depend on the speed: Delta = 4 zeta^2 v tau is one number for the boat 
 for zeta = 0.8 on SITL's boat). Stanley's gain k / (v + v0) instead grows as the boat
 slows, and the loop swings.
 
+The lag has a second cost: a boat whose course crosses the lane runs on across it for
+about v tau before its heading answers, and the plain law, which steers by where the
+boat is, not where its course takes it, lets it. A boat started 6.7 cm off a 0.2 m
+lane's centre and 8 deg away from it went out to 10.2 cm, past the half lane. The law
+therefore aims from the cross-track error the boat will have by then, e + L sin psi_e
+with L = v tau (``los_lag_m``): tau e'' + (1 + L / Delta) e' + (v / Delta) e = 0, a
+derivative term that damps the loop further (zeta = (1 + L / Delta) sqrt(Delta /
+(4 v tau)), 1.1 for SITL's boat) and, like Delta, does not depend on the speed.
+
 References: T. I. Fossen, *Handbook of Marine Craft Hydrodynamics and Motion Control*,
 Wiley 2011, ch. 10 (LOS guidance); G. M. Hoffmann et al., "Autonomous Automobile
 Trajectory Tracking for Off-Road Driving", ACC 2007 (Stanley); R. C. Coulter,
@@ -28,12 +37,18 @@ from dataclasses import dataclass
 from paddypilot.guidance.config import GuidanceConfig
 
 
-def line_of_sight(heading_err_deg: float, xte_m: float, lookahead_m: float) -> float:
-    """Line of sight: delta = psi_e + atan(e / Delta), degrees.
+def line_of_sight(heading_err_deg: float, xte_m: float, lookahead_m: float,
+                  lag_m: float = 0.0) -> float:
+    """Line of sight: delta = psi_e + atan((e + L sin psi_e) / Delta), degrees.
 
     psi_e is the heading (or course) error and e the cross-track error, both positive
-    when the lane is to the right; Delta (m) the lookahead distance along the lane."""
-    return heading_err_deg + math.degrees(math.atan2(xte_m, lookahead_m))
+    when the lane is to the right; Delta (m) the lookahead distance along the lane.
+    L (m) is the way the boat runs on its present course before the autopilot's
+    heading loop has turned it (v tau): e + L sin psi_e is the cross-track error it
+    will have by then, so the law answers a course across the lane before the offset
+    it leads to (0: the plain law)."""
+    lead_m = xte_m + lag_m * math.sin(math.radians(heading_err_deg))
+    return heading_err_deg + math.degrees(math.atan2(lead_m, lookahead_m))
 
 
 def stanley(heading_err_deg: float, xte_m: float, speed_m_s: float, gain: float,
@@ -132,7 +147,7 @@ class Controller:
         self._last_t = t_s
         xte_m = xte_m + self.integral_m
         if c.control_law == "los":
-            delta = line_of_sight(heading_err_deg, xte_m, c.los_lookahead_m)
+            delta = line_of_sight(heading_err_deg, xte_m, c.los_lookahead_m, c.los_lag_m)
             rate = delta / c.heading_time_constant_s
         elif c.control_law == "stanley":
             delta = stanley(heading_err_deg, xte_m, speed, c.stanley_gain,

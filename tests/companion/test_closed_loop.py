@@ -40,11 +40,12 @@ def test_short_run_stays_in_lane_and_stops_at_the_end(level, tmp_path):
 @pytest.mark.parametrize("spacing_m", [0.2, 0.5])
 def test_the_demo_follows_rows_of_another_spacing(spacing_m, tmp_path):
     """``demo --row-spacing``: the field, the companion's configured spacing and the start
-    offset (a third of a lane) all follow it. (Turned 4 deg, not 8: at 0.8 m/s the boat
-    runs 10 cm across before it answers the helm, half of a 0.2 m lane.)"""
+    offset (a third of a lane) all follow it. From the default start, turned 8 deg away,
+    the boat runs on outwards before its heading answers the helm: at 0.2 m the law that
+    steers by where it is let it out past the half lane (94 % in lane); the law aims from
+    where its course takes it (``los_lag_m``)."""
     r = subprocess.run([sys.executable, "-m", "paddypilot", "demo", "--distance", "5",
-                        "--seed", "3", "--row-spacing", str(spacing_m), "--start-heading",
-                        "4", "--json",
+                        "--seed", "3", "--row-spacing", str(spacing_m), "--json",
                         "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
@@ -52,7 +53,7 @@ def test_the_demo_follows_rows_of_another_spacing(spacing_m, tmp_path):
     assert s["scenario"]["start_offset_m"] == pytest.approx(spacing_m / 3)
     header, _records = read_log(tmp_path / "run.jsonl")
     assert header["guidance"]["row_spacing_m"] == spacing_m
-    assert s["in_lane_fraction"] >= 0.95, s
+    assert s["in_lane_fraction"] == 1.0, s
     assert s["rms_xte_m"] < 0.03, s
     assert s["reached_end"] and s["stopped_at_end"], s
 

@@ -573,6 +573,17 @@ def test_line_of_sight_law():
     assert line_of_sight(0.0, 1.4, 1.4) == pytest.approx(45.0)
     assert line_of_sight(-3.0, -0.14, 1.4) == pytest.approx(-3.0 - math.degrees(
         math.atan(0.1)))
+    # With the heading loop's lag L the law aims from e + L sin(psi_e): a course that
+    # takes the boat further out is answered before the offset it leads to.
+    assert line_of_sight(0.0, 0.07, 1.4, 0.53) == line_of_sight(0.0, 0.07, 1.4)
+    out = line_of_sight(-8.0, -0.067, 1.4, 0.53)
+    assert out == pytest.approx(-8.0 - math.degrees(math.atan(
+        (0.067 + 0.53 * math.sin(math.radians(8.0))) / 1.4)))
+    assert out < line_of_sight(-8.0, -0.067, 1.4) - 3.0
+    # Heading back in on a course that closes the offset within L: the cross-track
+    # term vanishes, and it turns only to the lane's direction.
+    assert line_of_sight(math.degrees(math.asin(0.067 / 0.53)), -0.067, 1.4, 0.53) == \
+        pytest.approx(math.degrees(math.asin(0.067 / 0.53)))
 
 
 def test_a_cross_current_is_measured_at_rest_and_headed_into():
