@@ -29,9 +29,13 @@ from paddypilot.guidance.types import VehiclePose
 #: interference, though, a weed in line with a row can carry it up to the top of the
 #: image ("the rows go on") in a few frames running: on SITL two frames were the median
 #: of three, on the twin three frames were half of the window, and each time the boat
-#: coasted 1.2-1.3 m past the end on them and lost the rows. So an end that most of the
-#: last ``ROWS_END_FRAMES`` saw stands until they say otherwise: a few frames since do
-#: not undo it, and the end is believed as soon as the short window says so.
+#: coasted 1.2-1.3 m past the end on them and lost the rows. A weed beyond the end can
+#: also end a row there: on the twin (0.3 m, strong) one such frame among two that saw
+#: the rows go on made the short window's median end 1.1 m off where the last nine had
+#: put it 0.43 m off, and the boat stopped 0.76 m past the end. So an end that most of
+#: the last ``ROWS_END_FRAMES`` saw stands until they say otherwise, against frames that
+#: see no end and against an end further on: a few frames since do not undo it, and a
+#: nearer end is believed as soon as the short window says so.
 ROWS_END_FRAMES = 9
 ROWS_END_MIN_FRAMES = 5
 ROWS_END_WINDOW_S = 0.6
@@ -120,7 +124,9 @@ class RowsEndTracker:
         whose rows ran out of the image saw no end: it counts with the view's reach
         ahead of the vehicle, not as a point left behind (a median of such points trails
         the boat by half the window's travel, and at a few frames a second stopped it
-        mid-lane on SITL), and, as the median, says the end is not in sight. Unknown once
+        mid-lane on SITL), and, as the median, says the end is not in sight. An end
+        that most of the last ``ROWS_END_FRAMES`` saw stands against a short window
+        that puts it further on or sees none (see ``ROWS_END_FRAMES``). Unknown once
         no frame has shown the rows for longer than the line may coast (the boat may
         have gone on blind, over a dropped link: where the rows were seen to end is then
         no news)."""
@@ -133,10 +139,10 @@ class RowsEndTracker:
         if len(recent) < ROWS_END_MIN_FRAMES:
             recent = list(self._seen)[-ROWS_END_MIN_FRAMES:]
         short = self._median(recent, pose)
-        if short.end_seen:
-            return short
         kept = self._median(list(self._seen), pose)
-        return kept if kept.end_seen else short
+        if kept.end_seen and (not short.end_seen or kept.distance_m < short.distance_m):
+            return kept
+        return short
 
     def _median(self, sightings: list[RowsSighting], pose: VehiclePose) -> RowsAhead:
         along = sorted(RowsAhead(s.open_ahead_m, False) if s.open_ahead_m is not None

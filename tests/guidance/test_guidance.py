@@ -717,6 +717,31 @@ def test_frames_that_see_the_rows_go_on_do_not_outvote_the_end_seen_before(stray
     assert g.finished
 
 
+def test_a_weed_that_ends_a_row_past_the_end_does_not_carry_the_boat_on():
+    """On the twin (0.3 m rows, strong) a frame whose row ran on to a weed past the end
+    "saw" the end 0.65 m further on, between two frames that saw the rows go on out of
+    the view: the short window's median was that far end, and the boat stopped 0.76 m
+    past the end. The end most of the last frames saw stands against it."""
+    from paddypilot.guidance import Measurement
+
+    end_m, view_m, weed_m = 5.0, 1.7, 0.65
+
+    def frame(k, n):
+        seen = min(view_m, end_m - n)
+        if n < end_m - 0.9:
+            return Measurement(0.0, 0.0, 0.3, 0.9, {}, seen, seen == view_m)
+        if k in (83, 86):  # a weed in line with a row up to the top of the image
+            return Measurement(0.0, 0.0, 0.3, 0.4, {}, view_m, True)
+        if k == 84:  # a row that ends at a weed past the rows' end
+            return Measurement(0.0, 0.0, 0.3, 0.4, {}, end_m + weed_m - n, False)
+        return None
+
+    g, outs = _run_to_the_end(frame, 0.5, 160)
+    moving = [n for n, o in outs if o.command.speed_m_s > 0]
+    assert max(moving) == pytest.approx(end_m - 0.275, abs=0.1)
+    assert g.finished
+
+
 def test_it_commits_to_the_lane_it_is_in_when_it_makes_way():
     from paddypilot.guidance import Measurement
 
