@@ -16,8 +16,8 @@ slows, and the loop swings.
 
 The lag has a second cost: a boat whose course crosses the lane runs on across it for
 about v tau before its heading answers, and the plain law, which steers by where the
-boat is, not where its course takes it, lets it. A boat started 6.7 cm off a 0.2 m
-lane's centre and 8 deg away from it went out to 10.2 cm, past the half lane. The law
+boat is, not where its course takes it, lets it: a boat started 6.7 cm off a 0.2 m
+lane's centre and 8 deg away from it goes out to 10.2 cm, past the half lane. The law
 therefore aims from the cross-track error the boat will have by then, e + L sin psi_e
 with L = v tau (``los_lag_m``): tau e'' + (1 + L / Delta) e' + (v / Delta) e = 0, a
 derivative term that damps the loop further (zeta = (1 + L / Delta) sqrt(Delta /

@@ -690,14 +690,19 @@ def _run_to_the_end(frame, speed_m_s, frames, dt_s=0.1):
     return g, outs
 
 
-@pytest.mark.parametrize(("strays", "ends_until_m"), [((83, 86), 0.9), ((84, 86, 87), 0.8)])
-def test_frames_that_see_the_rows_go_on_do_not_outvote_the_end_seen_before(strays,
-                                                                             ends_until_m):
+@pytest.mark.parametrize(("strays", "ends_until_m", "weed_end_m"),
+                         [((83, 86), 0.9, None), ((84, 86, 87), 0.8, None),
+                          ((83, 84, 86), 0.9, 0.65)])
+def test_frames_that_see_the_rows_go_on_do_not_outvote_the_end_seen_before(
+        strays, ends_until_m, weed_end_m):
     """Near the end at strong interference most frames give no rows; the few that do
     see a weed in line with a row up to the top of the image, "the rows go on": on SITL
     (0.3 m rows) two such frames after a run of frames without rows, on the twin three
     out of four right after the end was seen. Each time the boat coasted 1.2-1.3 m past
-    the end on them and lost the rows. The end the frames before saw still stops it."""
+    the end on them and lost the rows. On the twin (0.3 m, strong) the middle one of
+    three such frames instead saw its row end at a weed ``weed_end_m`` past the end: the
+    short window's median was that far end, and the boat stopped 0.76 m past the end.
+    The end the frames before saw still stops it."""
     from paddypilot.guidance import Measurement
 
     end_m, view_m = 5.0, 1.7
@@ -706,6 +711,8 @@ def test_frames_that_see_the_rows_go_on_do_not_outvote_the_end_seen_before(stray
         seen = min(view_m, end_m - n)
         if n < end_m - ends_until_m:
             return Measurement(0.0, 0.0, 0.3, 0.9, {}, seen, seen == view_m)
+        if weed_end_m is not None and k == strays[len(strays) // 2]:
+            return Measurement(0.0, 0.0, 0.3, 0.4, {}, end_m + weed_end_m - n, False)
         if k in strays:  # 0.6-0.8 m before the end: a stray says they go on
             return Measurement(0.0, 0.0, 0.3, 0.4, {}, view_m, True)
         return None
@@ -713,31 +720,6 @@ def test_frames_that_see_the_rows_go_on_do_not_outvote_the_end_seen_before(stray
     g, outs = _run_to_the_end(frame, 0.5, 160)
     moving = [n for n, o in outs if o.command.speed_m_s > 0]
     # Told to stop the braking distance before the end (0.5 x 0.3 s + 0.5^2 / 2 at 1 m/s/s).
-    assert max(moving) == pytest.approx(end_m - 0.275, abs=0.1)
-    assert g.finished
-
-
-def test_a_weed_that_ends_a_row_past_the_end_does_not_carry_the_boat_on():
-    """On the twin (0.3 m rows, strong) a frame whose row ran on to a weed past the end
-    "saw" the end 0.65 m further on, between two frames that saw the rows go on out of
-    the view: the short window's median was that far end, and the boat stopped 0.76 m
-    past the end. The end most of the last frames saw stands against it."""
-    from paddypilot.guidance import Measurement
-
-    end_m, view_m, weed_m = 5.0, 1.7, 0.65
-
-    def frame(k, n):
-        seen = min(view_m, end_m - n)
-        if n < end_m - 0.9:
-            return Measurement(0.0, 0.0, 0.3, 0.9, {}, seen, seen == view_m)
-        if k in (83, 86):  # a weed in line with a row up to the top of the image
-            return Measurement(0.0, 0.0, 0.3, 0.4, {}, view_m, True)
-        if k == 84:  # a row that ends at a weed past the rows' end
-            return Measurement(0.0, 0.0, 0.3, 0.4, {}, end_m + weed_m - n, False)
-        return None
-
-    g, outs = _run_to_the_end(frame, 0.5, 160)
-    moving = [n for n, o in outs if o.command.speed_m_s > 0]
     assert max(moving) == pytest.approx(end_m - 0.275, abs=0.1)
     assert g.finished
 
