@@ -28,7 +28,7 @@ import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from paddypilot.guidance import GuidanceConfig
+from paddypilot.guidance import CoverageConfig, GuidanceConfig
 from paddypilot.sim.sitl import SitlUnavailable, end_process_group, require_private_network
 
 PX4_SITL_ENV = "PADDYPILOT_PX4_SITL"
@@ -51,13 +51,33 @@ SIH_ROVER_MIN_SPEED_FRACTION = 0.75
 #: It brakes hard: stopped from 1.6 m/s, it slowed 0.35 s later and then at about
 #: 2.7 m/s^2 (a rudder boat's 1 m/s^2 made guidance stop it 1.1-1.5 m short of the end).
 SIH_ROVER_STOP_DECEL_M_S2 = 2.5
+#: The line-of-sight law's lead (``los_lag_m``) is a rudder boat's v tau under a heading
+#: loop; this rover steers towards its velocity setpoint's direction and slips 5-12 deg
+#: sideways, and the lead only amplified its weave. One 10 m lane at moderate, the SITL
+#: lane test's case, with ArduPilot SITL running beside it on 2 cores: lead 0.53 m
+#: (the boat's) left the lane in 3 of 8 runs (75-95 % in lane, RMS up to 14.5 cm), 0.3 m
+#: held 95-100 % in 5 (RMS 2.9-7.8 cm), none (the plain law) 99-100 % in 8 (RMS
+#: 2.4-6.7 cm, max 4.8-12.3 cm).
+SIH_ROVER_LOS_LAG_M = 0.0
 
 
 def sih_rover_guidance(guidance: GuidanceConfig) -> GuidanceConfig:
-    """``guidance`` for the SIH rover: never slower than it moves, its own braking."""
+    """``guidance`` for the SIH rover: never slower than it moves, its own braking, no
+    heading-lag lead."""
     return replace(guidance, min_speed_fraction=max(guidance.min_speed_fraction,
                                                     SIH_ROVER_MIN_SPEED_FRACTION),
-                   stop_decel_m_s2=SIH_ROVER_STOP_DECEL_M_S2)
+                   stop_decel_m_s2=SIH_ROVER_STOP_DECEL_M_S2, los_lag_m=SIH_ROVER_LOS_LAG_M)
+
+
+def sih_rover_coverage(coverage: CoverageConfig) -> CoverageConfig:
+    """``coverage`` for the SIH rover: it turns no slower than it moves at all.
+
+    At a boat's 0.5 m/s turn it crept at 0.3-0.5 m/s, its velocity read as a 0.24-0.45
+    m/s current, and the turn speed raised for that current (to its 1.2 m/s cruise)
+    mid-bulb took it 1.0-1.1 m off the turn path: the pass held in the first turn in 6
+    of 11 two-lane runs."""
+    floor_m_s = SIH_ROVER_SPEED_M_S * SIH_ROVER_MIN_SPEED_FRACTION
+    return replace(coverage, turn_speed_m_s=max(coverage.turn_speed_m_s, floor_m_s))
 
 
 def find_px4_sitl() -> Path:

@@ -147,16 +147,17 @@ def _demo_on_px4_sitl(sc, args: argparse.Namespace, settings: dict) -> dict:  # 
     """Start PX4 SITL's SIH rover in a private network namespace (its first free
     instance), run the scenario with a simulated operator on its ground-station link
     (arm, then OFFBOARD once the companion's zero-motion setpoints stream), stop it."""
-    from paddypilot.guidance import GuidanceConfig
-    from paddypilot.sim.px4_sitl import Px4Sitl, sih_rover_guidance
+    from paddypilot.guidance import CoverageConfig, GuidanceConfig
+    from paddypilot.sim.px4_sitl import Px4Sitl, sih_rover_coverage, sih_rover_guidance
     from paddypilot.sim.scenario import run_external
     from paddypilot.sim.sitl import reexec_in_private_network
 
     if sc.current_m_s or args.sitl_param or args.sitl_serial:
         raise SystemExit("demo: --current, --sitl-param and --sitl-serial are ArduPilot "
                          "SITL's; PX4's SIH rover drives on land")
-    settings = settings | {"guidance": sih_rover_guidance(settings["guidance"]
-                                                          or GuidanceConfig())}
+    settings = settings | {
+        "guidance": sih_rover_guidance(settings["guidance"] or GuidanceConfig()),
+        "coverage": sih_rover_coverage(settings["coverage"] or CoverageConfig())}
     reexec_in_private_network()
     with Px4Sitl() as px4:
         if not args.json:

@@ -216,3 +216,21 @@ def test_a_short_lane_on_the_real_px4_firmware(tmp_path):
     for f in frames:  # motion only in OFFBOARD
         if f["command"]["kind"] == "guidance":
             assert f["mode"] == "OFFBOARD" and f["link"] == "commanding", f
+
+
+def test_a_two_lane_pass_on_the_real_px4_firmware(tmp_path):
+    """PX4's SIH rover turns at the speed it moves at all (it creeps below 0.75 m/s):
+    at a boat's 0.5 m/s the creep read as a current, the turn sped up mid-bulb and the
+    pass held 1 m off the turn path in 6 of 11 runs. Its simulated GPS says 3D, so the
+    pass is told that a 3D fix will do."""
+    _px4_sitl_or_skip()
+    cfg = tmp_path / "px4.toml"
+    cfg.write_text('[coverage]\nmin_gps_fix = "3d"\n')
+    r = subprocess.run([sys.executable, "-m", "paddypilot", "demo", "--mavlink", "px4-sitl",
+                        "--lanes", "2", "--distance", "15", "--config", str(cfg), "--json",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert s["pass_phase"] != "held", s["pass_reason"]
+    assert s["lanes_completed"] == 2 and s["wrong_lane_entries"] == 0, s["turn_log"]
+    assert abs(s["stopped_past_end_m"]) <= 0.5, s  # 6 runs: 0.12-0.18 m short
