@@ -292,7 +292,10 @@ class Guidance:
                                if remember else None)
             self.rows_end.note(t_s, pose, est.heading_err_deg, m.seen_ahead_m,
                                m.rows_leave_view)
-        if est.accepted and m is not None:
+        # A boat still turning onto a planned lane sees its rows askew and late (on the
+        # twin the first frames read its crossing at half the true rate): the water known
+        # from the last lane stands until the pass hands the lane over.
+        if est.accepted and m is not None and self.lanes.state is not LaneState.PLANNED:
             self._update_current(t_s, m, pose)
         return self._output(m, est, pose)
 

@@ -946,6 +946,31 @@ def test_a_planned_lane_takes_the_rows_nearest_its_predicted_line_until_handed_o
     assert g.lanes.state is LaneState.COMMITTED and g.lanes.planned is None
 
 
+def test_the_water_known_from_the_last_lane_stands_until_the_lane_is_handed_over():
+    """A boat still turning onto its planned lane sees the rows askew and late: on the
+    twin (0.2 m rows, 0.1 m/s across, seed 2) the frames of the entry read its crossing
+    at half the true rate, the observer took the rest for water (0.105 -> 0.22 m/s
+    before the hand-over), the law crabbed 16 deg for 8 and the boat went 12.4 cm off a
+    0.2 m lane's centre. The same frames after the hand-over are the lane's own."""
+    from paddypilot.guidance.types import LaneLine
+
+    def current_after_frames(handed_over: bool) -> float:
+        g = Guidance(SynthCamera().model(640, 480), GuidanceConfig())
+        g.enter_lane(LaneLine(0.0, 0.0, 0.0, 0.0), current_across_m_s=0.1,
+                     current_sd_m_s=0.09)
+        if handed_over:
+            g.lanes.entered()
+        for k in range(10):  # 1 s: heading 15 deg across the lane, the xte read still
+            t = 0.1 * k
+            pose = VehiclePose(north_m=0.5 * t, east_m=0.0, yaw_deg=0.0, roll_deg=0.0,
+                               pitch_deg=0.0, vn_m_s=0.5, ve_m_s=0.0)
+            g.step(t, meas(xte=0.0, hdg=15.0), pose)
+        return g.current_across_m_s
+
+    assert current_after_frames(handed_over=False) == pytest.approx(0.1)
+    assert current_after_frames(handed_over=True) > 0.12  # u sin(h) = 0.13 m/s unexplained
+
+
 # -- a camera that sees the horizon ----------------------------------------------------------
 def test_a_camera_that_sees_the_horizon_asks_its_rows_for_fewer_points():
     # A rover's forward camera 5 deg down: the ground starts under the horizon, 40 % of
