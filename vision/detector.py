@@ -126,6 +126,9 @@ BILINEAR_MAX_SCALE = 1.5
 #: The band a vanishing point may lie in: its upper and lower lines, each as its image
 #: rows at the left and right edges (``-inf`` for a line at infinity).
 VpBand = tuple[tuple[float, float], tuple[float, float]]
+#: A VP moved into the band (``DetectorConfig.vp_band_clamp``) lies this fraction of the
+#: band's height inside its edge, so that the refit's VP, whose column moves, is inside.
+BAND_EDGE_INSET = 0.02
 
 
 def _line_y(line: tuple[float, float], x: float, width_px: int) -> float:
@@ -142,6 +145,26 @@ def in_vp_band(vp: np.ndarray, band: VpBand, width_px: int) -> bool:
         return math.isinf(band[0][0]) or math.isinf(band[0][1])
     x, y = hx / hw, hy / hw
     return _line_y(band[0], x, width_px) <= y <= _line_y(band[1], x, width_px)
+
+
+def band_edge_row(vp: np.ndarray, band: VpBand, width_px: int, clamp: float) -> float | None:
+    """The image row a VP just outside the band is moved to: the band's nearer line at
+    the VP's column, ``BAND_EDGE_INSET`` of the band's height inside it. None when the VP
+    lies inside the band, more than ``clamp`` band heights outside it, or at infinity,
+    or the band has a line at infinity."""
+    hx, hy, hw = (float(v) for v in vp)
+    if abs(hw) < 1e-12:
+        return None
+    x, y = hx / hw, hy / hw
+    upper, lower = _line_y(band[0], x, width_px), _line_y(band[1], x, width_px)
+    if math.isinf(upper) or math.isinf(lower):
+        return None
+    height = lower - upper
+    if upper - clamp * height <= y < upper:
+        return upper + BAND_EDGE_INSET * height
+    if lower < y <= lower + clamp * height:
+        return lower - BAND_EDGE_INSET * height
+    return None
 
 
 def vp_band_middle(band: VpBand, width_px: int, x: float) -> np.ndarray:
@@ -324,7 +347,8 @@ class CropRowDetector:
             return vp_band_px is None or vp is None or in_vp_band(vp, vp_band_px, w_img)
 
         if near is not None:
-            found = self._pencil_rows(hc, mass, w_img, h_img, lowest, near=near)
+            found = self._pencil_rows(hc, mass, w_img, h_img, lowest, near=near,
+                                      band=vp_band_px)
             # Rows lost at the tracked VP: a peak near the last one, not this frame's.
             lost = previous is not None and len(found[1]) < max(2, len(previous.rows) - 1)
             if found[4] and not lost and kept(found[3]):
@@ -338,14 +362,15 @@ class CropRowDetector:
             prior = vanishing_point_from_orientation(cells, w_img, h_img,
                                                      lowest / h_img)
             if prior is not None:
-                found = self._pencil_rows(hc, mass, w_img, h_img, lowest, prior=prior)
+                found = self._pencil_rows(hc, mass, w_img, h_img, lowest, prior=prior,
+                                          band=vp_band_px)
                 if len(found[1]) >= 2 and kept(found[3]):
                     return (*found[:4], False)
                 # The green's orientation misled (tyre marks across sparse seedlings,
                 # say): the points' own full search follows. A lone row found about
                 # the prior stands unless that search does better.
                 lone = found if len(found[1]) == 1 else None
-        found = self._pencil_rows(hc, mass, w_img, h_img)
+        found = self._pencil_rows(hc, mass, w_img, h_img, band=vp_band_px)
         if len(found[1]) < 2 and lone is not None:
             found = lone
         if kept(found[3]):
@@ -357,20 +382,22 @@ class CropRowDetector:
         at_infinity = near is None or abs(float(near[2])) < 1e-12  # (parallel rows)
         x0 = w_img / 2.0 if at_infinity else float(near[0] / near[2])
         found = self._pencil_rows(hc, mass, w_img, h_img, lowest,
-                                  prior=vp_band_middle(vp_band_px, w_img, x0))
+                                  prior=vp_band_middle(vp_band_px, w_img, x0), band=vp_band_px)
         if kept(found[3]):
             return (*found[:4], False)
         return [], [], found[2], None, False
 
     def _pencil_rows(self, hc: StripClusters, mass: CropMass, w_img: int, h_img: int,
                      lowest: float | None = None, near: np.ndarray | None = None,
-                     prior: np.ndarray | None = None
+                     prior: np.ndarray | None = None, band: VpBand | None = None
                      ) -> tuple[list[RowCluster], list[RowLine], SpacingModel,
                                 np.ndarray | None, bool]:
         """Rows of the pencil through the vanishing point the points vote for, searched
         only ``near`` a given one, or about a ``prior``, or in full; the fitted VP
         (homogeneous; None without a pencil), and whether a VP was found at all.
-        ``lowest``: the lowest image row a tracked or prior VP may lie on."""
+        ``lowest``: the lowest image row a tracked or prior VP may lie on. With the VP's
+        ``band``, a fit just outside it is refitted with the VP on its edge
+        (``DetectorConfig.vp_band_clamp``)."""
         cfg = self.config
         if near is None and prior is None:
             lowest = None  # the points' own full search: a VP above them all
@@ -412,6 +439,14 @@ class CropRowDetector:
             pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref,
                                                    cfg.outlier_frac,
                                                    weight_power=cfg.pencil_weight_power)
+        edge_y = None if band is None or cfg.vp_band_clamp <= 0 else \
+            band_edge_row(pencil.homogeneous, band, w_img, cfg.vp_band_clamp)
+        if edge_y is not None and edge_y < pencil.y_ref:
+            # The best pencil the band allows: the VP's row fixed on its edge, its column
+            # and the rows' crossings solved exactly (no Gauss-Newton step in d).
+            pencil, crossings, chains = fit_pencil(
+                chains, replace(pencil, d=1.0 / (pencil.y_ref - edge_y)), spacing_ref,
+                cfg.outlier_frac, iterations=0, weight_power=cfg.pencil_weight_power)
         if not pencil.forward_visible(w_img):
             return [], [], spacing, None, True
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)

@@ -7,12 +7,13 @@ import pytest
 
 from paddypilot.guidance import Guidance, GuidanceConfig
 from paddypilot.guidance.camera import CameraModel
+from paddypilot.guidance.types import VehiclePose
 from paddypilot.sim.dataset import SynthCamera, drive_frames
 from paddypilot.sim.field import FieldLayout, generate_field
 from paddypilot.sim.levels import appearance_for
 from paddypilot.sim.render import FieldPose, render_frame
 from paddypilot.sim.world import synthetic_camera
-from paddypilot.vision import CropRowDetector
+from paddypilot.vision import CropRowDetector, DetectorConfig
 from paddypilot.vision.detector import in_vp_band, vp_band_middle
 
 
@@ -64,6 +65,36 @@ def test_narrow_rows_stay_tracked_until_their_end_is_near(seed):
             lost_at = 15.0 - x
             break
     assert lost_at is None or lost_at < 1.0, lost_at
+
+
+@pytest.mark.parametrize(("seed", "yaw_deg", "roll_deg"), [(2, 0.0, 0.0), (2, -14.0, -1.0),
+                                                     (1, 8.0, 1.0)])
+def test_rows_whose_end_is_in_view_stay_tracked_with_their_vp_on_the_bands_edge(
+        seed, yaw_deg, roll_deg):
+    # PX4's rover (0.3 m rows, camera 60 deg down, up to 14 deg off the rows): from
+    # about a metre before the rows' end their free pencil put the VP 20-30 px outside
+    # a band 400 px high, every row was refused (9 frames running on SITL), and the lane
+    # coasted blind past its end. Fitted with the VP on the band's edge they are
+    # tracked to 0.7 m before it; refusing them (vp_band_clamp = 0) loses 1-4 of these
+    # frames, the first 0.9-1.2 m before the end.
+    lay = FieldLayout(row_spacing_m=0.3, n_rows=13, row_length_m=10.0, headland_m=7.0)
+    fld = generate_field(lay, appearance_for("moderate"), seed)
+    pose = VehiclePose(0.0, 0.0, 0.0, roll_deg=roll_deg)
+    cam = synthetic_camera()
+    g = Guidance(cam, GuidanceConfig(row_spacing_m=0.3))
+    seen = cam.with_hull_attitude(roll_deg, 0.0)
+    for clamp, all_tracked in ((1.0, True), (0.0, False)):
+        det = CropRowDetector(DetectorConfig(vp_band_clamp=clamp))
+        previous, tracked = None, []
+        for x in np.arange(7.0, 9.3, 0.06):
+            img = render_frame(fld, seen, FieldPose(x, lay.lane_centre_y_m(6), yaw_deg),
+                               np.random.default_rng(int(x * 100)))
+            previous = det.detect(img, previous, g.ground_top_px(640, 480, pose),
+                                  g.vp_band_px(640, 480, pose))
+            m = g.measure_rows(previous.lane_rows, previous.lane, 640, 480, pose)
+            tracked.append(m is not None and m.confidence >= g.config.min_confidence and
+                           abs(m.xte_m) < 0.5 * lay.row_spacing_m)
+        assert all(tracked) == all_tracked, (clamp, tracked)
 
 
 @pytest.mark.filterwarnings("error::RuntimeWarning")
