@@ -123,14 +123,15 @@ class DetectorConfig:
         above it, which then do not vote (``vision.pencil.find_vanishing_point``).
     vp_band_clamp : float
         With a camera model the rows' VP lies in a band about the horizon
-        (``detect(..., vp_band_px=...)``). A pencil fitted through a VP outside the band
-        by no more than this many band heights is fitted again with its VP on the
-        band's nearer edge (the best pencil the band allows), not thrown away: rows
-        whose end is in view span a few strips, and their free VP scatters a few degrees
-        (PX4's rover, camera 60 deg down, 1.2 m before the rows' end: the free VP 20-30
-        px outside a band 400 px high, every row refused for 9 frames running, and the
-        lane coasted blind past its end). A VP further off (a tree line's lines at 45
-        deg) is refused as before; 0 refuses every VP outside the band.
+        (``detect(..., vp_band_px=...)``). When no search finds a VP inside it, a
+        pencil whose VP lies outside by no more than this many band heights is fitted
+        again with its VP on the band's nearer edge (the best pencil the band allows)
+        rather than refused: rows whose end is in view span a few strips, and their free
+        VP scatters a few degrees (PX4's rover, camera 60 deg down, from 1.2 m before
+        the rows' end: the free VP 20-30 px outside a band 400 px high, every row
+        refused for 9 frames running, and the lane coasted blind past its end). A VP
+        further off (a tree line's lines at 45 deg) is refused as before; 0 refuses
+        every VP outside the band.
     pencil_regroup_rounds : int
         Times the rows are grouped again at the jointly fitted VP (more precise than the
         searched one) and the pencil refitted; a regrouping is kept only when it finds a

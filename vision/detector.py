@@ -335,11 +335,13 @@ class CropRowDetector:
         """Rows of the pencil: tracked near the last frame's VP when there is one, else
         about the VP the green's orientation gives (``vision.orientation``), else by the
         points' own full search; with ``vp_band_px``, only a VP inside it, else the
-        one about the band's middle; the fitted VP, and whether the tracked search was
-        kept."""
+        one about the band's middle, else one of those pencils whose VP lies just past
+        the band's edge, moved onto it (``DetectorConfig.vp_band_clamp``); the fitted VP,
+        and whether the tracked search was kept."""
         cfg = self.config
         mass = CropMass.of(mask, MASS_SAMPLE_STRIDE_PX)
         lone = None  # a lone row found about the orientation's VP
+        prior = None
         lowest = cfg.lowest_vp_frac * h_img if ground_top_px is None \
             else 0.5 * (ground_top_px[0] + ground_top_px[1])
 
@@ -347,8 +349,7 @@ class CropRowDetector:
             return vp_band_px is None or vp is None or in_vp_band(vp, vp_band_px, w_img)
 
         if near is not None:
-            found = self._pencil_rows(hc, mass, w_img, h_img, lowest, near=near,
-                                      band=vp_band_px)
+            found = self._pencil_rows(hc, mass, w_img, h_img, lowest, near=near)
             # Rows lost at the tracked VP: a peak near the last one, not this frame's.
             lost = previous is not None and len(found[1]) < max(2, len(previous.rows) - 1)
             if found[4] and not lost and kept(found[3]):
@@ -362,29 +363,38 @@ class CropRowDetector:
             prior = vanishing_point_from_orientation(cells, w_img, h_img,
                                                      lowest / h_img)
             if prior is not None:
-                found = self._pencil_rows(hc, mass, w_img, h_img, lowest, prior=prior,
-                                          band=vp_band_px)
+                found = self._pencil_rows(hc, mass, w_img, h_img, lowest, prior=prior)
                 if len(found[1]) >= 2 and kept(found[3]):
                     return (*found[:4], False)
                 # The green's orientation misled (tyre marks across sparse seedlings,
                 # say): the points' own full search follows. A lone row found about
                 # the prior stands unless that search does better.
                 lone = found if len(found[1]) == 1 else None
-        found = self._pencil_rows(hc, mass, w_img, h_img, band=vp_band_px)
+        found = self._pencil_rows(hc, mass, w_img, h_img)
         if len(found[1]) < 2 and lone is not None:
             found = lone
         if kept(found[3]):
             return (*found[:4], False)
         # Rows seen over part of the image only (their end in view) fit a pencil through
         # a VP far below the horizon as well as through the true one: the search about
-        # the band's middle, and nothing outside it.
+        # the band's middle, and nothing outside it but a VP just past its edge, which is
+        # moved onto it (the last resort: an earlier search's VP inside the band is a
+        # better pencil than one forced into it).
         assert vp_band_px is not None
         at_infinity = near is None or abs(float(near[2])) < 1e-12  # (parallel rows)
         x0 = w_img / 2.0 if at_infinity else float(near[0] / near[2])
-        found = self._pencil_rows(hc, mass, w_img, h_img, lowest,
-                                  prior=vp_band_middle(vp_band_px, w_img, x0), band=vp_band_px)
+        searches = [{"prior": vp_band_middle(vp_band_px, w_img, x0), "lowest": lowest}]
+        if near is not None:
+            searches.append({"near": near, "lowest": lowest})
+        if prior is not None:
+            searches.append({"prior": prior, "lowest": lowest})
+        found = self._pencil_rows(hc, mass, w_img, h_img, band=vp_band_px, **searches[0])
         if kept(found[3]):
             return (*found[:4], False)
+        for search in searches[1:]:  # the earlier searches' pencils, moved into the band
+            clamped = self._pencil_rows(hc, mass, w_img, h_img, band=vp_band_px, **search)
+            if len(clamped[1]) >= 2 and kept(clamped[3]):
+                return (*clamped[:4], False)
         return [], [], found[2], None, False
 
     def _pencil_rows(self, hc: StripClusters, mass: CropMass, w_img: int, h_img: int,
