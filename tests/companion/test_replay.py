@@ -141,7 +141,9 @@ def test_a_runs_own_recording_replays_with_the_poses_it_was_taken_at(tmp_path, c
     loopback, waves on), then ``replay RUN.raw.mp4 --poses RUN.jsonl``: each frame is
     processed at the run's capture time and pose, so the replay sees what the run saw.
     Under way the twin's hull sits bow-up, and a replay taken from a level hull puts the
-    VP band where the frames do not have it."""
+    VP band where the frames do not have it: their pencils are moved onto its edge
+    (``DetectorConfig.vp_band_clamp``; refused before, and the level replay lost
+    frames), and the lane is measured at the wrong attitude."""
     port = free_udp_port()
     sim = subprocess.Popen([sys.executable, "-m", "paddypilot", "sim", "--engage",
                             "--mavlink", f"udpin:127.0.0.1:{port}", "--duration", "60"],
@@ -178,10 +180,15 @@ def test_a_runs_own_recording_replays_with_the_poses_it_was_taken_at(tmp_path, c
           for a, b in zip(ran, with_poses, strict=True) if a["measurement"] and b["measurement"]]
     assert len(dx) >= 0.8 * len(ran) and np.median(dx) < 0.01  # the frames are re-encoded
 
-    def tracking(frames):
-        return np.mean([r["estimate"]["state"] == "tracking" for r in frames])
+    def off_the_run(frames, key):  # the median difference from the run's measurements
+        return np.median([abs(a["measurement"][key] - b["measurement"][key])
+                          for a, b in zip(ran, frames, strict=True)
+                          if a["measurement"] and b["measurement"]])
 
-    assert tracking(with_poses) > tracking(level)
+    # One run: the lane's width 3.1 mm off the run's with the poses, 9.1 mm level; its
+    # heading 0.09 and 0.20 deg.
+    assert off_the_run(with_poses, "row_spacing_m") < 0.6 * off_the_run(level, "row_spacing_m")
+    assert off_the_run(with_poses, "heading_err_deg") < off_the_run(level, "heading_err_deg")
 
 
 def test_poses_that_cannot_be_used_are_refused(tmp_path, capsys):
