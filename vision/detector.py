@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -126,6 +127,17 @@ BILINEAR_MAX_SCALE = 1.5
 #: The band a vanishing point may lie in: its upper and lower lines, each as its image
 #: rows at the left and right edges (``-inf`` for a line at infinity).
 VpBand = tuple[tuple[float, float], tuple[float, float]]
+class PencilRows(NamedTuple):
+    """What one search for the pencil gave (``CropRowDetector._pencil_rows``)."""
+
+    chains: list[RowCluster]
+    rows: list[RowLine]
+    spacing: SpacingModel
+    vp: np.ndarray | None  # homogeneous; None without a pencil
+    found: bool  # whether a VP was found at all
+    clamped: bool = False  # its VP lay just outside the VP band and was moved onto it
+
+
 #: A VP moved into the band (``DetectorConfig.vp_band_clamp``) lies this fraction of the
 #: band's height inside its edge, so that the refit's VP, whose column moves, is inside.
 BAND_EDGE_INSET = 0.02
@@ -341,18 +353,29 @@ class CropRowDetector:
         cfg = self.config
         mass = CropMass.of(mask, MASS_SAMPLE_STRIDE_PX)
         lone = None  # a lone row found about the orientation's VP
-        prior = None
+        # Pencils whose VP lay just outside the band, moved onto its edge: the last
+        # resort, after every search (one inside the band is a better pencil than one
+        # forced into it).
+        moved: list[PencilRows] = []
         lowest = cfg.lowest_vp_frac * h_img if ground_top_px is None \
             else 0.5 * (ground_top_px[0] + ground_top_px[1])
 
         def kept(vp: np.ndarray | None) -> bool:
             return vp_band_px is None or vp is None or in_vp_band(vp, vp_band_px, w_img)
 
+        def in_band(found: PencilRows) -> bool:
+            if found.clamped:
+                moved.append(found)
+                return False
+            return kept(found.vp)
+
         if near is not None:
-            found = self._pencil_rows(hc, mass, w_img, h_img, lowest, near=near)
+            found = self._pencil_rows(hc, mass, w_img, h_img, lowest, near=near,
+                                      band=vp_band_px)
             # Rows lost at the tracked VP: a peak near the last one, not this frame's.
-            lost = previous is not None and len(found[1]) < max(2, len(previous.rows) - 1)
-            if found[4] and not lost and kept(found[3]):
+            lost = previous is not None and len(found.rows) < max(2, len(previous.rows) - 1)
+            inside = in_band(found)
+            if found.found and not lost and inside:
                 return (*found[:4], True)
         if cfg.vp_orientation_prior:
             cell_px = max(1, round(w_img / cfg.orientation_cells_across))
@@ -363,58 +386,52 @@ class CropRowDetector:
             prior = vanishing_point_from_orientation(cells, w_img, h_img,
                                                      lowest / h_img)
             if prior is not None:
-                found = self._pencil_rows(hc, mass, w_img, h_img, lowest, prior=prior)
-                if len(found[1]) >= 2 and kept(found[3]):
+                found = self._pencil_rows(hc, mass, w_img, h_img, lowest, prior=prior,
+                                          band=vp_band_px)
+                if len(found.rows) >= 2 and in_band(found):
                     return (*found[:4], False)
                 # The green's orientation misled (tyre marks across sparse seedlings,
                 # say): the points' own full search follows. A lone row found about
                 # the prior stands unless that search does better.
-                lone = found if len(found[1]) == 1 else None
+                lone = found if len(found.rows) == 1 else None
         found = self._pencil_rows(hc, mass, w_img, h_img)
-        if len(found[1]) < 2 and lone is not None:
+        if len(found.rows) < 2 and lone is not None:
             found = lone
-        if kept(found[3]):
+        if kept(found.vp):
             return (*found[:4], False)
         # Rows seen over part of the image only (their end in view) fit a pencil through
         # a VP far below the horizon as well as through the true one: the search about
-        # the band's middle, and nothing outside it but a VP just past its edge, which is
-        # moved onto it (the last resort: an earlier search's VP inside the band is a
-        # better pencil than one forced into it).
+        # the band's middle, and nothing outside it but a VP just past its edge, moved
+        # onto it (this search's first, then the earlier ones').
         assert vp_band_px is not None
         at_infinity = near is None or abs(float(near[2])) < 1e-12  # (parallel rows)
         x0 = w_img / 2.0 if at_infinity else float(near[0] / near[2])
-        searches = [{"prior": vp_band_middle(vp_band_px, w_img, x0), "lowest": lowest}]
-        if near is not None:
-            searches.append({"near": near, "lowest": lowest})
-        if prior is not None:
-            searches.append({"prior": prior, "lowest": lowest})
-        found = self._pencil_rows(hc, mass, w_img, h_img, band=vp_band_px, **searches[0])
-        if kept(found[3]):
+        found = self._pencil_rows(hc, mass, w_img, h_img, lowest,
+                                  prior=vp_band_middle(vp_band_px, w_img, x0), band=vp_band_px)
+        if kept(found.vp):
             return (*found[:4], False)
-        for search in searches[1:]:  # the earlier searches' pencils, moved into the band
-            clamped = self._pencil_rows(hc, mass, w_img, h_img, band=vp_band_px, **search)
-            if len(clamped[1]) >= 2 and kept(clamped[3]):
-                return (*clamped[:4], False)
-        return [], [], found[2], None, False
+        for last_resort in moved:
+            if kept(last_resort.vp):
+                return (*last_resort[:4], False)
+        return [], [], found.spacing, None, False
 
     def _pencil_rows(self, hc: StripClusters, mass: CropMass, w_img: int, h_img: int,
                      lowest: float | None = None, near: np.ndarray | None = None,
                      prior: np.ndarray | None = None, band: VpBand | None = None
-                     ) -> tuple[list[RowCluster], list[RowLine], SpacingModel,
-                                np.ndarray | None, bool]:
+                     ) -> PencilRows:
         """Rows of the pencil through the vanishing point the points vote for, searched
         only ``near`` a given one, or about a ``prior``, or in full; the fitted VP
         (homogeneous; None without a pencil), and whether a VP was found at all.
         ``lowest``: the lowest image row a tracked or prior VP may lie on. With the VP's
-        ``band``, a fit just outside it is refitted with the VP on its edge
-        (``DetectorConfig.vp_band_clamp``)."""
+        ``band``, a fit just outside it is refitted with the VP on its edge and marked
+        ``clamped`` (``DetectorConfig.vp_band_clamp``)."""
         cfg = self.config
         if near is None and prior is None:
             lowest = None  # the points' own full search: a VP above them all
         pencil = find_vanishing_point(hc.x, hc.y, w_img, near=near, prior=prior,
                                       search_full=near is None, lowest_vp_y_px=lowest)
         if pencil is None:
-            return [], [], row_spacing_model(hc, w_img), None, False
+            return PencilRows([], [], row_spacing_model(hc, w_img), None, False)
         chains, spacing_ref = pencil_clusters(hc, pencil, w_img, cfg.pencil_min_strips,
                                               cfg.pencil_window_frac,
                                               cfg.pencil_separation_frac, mass=mass)
@@ -426,15 +443,15 @@ class CropRowDetector:
             lone = [c for c in chains if cfg.lone_row_min_strips > 0 and
                     len(np.unique(c.y)) >= cfg.lone_row_min_strips]
             if not lone:
-                return [], [], spacing, None, True
+                return PencilRows([], [], spacing, None, True)
             outlier_px = cfg.outlier_frac * float(spacing.at(float(lone[0].y.mean())))
-            return lone, [fit_row(lone[0], h_img, outlier_px)], spacing, None, True
+            return PencilRows(lone, [fit_row(lone[0], h_img, outlier_px)], spacing, None, True)
         pencil, crossings, chains = fit_pencil(chains, pencil, spacing_ref, cfg.outlier_frac,
                                                weight_power=cfg.pencil_weight_power)
         if not pencil.forward_visible(w_img):
             # The fit left what a forward camera sees (lines parallel at 45 deg through
             # a tree line's branches): no rows.
-            return [], [], spacing, None, True
+            return PencilRows([], [], spacing, None, True)
         for _ in range(cfg.pencil_regroup_rounds):
             # The fitted VP is better than the searched one: the rows' lattice, which is
             # sensitive to it (every other row, at twice the spacing, under a VP a few
@@ -451,19 +468,20 @@ class CropRowDetector:
                                                    weight_power=cfg.pencil_weight_power)
         edge_y = None if band is None or cfg.vp_band_clamp <= 0 else \
             band_edge_row(pencil.homogeneous, band, w_img, cfg.vp_band_clamp)
-        if edge_y is not None and edge_y < pencil.y_ref:
+        clamped = edge_y is not None and edge_y < pencil.y_ref
+        if clamped:
             # The best pencil the band allows: the VP's row fixed on its edge, its column
             # and the rows' crossings solved exactly (no Gauss-Newton step in d).
             pencil, crossings, chains = fit_pencil(
                 chains, replace(pencil, d=1.0 / (pencil.y_ref - edge_y)), spacing_ref,
                 cfg.outlier_frac, iterations=0, weight_power=cfg.pencil_weight_power)
         if not pencil.forward_visible(w_img):
-            return [], [], spacing, None, True
+            return PencilRows([], [], spacing, None, True)
         spacing = pencil.spacing_model(spacing_ref, floor_px=0.03 * w_img)
         rows = pencil_row_lines(pencil, crossings, chains, h_img)
         fitted = sorted(zip(rows, chains, strict=True), key=lambda rc: rc[0].x_bottom)
-        return ([c for _, c in fitted], [r for r, _ in fitted], spacing,
-                pencil.homogeneous, True)
+        return PencilRows([c for _, c in fitted], [r for r, _ in fitted], spacing,
+                          pencil.homogeneous, True, clamped)
 
     def _paper_rows(self, hc: StripClusters, w_img: int, h_img: int
                     ) -> tuple[list[RowCluster], list[RowLine], SpacingModel, np.ndarray | None]:
