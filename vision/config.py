@@ -128,8 +128,8 @@ class DetectorConfig:
         again with its VP on the band's nearer edge (the best pencil the band allows)
         rather than refused: rows whose end is in view span a few strips, and their free
         VP scatters a few degrees (PX4's rover, camera 60 deg down, from 1.2 m before
-        the rows' end: the free VP 20-30 px outside a band 400 px high, every row
-        refused for 9 frames running, and the lane coasted blind past its end). A VP
+        the rows' end: the free VP 20-30 px outside a band 400 px high; refused, every
+        row is lost for 9 frames running and the lane coasts blind past its end). A VP
         further off (a tree line's lines at 45 deg) is refused as before; 0 refuses
         every VP outside the band.
     pencil_regroup_rounds : int

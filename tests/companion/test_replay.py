@@ -142,8 +142,8 @@ def test_a_runs_own_recording_replays_with_the_poses_it_was_taken_at(tmp_path, c
     processed at the run's capture time and pose, so the replay sees what the run saw.
     Under way the twin's hull sits bow-up, and a replay taken from a level hull puts the
     VP band where the frames do not have it: their pencils are moved onto its edge
-    (``DetectorConfig.vp_band_clamp``; refused before, and the level replay lost
-    frames), and the lane is measured at the wrong attitude."""
+    (``DetectorConfig.vp_band_clamp``), and the lane is measured at the wrong
+    attitude."""
     port = free_udp_port()
     sim = subprocess.Popen([sys.executable, "-m", "paddypilot", "sim", "--engage",
                             "--mavlink", f"udpin:127.0.0.1:{port}", "--duration", "60"],
